@@ -1,0 +1,224 @@
+"""The closed-form lumped model of the chain (METHOD.md sections 3 and 5).
+
+Lumped parameters, with M_k = sum of m_j for j > k:
+
+    phi_k = m_k c_k + l_k M_k               gravity parameter of link k
+    H_ab  = l_a phi_b            (a < b)    coupling between links a and b
+    J_a   = I_a + m_a c_a^2 + l_a^2 M_a     diagonal
+
+The bias force (MuJoCo's `qfrc_bias`) in absolute angles theta:
+
+    Q_a = sum_{b != a} H_ab sin(theta_a - theta_b) thetadot_b^2 - g phi_a sin(theta_a)
+    b_i = sum_{a >= i} Q_a
+
+Mass factors, 2n - 1 of them, in the order `[f_g1 .. f_gn, f_c2 .. f_cn]`:
+f_g[a] scales phi_a in the gravity term and f_c[b] scales every H_ab with
+a < b (and its mirror H_ba). With all factors 1 the compensation is the bias.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from osc_env.robot import GRAVITY, ChainParams
+
+
+def n_factors(n: int) -> int:
+    """Number of mass factors of an n-link chain: n gravity + (n - 1) Coriolis."""
+    return 2 * n - 1
+
+
+def factor_names(n: int) -> list[str]:
+    """Names of the factors in action order, e.g. `['f_g1', 'f_g2', 'f_c2']`."""
+    return [f"f_g{k}" for k in range(1, n + 1)] + [f"f_c{k}" for k in range(2, n + 1)]
+
+
+@dataclass(frozen=True)
+class Lumped:
+    """Lumped (base) parameters of a chain.
+
+    Attributes:
+        phi: (n,) gravity parameters.
+        coupling: (n, n) symmetric H, zero diagonal.
+        diag: (n,) J.
+        g: gravity (m/s^2).
+    """
+
+    phi: np.ndarray
+    coupling: np.ndarray
+    diag: np.ndarray
+    g: float = GRAVITY
+
+    @property
+    def n(self) -> int:
+        return len(self.phi)
+
+    @classmethod
+    def of(cls, params: ChainParams, *, g: float = GRAVITY) -> Lumped:
+        n = params.n
+        m, l, c, inertia = params.masses, params.lengths, params.coms, params.inertias
+        beyond = np.array([m[k + 1 :].sum() for k in range(n)])  # M_k
+        phi = m * c + l * beyond
+        coupling = np.zeros((n, n))
+        for a in range(n):
+            for b in range(a + 1, n):
+                coupling[a, b] = coupling[b, a] = l[a] * phi[b]
+        diag = inertia + m * c**2 + l**2 * beyond
+        return cls(phi, coupling, diag, float(g))
+
+    def mass_matrix_upright(self) -> np.ndarray:
+        """(n, n) joint-space inertia at q = 0: A = T^T D T."""
+        d = self.coupling + np.diag(self.diag)
+        t = np.tril(np.ones((self.n, self.n)))
+        return t.T @ d @ t
+
+    def stiffness(self, factors: Sequence[float] | np.ndarray) -> np.ndarray:
+        """(n, n) closed-loop stiffness K(f) = g sum_a (f_g[a] - 1) phi_a u_a u_a^T."""
+        f = check_factors(factors, self.n)
+        k = np.zeros((self.n, self.n))
+        for a in range(self.n):
+            u = np.zeros(self.n)
+            u[: a + 1] = 1.0
+            k += self.g * (f[a] - 1.0) * self.phi[a] * np.outer(u, u)
+        return k
+
+    def linear_modes(self, factors: Sequence[float] | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Modal frequencies and shapes of the compensated arm, linearised upright.
+
+        The closed loop is A qddot = -K(f) q, so omega^2 are the eigenvalues of
+        A^-1 K. Coriolis factors drop out (quadratic in velocity).
+
+        Returns:
+            omega2: (n,) squared frequencies (rad^2/s^2), ascending; a negative
+                value is an unstable mode (the arm falls).
+            shapes: (n, n) column k is mode k in joint coordinates, unit norm,
+                largest-magnitude entry positive.
+        """
+        a_mat = self.mass_matrix_upright()
+        vals, vecs = np.linalg.eig(np.linalg.solve(a_mat, self.stiffness(factors)))
+        # A^-1 K is similar to a symmetric matrix (A is positive definite), so
+        # its spectrum is real; drop round-off imaginary parts.
+        vals, vecs = vals.real, vecs.real
+        order = np.argsort(vals)
+        vals, vecs = vals[order], vecs[:, order]
+        vecs = vecs / np.linalg.norm(vecs, axis=0)
+        signs = np.sign(vecs[np.argmax(np.abs(vecs), axis=0), np.arange(self.n)])
+        return vals, vecs * signs
+
+    def linear_frequencies(self, factors: Sequence[float] | np.ndarray) -> np.ndarray:
+        """(n,) modal frequencies in rad/s; NaN-free: unstable modes give 0.0."""
+        omega2, _ = self.linear_modes(factors)
+        return np.sqrt(np.clip(omega2, 0.0, None))
+
+
+def check_factors(factors: Any, n: int) -> np.ndarray:
+    """One factor vector as a finite (2n - 1,) float array, or a ValueError."""
+    try:
+        f = np.asarray(factors, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"factors must be {n_factors(n)} numbers, got {factors!r}") from exc
+    if f.shape != (n_factors(n),):
+        raise ValueError(
+            f"factors must have shape ({n_factors(n)},) for a {n}-link chain "
+            f"({', '.join(factor_names(n))}), got shape {f.shape}"
+        )
+    if not np.all(np.isfinite(f)):
+        raise ValueError(f"factors must be finite, got {f.tolist()}")
+    return f
+
+
+def scaled_terms(lumped: Lumped, factors: np.ndarray) -> tuple[list[Any], list[list[Any]]]:
+    """The factor-scaled coefficients of the compensation kernel.
+
+    Args:
+        lumped: the model's lumped parameters.
+        factors: (2n - 1,) for one experiment or (N, 2n - 1) for a batch.
+
+    Returns:
+        gphi: gphi[a] = g f_g[a] phi_a, a float or an (N,) column.
+        coupling: coupling[a][b] = f_c[max(a, b)] H_ab, floats or (N,) columns.
+    """
+    n = lumped.n
+    cols = [factors[..., j] for j in range(n_factors(n))]
+    if factors.ndim == 1:
+        cols = [float(x) for x in cols]
+    gphi = [lumped.g * lumped.phi[a] * cols[a] for a in range(n)]
+    coupling: list[list[Any]] = [[0.0] * n for _ in range(n)]
+    for a in range(n):
+        for b in range(n):
+            if a != b:
+                # f_c[k] for k = 2..n sits at column n + k - 2 (0-based link k - 1).
+                coupling[a][b] = lumped.coupling[a, b] * cols[n + max(a, b) - 1]
+    return gphi, coupling
+
+
+def kernel(s: Sequence[Any], c: Sequence[Any], w2: Sequence[Any], gphi: Sequence[Any], coupling: Sequence[Sequence[Any]]) -> list[Any]:
+    """Joint torques b_i from absolute-angle sines, cosines and squared rates.
+
+    Works on Python floats (one experiment) and on numpy columns (a batch)
+    with the same operations in the same order, so both give identical bits.
+    """
+    n = len(s)
+    q_abs = []
+    for a in range(n):
+        acc = -gphi[a] * s[a]
+        for b in range(n):
+            if b != a:
+                acc = acc + coupling[a][b] * (s[a] * c[b] - c[a] * s[b]) * w2[b]
+        q_abs.append(acc)
+    tau = [q_abs[-1]] * n
+    for i in range(n - 2, -1, -1):
+        tau[i] = tau[i + 1] + q_abs[i]
+    return tau
+
+
+def compensation(lumped: Lumped, q: np.ndarray, qdot: np.ndarray, factors: np.ndarray) -> np.ndarray:
+    """Compensation torque for a batch of states and factor vectors.
+
+    Args:
+        lumped: lumped parameters of the model.
+        q: (N, n) or (n,) relative joint angles.
+        qdot: same shape, joint rates.
+        factors: (N, 2n - 1) or (2n - 1,) mass factors, broadcast against q.
+
+    Returns:
+        (N, n) or (n,) torques; with all factors 1 this is `qfrc_bias`.
+    """
+    q = np.asarray(q, dtype=float)
+    qdot = np.asarray(qdot, dtype=float)
+    factors = np.asarray(factors, dtype=float)
+    n = lumped.n
+    if q.shape[-1:] != (n,) or qdot.shape != q.shape:
+        raise ValueError(f"q and qdot must both have shape (N, {n}) or ({n},), got {q.shape} and {qdot.shape}")
+    if factors.shape[-1:] != (n_factors(n),):
+        raise ValueError(f"factors must end in {n_factors(n)} entries, got shape {factors.shape}")
+    lead = np.broadcast_shapes(q.shape[:-1], factors.shape[:-1])
+    q2 = np.broadcast_to(q, lead + (n,)).reshape(-1, n)
+    qd2 = np.broadcast_to(qdot, lead + (n,)).reshape(-1, n)
+    f2 = np.broadcast_to(factors, lead + (n_factors(n),)).reshape(-1, n_factors(n))
+    theta = np.cumsum(q2, axis=1)
+    w = np.cumsum(qd2, axis=1)
+    s, c, w2 = np.sin(theta), np.cos(theta), w * w
+    gphi, coupling = scaled_terms(lumped, f2)
+    tau = kernel(list(s.T), list(c.T), list(w2.T), gphi, coupling)
+    return np.stack(tau, axis=-1).reshape(lead + (n,))
+
+
+def step_torque(lumped_terms: tuple[list[float], list[list[float]]], q: list[float], qdot: list[float]) -> list[float]:
+    """Compensation for one state, on Python floats: the single-experiment hot path."""
+    gphi, coupling = lumped_terms
+    th = 0.0
+    w = 0.0
+    s, c, w2 = [], [], []
+    for qk, vk in zip(q, qdot, strict=True):
+        th = th + qk
+        w = w + vk
+        s.append(math.sin(th))
+        c.append(math.cos(th))
+        w2.append(w * w)
+    return kernel(s, c, w2, gphi, coupling)

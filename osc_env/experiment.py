@@ -1,0 +1,291 @@
+"""One natural-oscillation experiment on the MuJoCo plant (METHOD.md section 4).
+
+1. Reset upright at rest; 2. push (an initial joint-velocity vector);
+3. every step send the compensation computed from the current state
+   (zero-order hold) and step the plant; 4. stop at a fall (an absolute link
+   angle outside the window, or a non-finite state); 5. measure each joint.
+
+`Experiment` runs without gymnasium: `run` for one factor vector (a plain
+MjData loop on Python floats, the fastest path for one), `run_batch` for many
+on `mujoco.batch.Batch` (see `osc_env.batch`). Both return `ExperimentResult`
+records that agree to the bit for the same inputs.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from osc_env.dynamics import Lumped, check_factors, kernel, n_factors, scaled_terms
+from osc_env.measure import Meter
+from osc_env.robot import INTEGRATORS, ChainParams, load_model
+
+DEFAULT_PUSH = 0.01  # rad/s on joint 1, the push METHOD.md section 6 found resolves every cliff
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """Experiment clock and rules.
+
+    Attributes:
+        timestep: seconds per step (default 1/60).
+        steps: steps per experiment (default 5000, the paper's horizon, ~83 s).
+        integrator: 'euler' (semi-implicit, default), 'rk4', 'implicit',
+            'implicitfast'. RK4 with a held torque injects energy
+            (METHOD.md section 8).
+        fall_window: the arm has fallen when any absolute link angle leaves
+            [-fall_window, fall_window] (rad, default pi / 2, at most pi).
+    """
+
+    timestep: float = 1 / 60
+    steps: int = 5000
+    integrator: str = "euler"
+    fall_window: float = math.pi / 2
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.timestep, (int, float)) or not (math.isfinite(self.timestep) and self.timestep > 0):
+            raise ValueError(f"timestep must be a positive finite number of seconds, got {self.timestep!r}")
+        if isinstance(self.steps, bool) or not isinstance(self.steps, (int, np.integer)) or self.steps < 1:
+            raise ValueError(f"steps must be an integer >= 1, got {self.steps!r}")
+        if self.integrator not in INTEGRATORS:
+            raise ValueError(f"unknown integrator {self.integrator!r}; choose one of {sorted(INTEGRATORS)}")
+        w = self.fall_window
+        if not isinstance(w, (int, float)) or not (math.isfinite(w) and 0 < w <= math.pi):
+            raise ValueError(f"fall_window must be in (0, pi] rad, got {w!r}")
+
+
+@dataclass(frozen=True)
+class ExperimentResult:
+    """What one experiment measured. Per-joint arrays are (n,).
+
+    Attributes:
+        factors: (2n - 1,) the mass factors used.
+        push: (n,) the initial joint velocities (rad/s).
+        periods: half the number of sign changes of each joint angle, the
+            paper's count of oscillation periods within the horizon.
+        frequency: per-joint frequency (rad/s) from quarter-period events,
+            finer than whole periods; 0.0 if no event was seen.
+        below_one_period: True where fewer than one full period was seen, so
+            `frequency` rests on a fraction of a period.
+        amplitude: per-joint peak |q| (rad).
+        fell: whether the arm left the fall window or the state went
+            non-finite.
+        fall_step: the step (1-based) at which it fell, or None.
+        steps_run: steps simulated (`fall_step` if it fell, else all steps);
+            the measurement uses the samples before the fall.
+        qpos: (steps_run + 1, n) joint angles from t = 0, if recorded.
+        qvel: (steps_run + 1, n) joint rates, if recorded.
+    """
+
+    factors: np.ndarray
+    push: np.ndarray
+    periods: np.ndarray
+    frequency: np.ndarray
+    below_one_period: np.ndarray
+    amplitude: np.ndarray
+    fell: bool
+    fall_step: int | None
+    steps_run: int
+    qpos: np.ndarray | None = field(default=None, repr=False)
+    qvel: np.ndarray | None = field(default=None, repr=False)
+
+    def same_measurement(self, other: ExperimentResult) -> bool:
+        """Bitwise equality of everything measured (trajectories aside)."""
+        arrays = ("factors", "push", "periods", "frequency", "below_one_period", "amplitude")
+        return (
+            all(np.array_equal(getattr(self, a), getattr(other, a)) for a in arrays)
+            and (self.fell, self.fall_step, self.steps_run) == (other.fell, other.fall_step, other.steps_run)
+        )
+
+
+class Experiment:
+    """The plant, its closed-form model and the experiment rules, built once.
+
+    Args:
+        params: the true robot.
+        config: clock and fall rule.
+        push: default initial joint velocities, (n,); None for joint 1 at
+            0.01 rad/s.
+    """
+
+    def __init__(
+        self,
+        params: ChainParams,
+        config: ExperimentConfig | None = None,
+        *,
+        push: Sequence[float] | np.ndarray | None = None,
+    ) -> None:
+        self.params = params
+        self.config = config or ExperimentConfig()
+        self.n = params.n
+        self.model = load_model(params, timestep=self.config.timestep, integrator=self.config.integrator)
+        self.lumped = Lumped.of(params, g=-float(self.model.opt.gravity[2]))
+        if push is None:
+            push = np.zeros(self.n)
+            push[0] = DEFAULT_PUSH
+        self.push = self.check_push(push)
+        self._data = mujoco.MjData(self.model)
+
+    @property
+    def n_factors(self) -> int:
+        return n_factors(self.n)
+
+    def check_push(self, push: Sequence[float] | np.ndarray) -> np.ndarray:
+        """A push as a finite (n,) array of joint velocities, or a ValueError."""
+        try:
+            p = np.asarray(push, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"push must be {self.n} joint velocities (rad/s), got {push!r}") from exc
+        if p.shape != (self.n,):
+            raise ValueError(f"push must have shape ({self.n},) (one rate per joint), got shape {p.shape}")
+        if not np.all(np.isfinite(p)):
+            raise ValueError(f"push must be finite, got {p.tolist()}")
+        return p
+
+    def tip_impulse_push(self, impulse_xz: Sequence[float]) -> np.ndarray:
+        """Joint velocities produced by an impulse (N s) at the tip, upright at rest.
+
+        qdot = M^-1 J^T p with the tip's translational Jacobian J at q = 0.
+        """
+        p = np.asarray(impulse_xz, dtype=float)
+        if p.shape != (2,) or not np.all(np.isfinite(p)):
+            raise ValueError(f"impulse_xz must be 2 finite numbers (x, z), got {impulse_xz!r}")
+        d = mujoco.MjData(self.model)
+        mujoco.mj_forward(self.model, d)
+        jacp = np.zeros((3, self.model.nv))
+        tip = d.xpos[self.n] + d.xmat[self.n].reshape(3, 3) @ np.array([0.0, 0.0, self.params.lengths[-1]])
+        mujoco.mj_jac(self.model, d, jacp, None, tip, self.n)
+        gen = jacp[[0, 2]].T @ p
+        qdot = np.zeros(self.model.nv)
+        mujoco.mj_solveM(self.model, d, qdot.reshape(1, -1), gen.reshape(1, -1))
+        return qdot
+
+    def run(
+        self,
+        factors: Sequence[float] | np.ndarray,
+        *,
+        push: Sequence[float] | np.ndarray | None = None,
+        record: bool = False,
+    ) -> ExperimentResult:
+        """Run one experiment.
+
+        Args:
+            factors: (2n - 1,) mass factors `[f_g1..f_gn, f_c2..f_cn]`.
+            push: (n,) initial joint velocities; None for the default.
+            record: keep `qpos` and `qvel` trajectories in the result.
+        """
+        f = check_factors(factors, self.n)
+        p = self.push if push is None else self.check_push(push)
+        cfg, n, m, d = self.config, self.n, self.model, self._data
+        mujoco.mj_resetData(m, d)
+        d.qvel[:] = p
+        steps, window = cfg.steps, cfg.fall_window
+        qs = np.zeros((steps + 1, n))
+        vs = np.zeros((steps + 1, n))
+        vs[0] = p
+        gphi, coupling = scaled_terms(self.lumped, f)
+        q, v = [0.0] * n, p.tolist()
+        fall_step = None
+        for k in range(1, steps + 1):
+            th = w = 0.0
+            s, c, w2 = [], [], []
+            for qk, vk in zip(q, v):  # noqa: B905 - both have n entries
+                th = th + qk
+                w = w + vk
+                s.append(math.sin(th))
+                c.append(math.cos(th))
+                w2.append(w * w)
+            d.ctrl[:] = kernel(s, c, w2, gphi, coupling)
+            mujoco.mj_step(m, d)
+            q = d.qpos.tolist()
+            v = d.qvel.tolist()
+            if _fallen(q, v, window):
+                fall_step = k
+                break
+            qs[k] = q
+            vs[k] = v
+        return self._result(f, p, qs, vs, fall_step, record)
+
+    def _result(
+        self,
+        f: np.ndarray,
+        p: np.ndarray,
+        qs: np.ndarray,
+        vs: np.ndarray,
+        fall_step: int | None,
+        record: bool,
+    ) -> ExperimentResult:
+        steps = self.config.steps
+        last = steps if fall_step is None else fall_step - 1  # last sample measured
+        meter = Meter(qs[None, 0], vs[None, 0], self.config.timestep)
+        valid = np.zeros((1, steps), dtype=bool)
+        valid[0, :last] = True
+        meter.update(qs[None, 1:], vs[None, 1:], 1, valid)
+        traj = (qs[: last + 1], vs[: last + 1]) if record else (None, None)
+        return make_result(meter.results(), 0, f, p, fall_step, steps, *traj)
+
+    def run_batch(
+        self,
+        factors: np.ndarray,
+        *,
+        pushes: np.ndarray | None = None,
+        record: bool = False,
+        nthread: int | None = None,
+    ) -> list[ExperimentResult]:
+        """Run N experiments at once on `mujoco.batch.Batch`.
+
+        Args:
+            factors: (N, 2n - 1) one factor vector per experiment.
+            pushes: (N, n) initial joint velocities, (n,) for all, or None for
+                the default push.
+            record: keep trajectories (memory grows with N * steps).
+            nthread: threads for the batch; None for all CPUs.
+
+        Returns:
+            N results, equal to the bit to `run` on the same inputs.
+        """
+        from osc_env.batch import run_batch
+
+        return run_batch(self, factors, pushes=pushes, record=record, nthread=nthread)
+
+
+def _fallen(q: list[float], v: list[float], window: float) -> bool:
+    """An absolute angle left the window, or the state is not finite."""
+    th = 0.0
+    for qk in q:
+        th = th + qk
+        if not abs(th) <= window:  # also catches NaN
+            return True
+    total = sum(v)
+    return not math.isfinite(total)
+
+
+def make_result(
+    measured: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    i: int,
+    f: np.ndarray,
+    p: np.ndarray,
+    fall_step: int | None,
+    steps: int,
+    qpos: np.ndarray | None,
+    qvel: np.ndarray | None,
+) -> ExperimentResult:
+    """Experiment i's record from `Meter.results()` of its batch."""
+    periods, freq, below, amp = measured
+    return ExperimentResult(
+        factors=f.copy(),
+        push=p.copy(),
+        periods=periods[i],
+        frequency=freq[i],
+        below_one_period=below[i],
+        amplitude=amp[i],
+        fell=fall_step is not None,
+        fall_step=fall_step,
+        steps_run=steps if fall_step is None else fall_step,
+        qpos=qpos,
+        qvel=qvel,
+    )

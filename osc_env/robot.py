@@ -1,0 +1,152 @@
+"""The plant: a planar n-link chain standing upright in the vertical x-z plane.
+
+`ChainParams` holds the link parameters (METHOD.md section 2) and checks them;
+`make_model` is the one pure function that turns them into MJCF. Hinges turn
+about +y, so a joint rotated by +q tips its link toward +x and a link's
+direction is (sin theta, cos theta) in (x, z). q = 0 is upright.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+GRAVITY = 9.81
+
+#: MuJoCo integrators by the names users pass.
+INTEGRATORS: dict[str, int] = {
+    "euler": int(mujoco.mjtIntegrator.mjINT_EULER),
+    "rk4": int(mujoco.mjtIntegrator.mjINT_RK4),
+    "implicit": int(mujoco.mjtIntegrator.mjINT_IMPLICIT),
+    "implicitfast": int(mujoco.mjtIntegrator.mjINT_IMPLICITFAST),
+}
+
+
+def _as_positive_vector(name: str, value: float | Sequence[float], n: int, *, allow_zero: bool) -> np.ndarray:
+    """Broadcast a scalar or length-n sequence to a finite (n,) float array."""
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a number or a sequence of {n} numbers, got {value!r}") from exc
+    if arr.ndim == 0:
+        arr = np.full(n, float(arr))
+    if arr.shape != (n,):
+        raise ValueError(f"{name} must have {n} entries (one per link), got shape {arr.shape}: {value!r}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {arr.tolist()}")
+    bad = arr < 0 if allow_zero else arr <= 0
+    if np.any(bad):
+        kind = "non-negative" if allow_zero else "positive"
+        raise ValueError(f"{name} must be {kind}, got {arr.tolist()}")
+    return arr
+
+
+@dataclass(frozen=True)
+class ChainParams:
+    """Link parameters of an n-link chain, each an (n,) array.
+
+    Attributes:
+        lengths: l_k, joint k to joint k+1 (m).
+        masses: m_k (kg).
+        coms: c_k, centre of mass distance from joint k along the link (m).
+        inertias: I_k, rotational inertia about the centre of mass, y axis (kg m^2).
+    """
+
+    lengths: np.ndarray
+    masses: np.ndarray
+    coms: np.ndarray
+    inertias: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return len(self.lengths)
+
+    @classmethod
+    def make(
+        cls,
+        n_links: int = 3,
+        *,
+        lengths: float | Sequence[float] | None = None,
+        masses: float | Sequence[float] | None = None,
+        coms: float | Sequence[float] | None = None,
+        inertias: float | Sequence[float] | None = None,
+    ) -> ChainParams:
+        """Build and check the parameters; unset ones take the paper's defaults.
+
+        Defaults: l = 1 m, m = 1 kg, slender rod (c = l / 2, I = m l^2 / 12),
+        the rod values computed from the given lengths and masses.
+        """
+        if isinstance(n_links, bool) or not isinstance(n_links, (int, np.integer)) or n_links < 1:
+            raise ValueError(f"n_links must be an integer >= 1, got {n_links!r}")
+        n = int(n_links)
+        l_arr = _as_positive_vector("lengths", 1.0 if lengths is None else lengths, n, allow_zero=False)
+        m_arr = _as_positive_vector("masses", 1.0 if masses is None else masses, n, allow_zero=False)
+        c_arr = _as_positive_vector("coms", l_arr / 2 if coms is None else coms, n, allow_zero=True)
+        i_arr = _as_positive_vector(
+            "inertias", m_arr * l_arr**2 / 12 if inertias is None else inertias, n, allow_zero=False
+        )
+        return cls(l_arr, m_arr, c_arr, i_arr)
+
+    def as_dict(self) -> dict[str, list[float]]:
+        return {
+            "lengths": self.lengths.tolist(),
+            "masses": self.masses.tolist(),
+            "coms": self.coms.tolist(),
+            "inertias": self.inertias.tolist(),
+        }
+
+
+def make_model(params: ChainParams, *, timestep: float = 1 / 60, integrator: str = "euler") -> str:
+    """MJCF text of the chain: bodies `link{k}`, joints `joint{k}`, motors `motor{k}`.
+
+    Every body has an explicit `<inertial>` and geoms carry no mass
+    (`inertiafromgeom="false"`, no collisions), so the drawing never changes
+    the dynamics. Motors are unlimited direct-torque actuators (gear 1).
+    """
+    if integrator not in INTEGRATORS:
+        raise ValueError(f"unknown integrator {integrator!r}; choose one of {sorted(INTEGRATORS)}")
+    if not (math.isfinite(timestep) and timestep > 0):
+        raise ValueError(f"timestep must be a positive finite number, got {timestep!r}")
+    mj_name = {"euler": "Euler", "rk4": "RK4", "implicit": "implicit", "implicitfast": "implicitfast"}
+    total = float(np.sum(params.lengths))
+    radius = 0.03 * total / params.n
+    bodies = ""
+    closing = ""
+    for k in range(params.n):
+        pos = "0 0 0" if k == 0 else f"0 0 {float(params.lengths[k - 1])!r}"
+        inertia = float(params.inertias[k])
+        bodies += (
+            f'<body name="link{k + 1}" pos="{pos}">'
+            f'<joint name="joint{k + 1}" type="hinge" axis="0 1 0"/>'
+            f'<inertial pos="0 0 {float(params.coms[k])!r}" mass="{float(params.masses[k])!r}" '
+            f'diaginertia="{inertia!r} {inertia!r} {inertia!r}"/>'
+            f'<geom name="rod{k + 1}" type="capsule" fromto="0 0 0 0 0 {float(params.lengths[k])!r}" '
+            f'size="{radius!r}" rgba="{0.2 + 0.6 * k / max(params.n - 1, 1):.3f} 0.4 0.8 1"/>'
+        )
+        closing += "</body>"
+    motors = "".join(f'<motor name="motor{k + 1}" joint="joint{k + 1}" gear="1"/>' for k in range(params.n))
+    return f"""<mujoco model="oscid_chain_{params.n}">
+  <compiler angle="radian" inertiafromgeom="false"/>
+  <option timestep="{timestep!r}" integrator="{mj_name[integrator]}" gravity="0 0 {-GRAVITY!r}">
+    <flag contact="disable"/>
+  </option>
+  <visual><global offwidth="640" offheight="480"/></visual>
+  <worldbody>
+    <light name="top" pos="0 -2 {2 * total!r}" dir="0 0.5 -1"/>
+    <camera name="side" pos="0 {-2.6 * total!r} {0.4 * total!r}" xyaxes="1 0 0 0 0 1"/>
+    <geom name="base" type="box" size="{2 * radius!r} {2 * radius!r} {radius!r}" pos="0 0 {-radius!r}"
+          rgba="0.3 0.3 0.3 1"/>
+    {bodies}{closing}
+  </worldbody>
+  <actuator>{motors}</actuator>
+</mujoco>
+"""
+
+
+def load_model(params: ChainParams, *, timestep: float = 1 / 60, integrator: str = "euler") -> mujoco.MjModel:
+    """Compile `make_model(params, ...)` into an `MjModel`."""
+    return mujoco.MjModel.from_xml_string(make_model(params, timestep=timestep, integrator=integrator))
