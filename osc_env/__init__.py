@@ -1,0 +1,36 @@
+"""OscId: identify a robot arm's dynamics parameters by minimising its natural oscillation.
+
+Importing the package registers the environments `OscId-1dof`, `OscId-2dof`
+and `OscId-3dof` (Jamisola & Dadios, 2009). The experiment runs without
+gymnasium too: see `osc_env.experiment.Experiment`.
+"""
+
+from gymnasium.envs.registration import register
+
+from osc_env.dynamics import Lumped, factor_names, n_factors
+from osc_env.experiment import Experiment, ExperimentConfig, ExperimentResult
+from osc_env.robot import ChainParams, make_model
+
+__all__ = [
+    "ChainParams",
+    "Experiment",
+    "ExperimentConfig",
+    "ExperimentResult",
+    "Lumped",
+    "ENV_IDS",
+    "factor_names",
+    "make_model",
+    "n_factors",
+]
+
+#: Registered ids and their number of links.
+ENV_IDS: dict[str, int] = {"OscId-1dof": 1, "OscId-2dof": 2, "OscId-3dof": 3}
+
+for _env_id, _n in ENV_IDS.items():
+    register(
+        id=_env_id,
+        entry_point="osc_env.env:OscIdEnv",
+        kwargs={"n_links": _n},
+        max_episode_steps=1,
+        disable_env_checker=False,
+    )

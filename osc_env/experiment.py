@@ -128,7 +128,7 @@ class Experiment:
             push = np.zeros(self.n)
             push[0] = DEFAULT_PUSH
         self.push = self.check_push(push)
-        self._data = mujoco.MjData(self.model)
+        self.data = mujoco.MjData(self.model)
 
     @property
     def n_factors(self) -> int:
@@ -180,7 +180,7 @@ class Experiment:
         """
         f = check_factors(factors, self.n)
         p = self.push if push is None else self.check_push(push)
-        cfg, n, m, d = self.config, self.n, self.model, self._data
+        cfg, n, m, d = self.config, self.n, self.model, self.data
         mujoco.mj_resetData(m, d)
         d.qvel[:] = p
         steps, window = cfg.steps, cfg.fall_window

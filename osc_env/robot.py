@@ -134,7 +134,7 @@ def make_model(params: ChainParams, *, timestep: float = 1 / 60, integrator: str
   <option timestep="{timestep!r}" integrator="{mj_name[integrator]}" gravity="0 0 {-GRAVITY!r}">
     <flag contact="disable"/>
   </option>
-  <visual><global offwidth="640" offheight="480"/></visual>
+  <visual><global offwidth="1024" offheight="1024"/></visual>
   <worldbody>
     <light name="top" pos="0 -2 {2 * total!r}" dir="0 0.5 -1"/>
     <camera name="side" pos="0 {-2.6 * total!r} {0.4 * total!r}" xyaxes="1 0 0 0 0 1"/>

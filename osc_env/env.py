@@ -1,0 +1,284 @@
+"""The Gymnasium environment: one natural-oscillation experiment per episode."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from gymnasium import spaces
+
+from osc_env.dynamics import factor_names, n_factors
+from osc_env.experiment import Experiment, ExperimentConfig, ExperimentResult
+from osc_env.robot import ChainParams
+from osc_env.scoring import DEFAULT_FALL_PENALTY, check_fall_penalty, reward
+
+FACTOR_LOW = 0.5
+FACTOR_HIGH = 2.5
+
+#: The paper's factor names, by number of links, in our action order.
+PAPER_NAMES: dict[int, list[str]] = {
+    1: ["f_m"],
+    2: ["f_m2", "f_m3", "f_m1"],
+    3: ["f_m1", "f_m2", "f_m3", "f_m5", "f_m4"],
+}
+
+OPTIONS = (
+    "n_links",
+    "lengths",
+    "masses",
+    "coms",
+    "inertias",
+    "timestep",
+    "steps",
+    "integrator",
+    "fall_window",
+    "push",
+    "tip_impulse",
+    "fall_penalty",
+    "render_mode",
+    "width",
+    "height",
+)
+
+
+class OscIdEnv(gym.Env):
+    """Identify a chain's mass factors by minimising its natural oscillation.
+
+    ## Description
+
+    A planar n-link arm stands upright (an inverted pendulum) in the vertical
+    x-z plane, torque-controlled at every hinge. The action is a vector of
+    *mass factors* that scale the lumped parameters of a closed-form model;
+    the episode sends each joint the compensation that this model says cancels
+    gravity and the Coriolis/centrifugal forces, gives the arm a small push
+    and lets it run for `steps` steps. Factors above the truth make the arm
+    oscillate about upright (larger error, higher frequency); a gravity
+    factor below the truth makes it fall. With factors relative to the true
+    robot, the optimum is every factor = 1.0: the lowest frequency that does
+    not fall. Implements Jamisola & Dadios (2009), see METHOD.md.
+
+    ## Action Space
+
+    `Box(0.5, 2.5, (2n - 1,), float64)`, order `[f_g1 .. f_gn, f_c2 .. f_cn]`.
+    f_g[a] scales phi_a = m_a c_a + l_a M_a (link a's gravity parameter);
+    f_c[b] scales the couplings H_ab = l_a phi_b with links a < b (the
+    Coriolis/centrifugal terms). float64 keeps a resolution far below 1e-7.
+
+    | Index | Factor | Meaning                             | 1-DOF paper | 2-DOF paper | 3-DOF paper |
+    |-------|--------|-------------------------------------|-------------|-------------|-------------|
+    | 0     | f_g1   | gravity parameter of link 1         | f_m         | f_m2        | f_m1        |
+    | 1     | f_g2   | gravity parameter of link 2         |             | f_m3        | f_m2        |
+    | 2     | f_g3   | gravity parameter of link 3         |             |             | f_m3        |
+    | n     | f_c2   | coupling of link 2 to link 1 (H_12) |             | f_m1        | f_m5        |
+    | n + 1 | f_c3   | coupling of link 3 to 1, 2          |             |             | f_m4        |
+
+    (For 2-DOF the indices are f_g1 = 0, f_g2 = 1, f_c2 = 2; for 3-DOF f_g1..3 =
+    0..2, f_c2 = 3, f_c3 = 4.) Actions outside the box, of the wrong shape or
+    not finite raise `ValueError`.
+
+    ## Observation Space
+
+    `Box(float32, (3n + 2,))`, the measurement of the last experiment:
+
+    | Index       | Observation                                        | Bounds        |
+    |-------------|----------------------------------------------------|---------------|
+    | 0 .. n-1    | per-joint frequency (rad/s), quarter-period events | [0, pi / dt]  |
+    | n .. 2n-1   | per-joint periods (half the sign changes of q)     | [0, steps]    |
+    | 2n .. 3n-1  | per-joint peak amplitude abs(q) (rad)              | [0, 2 pi]     |
+    | 3n          | fell (0 or 1)                                      | [0, 1]        |
+    | 3n + 1      | fraction of the horizon run before the fall, 1 if it stood | [0, 1] |
+
+    At reset, before any experiment, the observation is all zeros.
+
+    ## Rewards
+
+    Standing: `-mean(frequency)` over joints (the paper watched link 1; for
+    a modal oscillation every joint has the same frequency). Fallen:
+    `-fall_penalty * (2 - fall_step / steps)`, in [-2 P, -P), so an earlier
+    fall is worse and the infeasible side still has a slope. Always finite.
+
+    ## Starting State
+
+    Upright (q = 0) at rest; the push sets the initial joint velocities
+    (default joint 1 at 0.01 rad/s). Nothing is random in the default env.
+
+    ## Episode End
+
+    One step: `step(action)` runs the whole experiment and returns
+    `terminated=True`. `truncated` is always False.
+
+    ## Info
+
+    From `step`: `periods`, `frequency`, `below_one_period`, `amplitude` (each
+    (n,)), `fell`, `fall_step` (int or None), `steps_run`, `factors`,
+    `factor_error` (f - 1 per factor), `max_gravity_error` (max abs(f_g - 1)),
+    `linear_frequency` (linear-theory modal frequencies for the action,
+    rad/s, 0 for unstable modes), `true_params`.
+
+    ## Arguments
+
+    `gym.make("OscId-3dof", **kwargs)`:
+
+    | Argument      | Default         | Meaning                                               |
+    |---------------|-----------------|-------------------------------------------------------|
+    | n_links       | from the id     | number of links (any n >= 1)                          |
+    | lengths       | 1.0             | l_k (m), scalar or one per link                       |
+    | masses        | 1.0             | m_k (kg)                                              |
+    | coms          | l / 2           | c_k, centre of mass from joint k (m)                  |
+    | inertias      | m l^2 / 12      | I_k about the centre of mass (kg m^2)                 |
+    | timestep      | 1/60            | seconds per step                                      |
+    | steps         | 5000            | steps per experiment                                  |
+    | integrator    | "euler"         | "euler" (semi-implicit), "rk4", "implicit", "implicitfast" |
+    | fall_window   | pi / 2          | fall when an absolute link angle leaves +-window (rad) |
+    | push          | [0.01, 0, ...]  | initial joint velocities (rad/s)                      |
+    | tip_impulse   | None            | (x, z) impulse at the tip (N s), instead of `push`     |
+    | fall_penalty  | 100.0           | P in the fall reward                                  |
+    | render_mode   | None            | "rgb_array" for MuJoCo frames                         |
+    | width, height | 480, 480        | frame size                                            |
+
+    ## Version History
+
+    * v0: initial release (`OscId-1dof`, `OscId-2dof`, `OscId-3dof`).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 60}
+
+    def __init__(self, **kwargs: Any) -> None:
+        unknown = sorted(set(kwargs) - set(OPTIONS))
+        if unknown:
+            raise ValueError(f"unknown option(s) {unknown}; valid options are {list(OPTIONS)}")
+        opts = {"n_links": 3, **kwargs}
+        self.params = ChainParams.make(
+            opts["n_links"],
+            lengths=opts.get("lengths"),
+            masses=opts.get("masses"),
+            coms=opts.get("coms"),
+            inertias=opts.get("inertias"),
+        )
+        config = ExperimentConfig(
+            timestep=opts.get("timestep", 1 / 60),
+            steps=opts.get("steps", 5000),
+            integrator=opts.get("integrator", "euler"),
+            fall_window=opts.get("fall_window", math.pi / 2),
+        )
+        self.fall_penalty = check_fall_penalty(opts.get("fall_penalty", DEFAULT_FALL_PENALTY))
+        push: Sequence[float] | None = opts.get("push")
+        impulse = opts.get("tip_impulse")
+        if push is not None and impulse is not None:
+            raise ValueError("give either push or tip_impulse, not both")
+        self.experiment = Experiment(self.params, config, push=push)
+        if impulse is not None:
+            self.experiment.push = self.experiment.tip_impulse_push(impulse)
+        render_mode = opts.get("render_mode")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"unknown render_mode {render_mode!r}; choose None or 'rgb_array'")
+        self.render_mode = render_mode
+        self.width, self.height = int(opts.get("width", 480)), int(opts.get("height", 480))
+        if not (1 <= self.width <= 1024 and 1 <= self.height <= 1024):
+            raise ValueError(f"width and height must be in [1, 1024] pixels, got {self.width} x {self.height}")
+
+        n = self.params.n
+        self.n_links = n
+        self.factor_names = factor_names(n)
+        self.action_space = spaces.Box(FACTOR_LOW, FACTOR_HIGH, shape=(n_factors(n),), dtype=np.float64)
+        dt, steps = config.timestep, config.steps
+        low = np.zeros(3 * n + 2, dtype=np.float32)
+        high = np.concatenate(
+            [np.full(n, np.pi / dt), np.full(n, steps), np.full(n, 2 * np.pi), [1.0, 1.0]]
+        ).astype(np.float32)
+        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        self._renderer: mujoco.Renderer | None = None
+        self.last_result: ExperimentResult | None = None
+
+    @property
+    def config(self) -> ExperimentConfig:
+        return self.experiment.config
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        if options:
+            raise ValueError(f"reset takes no options, got {sorted(options)}")
+        self.last_result = None
+        mujoco.mj_resetData(self.experiment.model, self.experiment.data)
+        return np.zeros(self.observation_space.shape, dtype=np.float32), {"true_params": self.params.as_dict()}
+
+    def check_action(self, action: Any) -> np.ndarray:
+        """The action as a (2n - 1,) float64 array inside the box, or a ValueError."""
+        try:
+            a = np.asarray(action, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"action must be {self.action_space.shape[0]} mass factors, got {action!r}") from exc
+        if a.shape != self.action_space.shape:
+            raise ValueError(
+                f"action must have shape {self.action_space.shape} ({', '.join(self.factor_names)}), got shape {a.shape}"
+            )
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be finite, got {a.tolist()}")
+        outside = (a < FACTOR_LOW) | (a > FACTOR_HIGH)
+        if outside.any():
+            bad = {self.factor_names[i]: float(a[i]) for i in np.flatnonzero(outside)}
+            raise ValueError(f"action outside the box [{FACTOR_LOW}, {FACTOR_HIGH}]: {bad}")
+        return a
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        a = self.check_action(action)
+        result = self.experiment.run(a)
+        self.last_result = result
+        return self.observe(result), self.score(result), True, False, self.describe(result)
+
+    def observe(self, result: ExperimentResult) -> np.ndarray:
+        """The observation for one result, (3n + 2,) float32, clipped to the space."""
+        survived = result.steps_run / self.config.steps if result.fell else 1.0
+        obs = np.concatenate(
+            [result.frequency, result.periods, result.amplitude, [float(result.fell), survived]]
+        ).astype(np.float32)
+        return np.clip(obs, self.observation_space.low, self.observation_space.high)
+
+    def score(self, result: ExperimentResult) -> float:
+        return float(reward(result, steps=self.config.steps, fall_penalty=self.fall_penalty))
+
+    def describe(self, result: ExperimentResult) -> dict[str, Any]:
+        """The `info` dict for one result."""
+        n = self.n_links
+        err = result.factors - 1.0
+        return {
+            "periods": result.periods,
+            "frequency": result.frequency,
+            "below_one_period": result.below_one_period,
+            "amplitude": result.amplitude,
+            "fell": bool(result.fell),
+            "fall_step": result.fall_step,
+            "steps_run": int(result.steps_run),
+            "factors": result.factors,
+            "factor_error": err,
+            "max_gravity_error": float(np.max(np.abs(err[:n]))),
+            "linear_frequency": self.experiment.lumped.linear_frequencies(result.factors),
+            "true_params": self.params.as_dict(),
+        }
+
+    def render(self) -> np.ndarray | None:
+        """A frame of the arm in its current state (end of the last experiment)."""
+        if self.render_mode is None:
+            gym.logger.warn("render() called without render_mode; pass render_mode='rgb_array' to gym.make")
+            return None
+        return self.render_state(self.experiment.data.qpos)
+
+    def render_state(self, qpos: np.ndarray) -> np.ndarray:
+        """A (height, width, 3) uint8 frame of the arm at joint angles `qpos`."""
+        exp = self.experiment
+        if self._renderer is None:
+            self._renderer = mujoco.Renderer(exp.model, height=self.height, width=self.width)
+        data = mujoco.MjData(exp.model)
+        data.qpos[:] = qpos
+        mujoco.mj_forward(exp.model, data)
+        self._renderer.update_scene(data, camera="side")
+        return self._renderer.render().copy()
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
