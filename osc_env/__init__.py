@@ -31,6 +31,5 @@ for _env_id, _n in ENV_IDS.items():
         id=_env_id,
         entry_point="osc_env.env:OscIdEnv",
         kwargs={"n_links": _n},
-        max_episode_steps=1,
         disable_env_checker=False,
     )

@@ -137,7 +137,7 @@ def make_model(params: ChainParams, *, timestep: float = 1 / 60, integrator: str
   <visual><global offwidth="1024" offheight="1024"/></visual>
   <worldbody>
     <light name="top" pos="0 -2 {2 * total!r}" dir="0 0.5 -1"/>
-    <camera name="side" pos="0 {-2.6 * total!r} {0.4 * total!r}" xyaxes="1 0 0 0 0 1"/>
+    <camera name="side" pos="0 {-1.9 * total!r} {0.3 * total!r}" xyaxes="1 0 0 0 0 1"/>
     <geom name="base" type="box" size="{2 * radius!r} {2 * radius!r} {radius!r}" pos="0 0 {-radius!r}"
           rgba="0.3 0.3 0.3 1"/>
     {bodies}{closing}

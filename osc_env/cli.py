@@ -1,0 +1,112 @@
+"""The `oscid` command line: `oscid sweep` (experiments for listed factors) and `oscid bench`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Any
+
+import numpy as np
+
+
+class CliError(Exception):
+    """A bad flag or value: printed as one line, exit code 2."""
+
+
+def parse_env_options(items: list[str] | None) -> dict[str, Any]:
+    """`KEY=VALUE` strings as env keyword arguments; VALUE is JSON when it parses."""
+    out: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, raw = item.partition("=")
+        if not sep or not key:
+            raise CliError(f"--env-option expects KEY=VALUE, got {item!r}")
+        try:
+            out[key] = json.loads(raw)
+        except json.JSONDecodeError:
+            out[key] = raw
+    return out
+
+
+def parse_factor_vector(text: str, n_factors: int) -> np.ndarray:
+    """'1.1' (every factor) or '1.1,1.05,1.2' (one per factor) as an array."""
+    try:
+        values = [float(x) for x in text.split(",")]
+    except ValueError as exc:
+        raise CliError(f"factor vector {text!r} is not a comma-separated list of numbers") from exc
+    if len(values) == 1:
+        values = values * n_factors
+    if len(values) != n_factors:
+        raise CliError(f"factor vector {text!r} has {len(values)} entries; this env takes {n_factors}")
+    return np.array(values)
+
+
+def sweep(args: argparse.Namespace) -> int:
+    import gymnasium as gym
+
+    import osc_env
+
+    if args.env not in gym.registry or not args.env.startswith("OscId"):
+        raise CliError(f"unknown env {args.env!r}; choose one of {sorted(osc_env.ENV_IDS)}")
+    try:
+        env = gym.make(args.env, **parse_env_options(args.env_option)).unwrapped
+    except ValueError as exc:
+        raise CliError(str(exc)) from exc
+    factors = np.array([parse_factor_vector(t, env.action_space.shape[0]) for t in args.factors])
+    for row in factors:
+        try:
+            env.check_action(row)
+        except ValueError as exc:
+            raise CliError(str(exc)) from exc
+    results = env.experiment.run_batch(factors)
+    n = env.n_links
+    header = (
+        [f"{name:>9}" for name in env.factor_names]
+        + [f"{'periods' + str(k + 1):>9}" for k in range(n)]
+        + [f"{'freq' + str(k + 1):>10}" for k in range(n)]
+        + ["  fell"]
+    )
+    print(" ".join(header))
+    for r in results:
+        fell = f"step {r.fall_step}" if r.fell else "no"
+        cells = (
+            [f"{x:9.6g}" for x in r.factors]
+            + [f"{p:9.1f}" for p in r.periods]
+            + [f"{w:10.5f}" + ("*" if b else " ") for w, b in zip(r.frequency, r.below_one_period, strict=True)]
+            + [f"  {fell}"]
+        )
+        print(" ".join(cells))
+    if any(r.below_one_period.any() for r in results):
+        print("* fewer than one period seen: the frequency rests on a fraction of a period")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="oscid", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("sweep", help="run the experiment for a list of factor vectors and print one row each")
+    p.add_argument("factors", nargs="+", help="factor vectors: '1.1' for every factor, or '1.1,1.05,...' (2n - 1)")
+    p.add_argument("--env", default="OscId-1dof", help="env id (default OscId-1dof)")
+    p.add_argument("--env-option", action="append", metavar="KEY=VALUE", help="env option (JSON value), repeatable")
+    p.set_defaults(func=sweep)
+    sub.add_parser("bench", help="the search benchmark (see `oscid bench --help`)", add_help=False)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] == "bench":
+        from search.bench import main as bench_main
+
+        return bench_main(argv[1:])
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except CliError as exc:
+        print(f"oscid: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
