@@ -14,6 +14,6 @@ fi
 if ! ldconfig -p 2>/dev/null | grep -q libOSMesa; then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
     (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libosmesa6) >/dev/null 2>&1 \
-      || echo "setup: could not install libosmesa6; rendering tests will be skipped" >&2
+      || echo "setup: could not install libosmesa6; rendering (and the env checker tests) will fail" >&2
   fi
 fi
