@@ -30,6 +30,7 @@ for _env_id, _n in ENV_IDS.items():
     register(
         id=_env_id,
         entry_point="osc_env.env:OscIdEnv",
+        vector_entry_point="osc_env.vector_env:make_vector",
         kwargs={"n_links": _n},
         disable_env_checker=False,
     )

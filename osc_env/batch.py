@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 from mujoco.batch import Batch
 
-from osc_env.dynamics import check_factors, kernel, n_factors, scaled_terms
+from osc_env.dynamics import check_factors, kernel_columns, n_factors, scaled_terms
 from osc_env.experiment import Experiment, ExperimentResult, make_result
 from osc_env.measure import Meter
 
@@ -29,6 +29,17 @@ def check_batch_factors(factors: np.ndarray, n: int) -> np.ndarray:
     for row in f:
         check_factors(row, n)
     return f
+
+
+def cumulative(rows: np.ndarray) -> np.ndarray:
+    """Running sum down the joints, (n, N): relative to absolute angles.
+
+    Row by row, in the order the single path adds its floats.
+    """
+    out = rows.copy()
+    for a in range(1, len(out)):
+        out[a] += out[a - 1]
+    return out
 
 
 def run_batch(
@@ -62,9 +73,10 @@ def run_batch(
 
     steps, window = cfg.steps, cfg.fall_window
     chunk = min(CHUNK, steps)
-    buf_q = np.zeros((count, chunk, n))
-    buf_v = np.zeros((count, chunk, n))
-    valid = np.zeros((count, chunk), dtype=bool)
+    # Chunk buffers laid out (step, joint, sim) so each step writes contiguous rows.
+    buf_q = np.zeros((chunk, n, count))
+    buf_v = np.zeros((chunk, n, count))
+    valid = np.zeros((chunk, count), dtype=bool)
     meter = Meter(np.zeros((count, n)), p_all, cfg.timestep)
     traj_q = traj_v = None
     if record:
@@ -77,43 +89,52 @@ def run_batch(
     gphi, coupling = scaled_terms(exp.lumped, f_all)
     q_t = np.zeros((n, count))  # live state as (n, live) rows
     v_t = np.ascontiguousarray(p_all.T)
-    theta = np.cumsum(q_t, axis=0)
-    rate = np.cumsum(v_t, axis=0)
+    theta = cumulative(q_t)
+    rate = cumulative(v_t)
     first = 1
+    everyone = True  # no simulation has fallen yet: whole-array writes, no index lists
     for k in range(1, steps + 1):
-        tau = kernel(np.sin(theta), np.cos(theta), rate * rate, gphi, coupling)
-        if len(alive) == count:
-            ctrl[:] = np.stack(tau, axis=1)
+        tau = kernel_columns(np.sin(theta), np.cos(theta), rate * rate, gphi, coupling)
+        if everyone:
+            ctrl[:] = tau.T
             batch.step()
             q_t = np.array(qpos.T)
             v_t = np.array(qvel.T)
         else:
-            ctrl[alive] = np.stack(tau, axis=1)
+            ctrl[alive] = tau.T
             batch.step(ids=alive)
             q_t = np.array(qpos[alive].T)
             v_t = np.array(qvel[alive].T)
-        theta = np.cumsum(q_t, axis=0)
-        rate = np.cumsum(v_t, axis=0)
+        theta = cumulative(q_t)
+        rate = cumulative(v_t)
         # Same rule as the single path: an absolute angle outside the window
         # (NaN included) or non-finite rates.
         down = ~(np.abs(theta) <= window).all(axis=0) | ~np.isfinite(v_t.sum(axis=0))
         j = k - first
-        buf_q[alive, j] = q_t.T
-        buf_v[alive, j] = v_t.T
-        valid[alive, j] = ~down
+        if everyone:
+            buf_q[j] = q_t
+            buf_v[j] = v_t
+            valid[j] = ~down
+        else:
+            buf_q[j][:, alive] = q_t
+            buf_v[j][:, alive] = v_t
+            valid[j, alive] = ~down
         if down.any():
             fall_step[alive[down]] = k
             keep = ~down
             alive = alive[keep]
-            gphi = [g[keep] for g in gphi]
-            coupling = [[h[keep] if isinstance(h, np.ndarray) else h for h in row] for row in coupling]
+            everyone = False
+            gphi, coupling = gphi[:, keep], coupling[:, :, keep]
             q_t, v_t, theta, rate = q_t[:, keep], v_t[:, keep], theta[:, keep], rate[:, keep]
         if j == chunk - 1 or k == steps or len(alive) == 0:
             width = j + 1
-            meter.update(buf_q[:, :width], buf_v[:, :width], first, valid[:, :width])
+            chunk_q = buf_q[:width].transpose(2, 0, 1)  # (sim, step, joint)
+            chunk_v = buf_v[:width].transpose(2, 0, 1)
+            ok = valid[:width].T
+            meter.update(chunk_q, chunk_v, first, ok)
             if record:
-                traj_q[:, first : k + 1] = np.where(valid[:, :width, None], buf_q[:, :width], 0.0)
-                traj_v[:, first : k + 1] = np.where(valid[:, :width, None], buf_v[:, :width], 0.0)
+                traj_q[:, first : k + 1] = np.where(ok[:, :, None], chunk_q, 0.0)
+                traj_v[:, first : k + 1] = np.where(ok[:, :, None], chunk_v, 0.0)
             valid[:] = False
             first = k + 1
         if len(alive) == 0:

@@ -132,48 +132,63 @@ def check_factors(factors: Any, n: int) -> np.ndarray:
     return f
 
 
-def scaled_terms(lumped: Lumped, factors: np.ndarray) -> tuple[list[Any], list[list[Any]]]:
-    """The factor-scaled coefficients of the compensation kernel.
+def scaled_terms(lumped: Lumped, factors: np.ndarray) -> tuple[Any, Any]:
+    """The factor-scaled coefficients of the compensation kernels.
 
     Args:
         lumped: the model's lumped parameters.
         factors: (2n - 1,) for one experiment or (N, 2n - 1) for a batch.
 
     Returns:
-        gphi: gphi[a] = g f_g[a] phi_a, a float or an (N,) column.
-        coupling: coupling[a][b] = f_c[max(a, b)] H_ab, floats or (N,) columns.
+        gphi: g f_g[a] phi_a; a list of n floats, or an (n, N) array.
+        coupling: f_c[max(a, b)] H_ab (zero diagonal); n lists of n floats,
+            or an (n, n, N) array.
     """
     n = lumped.n
-    cols = [factors[..., j] for j in range(n_factors(n))]
-    if factors.ndim == 1:
-        cols = [float(x) for x in cols]
-    gphi = [lumped.g * lumped.phi[a] * cols[a] for a in range(n)]
-    coupling: list[list[Any]] = [[0.0] * n for _ in range(n)]
-    for a in range(n):
-        for b in range(n):
-            if a != b:
-                # f_c[k] for k = 2..n sits at column n + k - 2 (0-based link k - 1).
-                coupling[a][b] = lumped.coupling[a, b] * cols[n + max(a, b) - 1]
+    f = np.atleast_2d(factors).T  # (2n - 1, N)
+    gphi = (lumped.g * lumped.phi)[:, None] * f[:n]
+    # f_c[k] for link k = 2..n sits at row n + k - 2; f_c of the later link of each pair.
+    later = np.maximum.outer(np.arange(n), np.arange(n))
+    fc = np.vstack([np.ones((1, f.shape[1])), f[n:]])  # row k: factor of link k + 1 (row 0 unused)
+    coupling = lumped.coupling[:, :, None] * fc[later]
+    if np.ndim(factors) == 1:
+        return gphi[:, 0].tolist(), coupling[:, :, 0].tolist()
     return gphi, coupling
 
 
-def kernel(s: Sequence[Any], c: Sequence[Any], w2: Sequence[Any], gphi: Sequence[Any], coupling: Sequence[Sequence[Any]]) -> list[Any]:
-    """Joint torques b_i from absolute-angle sines, cosines and squared rates.
+def kernel_columns(s: np.ndarray, c: np.ndarray, w2: np.ndarray, gphi: np.ndarray, coupling: np.ndarray) -> np.ndarray:
+    """Joint torques b_i for a batch, from absolute-angle sines and cosines.
 
-    Works on Python floats (one experiment) and on numpy columns (a batch)
-    with the same operations in the same order, so both give identical bits.
+    Args:
+        s, c: (n, N) sin and cos of the absolute angles theta_a.
+        w2: (n, N) squared absolute rates thetadot_a^2.
+        gphi: (n, N) g f_g[a] phi_a.
+        coupling: (n, n, N) f_c[max(a, b)] H_ab.
+
+    Returns:
+        (n, N) torques. `kernel_scalar` performs the same floating-point
+        operations in the same order for one state, so both agree to the bit.
     """
+    d = s[:, None, :] * c[None, :, :] - c[:, None, :] * s[None, :, :]  # sin(theta_a - theta_b)
+    terms = coupling * d
+    terms *= w2[None, :, :]
+    q_abs = terms.sum(axis=1) - gphi * s  # numpy sums a non-innermost axis in index order
+    return np.cumsum(q_abs[::-1], axis=0)[::-1]
+
+
+def kernel_scalar(s: list[float], c: list[float], w2: list[float], gphi: list[float], coupling: list[list[float]]) -> list[float]:
+    """`kernel_columns` for one state, on Python floats (the single-experiment hot path)."""
     n = len(s)
-    q_abs = []
-    for a in range(n):
-        acc = -gphi[a] * s[a]
-        for b in range(n):
-            if b != a:
-                acc = acc + coupling[a][b] * (s[a] * c[b] - c[a] * s[b]) * w2[b]
-        q_abs.append(acc)
-    tau = [q_abs[-1]] * n
-    for i in range(n - 2, -1, -1):
-        tau[i] = tau[i + 1] + q_abs[i]
+    tau = [0.0] * n
+    total = 0.0
+    for a in range(n - 1, -1, -1):
+        sa, ca, row = s[a], c[a], coupling[a]
+        acc = row[0] * (sa * c[0] - ca * s[0]) * w2[0]
+        for b in range(1, n):
+            acc = acc + row[b] * (sa * c[b] - ca * s[b]) * w2[b]
+        q_a = acc - gphi[a] * sa
+        total = q_a if a == n - 1 else total + q_a
+        tau[a] = total
     return tau
 
 
@@ -201,24 +216,8 @@ def compensation(lumped: Lumped, q: np.ndarray, qdot: np.ndarray, factors: np.nd
     q2 = np.broadcast_to(q, lead + (n,)).reshape(-1, n)
     qd2 = np.broadcast_to(qdot, lead + (n,)).reshape(-1, n)
     f2 = np.broadcast_to(factors, lead + (n_factors(n),)).reshape(-1, n_factors(n))
-    theta = np.cumsum(q2, axis=1)
-    w = np.cumsum(qd2, axis=1)
-    s, c, w2 = np.sin(theta), np.cos(theta), w * w
+    theta = np.cumsum(q2.T, axis=0)
+    w = np.cumsum(qd2.T, axis=0)
     gphi, coupling = scaled_terms(lumped, f2)
-    tau = kernel(list(s.T), list(c.T), list(w2.T), gphi, coupling)
-    return np.stack(tau, axis=-1).reshape(lead + (n,))
-
-
-def step_torque(lumped_terms: tuple[list[float], list[list[float]]], q: list[float], qdot: list[float]) -> list[float]:
-    """Compensation for one state, on Python floats: the single-experiment hot path."""
-    gphi, coupling = lumped_terms
-    th = 0.0
-    w = 0.0
-    s, c, w2 = [], [], []
-    for qk, vk in zip(q, qdot, strict=True):
-        th = th + qk
-        w = w + vk
-        s.append(math.sin(th))
-        c.append(math.cos(th))
-        w2.append(w * w)
-    return kernel(s, c, w2, gphi, coupling)
+    tau = kernel_columns(np.sin(theta), np.cos(theta), w * w, gphi, coupling)
+    return tau.T.reshape(lead + (n,))

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from osc_env.dynamics import Lumped, check_factors, kernel, n_factors, scaled_terms
+from osc_env.dynamics import Lumped, check_factors, kernel_scalar, n_factors, scaled_terms
 from osc_env.measure import Meter
 from osc_env.robot import INTEGRATORS, ChainParams, load_model
 
@@ -199,7 +199,7 @@ class Experiment:
                 s.append(math.sin(th))
                 c.append(math.cos(th))
                 w2.append(w * w)
-            d.ctrl[:] = kernel(s, c, w2, gphi, coupling)
+            d.ctrl[:] = kernel_scalar(s, c, w2, gphi, coupling)
             mujoco.mj_step(m, d)
             q = d.qpos.tolist()
             v = d.qvel.tolist()

@@ -1,0 +1,90 @@
+"""N OscId envs as one `gymnasium.vector.VectorEnv`, stepped by the batched engine.
+
+`gym.make_vec("OscId-3dof", num_envs=N)` builds this through the ids'
+`vector_entry_point`. One `step(actions)` runs all N experiments in a single
+`Experiment.run_batch` call. Every episode is one step long, so autoreset is
+`SAME_STEP`: each env is reset inside the step that ended its episode, the
+returned observation is the reset observation (zeros) that the next action
+answers, and the measurement is in `infos["final_obs"]` (with
+`infos["final_info"]`). No call is spent on a reset-only step, and the N
+results equal those of N single envs to the bit.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from osc_env.env import OscIdEnv
+
+
+class OscIdVectorEnv(VectorEnv):
+    """`num_envs` copies of `OscIdEnv(**kwargs)` run as one batch.
+
+    Args:
+        num_envs: number of parallel envs (>= 1).
+        nthread: threads for the batched engine (None: all CPUs).
+        **kwargs: the options of `OscIdEnv` (see its docstring).
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
+
+    def __init__(self, num_envs: int = 1, *, nthread: int | None = None, **kwargs: Any) -> None:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        if kwargs.get("render_mode") is not None:
+            raise ValueError("the vector env does not render; make a single env with render_mode='rgb_array'")
+        self.env = OscIdEnv(**kwargs)
+        self.num_envs = int(num_envs)
+        self.nthread = nthread
+        self.single_action_space = self.env.action_space
+        self.single_observation_space = self.env.observation_space
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.render_mode = None
+
+    def reset(
+        self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        if isinstance(seed, list):
+            if len(seed) != self.num_envs:
+                raise ValueError(f"seed list must have {self.num_envs} entries, got {len(seed)}")
+            seed = seed[0]
+        super().reset(seed=seed)
+        obs, _ = self.env.reset(seed=seed, options=options)
+        return np.tile(obs, (self.num_envs, 1)), {}
+
+    def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        a = np.asarray(actions, dtype=np.float64)
+        if a.shape != self.action_space.shape:
+            raise ValueError(f"actions must have shape {self.action_space.shape}, got shape {a.shape}")
+        checked = np.array([self.env.check_action(row) for row in a])
+        results = self.env.experiment.run_batch(checked, nthread=self.nthread)
+        final_obs = np.array([self.env.observe(r) for r in results])
+        rewards = np.array([self.env.score(r) for r in results], dtype=np.float64)
+        terminated = np.ones(self.num_envs, dtype=bool)
+        truncated = np.zeros(self.num_envs, dtype=bool)
+        details = [self.env.describe(r) for r in results]
+        infos: dict[str, Any] = {
+            key: np.array([d[key] for d in details], dtype=object if key in ("fall_step", "true_params") else None)
+            for key in details[0]
+        }
+        infos["final_obs"] = final_obs
+        infos["final_info"] = details
+        infos["_final_obs"] = terminated.copy()
+        obs = np.zeros(self.observation_space.shape, dtype=self.single_observation_space.dtype)
+        return obs, rewards, terminated, truncated, infos
+
+    def close_extras(self, **kwargs: Any) -> None:
+        self.env.close()
+
+
+def make_vector(num_envs: int = 1, **kwargs: Any) -> OscIdVectorEnv:
+    """The `vector_entry_point` of the OscId ids."""
+    return OscIdVectorEnv(num_envs, **kwargs)
+
+
+__all__ = ["OscIdVectorEnv", "make_vector"]
