@@ -1,0 +1,178 @@
+"""Bisection of each gravity factor's fall boundary: the paper's "just before it falls"."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from search.base import Strategy, register
+from search.strategies.grid import LineGrid
+
+
+@register("bisection")
+class Bisection(Strategy):
+    """Find, per gravity factor, the lowest value at which the arm still stands.
+
+    It does not assume the answer: it only looks for where falling starts.
+
+    1. **Safe point.** Gravity factors at the top of the box, Coriolis factors
+       at the box centre. If the arm falls even there, there is no boundary
+       inside the box to find and the search stops.
+    2. **Bisection.** For each gravity factor f_g[i], bracket [low_i, high_i]
+       with the invariant "hi stands". Each round runs the midpoint of every
+       unfinished bracket, one experiment per factor with the other factors
+       held at the safe point, as one batch: a fall moves lo up, standing
+       moves hi down. Linear theory (METHOD.md section 5) gives each gravity
+       factor its own cliff, independent of the others, which is what makes
+       the one-at-a-time brackets valid. A bracket is finished when narrower
+       than `xtol`; if lo never fell, low_i itself is tried once (the boundary
+       may sit at or below the box).
+    3. **Refine.** All gravity factors together at their hi (the standing side
+       of each boundary). If this combination falls, every factor is raised
+       by 2, 4, 8, ... times `xtol` until it stands.
+    4. **Coriolis factors.** They do not move the fall boundary and do not
+       change the small-amplitude frequency, so they cannot be bisected. With
+       the gravity factors at the refined point (near neutral, where the
+       amplitude is largest and the Coriolis terms matter most) the rest of
+       the budget runs a coarse-to-fine grid over each Coriolis factor
+       (`coriolis="scan"`), keeping the lowest objective; what it reports is
+       weakly identified. `coriolis="hold"` keeps them at the box centre and
+       stops after step 3.
+
+    Args:
+        xtol: bracket width at which a gravity factor's bisection stops.
+        coriolis: "scan" or "hold", see step 4.
+        points: nodes per line of the Coriolis scan (odd, >= 3).
+        **kwargs: as for `Strategy`.
+    """
+
+    def __init__(self, *, xtol: float = 1e-4, coriolis: str = "scan", points: int = 5, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        if not (isinstance(xtol, (int, float)) and not isinstance(xtol, bool) and 0 < xtol < np.inf):
+            raise ValueError(f"xtol must be a positive finite number, got {xtol!r}")
+        if coriolis not in ("scan", "hold"):
+            raise ValueError(f"coriolis must be 'scan' or 'hold', got {coriolis!r}")
+        self.xtol = float(xtol)
+        self.coriolis = coriolis
+        n = self.n_links
+        self.safe = (self.low + self.high) / 2.0
+        self.safe[:n] = self.high[:n]
+        self.lo = self.low[:n].copy()
+        self.hi = self.high[:n].copy()
+        self.lo_fell = np.zeros(n, dtype=bool)
+        self.lo_tried = np.zeros(n, dtype=bool)
+        self.phase = "safe"
+        self.raise_count = 0
+        self.refined: np.ndarray | None = None
+        self.best_v = float("inf")
+        self.best_x: np.ndarray | None = None
+        coords = list(range(n, self.dim))
+        self.lines = LineGrid(self.low, self.high, coords, points=points) if coords else None
+        self._asked: list[tuple[str, int]] = []  # what each row of the last ask was for
+        self._done = False
+
+    # -- phases ---------------------------------------------------------------
+
+    def _bisection_rows(self) -> tuple[list[np.ndarray], list[tuple[str, int]]]:
+        rows, tags = [], []
+        for i in range(self.n_links):
+            x = self.safe.copy()
+            if self.hi[i] - self.lo[i] > self.xtol:
+                x[i] = 0.5 * (self.lo[i] + self.hi[i])
+                rows.append(x)
+                tags.append(("mid", i))
+            elif not self.lo_fell[i] and not self.lo_tried[i]:
+                x[i] = self.low[i]
+                rows.append(x)
+                tags.append(("low", i))
+        return rows, tags
+
+    def _refined_point(self) -> np.ndarray:
+        x = self.safe.copy()
+        n = self.n_links
+        margin = 0.0 if self.raise_count == 0 else self.xtol * 2.0**self.raise_count
+        x[:n] = np.minimum(self.hi + margin, self.high[:n])
+        return x
+
+    def ask(self) -> np.ndarray:
+        if self.phase == "safe":
+            self._asked = [("safe", -1)]
+            return self.safe[None, :].copy()
+        if self.phase == "bisect":
+            rows, tags = self._bisection_rows()
+            if rows and self.remaining > 1:
+                # Keep one experiment for the refine step; widest brackets first.
+                room = max(1, self.remaining - 1)
+                order = np.argsort([-(self.hi[i] - self.lo[i]) for _, i in tags], kind="stable")[:room]
+                order = np.sort(order)
+                self._asked = [tags[j] for j in order]
+                return np.array([rows[j] for j in order])
+            self.phase = "refine"
+        while self.phase == "refine":
+            x = self._refined_point()
+            seen = self._seen(x)
+            if seen is None:
+                self._asked = [("refine", -1)]
+                return x[None, :]
+            # Already measured (always so for one link): no new experiment.
+            self._asked = [("refine", -1)]
+            self._learn(x[None, :], np.array([seen[0]]), np.array([seen[1]]))
+        if self.phase in ("stuck", "done"):
+            return np.empty((0, self.dim))
+        # Coriolis scan through the refined point.
+        assert self.lines is not None and self.refined is not None
+        base = self.best_x if self.best_x is not None else self.refined
+        x = self.lines.nodes(base)
+        while len(x) == 0:
+            self.lines.advance()
+            x = self.lines.nodes(base)
+        self._asked = [("scan", -1)] * len(x)
+        return x[: self.remaining]
+
+    def _seen(self, x: np.ndarray) -> tuple[float, bool] | None:
+        for e in self.history:
+            if np.array_equal(e.factors, x):
+                return e.value, e.fell
+        return None
+
+    def tell(self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray) -> None:
+        super().tell(factors, values, fell)
+        self._learn(factors, values, fell)
+
+    def _learn(self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray) -> None:
+        x = np.atleast_2d(factors)
+        v, f = np.atleast_1d(values), np.atleast_1d(fell)
+        for row, (kind, i), vk, fk in zip(x, self._asked, v, f, strict=False):
+            if kind == "safe":
+                self.phase = "bisect" if not fk else "stuck"
+            elif kind == "mid":
+                if fk:
+                    self.lo[i], self.lo_fell[i] = row[i], True
+                else:
+                    self.hi[i] = row[i]
+            elif kind == "low":
+                self.lo_tried[i] = True
+                if fk:
+                    self.lo_fell[i] = True
+                else:
+                    self.hi[i] = self.lo[i] = row[i]
+            elif kind == "refine":
+                if fk and self.raise_count < 20:
+                    self.raise_count += 1
+                else:
+                    self.refined = np.array(row, dtype=float)
+                    self.phase = "scan" if (self.lines is not None and self.coriolis == "scan" and not fk) else "done"
+            if kind in ("refine", "scan") and not fk and vk < self.best_v:
+                self.best_v, self.best_x = float(vk), np.array(row, dtype=float)
+        if self._asked and self._asked[0][0] == "scan":
+            self.lines.advance()  # type: ignore[union-attr]
+        self._asked = []
+
+    def stop(self) -> bool:
+        return super().stop() or self.phase in ("stuck", "done")
+
+    @property
+    def boundaries(self) -> np.ndarray:
+        """(n,) the standing side of each gravity factor's bracket (the estimate)."""
+        return self.hi.copy()

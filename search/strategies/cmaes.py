@@ -1,0 +1,90 @@
+"""CMA-ES from the `cma` package (pycma), seeded, writing no files."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from search.base import Strategy, register
+
+
+@register("cmaes")
+class CMAES(Strategy):
+    """Covariance matrix adaptation, `cma.CMAEvolutionStrategy`, on the factor box.
+
+    Starts at the box centre with a step of `sigma0` times each side of the
+    box (`CMA_stds`); `cma` handles the bounds (its default `BoundTransform`,
+    so every asked vector lies inside the box). One population is one batch
+    of the engine. The generator is seeded from the strategy's seed and
+    `cma` draws from it (`randn`), so the global numpy state is never used;
+    `verbose=-9` and `verb_log=0` keep `cma` silent and writing no files.
+    When `cma` stops on its own criteria before the budget is spent, it
+    restarts from the best point found with half the previous step.
+
+    When the budget ends inside a population, only its first members are
+    evaluated and that partial population is not told to `cma`.
+
+    Coriolis factors are searched like the gravity ones; the objective barely
+    depends on them, so what CMA-ES reports for them is weakly identified.
+
+    Args:
+        sigma0: initial step as a fraction of each side of the box.
+        popsize: population size (None: `cma`'s default 4 + 3 ln(dim)).
+        **kwargs: as for `Strategy`.
+    """
+
+    def __init__(self, *, sigma0: float = 0.25, popsize: int | None = None, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        if not (isinstance(sigma0, (int, float)) and not isinstance(sigma0, bool) and 0 < sigma0 < np.inf):
+            raise ValueError(f"sigma0 must be a positive finite number, got {sigma0!r}")
+        if popsize is not None and (
+            isinstance(popsize, bool) or not isinstance(popsize, (int, np.integer)) or popsize < 2
+        ):
+            raise ValueError(f"popsize must be an integer >= 2 or None, got {popsize!r}")
+        self.sigma0 = float(sigma0)
+        self.popsize = None if popsize is None else int(popsize)
+        self.restarts = 0
+        self.es = self._start((self.low + self.high) / 2.0, self.sigma0)
+        self._asked: list[np.ndarray] = []
+
+    def _start(self, x0: np.ndarray, sigma: float) -> Any:
+        import cma
+
+        gen = np.random.default_rng(self.rng.integers(1, 2**31 - 1))
+        opts: dict[str, Any] = {
+            "bounds": [self.low.tolist(), self.high.tolist()],
+            "CMA_stds": (self.high - self.low).tolist(),
+            "seed": int(self.rng.integers(1, 2**31 - 1)),
+            "randn": lambda *shape: gen.standard_normal(shape),
+            "verbose": -9,
+            "verb_log": 0,
+            "verb_disp": 0,
+            "verb_filenameprefix": "",
+            "maxfevals": np.inf,
+        }
+        if self.popsize is not None:
+            opts["popsize"] = self.popsize
+        if self.dim == 1:
+            # cma needs dimension >= 2; a 1-D problem runs in 2-D with a dummy
+            # coordinate that the objective never sees.
+            opts["bounds"] = [self.low.tolist() + [0.0], self.high.tolist() + [1.0]]
+            opts["CMA_stds"] = (self.high - self.low).tolist() + [1.0]
+            x0 = np.append(x0, 0.5)
+        return cma.CMAEvolutionStrategy(np.asarray(x0, dtype=float).tolist(), sigma, opts)
+
+    def ask(self) -> np.ndarray:
+        if self.es.stop():
+            self.restarts += 1
+            best = self.result.best_factors
+            self.es = self._start(best, self.sigma0 / 2.0**self.restarts)
+        self._asked = [np.asarray(s, dtype=float) for s in self.es.ask()]
+        x = np.array([s[: self.dim] for s in self._asked])
+        return np.clip(x, self.low, self.high)[: self.remaining]
+
+    def tell(self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray) -> None:
+        super().tell(factors, values, fell)
+        v = np.atleast_1d(values)
+        if len(v) == len(self._asked):
+            self.es.tell(self._asked, [float(a) for a in v])
+        self._asked = []
