@@ -1,24 +1,28 @@
 """The batched engine: N experiments on one plant, stepped by `mujoco.batch.Batch`.
 
 Each step computes the compensation of every live simulation in one pass of
-the shared kernel over numpy columns (the same operations, in the same order,
-as the single path's Python floats), writes the controls and steps only the
-live simulations. A simulation that falls is dropped from the live set: it is
-never stepped or compensated again, so it costs nothing and never turns NaN.
-Samples go through a fixed-size chunk buffer into `Meter`, so memory does not
-grow with the horizon unless trajectories are asked for.
+`kernel_columns` over (joint, sim) arrays (the same floating-point operations,
+in the same order, as the single path's Python floats), writes the controls
+and steps only the live simulations. A simulation that falls is dropped from
+the live set: it is never stepped or compensated again, so it costs nothing
+and never turns NaN. Samples go through a fixed-size chunk buffer into
+`Meter`, so memory does not grow with the horizon unless trajectories are
+asked for. Sensor noise is drawn per simulation from its own seeded stream,
+chunk by chunk, which yields exactly the numbers the single path draws at once.
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
 
 import numpy as np
 from mujoco.batch import Batch
 
 from osc_env.dynamics import check_factors, kernel_columns, n_factors, scaled_terms
-from osc_env.experiment import Experiment, ExperimentResult, make_result
+from osc_env.experiment import Experiment, ExperimentResult, check_seed, make_result, quiet_mujoco
 from osc_env.measure import Meter
 
-CHUNK = 256  # steps per measurement chunk: (N, CHUNK, n) buffers
+CHUNK = 256  # steps per measurement chunk: (CHUNK, n, N) buffers
 
 
 def check_batch_factors(factors: np.ndarray, n: int) -> np.ndarray:
@@ -42,11 +46,37 @@ def cumulative(rows: np.ndarray) -> np.ndarray:
     return out
 
 
+def _check_pushes(exp: Experiment, pushes: np.ndarray | None, count: int) -> np.ndarray:
+    if pushes is None:
+        return np.tile(exp.push, (count, 1))
+    p_arr = np.asarray(pushes, dtype=float)
+    if p_arr.ndim == 1:
+        p_arr = np.tile(exp.check_push(p_arr), (count, 1))
+    if p_arr.shape != (count, exp.n):
+        raise ValueError(f"pushes must have shape ({count}, {exp.n}) or ({exp.n},), got shape {p_arr.shape}")
+    return np.array([exp.check_push(row) for row in p_arr])
+
+
+class _Noise:
+    """Per-simulation sensor-noise streams, drawn a chunk at a time as (rows, 2, n, N)."""
+
+    def __init__(self, seeds: list[int | None], n: int) -> None:
+        self.rngs = [np.random.default_rng(s) for s in seeds]
+        self.n = n
+
+    def draw(self, rows: int, live: np.ndarray) -> np.ndarray:
+        out = np.zeros((len(self.rngs), rows, 2, self.n))
+        for i in live:
+            out[i] = self.rngs[i].standard_normal((rows, 2, self.n))
+        return out.transpose(1, 2, 3, 0)
+
+
 def run_batch(
     exp: Experiment,
     factors: np.ndarray,
     *,
     pushes: np.ndarray | None = None,
+    seeds: Sequence[int] | np.ndarray | None = None,
     record: bool = False,
     nthread: int | None = None,
 ) -> list[ExperimentResult]:
@@ -54,15 +84,13 @@ def run_batch(
     n, cfg = exp.n, exp.config
     f_all = check_batch_factors(factors, n)
     count = f_all.shape[0]
-    if pushes is None:
-        p_all = np.tile(exp.push, (count, 1))
+    p_all = _check_pushes(exp, pushes, count)
+    if seeds is None:
+        seed_list = [check_seed(None, cfg.noisy)] * count
     else:
-        p_arr = np.asarray(pushes, dtype=float)
-        if p_arr.ndim == 1:
-            p_arr = np.tile(exp.check_push(p_arr), (count, 1))
-        if p_arr.shape != (count, n):
-            raise ValueError(f"pushes must have shape ({count}, {n}) or ({n},), got shape {p_arr.shape}")
-        p_all = np.array([exp.check_push(row) for row in p_arr])
+        if len(seeds) != count:
+            raise ValueError(f"seeds must have {count} entries (one per experiment), got {len(seeds)}")
+        seed_list = [check_seed(int(s) if isinstance(s, np.integer) else s, cfg.noisy) for s in seeds]
     if nthread is not None and (isinstance(nthread, bool) or not isinstance(nthread, (int, np.integer)) or nthread < 0):
         raise ValueError(f"nthread must be a non-negative integer or None, got {nthread!r}")
 
@@ -72,73 +100,98 @@ def run_batch(
     qvel[:] = p_all
 
     steps, window = cfg.steps, cfg.fall_window
+    sq, sv = cfg.angle_noise, cfg.rate_noise
+    noise = _Noise(seed_list, n) if cfg.noisy else None
     chunk = min(CHUNK, steps)
     # Chunk buffers laid out (step, joint, sim) so each step writes contiguous rows.
     buf_q = np.zeros((chunk, n, count))
     buf_v = np.zeros((chunk, n, count))
     valid = np.zeros((chunk, count), dtype=bool)
-    meter = Meter(np.zeros((count, n)), p_all, cfg.timestep)
+    fall_step = np.zeros(count, dtype=np.int64)  # 0: still standing
+    alive = np.arange(count)
+
+    # Reading 0: the state at t = 0 as the sensors see it.
+    q_t = np.zeros((n, count))
+    v_t = np.ascontiguousarray(p_all.T)
+    if noise is not None:
+        z0 = noise.draw(1, alive)[0]
+        q_t = q_t + sq * z0[0]
+        v_t = v_t + sv * z0[1]
+    meter = Meter(q_t.T, v_t.T, cfg.timestep)
     traj_q = traj_v = None
     if record:
         traj_q = np.zeros((count, steps + 1, n))
         traj_v = np.zeros((count, steps + 1, n))
-        traj_v[:, 0] = p_all
-    fall_step = np.zeros(count, dtype=np.int64)  # 0: still standing
+        traj_q[:, 0], traj_v[:, 0] = q_t.T, v_t.T
 
-    alive = np.arange(count)
     gphi, coupling = scaled_terms(exp.lumped, f_all)
-    q_t = np.zeros((n, count))  # live state as (n, live) rows
-    v_t = np.ascontiguousarray(p_all.T)
+    pending = np.zeros((cfg.delay, n, count))  # torques waiting out the control delay
+    slot = 0
     theta = cumulative(q_t)
     rate = cumulative(v_t)
     first = 1
+    z = None
     everyone = True  # no simulation has fallen yet: whole-array writes, no index lists
-    for k in range(1, steps + 1):
-        tau = kernel_columns(np.sin(theta), np.cos(theta), rate * rate, gphi, coupling)
-        if everyone:
-            ctrl[:] = tau.T
-            batch.step()
-            q_t = np.array(qpos.T)
-            v_t = np.array(qvel.T)
-        else:
-            ctrl[alive] = tau.T
-            batch.step(ids=alive)
-            q_t = np.array(qpos[alive].T)
-            v_t = np.array(qvel[alive].T)
-        theta = cumulative(q_t)
-        rate = cumulative(v_t)
-        # Same rule as the single path: an absolute angle outside the window
-        # (NaN included) or non-finite rates.
-        down = ~(np.abs(theta) <= window).all(axis=0) | ~np.isfinite(v_t.sum(axis=0))
-        j = k - first
-        if everyone:
-            buf_q[j] = q_t
-            buf_v[j] = v_t
-            valid[j] = ~down
-        else:
-            buf_q[j][:, alive] = q_t
-            buf_v[j][:, alive] = v_t
-            valid[j, alive] = ~down
-        if down.any():
-            fall_step[alive[down]] = k
-            keep = ~down
-            alive = alive[keep]
-            everyone = False
-            gphi, coupling = gphi[:, keep], coupling[:, :, keep]
-            q_t, v_t, theta, rate = q_t[:, keep], v_t[:, keep], theta[:, keep], rate[:, keep]
-        if j == chunk - 1 or k == steps or len(alive) == 0:
-            width = j + 1
-            chunk_q = buf_q[:width].transpose(2, 0, 1)  # (sim, step, joint)
-            chunk_v = buf_v[:width].transpose(2, 0, 1)
-            ok = valid[:width].T
-            meter.update(chunk_q, chunk_v, first, ok)
-            if record:
-                traj_q[:, first : k + 1] = np.where(ok[:, :, None], chunk_q, 0.0)
-                traj_v[:, first : k + 1] = np.where(ok[:, :, None], chunk_v, 0.0)
-            valid[:] = False
-            first = k + 1
-        if len(alive) == 0:
-            break
+    with quiet_mujoco() as warned:
+        for k in range(1, steps + 1):
+            j = k - first
+            if noise is not None and j == 0:
+                z = noise.draw(min(chunk, steps - first + 1), alive)
+            tau = kernel_columns(np.sin(theta), np.cos(theta), rate * rate, gphi, coupling)
+            if cfg.delay:
+                tau, pending[slot] = pending[slot].copy(), tau
+                slot = (slot + 1) % cfg.delay
+            n_warned = len(warned)
+            if everyone:
+                ctrl[:] = tau.T
+                batch.step()
+                q_t = np.array(qpos.T)
+                v_t = np.array(qvel.T)
+            else:
+                ctrl[alive] = tau.T
+                batch.step(ids=alive)
+                q_t = np.array(qpos[alive].T)
+                v_t = np.array(qvel[alive].T)
+            # Same rule as the single path, on the true state: an absolute
+            # angle outside the window (NaN included), non-finite rates, or a
+            # MuJoCo warning (a diverging simulation).
+            down = ~(np.abs(cumulative(q_t)) <= window).all(axis=0) | ~np.isfinite(v_t.sum(axis=0))
+            if len(warned) > n_warned:
+                down |= batch.warning[alive, :, 1].any(axis=1)
+            if z is not None:
+                live_z = z[j] if everyone else z[j][..., alive]
+                q_t = q_t + sq * live_z[0]
+                v_t = v_t + sv * live_z[1]
+            theta = cumulative(q_t)
+            rate = cumulative(v_t)
+            if everyone:
+                buf_q[j] = q_t
+                buf_v[j] = v_t
+                valid[j] = ~down
+            else:
+                buf_q[j][:, alive] = q_t
+                buf_v[j][:, alive] = v_t
+                valid[j, alive] = ~down
+            if down.any():
+                fall_step[alive[down]] = k
+                keep = ~down
+                alive = alive[keep]
+                everyone = False
+                gphi, coupling, pending = gphi[:, keep], coupling[:, :, keep], pending[:, :, keep]
+                q_t, v_t, theta, rate = q_t[:, keep], v_t[:, keep], theta[:, keep], rate[:, keep]
+            if j == chunk - 1 or k == steps or len(alive) == 0:
+                width = j + 1
+                chunk_q = buf_q[:width].transpose(2, 0, 1)  # (sim, step, joint)
+                chunk_v = buf_v[:width].transpose(2, 0, 1)
+                ok = valid[:width].T
+                meter.update(chunk_q, chunk_v, first, ok)
+                if record:
+                    traj_q[:, first : k + 1] = np.where(ok[:, :, None], chunk_q, 0.0)
+                    traj_v[:, first : k + 1] = np.where(ok[:, :, None], chunk_v, 0.0)
+                valid[:] = False
+                first = k + 1
+            if len(alive) == 0:
+                break
 
     measured = meter.results()
     out = []

@@ -14,7 +14,9 @@ records that agree to the bit for the same inputs.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections import deque
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import mujoco
@@ -27,9 +29,21 @@ from osc_env.robot import INTEGRATORS, ChainParams, load_model
 DEFAULT_PUSH = 0.01  # rad/s on joint 1, the push METHOD.md section 6 found resolves every cliff
 
 
+def _check_real(name: str, value: object, *, low: float = 0.0, allow_low: bool = True, unit: str = "") -> float:
+    """A finite real number >= low (or > low), or a ValueError naming it."""
+    ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+    if ok:
+        v = float(value)
+        ok = math.isfinite(v) and (v >= low if allow_low else v > low)
+    if not ok:
+        bound = f">= {low:g}" if allow_low else f"> {low:g}"
+        raise ValueError(f"{name} must be a finite number {bound}{unit}, got {value!r}")
+    return float(value)
+
+
 @dataclass(frozen=True)
 class ExperimentConfig:
-    """Experiment clock and rules.
+    """Experiment clock, rules and realism options (all realism off by default).
 
     Attributes:
         timestep: seconds per step (default 1/60).
@@ -39,23 +53,88 @@ class ExperimentConfig:
             (METHOD.md section 8).
         fall_window: the arm has fallen when any absolute link angle leaves
             [-fall_window, fall_window] (rad, default pi / 2, at most pi).
+            The rule reads the true state, not the noisy sensors.
+        damping: viscous joint damping (N m s / rad), MuJoCo `damping`.
+        frictionloss: Coulomb joint friction (N m), MuJoCo `frictionloss`.
+        torque_limit: motor torque limit (N m), or None for unlimited.
+        angle_noise: standard deviation of Gaussian noise on every joint-angle
+            reading (rad). The controller and the measurement see the
+            readings; needs a seed per experiment.
+        rate_noise: the same on joint-rate readings (rad/s).
+        delay: control delay in steps: the torque sent at step k is computed
+            from the readings k - delay steps earlier (zero before that, the
+            compensation of the arm held upright at rest).
     """
 
     timestep: float = 1 / 60
     steps: int = 5000
     integrator: str = "euler"
     fall_window: float = math.pi / 2
+    damping: float = 0.0
+    frictionloss: float = 0.0
+    torque_limit: float | None = None
+    angle_noise: float = 0.0
+    rate_noise: float = 0.0
+    delay: int = 0
 
     def __post_init__(self) -> None:
-        if not isinstance(self.timestep, (int, float)) or not (math.isfinite(self.timestep) and self.timestep > 0):
-            raise ValueError(f"timestep must be a positive finite number of seconds, got {self.timestep!r}")
+        _check_real("timestep", self.timestep, allow_low=False, unit=" s")
         if isinstance(self.steps, bool) or not isinstance(self.steps, (int, np.integer)) or self.steps < 1:
             raise ValueError(f"steps must be an integer >= 1, got {self.steps!r}")
-        if self.integrator not in INTEGRATORS:
+        if not isinstance(self.integrator, str) or self.integrator not in INTEGRATORS:
             raise ValueError(f"unknown integrator {self.integrator!r}; choose one of {sorted(INTEGRATORS)}")
         w = self.fall_window
-        if not isinstance(w, (int, float)) or not (math.isfinite(w) and 0 < w <= math.pi):
+        if not isinstance(w, (int, float)) or isinstance(w, bool) or not (math.isfinite(w) and 0 < w <= math.pi):
             raise ValueError(f"fall_window must be in (0, pi] rad, got {w!r}")
+        _check_real("damping", self.damping, unit=" N m s/rad")
+        _check_real("frictionloss", self.frictionloss, unit=" N m")
+        if self.torque_limit is not None:
+            _check_real("torque_limit", self.torque_limit, allow_low=False, unit=" N m (or None)")
+        _check_real("angle_noise", self.angle_noise, unit=" rad")
+        _check_real("rate_noise", self.rate_noise, unit=" rad/s")
+        if isinstance(self.delay, bool) or not isinstance(self.delay, (int, np.integer)) or self.delay < 0:
+            raise ValueError(f"delay must be an integer >= 0 steps, got {self.delay!r}")
+
+    @property
+    def noisy(self) -> bool:
+        return self.angle_noise > 0 or self.rate_noise > 0
+
+    def model_options(self) -> dict[str, float | str | None]:
+        """The options of `make_model` this config sets."""
+        return {
+            "timestep": self.timestep,
+            "integrator": self.integrator,
+            "damping": self.damping,
+            "frictionloss": self.frictionloss,
+            "torque_limit": self.torque_limit,
+        }
+
+
+@contextmanager
+def quiet_mujoco() -> Iterator[list[str]]:
+    """Collect MuJoCo's warnings instead of printing them (and writing MUJOCO_LOG.TXT).
+
+    Yields the list the warnings are appended to; the previous handler is
+    restored on exit. The engines classify a warned simulation as fallen.
+    """
+    caught: list[str] = []
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(caught.append)
+    try:
+        yield caught
+    finally:
+        mujoco.set_mju_user_warning(previous)
+
+
+def check_seed(seed: object, noisy: bool) -> int | None:
+    """A noise seed: a non-negative integer, required when sensor noise is on."""
+    if seed is None:
+        if noisy:
+            raise ValueError("sensor noise is on (angle_noise/rate_noise > 0): give a seed for the noise")
+        return None
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    return int(seed)
 
 
 @dataclass(frozen=True)
@@ -77,8 +156,9 @@ class ExperimentResult:
         fall_step: the step (1-based) at which it fell, or None.
         steps_run: steps simulated (`fall_step` if it fell, else all steps);
             the measurement uses the samples before the fall.
-        qpos: (steps_run + 1, n) joint angles from t = 0, if recorded.
-        qvel: (steps_run + 1, n) joint rates, if recorded.
+        qpos: (steps_run + 1, n) joint-angle readings from t = 0 (with sensor
+            noise when it is on), if recorded.
+        qvel: (steps_run + 1, n) joint-rate readings, if recorded.
     """
 
     factors: np.ndarray
@@ -122,7 +202,7 @@ class Experiment:
         self.params = params
         self.config = config or ExperimentConfig()
         self.n = params.n
-        self.model = load_model(params, timestep=self.config.timestep, integrator=self.config.integrator)
+        self.model = load_model(params, **self.config.model_options())
         self.lumped = Lumped.of(params, g=-float(self.model.opt.gravity[2]))
         if push is None:
             push = np.zeros(self.n)
@@ -169,6 +249,7 @@ class Experiment:
         factors: Sequence[float] | np.ndarray,
         *,
         push: Sequence[float] | np.ndarray | None = None,
+        seed: int | None = None,
         record: bool = False,
     ) -> ExperimentResult:
         """Run one experiment.
@@ -176,38 +257,56 @@ class Experiment:
         Args:
             factors: (2n - 1,) mass factors `[f_g1..f_gn, f_c2..f_cn]`.
             push: (n,) initial joint velocities; None for the default.
-            record: keep `qpos` and `qvel` trajectories in the result.
+            seed: seed of the sensor noise (required when noise is on).
+            record: keep the `qpos` and `qvel` readings in the result.
         """
         f = check_factors(factors, self.n)
         p = self.push if push is None else self.check_push(push)
         cfg, n, m, d = self.config, self.n, self.model, self.data
+        seed = check_seed(seed, cfg.noisy)
+        steps, window = cfg.steps, cfg.fall_window
+        sq, sv = cfg.angle_noise, cfg.rate_noise
+        # Reading k (k = 0 .. steps) uses noise row k, drawn in one go; the
+        # batch draws the same stream chunk by chunk.
+        z = np.random.default_rng(seed).standard_normal((steps + 1, 2, n)) if cfg.noisy else None
         mujoco.mj_resetData(m, d)
         d.qvel[:] = p
-        steps, window = cfg.steps, cfg.fall_window
         qs = np.zeros((steps + 1, n))
         vs = np.zeros((steps + 1, n))
-        vs[0] = p
         gphi, coupling = scaled_terms(self.lumped, f)
         q, v = [0.0] * n, p.tolist()
+        if z is not None:
+            q = [x + sq * e for x, e in zip(q, z[0, 0].tolist())]  # noqa: B905
+            v = [x + sv * e for x, e in zip(v, z[0, 1].tolist())]  # noqa: B905
+        qs[0], vs[0] = q, v
+        pending = deque([[0.0] * n] * cfg.delay)
         fall_step = None
-        for k in range(1, steps + 1):
-            th = w = 0.0
-            s, c, w2 = [], [], []
-            for qk, vk in zip(q, v):  # noqa: B905 - both have n entries
-                th = th + qk
-                w = w + vk
-                s.append(math.sin(th))
-                c.append(math.cos(th))
-                w2.append(w * w)
-            d.ctrl[:] = kernel_scalar(s, c, w2, gphi, coupling)
-            mujoco.mj_step(m, d)
-            q = d.qpos.tolist()
-            v = d.qvel.tolist()
-            if _fallen(q, v, window):
-                fall_step = k
-                break
-            qs[k] = q
-            vs[k] = v
+        with quiet_mujoco() as warned:
+            for k in range(1, steps + 1):
+                th = w = 0.0
+                s, c, w2 = [], [], []
+                for qk, vk in zip(q, v):  # noqa: B905 - both have n entries
+                    th = th + qk
+                    w = w + vk
+                    s.append(math.sin(th))
+                    c.append(math.cos(th))
+                    w2.append(w * w)
+                tau = kernel_scalar(s, c, w2, gphi, coupling)
+                if cfg.delay:
+                    pending.append(tau)
+                    tau = pending.popleft()
+                d.ctrl[:] = tau
+                mujoco.mj_step(m, d)
+                q = d.qpos.tolist()
+                v = d.qvel.tolist()
+                if warned or _fallen(q, v, window):
+                    fall_step = k
+                    break
+                if z is not None:
+                    q = [x + sq * e for x, e in zip(q, z[k, 0].tolist())]  # noqa: B905
+                    v = [x + sv * e for x, e in zip(v, z[k, 1].tolist())]  # noqa: B905
+                qs[k] = q
+                vs[k] = v
         return self._result(f, p, qs, vs, fall_step, record)
 
     def _result(
@@ -233,6 +332,7 @@ class Experiment:
         factors: np.ndarray,
         *,
         pushes: np.ndarray | None = None,
+        seeds: Sequence[int] | np.ndarray | None = None,
         record: bool = False,
         nthread: int | None = None,
     ) -> list[ExperimentResult]:
@@ -242,6 +342,8 @@ class Experiment:
             factors: (N, 2n - 1) one factor vector per experiment.
             pushes: (N, n) initial joint velocities, (n,) for all, or None for
                 the default push.
+            seeds: (N,) noise seeds, one per experiment (required when noise
+                is on).
             record: keep trajectories (memory grows with N * steps).
             nthread: threads for the batch; None for all CPUs.
 
@@ -250,7 +352,7 @@ class Experiment:
         """
         from osc_env.batch import run_batch
 
-        return run_batch(self, factors, pushes=pushes, record=record, nthread=nthread)
+        return run_batch(self, factors, pushes=pushes, seeds=seeds, record=record, nthread=nthread)
 
 
 def _fallen(q: list[float], v: list[float], window: float) -> bool:

@@ -100,17 +100,34 @@ class ChainParams:
         }
 
 
-def make_model(params: ChainParams, *, timestep: float = 1 / 60, integrator: str = "euler") -> str:
+def make_model(
+    params: ChainParams,
+    *,
+    timestep: float = 1 / 60,
+    integrator: str = "euler",
+    damping: float = 0.0,
+    frictionloss: float = 0.0,
+    torque_limit: float | None = None,
+) -> str:
     """MJCF text of the chain: bodies `link{k}`, joints `joint{k}`, motors `motor{k}`.
 
     Every body has an explicit `<inertial>` and geoms carry no mass
     (`inertiafromgeom="false"`, no collisions), so the drawing never changes
-    the dynamics. Motors are unlimited direct-torque actuators (gear 1).
+    the dynamics. Motors are direct-torque actuators (gear 1), unlimited
+    unless `torque_limit` (N m) clamps them. Joints get viscous `damping`
+    (N m s / rad) and Coulomb `frictionloss` (N m), zero by default. MuJoCo's
+    automatic reset on a diverging state is disabled, so a blow-up shows as a
+    non-finite state (a fall) and never as a silent restart.
     """
     if integrator not in INTEGRATORS:
         raise ValueError(f"unknown integrator {integrator!r}; choose one of {sorted(INTEGRATORS)}")
     if not (math.isfinite(timestep) and timestep > 0):
         raise ValueError(f"timestep must be a positive finite number, got {timestep!r}")
+    for name, value in (("damping", damping), ("frictionloss", frictionloss)):
+        if not (math.isfinite(value) and value >= 0):
+            raise ValueError(f"{name} must be a non-negative finite number, got {value!r}")
+    if torque_limit is not None and not (math.isfinite(torque_limit) and torque_limit > 0):
+        raise ValueError(f"torque_limit must be a positive finite number of N m or None, got {torque_limit!r}")
     mj_name = {"euler": "Euler", "rk4": "RK4", "implicit": "implicit", "implicitfast": "implicitfast"}
     total = float(np.sum(params.lengths))
     radius = 0.03 * total / params.n
@@ -121,18 +138,20 @@ def make_model(params: ChainParams, *, timestep: float = 1 / 60, integrator: str
         inertia = float(params.inertias[k])
         bodies += (
             f'<body name="link{k + 1}" pos="{pos}">'
-            f'<joint name="joint{k + 1}" type="hinge" axis="0 1 0"/>'
+            f'<joint name="joint{k + 1}" type="hinge" axis="0 1 0" damping="{float(damping)!r}" '
+            f'frictionloss="{float(frictionloss)!r}"/>'
             f'<inertial pos="0 0 {float(params.coms[k])!r}" mass="{float(params.masses[k])!r}" '
             f'diaginertia="{inertia!r} {inertia!r} {inertia!r}"/>'
             f'<geom name="rod{k + 1}" type="capsule" fromto="0 0 0 0 0 {float(params.lengths[k])!r}" '
             f'size="{radius!r}" rgba="{0.2 + 0.6 * k / max(params.n - 1, 1):.3f} 0.4 0.8 1"/>'
         )
         closing += "</body>"
-    motors = "".join(f'<motor name="motor{k + 1}" joint="joint{k + 1}" gear="1"/>' for k in range(params.n))
+    limit = "" if torque_limit is None else f' ctrllimited="true" ctrlrange="{-torque_limit!r} {torque_limit!r}"'
+    motors = "".join(f'<motor name="motor{k + 1}" joint="joint{k + 1}" gear="1"{limit}/>' for k in range(params.n))
     return f"""<mujoco model="oscid_chain_{params.n}">
   <compiler angle="radian" inertiafromgeom="false"/>
   <option timestep="{timestep!r}" integrator="{mj_name[integrator]}" gravity="0 0 {-GRAVITY!r}">
-    <flag contact="disable"/>
+    <flag contact="disable" autoreset="disable"/>
   </option>
   <visual><global offwidth="1024" offheight="1024"/></visual>
   <worldbody>
@@ -147,6 +166,6 @@ def make_model(params: ChainParams, *, timestep: float = 1 / 60, integrator: str
 """
 
 
-def load_model(params: ChainParams, *, timestep: float = 1 / 60, integrator: str = "euler") -> mujoco.MjModel:
-    """Compile `make_model(params, ...)` into an `MjModel`."""
-    return mujoco.MjModel.from_xml_string(make_model(params, timestep=timestep, integrator=integrator))
+def load_model(params: ChainParams, **options: float | str | None) -> mujoco.MjModel:
+    """Compile `make_model(params, **options)` into an `MjModel`."""
+    return mujoco.MjModel.from_xml_string(make_model(params, **options))  # type: ignore[arg-type]

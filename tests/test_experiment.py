@@ -155,7 +155,7 @@ def test_tip_impulse_push_is_the_momentum_of_the_impulse() -> None:
 @pytest.mark.parametrize(
     "kwargs, match",
     [
-        ({"timestep": 0.0}, "timestep must be a positive"),
+        ({"timestep": 0.0}, "timestep must be a finite number > 0 s"),
         ({"steps": 0}, "steps must be an integer >= 1"),
         ({"steps": 10.5}, "steps must be an integer"),
         ({"integrator": "verlet"}, "unknown integrator 'verlet'"),
