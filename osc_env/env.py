@@ -39,6 +39,13 @@ OPTIONS = (
     "push",
     "tip_impulse",
     "fall_penalty",
+    "damping",
+    "frictionloss",
+    "torque_limit",
+    "angle_noise",
+    "rate_noise",
+    "delay",
+    "randomize",
     "render_mode",
     "width",
     "height",
@@ -105,6 +112,12 @@ class OscIdEnv(gym.Env):
 
     Upright (q = 0) at rest; the push sets the initial joint velocities
     (default joint 1 at 0.01 rad/s). Nothing is random in the default env.
+    With `randomize > 0` each reset draws a new true robot from
+    `self.np_random` (the factors stay relative to it, so the optimum stays
+    1.0; `info["true_params"]` reports it). With sensor noise each step draws
+    the noise seed from `self.np_random`. Realism options are described in
+    `ExperimentConfig`: the controller and the measurement see the noisy,
+    delayed readings; the fall rule reads the true state.
 
     ## Episode End
 
@@ -137,12 +150,21 @@ class OscIdEnv(gym.Env):
     | push          | [0.01, 0, ...]  | initial joint velocities (rad/s)                      |
     | tip_impulse   | None            | (x, z) impulse at the tip (N s), instead of `push`     |
     | fall_penalty  | 100.0           | P in the fall reward                                  |
+    | damping       | 0.0             | viscous joint damping (N m s / rad)                   |
+    | frictionloss  | 0.0             | Coulomb joint friction (N m)                          |
+    | torque_limit  | None            | motor torque limit (N m); None: unlimited             |
+    | angle_noise   | 0.0             | std of joint-angle reading noise (rad), seeded        |
+    | rate_noise    | 0.0             | std of joint-rate reading noise (rad/s), seeded       |
+    | delay         | 0               | control delay (steps)                                 |
+    | randomize     | 0.0             | r: each reset draws the true robot's masses, lengths and centres of mass uniformly within +-r (relative) of nominal |
     | render_mode   | None            | "rgb_array" for MuJoCo frames                         |
     | width, height | 480, 480        | frame size                                            |
 
     ## Version History
 
-    * v0: initial release (`OscId-1dof`, `OscId-2dof`, `OscId-3dof`).
+    * v0: initial release (`OscId-1dof`, `OscId-2dof`, `OscId-3dof`), with
+      the realism options (friction, damping, torque limit, sensor noise,
+      delay, randomised robots).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 60}
@@ -152,27 +174,36 @@ class OscIdEnv(gym.Env):
         if unknown:
             raise ValueError(f"unknown option(s) {unknown}; valid options are {list(OPTIONS)}")
         opts = {"n_links": 3, **kwargs}
-        self.params = ChainParams.make(
+        self.nominal = ChainParams.make(
             opts["n_links"],
             lengths=opts.get("lengths"),
             masses=opts.get("masses"),
             coms=opts.get("coms"),
             inertias=opts.get("inertias"),
         )
-        config = ExperimentConfig(
+        self._rod_inertia = opts.get("inertias") is None
+        self.config = ExperimentConfig(
             timestep=opts.get("timestep", 1 / 60),
             steps=opts.get("steps", 5000),
             integrator=opts.get("integrator", "euler"),
             fall_window=opts.get("fall_window", math.pi / 2),
+            damping=opts.get("damping", 0.0),
+            frictionloss=opts.get("frictionloss", 0.0),
+            torque_limit=opts.get("torque_limit"),
+            angle_noise=opts.get("angle_noise", 0.0),
+            rate_noise=opts.get("rate_noise", 0.0),
+            delay=opts.get("delay", 0),
         )
         self.fall_penalty = check_fall_penalty(opts.get("fall_penalty", DEFAULT_FALL_PENALTY))
-        push: Sequence[float] | None = opts.get("push")
-        impulse = opts.get("tip_impulse")
-        if push is not None and impulse is not None:
+        self.randomize = opts.get("randomize", 0.0)
+        r = self.randomize
+        if isinstance(r, bool) or not isinstance(r, (int, float)) or not (math.isfinite(r) and 0 <= r < 0.5):
+            raise ValueError(f"randomize must be a relative spread in [0, 0.5), got {r!r}")
+        self._push: Sequence[float] | None = opts.get("push")
+        self._impulse = opts.get("tip_impulse")
+        if self._push is not None and self._impulse is not None:
             raise ValueError("give either push or tip_impulse, not both")
-        self.experiment = Experiment(self.params, config, push=push)
-        if impulse is not None:
-            self.experiment.push = self.experiment.tip_impulse_push(impulse)
+        self._build(self.nominal)
         render_mode = opts.get("render_mode")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"unknown render_mode {render_mode!r}; choose None or 'rgb_array'")
@@ -181,11 +212,11 @@ class OscIdEnv(gym.Env):
         if not (1 <= self.width <= 1024 and 1 <= self.height <= 1024):
             raise ValueError(f"width and height must be in [1, 1024] pixels, got {self.width} x {self.height}")
 
-        n = self.params.n
+        n = self.nominal.n
         self.n_links = n
         self.factor_names = factor_names(n)
         self.action_space = spaces.Box(FACTOR_LOW, FACTOR_HIGH, shape=(n_factors(n),), dtype=np.float64)
-        dt, steps = config.timestep, config.steps
+        dt, steps = self.config.timestep, self.config.steps
         low = np.zeros(3 * n + 2, dtype=np.float32)
         high = np.concatenate(
             [np.full(n, np.pi / dt), np.full(n, steps), np.full(n, 2 * np.pi), [1.0, 1.0]]
@@ -194,17 +225,48 @@ class OscIdEnv(gym.Env):
         self._renderer: mujoco.Renderer | None = None
         self.last_result: ExperimentResult | None = None
 
-    @property
-    def config(self) -> ExperimentConfig:
-        return self.experiment.config
+    def _build(self, params: ChainParams) -> None:
+        """Make `params` the true robot: plant, model and push."""
+        self.params = params
+        self.experiment = Experiment(params, self.config, push=self._push)
+        if self._impulse is not None:
+            self.experiment.push = self.experiment.tip_impulse_push(self._impulse)
+        if getattr(self, "_renderer", None) is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def draw_robot(self) -> ChainParams:
+        """A true robot drawn around the nominal one from `self.np_random`.
+
+        Masses, lengths and centres of mass (as a fraction of the length) are
+        each scaled by an independent uniform draw in [1 - r, 1 + r]; the
+        inertias follow the rod formula m l^2 / 12 unless they were given,
+        in which case they are scaled the same way.
+        """
+        r, nom, n = self.randomize, self.nominal, self.nominal.n
+
+        def scale() -> np.ndarray:
+            return self.np_random.uniform(1 - r, 1 + r, n)
+
+        lengths = nom.lengths * scale()
+        masses = nom.masses * scale()
+        coms = nom.coms / nom.lengths * lengths * scale()
+        inertias = masses * lengths**2 / 12 if self._rod_inertia else nom.inertias * scale()
+        return ChainParams.make(n, lengths=lengths, masses=masses, coms=coms, inertias=inertias)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         if options:
             raise ValueError(f"reset takes no options, got {sorted(options)}")
         self.last_result = None
+        if self.randomize > 0:
+            self._build(self.draw_robot())
         mujoco.mj_resetData(self.experiment.model, self.experiment.data)
         return np.zeros(self.observation_space.shape, dtype=np.float32), {"true_params": self.params.as_dict()}
+
+    def noise_seed(self) -> int | None:
+        """A seed for the next experiment's sensor noise, from `self.np_random`."""
+        return int(self.np_random.integers(2**63 - 1)) if self.config.noisy else None
 
     def check_action(self, action: Any) -> np.ndarray:
         """The action as a (2n - 1,) float64 array inside the box, or a ValueError."""
@@ -226,7 +288,7 @@ class OscIdEnv(gym.Env):
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         a = self.check_action(action)
-        result = self.experiment.run(a)
+        result = self.experiment.run(a, seed=self.noise_seed())
         self.last_result = result
         return self.observe(result), self.score(result), True, False, self.describe(result)
 

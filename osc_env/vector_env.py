@@ -37,6 +37,11 @@ class OscIdVectorEnv(VectorEnv):
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         if kwargs.get("render_mode") is not None:
             raise ValueError("the vector env does not render; make a single env with render_mode='rgb_array'")
+        if kwargs.get("randomize"):
+            raise ValueError(
+                "randomize draws one robot per env, which one batched plant cannot hold; "
+                "use gym.make_vec(..., vectorization_mode='sync') for randomised robots"
+            )
         self.env = OscIdEnv(**kwargs)
         self.num_envs = int(num_envs)
         self.nthread = nthread
@@ -62,7 +67,8 @@ class OscIdVectorEnv(VectorEnv):
         if a.shape != self.action_space.shape:
             raise ValueError(f"actions must have shape {self.action_space.shape}, got shape {a.shape}")
         checked = np.array([self.env.check_action(row) for row in a])
-        results = self.env.experiment.run_batch(checked, nthread=self.nthread)
+        seeds = [self.env.noise_seed() for _ in range(self.num_envs)] if self.env.config.noisy else None
+        results = self.env.experiment.run_batch(checked, seeds=seeds, nthread=self.nthread)
         final_obs = np.array([self.env.observe(r) for r in results])
         rewards = np.array([self.env.score(r) for r in results], dtype=np.float64)
         terminated = np.ones(self.num_envs, dtype=bool)

@@ -27,6 +27,8 @@ class Objective:
         fall_penalty: P of the graded fall penalty; taken from the env's
             options when `target` is an id and the options name one.
         nthread: threads for the batched engine (None: all CPUs).
+        seed: seeds the stream of per-experiment sensor-noise seeds (used
+            only when the env has noise on).
     """
 
     def __init__(
@@ -36,6 +38,7 @@ class Objective:
         env_kwargs: dict[str, Any] | None = None,
         fall_penalty: float | None = None,
         nthread: int | None = None,
+        seed: int = 0,
     ) -> None:
         if isinstance(target, Experiment):
             if env_kwargs:
@@ -55,6 +58,7 @@ class Objective:
         self.fall_penalty = check_fall_penalty(penalty)
         self.n_links = self.experiment.n
         self.nthread = nthread
+        self._noise_seeds = np.random.default_rng(seed)
         self.experiments = 0
         self.falls = 0
 
@@ -63,15 +67,21 @@ class Objective:
 
     def __call__(self, factors: np.ndarray) -> float:
         """Objective of one factor vector, (2n - 1,)."""
-        result = self.experiment.run(factors)
+        result = self.experiment.run(factors, seed=self._next_seeds(1)[0])
         self._count([result])
         return self.value(result)
 
     def run_batch(self, factors: np.ndarray) -> list[ExperimentResult]:
         """Full results for a batch of factor vectors, (k, 2n - 1), counted."""
-        results = self.experiment.run_batch(np.atleast_2d(factors), nthread=self.nthread)
+        x = np.atleast_2d(factors)
+        results = self.experiment.run_batch(x, seeds=self._next_seeds(len(x)), nthread=self.nthread)
         self._count(results)
         return results
+
+    def _next_seeds(self, count: int) -> list[int | None]:
+        if not self.experiment.config.noisy:
+            return [None] * count
+        return [int(s) for s in self._noise_seeds.integers(2**63 - 1, size=count)]
 
     def evaluate_batch(self, factors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Values (k,) and falls (k,) of a batch of factor vectors, (k, 2n - 1)."""
