@@ -1,0 +1,206 @@
+"""Learning to search: PPO on `OscIdSearch-*` sessions, compared with bisection on unseen robots.
+
+Training draws robots from the env's seeded generator (`reset(seed=seed)`
+once, then the env's own stream); evaluation draws *unseen* robots from
+`reset(seed=EVAL_SEED_BASE + i)`, a seed range training never uses, and runs
+on each robot, with the same budget of K experiments:
+
+- the trained PPO policy (deterministic actions), one session;
+- the `bisection` strategy (`search/strategies/bisection.py`,
+  `coriolis="hold"`) driven through `SessionObjective`, which runs its factor
+  vectors on the same robot in the same nominal coordinates as the env.
+
+Both answers are scored the same way: the standing experiment with the
+lowest mean frequency, its error max_a |true_factor_a - 1|, and the falls.
+
+Full run (documented, not in CI):
+
+    python -m baselines.learn_to_search --env OscIdSearch-1dof --session-length 12 \
+        --train-experiments 12000 --eval-robots 20 --save runs/l2s_1dof
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.wrappers import RescaleAction
+from stable_baselines3 import PPO
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+import osc_env  # noqa: F401  (registers the ids)
+from osc_env.search_env import OscIdSearchEnv
+
+EVAL_SEED_BASE = 1_000_000
+
+#: PPO settings for K-step sessions (small nets; 2 cores).
+PPO_DEFAULTS: dict[str, Any] = {
+    "n_steps": 192,
+    "batch_size": 64,
+    "n_epochs": 10,
+    "learning_rate": 3e-4,
+    "gamma": 1.0,  # the return telescopes to the session's final precision
+    "gae_lambda": 0.95,
+    "ent_coef": 0.0,
+    "policy_kwargs": {"net_arch": [64, 64], "log_std_init": -1.0},
+}
+
+
+class SessionObjective:
+    """The env's current robot as a strategy objective, in the env's nominal coordinates.
+
+    `evaluate_batch(X)` takes (k, 2n - 1) factor vectors whose first n
+    entries are gravity factors on the nominal model (the rest ignored: the
+    env holds Coriolis factors at the nominal couplings) and returns the
+    objective values (`osc_env.scoring.objective`) and falls.
+    """
+
+    def __init__(self, env: OscIdSearchEnv) -> None:
+        if env.experiment is None:
+            raise RuntimeError("reset the env before wrapping its robot")
+        from search.objective import Objective
+
+        self.env = env
+        self.inner = Objective(env.experiment)
+        self.n_links = env.n_links
+        self.experiment = env.experiment
+
+    @property
+    def experiments(self) -> int:
+        return self.inner.experiments
+
+    @property
+    def falls(self) -> int:
+        return self.inner.falls
+
+    def evaluate_batch(self, factors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        x = np.atleast_2d(np.asarray(factors, dtype=float))
+        full = np.stack([self.env.full_factors(row[: self.n_links]) for row in x])
+        return self.inner.evaluate_batch(full)
+
+
+@dataclass(frozen=True)
+class SessionScore:
+    """One session on one robot."""
+
+    error: float
+    falls: int
+    experiments: int
+
+
+def run_bisection(env: OscIdSearchEnv, seed: int) -> SessionScore:
+    """Bisection with the env's budget on the robot drawn by `env.reset(seed=seed)`."""
+    from search.base import make_strategy
+
+    env.reset(seed=seed)
+    n = env.n_links
+    objective = SessionObjective(env)
+    low = np.concatenate([env.low, np.full(n - 1, 0.5)])
+    high = np.concatenate([env.high, np.full(n - 1, 2.5)])
+    strategy = make_strategy("bisection", n_links=n, low=low, high=high, budget=env.session_length, seed=seed,
+                             coriolis="hold")
+    result = strategy.optimize(objective)
+    err = float(np.max(np.abs(env.true_factors(result.best_factors[:n]) - 1.0)))
+    return SessionScore(err, result.falls, result.experiments)
+
+
+def run_policy(env: gym.Env, model: PPO, seed: int) -> SessionScore:
+    """One deterministic session of the trained policy on the robot drawn by `reset(seed=seed)`."""
+    obs, _ = env.reset(seed=seed)
+    info: dict[str, Any] = {}
+    done = False
+    while not done:
+        action, _ = model.predict(obs, deterministic=True)
+        obs, _, terminated, truncated, info = env.step(action)
+        done = terminated or truncated
+    return SessionScore(float(info["best_error"]), int(info["falls"]), int(info["experiments"]))
+
+
+def make_env(env_id: str, env_kwargs: dict[str, Any]) -> gym.Env:
+    """The search env with actions rescaled to [-1, 1] (no TimeLimit: the env truncates itself)."""
+    return RescaleAction(gym.make(env_id, **env_kwargs).unwrapped, -1.0, 1.0)
+
+
+def train(
+    env_id: str,
+    *,
+    experiments: int,
+    seed: int = 0,
+    n_envs: int = 2,
+    env_kwargs: dict[str, Any] | None = None,
+    save_path: str | Path | None = None,
+    verbose: int = 0,
+    hyperparams: dict[str, Any] | None = None,
+) -> PPO:
+    """Train PPO on `env_id` sessions for about `experiments` experiments (= env steps)."""
+    kwargs = env_kwargs or {}
+    vec = DummyVecEnv([lambda: make_env(env_id, kwargs) for _ in range(n_envs)])
+    vec.seed(seed)
+    params = {**PPO_DEFAULTS, **(hyperparams or {})}
+    params["n_steps"] = min(int(params["n_steps"]), max(experiments // n_envs, 2))
+    params["batch_size"] = min(int(params["batch_size"]), params["n_steps"] * n_envs)
+    model = PPO("MlpPolicy", vec, seed=seed, verbose=verbose, device="cpu", **params)
+    model.learn(total_timesteps=experiments, progress_bar=False)
+    if save_path is not None:
+        Path(save_path).parent.mkdir(parents=True, exist_ok=True)
+        model.save(save_path)
+    return model
+
+
+def compare(env_id: str, model: PPO, *, robots: int, env_kwargs: dict[str, Any] | None = None) -> dict[str, Any]:
+    """PPO sessions against bisection on `robots` unseen robots; per-method summaries and rows."""
+    kwargs = env_kwargs or {}
+    policy_env = make_env(env_id, kwargs)
+    bisect_env: OscIdSearchEnv = gym.make(env_id, **kwargs).unwrapped  # type: ignore[assignment]
+    rows = []
+    for i in range(robots):
+        seed = EVAL_SEED_BASE + i
+        p = run_policy(policy_env, model, seed)
+        b = run_bisection(bisect_env, seed)
+        rows.append({"seed": seed, "ppo_error": p.error, "ppo_falls": p.falls,
+                     "bisection_error": b.error, "bisection_falls": b.falls, "bisection_experiments": b.experiments})
+
+    def summary(key: str) -> dict[str, float]:
+        err = np.array([r[f"{key}_error"] for r in rows])
+        falls = np.array([r[f"{key}_falls"] for r in rows])
+        return {"median_error": float(np.median(err)), "mean_log10_error": float(np.mean(np.log10(err + 1e-12))),
+                "max_error": float(err.max()), "within_1e-2": float(np.mean(err <= 1e-2)),
+                "mean_falls": float(falls.mean())}
+
+    return {"ppo": summary("ppo"), "bisection": summary("bisection"), "rows": rows}
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description="PPO on OscIdSearch sessions vs bisection on unseen robots")
+    parser.add_argument("--env", default="OscIdSearch-1dof")
+    parser.add_argument("--session-length", type=int, default=12)
+    parser.add_argument("--steps", type=int, default=5000, help="steps per experiment")
+    parser.add_argument("--train-experiments", type=int, default=12000)
+    parser.add_argument("--eval-robots", type=int, default=20)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--n-envs", type=int, default=2)
+    parser.add_argument("--save", default=None, help="path for the model (.zip) and the comparison (.json)")
+    parser.add_argument("--verbose", type=int, default=1)
+    args = parser.parse_args(argv)
+    env_kwargs = {"session_length": args.session_length, "steps": args.steps}
+    start = time.time()
+    model = train(args.env, experiments=args.train_experiments, seed=args.seed, n_envs=args.n_envs,
+                  env_kwargs=env_kwargs, save_path=args.save, verbose=args.verbose)
+    trained = time.time() - start
+    out = compare(args.env, model, robots=args.eval_robots, env_kwargs=env_kwargs)
+    out.update({"env": args.env, "env_kwargs": env_kwargs, "train_experiments": args.train_experiments,
+                "train_seconds": round(trained, 1), "seed": args.seed})
+    text = json.dumps({k: v for k, v in out.items() if k != "rows"}, indent=2)
+    print(text)
+    if args.save is not None:
+        Path(args.save).with_suffix(".json").write_text(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()

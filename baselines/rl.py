@@ -1,0 +1,465 @@
+"""Reinforcement-learning baselines: PPO and SAC from stable-baselines3.
+
+An OscId episode is one experiment (METHOD.md section 4), so the problem is a
+contextual bandit with a single context: the observation at reset is always
+zeros, the policy's action is a factor vector, the reward is the env's
+(`-mean frequency` standing, a graded penalty of -100 to -200 fallen). The
+identified factor vector is the trained policy's *deterministic* action at
+that observation (PPO: the Gaussian mean, clipped; SAC: tanh of the mean).
+
+Actions are rescaled to [-1, 1]: a = -1 is the box's low corner, a = +1 its
+high corner (`to_factors`). The box is the env's [0.5, 2.5] when training on
+an env id, and the strategy's own (drawn per seed by the benchmark) when run
+as a strategy, so the optimum never sits at a = 0 by construction.
+
+Experiments run through `BanditVecEnv`, a stable-baselines3 `VecEnv` that
+evaluates the actions of all its `n_envs` copies in one call of the batched
+engine and counts every one of them: budget = environment steps =
+experiments, enforced (a step beyond the budget raises).
+
+Full runs (documented, not in CI):
+
+    python -m baselines.rl --algo ppo --env OscId-1dof --budget 4000 --seed 0 --save runs/ppo_1dof
+    python -m baselines.rl --algo sac --env OscId-1dof --budget 2000 --seed 0 --save runs/sac_1dof
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3 import PPO, SAC
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env import VecEnv
+
+from search.base import Evaluation, SearchResult, Strategy, register
+from search.objective import Objective
+
+ALGOS: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC}
+
+#: Defaults tuned for one-step episodes on 2 cores (small nets, short rollouts).
+DEFAULT_HYPERPARAMS: dict[str, dict[str, Any]] = {
+    "ppo": {
+        "n_steps": 8,  # per env; 8 envs -> 64 experiments per update
+        "batch_size": 32,
+        "n_epochs": 10,
+        "learning_rate": 3e-4,
+        "gamma": 0.0,  # every episode is one step: there is no future to discount
+        "gae_lambda": 1.0,
+        "ent_coef": 0.0,
+        "policy_kwargs": {"net_arch": [32, 32], "log_std_init": -1.0},
+    },
+    "sac": {
+        "learning_starts": 32,
+        "batch_size": 64,
+        "buffer_size": 100_000,
+        "learning_rate": 1e-3,
+        "gamma": 0.0,
+        "train_freq": 1,
+        "gradient_steps": 1,
+        "policy_kwargs": {"net_arch": [64, 64]},
+    },
+}
+
+
+def to_factors(action: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """Map actions in [-1, 1] (clipped) to factors in [low, high]; shape kept."""
+    a = np.clip(np.asarray(action, dtype=float), -1.0, 1.0)
+    return low + (a + 1.0) * 0.5 * (high - low)
+
+
+def to_actions(factors: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """Inverse of `to_factors`."""
+    return 2.0 * (np.asarray(factors, dtype=float) - low) / (high - low) - 1.0
+
+
+class BudgetExceeded(RuntimeError):
+    """A step was asked for beyond the experiment budget."""
+
+
+class BanditVecEnv(VecEnv):
+    """`n_envs` one-step OscId episodes evaluated in one batch per step.
+
+    Observation: `Box(0, 1, (1,), float32)`, always 0 (one context). Action:
+    `Box(-1, 1, (2n - 1,), float32)`, mapped to factors by `to_factors`.
+    Reward: `-objective value`, the OscId env's reward. Every step ends every
+    episode (`done=True`), and `infos` carry the SB3 `episode` record so its
+    logger shows `ep_rew_mean`, plus `factors` and `fell`.
+
+    Args:
+        objective: the plant (counts experiments and falls).
+        low: (2n - 1,) factor box, low corner.
+        high: (2n - 1,) high corner.
+        n_envs: experiments per step.
+        budget: the most experiments; None for no limit.
+    """
+
+    def __init__(self, objective: Objective, low: np.ndarray, high: np.ndarray, *, n_envs: int = 8,
+                 budget: int | None = None) -> None:
+        if isinstance(n_envs, bool) or not isinstance(n_envs, (int, np.integer)) or n_envs < 1:
+            raise ValueError(f"n_envs must be an integer >= 1, got {n_envs!r}")
+        self.objective = objective
+        self.low = np.asarray(low, dtype=float)
+        self.high = np.asarray(high, dtype=float)
+        dim = self.low.shape[0]
+        obs_space = spaces.Box(0.0, 1.0, shape=(1,), dtype=np.float32)
+        act_space = spaces.Box(-1.0, 1.0, shape=(dim,), dtype=np.float32)
+        super().__init__(int(n_envs), obs_space, act_space)
+        self.budget = budget
+        self.history: list[Evaluation] = []
+        self._actions: np.ndarray | None = None
+        self._start = time.time()
+
+    @property
+    def experiments(self) -> int:
+        return len(self.history)
+
+    def _obs(self) -> np.ndarray:
+        return np.zeros((self.num_envs, 1), dtype=np.float32)
+
+    def reset(self) -> np.ndarray:
+        return self._obs()
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions)
+
+    def step_wait(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
+        if self._actions is None:
+            raise RuntimeError("step_wait called before step_async")
+        if self.budget is not None and self.experiments + self.num_envs > self.budget:
+            raise BudgetExceeded(
+                f"{self.num_envs} more experiments would exceed the budget of {self.budget} "
+                f"({self.experiments} used)"
+            )
+        factors = to_factors(self._actions.reshape(self.num_envs, -1), self.low, self.high)
+        values, fell = self.objective.evaluate_batch(factors)
+        rewards = -values.astype(np.float32)
+        infos = []
+        for f, v, d, r in zip(factors, values, fell, rewards, strict=True):
+            self.history.append(Evaluation(f.copy(), float(v), bool(d)))
+            infos.append({
+                "factors": f.copy(),
+                "fell": bool(d),
+                "terminal_observation": np.zeros(1, dtype=np.float32),
+                "TimeLimit.truncated": False,
+                "episode": {"r": float(r), "l": 1, "t": round(time.time() - self._start, 6)},
+            })
+        self._actions = None
+        return self._obs(), rewards, np.ones(self.num_envs, dtype=bool), infos
+
+    def close(self) -> None:
+        pass
+
+    def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
+        return [getattr(self, attr_name)] * len(self._get_indices(indices))
+
+    def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name: str, *method_args: Any, indices: Any = None, **method_kwargs: Any) -> list[Any]:
+        return [getattr(self, method_name)(*method_args, **method_kwargs)] * len(self._get_indices(indices))
+
+    def env_is_wrapped(self, wrapper_class: type, indices: Any = None) -> list[bool]:
+        return [False] * len(self._get_indices(indices))
+
+    def _get_indices(self, indices: Any) -> list[int]:
+        if indices is None:
+            return list(range(self.num_envs))
+        if isinstance(indices, int):
+            return [indices]
+        return list(indices)
+
+
+class ProgressCallback(BaseCallback):
+    """A tqdm bar over experiments, with the recent mean reward, falls and the current greedy factors."""
+
+    def __init__(self, total: int, *, every: int = 64, show: bool = True) -> None:
+        super().__init__()
+        self.total = total
+        self.every = every
+        self.show = show
+        self.bar: Any = None
+        self.last = 0
+
+    def _on_training_start(self) -> None:
+        if self.show:
+            from tqdm.auto import tqdm
+
+            self.bar = tqdm(total=self.total, unit="exp", desc=type(self.model).__name__)
+
+    def _on_step(self) -> bool:
+        n = self.num_timesteps
+        if self.bar is not None:
+            self.bar.update(n - self.bar.n)
+            if n - self.last >= self.every:
+                self.last = n
+                env: BanditVecEnv = self.training_env  # type: ignore[assignment]
+                recent = env.history[-self.every :]
+                greedy = greedy_factors(self.model, env.low, env.high)
+                self.bar.set_postfix(
+                    reward=f"{-np.mean([e.value for e in recent]):.3g}",
+                    falls=sum(e.fell for e in recent),
+                    greedy=np.array2string(greedy, precision=4),
+                )
+        return True
+
+    def _on_training_end(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def greedy_factors(model: BaseAlgorithm, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """The policy's deterministic action at the (zero) observation, as factors."""
+    action, _ = model.predict(np.zeros((1, 1), dtype=np.float32), deterministic=True)
+    return to_factors(np.asarray(action).reshape(-1), low, high)
+
+
+@dataclass
+class TrainResult:
+    """A trained policy and what it cost.
+
+    Attributes:
+        model: the trained stable-baselines3 model.
+        factors: (2n - 1,) the identified factors (greedy action).
+        experiments: training experiments used.
+        falls: training experiments that fell.
+        history: every training experiment.
+        seconds: wall time of training.
+        curve: (k, 3) rows of (experiments so far, mean reward of the last
+            rollout, max abs(f_g - 1) of the greedy action), one per update.
+    """
+
+    model: BaseAlgorithm
+    factors: np.ndarray
+    experiments: int
+    falls: int
+    history: list[Evaluation]
+    seconds: float
+    curve: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+
+
+class CurveCallback(BaseCallback):
+    """Records (experiments, recent mean reward, greedy gravity error) every `every` experiments."""
+
+    def __init__(self, n_links: int, every: int = 64) -> None:
+        super().__init__()
+        self.n_links = n_links
+        self.every = every
+        self.rows: list[tuple[float, float, float]] = []
+        self.last = 0
+
+    def _on_step(self) -> bool:
+        n = self.num_timesteps
+        if n - self.last >= self.every:
+            self.last = n
+            env: BanditVecEnv = self.training_env  # type: ignore[assignment]
+            greedy = greedy_factors(self.model, env.low, env.high)
+            recent = env.history[-self.every :]
+            err = float(np.max(np.abs(greedy[: self.n_links] - 1.0)))
+            self.rows.append((float(n), -float(np.mean([e.value for e in recent])), err))
+        return True
+
+
+def train(
+    algo: str,
+    objective: Objective,
+    *,
+    budget: int,
+    low: np.ndarray | None = None,
+    high: np.ndarray | None = None,
+    seed: int = 0,
+    n_envs: int = 8,
+    save_path: str | Path | None = None,
+    progress: bool = False,
+    verbose: int = 0,
+    hyperparams: dict[str, Any] | None = None,
+) -> TrainResult:
+    """Train PPO or SAC on one plant within `budget` experiments.
+
+    Args:
+        algo: "ppo" or "sac".
+        objective: the plant (an `Objective`; counts experiments).
+        budget: the most training experiments (= environment steps). PPO
+            trains whole rollouts of `n_steps * n_envs`, so it uses the
+            largest multiple of that within the budget; SAC a multiple of
+            `n_envs`.
+        low: (2n - 1,) factor box; None for the env's 0.5.
+        high: (2n - 1,) factor box; None for the env's 2.5.
+        seed: seeds the algorithm (torch, numpy, action noise).
+        n_envs: experiments per environment step (one batch).
+        save_path: where to save the model (`.zip` added by SB3) and a
+            `.json` summary; None to save nothing.
+        progress: show a tqdm progress bar.
+        verbose: stable-baselines3 verbosity (1 prints its rollout tables).
+        hyperparams: overrides of `DEFAULT_HYPERPARAMS[algo]`.
+    """
+    if algo not in ALGOS:
+        raise ValueError(f"unknown algo {algo!r}; choose one of {sorted(ALGOS)}")
+    dim = 2 * objective.n_links - 1
+    low = np.full(dim, 0.5) if low is None else np.asarray(low, dtype=float)
+    high = np.full(dim, 2.5) if high is None else np.asarray(high, dtype=float)
+    params = {**DEFAULT_HYPERPARAMS[algo], **(hyperparams or {})}
+    if algo == "ppo":
+        n_steps = int(params["n_steps"])
+        rollout = n_steps * n_envs
+        total = (budget // rollout) * rollout
+        if total < rollout:
+            raise ValueError(
+                f"PPO needs a budget of at least one rollout ({n_steps} steps x {n_envs} envs = {rollout}), "
+                f"got {budget}"
+            )
+        params["batch_size"] = min(int(params["batch_size"]), rollout)
+    else:
+        total = (budget // n_envs) * n_envs
+        if total < n_envs:
+            raise ValueError(f"SAC needs a budget of at least n_envs = {n_envs}, got {budget}")
+        params["learning_starts"] = min(int(params["learning_starts"]), max(total - n_envs, 0))
+    env = BanditVecEnv(objective, low, high, n_envs=n_envs, budget=total)
+    model = ALGOS[algo]("MlpPolicy", env, seed=seed, verbose=verbose, device="cpu", **params)
+    curve = CurveCallback(objective.n_links, every=max(n_envs, 64))
+    callbacks: list[BaseCallback] = [curve, ProgressCallback(total, show=progress)]
+    start = time.time()
+    model.learn(total_timesteps=total, callback=callbacks, progress_bar=False)
+    seconds = time.time() - start
+    factors = greedy_factors(model, low, high)
+    result = TrainResult(
+        model=model,
+        factors=factors,
+        experiments=env.experiments,
+        falls=sum(e.fell for e in env.history),
+        history=list(env.history),
+        seconds=seconds,
+        curve=np.array(curve.rows, dtype=float).reshape(-1, 3),
+    )
+    if save_path is not None:
+        save(result, save_path, algo=algo, seed=seed, budget=budget)
+    return result
+
+
+def save(result: TrainResult, path: str | Path, *, algo: str, seed: int, budget: int) -> Path:
+    """Save the model (`path.zip`) and a JSON summary (`path.json`); returns the zip path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    result.model.save(path)
+    summary = {
+        "algo": algo,
+        "seed": seed,
+        "budget": budget,
+        "experiments": result.experiments,
+        "falls": result.falls,
+        "seconds": result.seconds,
+        "factors": result.factors.tolist(),
+        "curve": result.curve.tolist(),
+    }
+    path.with_suffix(".json").write_text(json.dumps(summary, indent=2))
+    return path.with_suffix(".zip")
+
+
+class RLStrategy(Strategy):
+    """An RL algorithm as a search strategy: train within the budget, report the greedy action.
+
+    Budget = environment steps = experiments: training uses all but one
+    (rounded down to whole PPO rollouts or SAC batches), and the last one
+    measures the greedy factor vector so the row has a value and a fall
+    flag. Falls count every training experiment that fell, plus the check.
+
+    Options:
+        n_envs: experiments per environment step (default 8).
+        save_path: save the trained model there (None: not saved).
+        progress: show a progress bar (default False).
+        hyperparams: overrides of `DEFAULT_HYPERPARAMS`.
+    """
+
+    algo = ""
+
+    def __init__(self, *, n_envs: int = 8, save_path: str | None = None, progress: bool = False,
+                 hyperparams: dict[str, Any] | None = None, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.n_envs = int(n_envs)
+        self.save_path = save_path
+        self.progress = bool(progress)
+        self.hyperparams = hyperparams
+        self.trained: TrainResult | None = None
+        self.check: Evaluation | None = None
+
+    def ask(self) -> np.ndarray:
+        raise RuntimeError(f"{self.name} trains on the objective itself; call optimize(objective)")
+
+    def optimize(self, objective: Any, *, callback: Callable[[Strategy], None] | None = None) -> SearchResult:
+        if objective.n_links != self.n_links:
+            raise ValueError(f"strategy built for {self.n_links} links, objective has {objective.n_links}")
+        self.trained = train(
+            self.algo, objective, budget=self.budget - 1, low=self.low, high=self.high, seed=self.seed,
+            n_envs=self.n_envs, save_path=self.save_path, progress=self.progress, hyperparams=self.hyperparams,
+        )
+        self.history.extend(self.trained.history)
+        values, fell = objective.evaluate_batch(self.trained.factors[None])
+        self.check = Evaluation(self.trained.factors.copy(), float(values[0]), bool(fell[0]))
+        self.history.append(self.check)
+        if callback is not None:
+            callback(self)
+        return self.result
+
+    @property
+    def result(self) -> SearchResult:
+        if self.check is None:
+            return super().result
+        falls = sum(e.fell for e in self.history)
+        return SearchResult(self.check.factors.copy(), self.check.value, len(self.history), falls, list(self.history))
+
+
+@register("rl-ppo")
+class PPOStrategy(RLStrategy):
+    """PPO (stable-baselines3) on the one-step bandit; see `RLStrategy`."""
+
+    algo = "ppo"
+
+
+@register("rl-sac")
+class SACStrategy(RLStrategy):
+    """SAC (stable-baselines3) on the one-step bandit; see `RLStrategy`."""
+
+    algo = "sac"
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Command line: train one algorithm on one env and print what it identified."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--algo", choices=sorted(ALGOS), required=True)
+    parser.add_argument("--env", default="OscId-1dof")
+    parser.add_argument("--budget", type=int, default=2000, help="experiments (= environment steps)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--n-envs", type=int, default=8)
+    parser.add_argument("--steps", type=int, default=None, help="env option: steps per experiment (default 5000)")
+    parser.add_argument("--save", default=None, help="path to save the model (.zip) and summary (.json)")
+    parser.add_argument("--verbose", type=int, default=0)
+    args = parser.parse_args(argv)
+    env_kwargs = {} if args.steps is None else {"steps": args.steps}
+    objective = Objective(args.env, env_kwargs=env_kwargs)
+    result = train(args.algo, objective, budget=args.budget, seed=args.seed, n_envs=args.n_envs,
+                   save_path=args.save, progress=True, verbose=args.verbose)
+    check = objective.run_batch(result.factors[None])[0]
+    n = objective.n_links
+    print(json.dumps({
+        "algo": args.algo, "env": args.env, "budget": args.budget, "seed": args.seed,
+        "experiments": result.experiments, "falls": result.falls, "seconds": round(result.seconds, 1),
+        "factors": result.factors.tolist(),
+        "max_gravity_error": float(np.max(np.abs(result.factors[:n] - 1.0))),
+        "check_fell": bool(check.fell), "check_frequency": check.frequency.tolist(),
+        "reached_1e-2": bool(np.max(np.abs(result.factors[:n] - 1.0)) <= 1e-2),
+    }, indent=2))
+    if not math.isfinite(float(np.sum(result.factors))):
+        raise RuntimeError(f"non-finite factors {result.factors.tolist()}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,281 @@
+"""Learning to search: an episode is a whole identification session of K experiments."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from osc_env.dynamics import Lumped, n_factors
+from osc_env.experiment import Experiment, ExperimentConfig, ExperimentResult
+from osc_env.robot import ChainParams
+
+SEARCH_OPTIONS = (
+    "n_links",
+    "session_length",
+    "mass_spread",
+    "low",
+    "high",
+    "steps",
+    "timestep",
+    "fall_cost",
+    "error_floor",
+)
+
+
+class OscIdSearchEnv(gym.Env):
+    """A session of K natural-oscillation experiments on one unknown robot.
+
+    ## Description
+
+    Where `OscIdEnv` is one experiment on one fixed robot (a bandit whose
+    answer a policy can memorise), this env asks for a *search procedure*.
+    At reset a robot is drawn: every link mass is the nominal 1 kg times an
+    independent factor uniform in [1 - mass_spread, 1 + mass_spread] (lengths
+    1 m, slender rods, so centres of mass and inertias follow the masses).
+    The agent knows only the nominal model (the paper's default chain) and
+    chooses, K times in a row, the gravity factors of the compensation
+    *relative to that nominal model*; each choice runs one full experiment
+    (METHOD.md section 4) on the drawn robot. The optimum in the action's
+    coordinates is therefore robot-specific,
+    f*_a = phi_a(true) / phi_a(nominal), and not a constant a policy could
+    memorise; converted back to the truth (`info["true_factors"]` =
+    f_a * phi_a(nominal) / phi_a(true)) it is every factor = 1.0, as in
+    every OscId env. Coriolis factors are held at 1 (the nominal couplings):
+    they move neither the cliff nor the small-amplitude frequency
+    (METHOD.md section 5).
+
+    ## Action Space
+
+    `Box(low, high, (n,), float64)`, default `[0.5, 2.5]`: the gravity
+    factors `[f_g1 .. f_gn]` on the nominal model for the next experiment.
+
+    | Index | Factor | Meaning                                       |
+    |-------|--------|-----------------------------------------------|
+    | a - 1 | f_g{a} | scales nominal phi_a in the gravity compensation |
+
+    Actions outside the box or not finite raise `ValueError`.
+
+    ## Observation Space
+
+    `Box(-1, 1, (2n + 6,), float32)`. Factors are mapped to [-1, 1] over the
+    action box; frequencies (rad/s) through `tanh(omega / 4)`.
+
+    | Index        | Observation                                                |
+    |--------------|------------------------------------------------------------|
+    | 0            | fraction of the session used, k / K                        |
+    | 1 .. n       | last factors tried (scaled)                                |
+    | n + 1        | last experiment fell (1) or stood (0); 0 at reset           |
+    | n + 2        | fraction of the horizon the last experiment ran (1 if it stood) |
+    | n + 3        | last mean frequency (scaled), 0 if it fell                  |
+    | n + 4 .. 2n + 3 | best factors so far (scaled): the standing one with the lowest mean frequency; 0 if none |
+    | 2n + 4       | its mean frequency (scaled)                                |
+    | 2n + 5       | whether any experiment has stood yet (0 or 1)              |
+
+    At reset, before any experiment, everything but index 0 is zero.
+
+    ## Rewards
+
+    Potential-based on the session's answer, minus a cost per fall. The
+    answer after k experiments is the best standing factor vector (lowest
+    mean frequency; the box's high corner before any stood); its error is
+    e_k = max_a |true_factor_a - 1|. With the potential
+    P_k = -log10(max(e_k, error_floor)), step k earns
+    `P_k - P_{k-1} - fall_cost * fell_k`, so a session's return is
+    P_K - P_0 minus fall_cost per fall: one decade of precision is worth
+    1, a fall costs `fall_cost` (default 0.5). The truth is used only to
+    compute the reward (privileged training signal); the observation never
+    carries it.
+
+    ## Starting State
+
+    A robot drawn from `self.np_random` (seeded by `reset(seed=...)`),
+    upright at rest; each experiment gives the default push (joint 1 at
+    0.01 rad/s).
+
+    ## Episode End
+
+    Truncated after `session_length` experiments (`truncated=True`);
+    `terminated` is always False (the session has no terminal success:
+    precision can always improve).
+
+    ## Info
+
+    `true_factors` and `factors` of the last experiment, `fell`,
+    `frequency`, `best_factors` (nominal coordinates), `best_true_factors`,
+    `best_error` (e_k), `optimum` (f*), `masses` of the drawn robot,
+    `experiments`, `falls`.
+
+    ## Arguments
+
+    `gym.make("OscIdSearch-1dof", **kwargs)`:
+
+    | Argument       | Default | Meaning                                          |
+    |----------------|---------|--------------------------------------------------|
+    | n_links        | from id | number of links                                  |
+    | session_length | 16      | K, experiments per episode                       |
+    | mass_spread    | 0.3     | link masses uniform in nominal * [1 -+ spread]   |
+    | low, high      | 0.5, 2.5| action box (scalar or per factor)                |
+    | steps          | 5000    | steps per experiment                             |
+    | timestep       | 1/60    | seconds per step                                 |
+    | fall_cost      | 0.5     | reward lost per fall                             |
+    | error_floor    | 1e-4    | precision below which the potential saturates    |
+
+    ## Version History
+
+    * v0: initial release (`OscIdSearch-1dof`, `-2dof`, `-3dof`).
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, **kwargs: Any) -> None:
+        unknown = sorted(set(kwargs) - set(SEARCH_OPTIONS))
+        if unknown:
+            raise ValueError(f"unknown option(s) {unknown}; valid options are {list(SEARCH_OPTIONS)}")
+        n = kwargs.get("n_links", 1)
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+            raise ValueError(f"n_links must be an integer >= 1, got {n!r}")
+        self.n_links = n = int(n)
+        k = kwargs.get("session_length", 16)
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
+            raise ValueError(f"session_length must be an integer >= 1, got {k!r}")
+        self.session_length = int(k)
+        spread = kwargs.get("mass_spread", 0.3)
+        if isinstance(spread, bool) or not isinstance(spread, (int, float)) or not 0 <= spread < 1:
+            raise ValueError(f"mass_spread must be in [0, 1), got {spread!r}")
+        self.mass_spread = float(spread)
+        self.low = np.broadcast_to(np.asarray(kwargs.get("low", 0.5), dtype=float), (n,)).copy()
+        self.high = np.broadcast_to(np.asarray(kwargs.get("high", 2.5), dtype=float), (n,)).copy()
+        if not (np.all(np.isfinite(self.low)) and np.all(np.isfinite(self.high)) and np.all(self.low < self.high)
+                and np.all(self.low > 0)):
+            raise ValueError(f"need 0 < low < high, finite, got low={self.low.tolist()} high={self.high.tolist()}")
+        self.fall_cost = float(kwargs.get("fall_cost", 0.5))
+        if not (math.isfinite(self.fall_cost) and self.fall_cost >= 0):
+            raise ValueError(f"fall_cost must be a non-negative finite number, got {self.fall_cost!r}")
+        self.error_floor = float(kwargs.get("error_floor", 1e-4))
+        if not (math.isfinite(self.error_floor) and self.error_floor > 0):
+            raise ValueError(f"error_floor must be a positive finite number, got {self.error_floor!r}")
+        self.config = ExperimentConfig(timestep=kwargs.get("timestep", 1 / 60), steps=kwargs.get("steps", 5000))
+        self.nominal = ChainParams.make(n)
+        self.nominal_lumped = Lumped.of(self.nominal)
+        self.action_space = spaces.Box(self.low, self.high, shape=(n,), dtype=np.float64)
+        self.observation_space = spaces.Box(-1.0, 1.0, shape=(2 * n + 6,), dtype=np.float32)
+        self.experiment: Experiment | None = None
+        self.params: ChainParams | None = None
+        self.optimum = np.ones(n)
+        self._reset_session()
+
+    def _reset_session(self) -> None:
+        self.k = 0
+        self.falls = 0
+        self.last: tuple[np.ndarray, ExperimentResult] | None = None
+        self.best: tuple[np.ndarray, float] | None = None
+        self.potential = self._potential(self.high.copy())
+
+    def _scale(self, f: np.ndarray) -> np.ndarray:
+        return 2.0 * (f - self.low) / (self.high - self.low) - 1.0
+
+    @staticmethod
+    def _freq(omega: float) -> float:
+        return math.tanh(omega / 4.0)
+
+    def true_factors(self, f: np.ndarray) -> np.ndarray:
+        """(n,) gravity factors on the nominal model as factors relative to the drawn robot."""
+        return np.asarray(f, dtype=float) / self.optimum
+
+    def _potential(self, f: np.ndarray) -> float:
+        err = float(np.max(np.abs(self.true_factors(f) - 1.0)))
+        return -math.log10(max(err, self.error_floor))
+
+    def draw_robot(self) -> ChainParams:
+        """A robot with link masses nominal * U(1 - spread, 1 + spread), from `self.np_random`."""
+        n = self.n_links
+        scale = self.np_random.uniform(1 - self.mass_spread, 1 + self.mass_spread, n)
+        return ChainParams.make(n, masses=self.nominal.masses * scale)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+        super().reset(seed=seed)
+        if options:
+            raise ValueError(f"reset takes no options, got {sorted(options)}")
+        self.params = self.draw_robot()
+        self.experiment = Experiment(self.params, self.config)
+        self.optimum = self.experiment.lumped.phi / self.nominal_lumped.phi
+        self._reset_session()
+        return self._observe(), {"optimum": self.optimum.copy(), "masses": self.params.masses.copy()}
+
+    def full_factors(self, f: np.ndarray) -> np.ndarray:
+        """The (2n - 1,) truth-relative factor vector the experiment runs for gravity factors `f`.
+
+        Coriolis factors are the nominal couplings relative to the truth.
+        """
+        n = self.n_links
+        out = np.empty(n_factors(n))
+        out[:n] = self.true_factors(f)
+        true_h, nom_h = self.experiment.lumped.coupling, self.nominal_lumped.coupling
+        for b in range(1, n):
+            out[n + b - 1] = float(nom_h[0, b] / true_h[0, b])  # H_ab = l_a phi_b: one ratio per b
+        return out
+
+    def check_action(self, action: Any) -> np.ndarray:
+        try:
+            a = np.asarray(action, dtype=np.float64).reshape(self.action_space.shape)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"action must be {self.n_links} gravity factors, got {action!r}") from exc
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be finite, got {a.tolist()}")
+        if np.any(a < self.low) or np.any(a > self.high):
+            raise ValueError(f"action {a.tolist()} outside the box [{self.low.tolist()}, {self.high.tolist()}]")
+        return a
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        if self.experiment is None:
+            raise RuntimeError("call reset() before step()")
+        if self.k >= self.session_length:
+            raise RuntimeError(f"session of {self.session_length} experiments is over; call reset()")
+        f = self.check_action(action)
+        result = self.experiment.run(self.full_factors(f))
+        self.k += 1
+        self.last = (f, result)
+        omega = float(np.mean(result.frequency))
+        if result.fell:
+            self.falls += 1
+        elif self.best is None or omega < self.best[1]:
+            self.best = (f.copy(), omega)
+        answer = self.best[0] if self.best is not None else self.high
+        potential = self._potential(answer)
+        reward = potential - self.potential - self.fall_cost * float(result.fell)
+        self.potential = potential
+        truncated = self.k >= self.session_length
+        info = {
+            "factors": f.copy(),
+            "true_factors": self.true_factors(f),
+            "fell": bool(result.fell),
+            "frequency": result.frequency.copy(),
+            "best_factors": answer.copy(),
+            "best_true_factors": self.true_factors(answer),
+            "best_error": float(np.max(np.abs(self.true_factors(answer) - 1.0))),
+            "optimum": self.optimum.copy(),
+            "masses": self.params.masses.copy(),
+            "experiments": self.k,
+            "falls": self.falls,
+        }
+        return self._observe(), float(reward), False, bool(truncated), info
+
+    def _observe(self) -> np.ndarray:
+        n = self.n_links
+        obs = np.zeros(2 * n + 6, dtype=np.float64)
+        obs[0] = self.k / self.session_length
+        if self.last is not None:
+            f, r = self.last
+            obs[1 : n + 1] = self._scale(f)
+            obs[n + 1] = float(r.fell)
+            obs[n + 2] = r.steps_run / self.config.steps if r.fell else 1.0
+            obs[n + 3] = 0.0 if r.fell else self._freq(float(np.mean(r.frequency)))
+        if self.best is not None:
+            obs[n + 4 : 2 * n + 4] = self._scale(self.best[0])
+            obs[2 * n + 4] = self._freq(self.best[1])
+            obs[2 * n + 5] = 1.0
+        return np.clip(obs, -1.0, 1.0).astype(np.float32)
