@@ -34,3 +34,10 @@ for _env_id, _n in ENV_IDS.items():
         kwargs={"n_links": _n},
         disable_env_checker=False,
     )
+
+#: Learn-to-search ids (an episode is a session of K experiments, see
+#: `osc_env.search_env.OscIdSearchEnv`) and their number of links.
+SEARCH_ENV_IDS: dict[str, int] = {"OscIdSearch-1dof": 1, "OscIdSearch-2dof": 2, "OscIdSearch-3dof": 3}
+
+for _env_id, _n in SEARCH_ENV_IDS.items():
+    register(id=_env_id, entry_point="osc_env.search_env:OscIdSearchEnv", kwargs={"n_links": _n})
