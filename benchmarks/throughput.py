@@ -35,7 +35,6 @@ from mujoco.batch import Batch
 import osc_env
 from osc_env.dynamics import scaled_terms
 from osc_env.experiment import Experiment
-from osc_env.measure import Meter
 from osc_env.robot import ChainParams
 
 
@@ -68,7 +67,7 @@ def naive_experiment(exp: Experiment, factors: np.ndarray) -> tuple[np.ndarray, 
             last = k - 1
             break
         qs[k], vs[k] = d.qpos, d.qvel
-    meter = Meter(qs[None, 0], vs[None, 0], exp.config.timestep)
+    meter = exp.config.meter(qs[None, 0], vs[None, 0])
     valid = np.zeros((1, steps), dtype=bool)
     valid[0, :last] = True
     meter.update(qs[None, 1:], vs[None, 1:], 1, valid)

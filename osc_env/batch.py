@@ -20,7 +20,6 @@ from mujoco.batch import Batch
 
 from osc_env.dynamics import check_factors, kernel_columns, n_factors, scaled_terms
 from osc_env.experiment import Experiment, ExperimentResult, check_seed, make_result, quiet_mujoco
-from osc_env.measure import Meter
 
 CHUNK = 256  # steps per measurement chunk: (CHUNK, n, N) buffers
 
@@ -117,7 +116,7 @@ def run_batch(
         z0 = noise.draw(1, alive)[0]
         q_t = q_t + sq * z0[0]
         v_t = v_t + sv * z0[1]
-    meter = Meter(q_t.T, v_t.T, cfg.timestep)
+    meter = cfg.meter(q_t.T, v_t.T)
     traj_q = traj_v = None
     if record:
         traj_q = np.zeros((count, steps + 1, n))

@@ -64,6 +64,9 @@ class ExperimentConfig:
         delay: control delay in steps: the torque sent at step k is computed
             from the readings k - delay steps earlier (zero before that, the
             compensation of the arm held upright at rest).
+        hysteresis: the measurement counts a zero crossing of a reading only
+            once it has left a band of this many noise standard deviations
+            (`osc_env.measure`); no band without noise.
     """
 
     timestep: float = 1 / 60
@@ -76,6 +79,7 @@ class ExperimentConfig:
     angle_noise: float = 0.0
     rate_noise: float = 0.0
     delay: int = 0
+    hysteresis: float = 3.0
 
     def __post_init__(self) -> None:
         _check_real("timestep", self.timestep, allow_low=False, unit=" s")
@@ -94,10 +98,21 @@ class ExperimentConfig:
         _check_real("rate_noise", self.rate_noise, unit=" rad/s")
         if isinstance(self.delay, bool) or not isinstance(self.delay, (int, np.integer)) or self.delay < 0:
             raise ValueError(f"delay must be an integer >= 0 steps, got {self.delay!r}")
+        _check_real("hysteresis", self.hysteresis, unit=" noise standard deviations")
 
     @property
     def noisy(self) -> bool:
         return self.angle_noise > 0 or self.rate_noise > 0
+
+    def meter(self, q0: np.ndarray, qdot0: np.ndarray) -> Meter:
+        """A `Meter` for readings starting at (q0, qdot0), (N, n) each, with this config's bands."""
+        return Meter(
+            q0,
+            qdot0,
+            self.timestep,
+            band_q=self.hysteresis * self.angle_noise,
+            band_v=self.hysteresis * self.rate_noise,
+        )
 
     def model_options(self) -> dict[str, float | str | None]:
         """The options of `make_model` this config sets."""
@@ -320,7 +335,7 @@ class Experiment:
     ) -> ExperimentResult:
         steps = self.config.steps
         last = steps if fall_step is None else fall_step - 1  # last sample measured
-        meter = Meter(qs[None, 0], vs[None, 0], self.config.timestep)
+        meter = self.config.meter(qs[None, 0], vs[None, 0])
         valid = np.zeros((1, steps), dtype=bool)
         valid[0, :last] = True
         meter.update(qs[None, 1:], vs[None, 1:], 1, valid)

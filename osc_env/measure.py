@@ -9,6 +9,12 @@ samples. That resolves frequencies down to one quarter period per horizon,
 finer than whole periods. The paper's count is kept as `periods`: half the
 number of sign changes of q.
 
+Noisy readings chatter around zero, so a crossing counts only once the signal
+has left a band of half-width h on the other side (a Schmitt trigger): the
+event is the last raw zero crossing before the exit. With h = 0 this is
+exactly "every sign change". The engines set h to a multiple of the sensor
+noise (`ExperimentConfig.hysteresis`), zero without noise.
+
 `Meter` accumulates over chunks of samples so a batch of many long
 experiments never has to hold whole trajectories; one experiment is one
 chunk. Both paths run the same array code, so they agree to the bit.
@@ -19,24 +25,66 @@ from __future__ import annotations
 import numpy as np
 
 
+class _Crossings:
+    """Schmitt-trigger zero crossings of one signal, for (N, n) channels."""
+
+    def __init__(self, start: np.ndarray, band: float) -> None:
+        self.band = float(band)
+        self.prev = np.array(start, dtype=float)
+        # Confirmed side (+1 / -1), 0 until the signal first leaves the band.
+        self.side = np.where(np.abs(self.prev) > self.band, np.sign(self.prev), 0.0)
+        self.last_raw = np.zeros(self.prev.shape)  # time of the last raw zero crossing
+        self.count = np.zeros(self.prev.shape, dtype=np.int64)
+        self.last_event = np.zeros(self.prev.shape)
+
+    def update(self, x: np.ndarray, mask: np.ndarray, t_prev: np.ndarray, dt: float) -> None:
+        """x: (N, K, n) samples; mask: (N, K, 1) valid; t_prev: (1, K, 1) time of each predecessor."""
+        before = np.concatenate([self.prev[:, None, :], x[:, :-1, :]], axis=1)
+        k = x.shape[1]
+        steps = np.arange(k)[None, :, None]
+        raw = (before * x < 0.0) & mask
+        with np.errstate(invalid="ignore", divide="ignore"):
+            t_raw = np.where(raw, t_prev + dt * (before / (before - x)), 0.0)
+        # Time of the last raw crossing at or before each sample (carried in).
+        last_raw_idx = np.maximum.accumulate(np.where(raw, steps, -1), axis=1)
+        t_last = np.where(
+            last_raw_idx >= 0, np.take_along_axis(t_raw, np.maximum(last_raw_idx, 0), axis=1), self.last_raw[:, None, :]
+        )
+        # Side confirmed at each sample: the sign at the last exit from the band.
+        exits = (np.abs(x) > self.band) & mask
+        last_exit_idx = np.maximum.accumulate(np.where(exits, steps, -1), axis=1)
+        side = np.where(
+            last_exit_idx >= 0,
+            np.sign(np.take_along_axis(x, np.maximum(last_exit_idx, 0), axis=1)),
+            self.side[:, None, :],
+        )
+        side_before = np.concatenate([self.side[:, None, :], side[:, :-1, :]], axis=1)
+        event = exits & (side_before != 0) & (side != side_before)
+        self.count += event.sum(axis=1)
+        self.last_event = np.maximum(self.last_event, np.where(event, t_last, 0.0).max(axis=1))
+        self.side = side[:, -1, :]
+        self.last_raw = t_last[:, -1, :]
+
+    def carry(self, x_last: np.ndarray, has: np.ndarray) -> None:
+        self.prev = np.where(has[:, None], x_last, self.prev)
+
+
 class Meter:
     """Running per-joint measurement of N experiments with n joints.
 
     Args:
-        q0: (N, n) joint angles at t = 0.
-        qdot0: (N, n) joint rates at t = 0 (the push).
+        q0: (N, n) joint-angle readings at t = 0.
+        qdot0: (N, n) joint-rate readings at t = 0 (the push).
         timestep: seconds between samples.
+        band_q: Schmitt band half-width for q (rad); 0 counts every sign change.
+        band_v: the same for qdot (rad/s).
     """
 
-    def __init__(self, q0: np.ndarray, qdot0: np.ndarray, timestep: float) -> None:
+    def __init__(self, q0: np.ndarray, qdot0: np.ndarray, timestep: float, *, band_q: float = 0.0, band_v: float = 0.0) -> None:
         self.dt = float(timestep)
-        self.prev_q = np.array(q0, dtype=float)
-        self.prev_v = np.array(qdot0, dtype=float)
-        shape = self.prev_q.shape
-        self.q_crossings = np.zeros(shape, dtype=np.int64)
-        self.v_crossings = np.zeros(shape, dtype=np.int64)
-        self.last_event = np.zeros(shape)
-        self.amplitude = np.zeros(shape)
+        self.q = _Crossings(q0, band_q)
+        self.v = _Crossings(qdot0, band_v)
+        self.amplitude = np.zeros(self.q.prev.shape)
 
     def update(self, q: np.ndarray, qdot: np.ndarray, first_step: int, valid: np.ndarray) -> None:
         """Take samples of steps first_step .. first_step + K - 1.
@@ -50,28 +98,19 @@ class Meter:
         k = q.shape[1]
         if k == 0:
             return
-        prev_q = np.concatenate([self.prev_q[:, None, :], q[:, :-1, :]], axis=1)
-        prev_v = np.concatenate([self.prev_v[:, None, :], qdot[:, :-1, :]], axis=1)
         mask = valid[:, :, None]
         # Sample j of the chunk is step first_step + j; its predecessor sits
         # one timestep earlier.
         t_prev = (np.arange(first_step - 1, first_step - 1 + k, dtype=float) * self.dt)[None, :, None]
-        self._events(prev_q, q, mask, t_prev, self.q_crossings)
-        self._events(prev_v, qdot, mask, t_prev, self.v_crossings)
+        self.q.update(q, mask, t_prev, self.dt)
+        self.v.update(qdot, mask, t_prev, self.dt)
         self.amplitude = np.maximum(self.amplitude, np.max(np.where(mask, np.abs(q), 0.0), axis=1))
         # Carry the last valid sample of each experiment into the next chunk.
         has = valid.any(axis=1)
         last = np.where(has, valid.shape[1] - 1 - np.argmax(valid[:, ::-1], axis=1), 0)
         rows = np.arange(q.shape[0])
-        self.prev_q = np.where(has[:, None], q[rows, last], self.prev_q)
-        self.prev_v = np.where(has[:, None], qdot[rows, last], self.prev_v)
-
-    def _events(self, before: np.ndarray, after: np.ndarray, mask: np.ndarray, t_prev: np.ndarray, count: np.ndarray) -> None:
-        crossed = (before * after < 0.0) & mask
-        with np.errstate(invalid="ignore", divide="ignore"):
-            t = np.where(crossed, t_prev + self.dt * (before / (before - after)), 0.0)
-        count += crossed.sum(axis=1)
-        self.last_event = np.maximum(self.last_event, t.max(axis=1))
+        self.q.carry(q[rows, last], has)
+        self.v.carry(qdot[rows, last], has)
 
     def results(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Per-joint measurement, each (N, n).
@@ -84,7 +123,8 @@ class Meter:
                 frequency rests on less than one period.
             amplitude: peak |q| (rad).
         """
-        events = self.q_crossings + self.v_crossings
+        events = self.q.count + self.v.count
+        last = np.maximum(self.q.last_event, self.v.last_event)
         with np.errstate(invalid="ignore", divide="ignore"):
-            freq = np.where(events > 0, np.pi * events / (2.0 * self.last_event), 0.0)
-        return self.q_crossings / 2.0, freq, self.q_crossings < 2, self.amplitude.copy()
+            freq = np.where(events > 0, np.pi * events / (2.0 * last), 0.0)
+        return self.q.count / 2.0, freq, self.q.count < 2, self.amplitude.copy()

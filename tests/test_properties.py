@@ -17,7 +17,10 @@ positive = st.floats(0.05, 5.0, allow_nan=False)
 def robots(draw, max_links: int = 5) -> ChainParams:
     n = draw(st.integers(1, max_links))
     lengths = np.array(draw(st.lists(st.floats(0.1, 3.0), min_size=n, max_size=n)))
-    fractions = np.array(draw(st.lists(st.floats(0.0, 1.0), min_size=n, max_size=n)))
+    # MuJoCo's compiler snaps an inertial offset below ~1e-6 m onto the body
+    # frame (body_sameframe), so centres of mass start at 1e-4 of the length.
+    fraction = st.one_of(st.just(0.0), st.floats(1e-4, 1.0))
+    fractions = np.array(draw(st.lists(fraction, min_size=n, max_size=n)))
     return ChainParams.make(
         n,
         lengths=lengths,

@@ -110,3 +110,16 @@ def test_mujoco_instability_is_a_fall_not_noise_or_nan(capfd) -> None:
     assert all(r.fell and np.all(np.isfinite(r.frequency)) and np.all(np.isfinite(r.amplitude)) for r in batch)
     out, err = capfd.readouterr()
     assert "WARNING" not in out + err
+
+
+def test_hysteresis_makes_noisy_frequencies_honest() -> None:
+    """With 1e-4 rad and rad/s of reading noise, the 3-sigma band keeps the 1-DOF
+    frequency within 5% of the linear theory, where counting every sign change
+    overestimates it several times near f = 1."""
+    f = np.array([[1.1], [1.01], [1.001]])
+    theory = [Experiment(ChainParams.make(1)).lumped.linear_frequencies(x)[0] for x in f]
+    banded = one_dof(angle_noise=1e-4, rate_noise=1e-4).run_batch(f, seeds=[0, 1, 2])
+    raw = one_dof(angle_noise=1e-4, rate_noise=1e-4, hysteresis=0.0).run_batch(f, seeds=[0, 1, 2])
+    for b, r, w in zip(banded, raw, theory):
+        assert b.frequency[0] == pytest.approx(w, rel=0.05)
+    assert raw[2].frequency[0] > 2 * theory[2]
