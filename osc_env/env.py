@@ -46,6 +46,7 @@ OPTIONS = (
     "rate_noise",
     "delay",
     "randomize",
+    "hysteresis",
     "render_mode",
     "width",
     "height",
@@ -156,6 +157,7 @@ class OscIdEnv(gym.Env):
     | angle_noise   | 0.0             | std of joint-angle reading noise (rad), seeded        |
     | rate_noise    | 0.0             | std of joint-rate reading noise (rad/s), seeded       |
     | delay         | 0               | control delay (steps)                                 |
+    | hysteresis    | 3.0             | crossing band of the measurement, in noise standard deviations |
     | randomize     | 0.0             | r: each reset draws the true robot's masses, lengths and centres of mass uniformly within +-r (relative) of nominal |
     | render_mode   | None            | "rgb_array" for MuJoCo frames                         |
     | width, height | 480, 480        | frame size                                            |
@@ -193,6 +195,7 @@ class OscIdEnv(gym.Env):
             angle_noise=opts.get("angle_noise", 0.0),
             rate_noise=opts.get("rate_noise", 0.0),
             delay=opts.get("delay", 0),
+            hysteresis=opts.get("hysteresis", 3.0),
         )
         self.fall_penalty = check_fall_penalty(opts.get("fall_penalty", DEFAULT_FALL_PENALTY))
         self.randomize = opts.get("randomize", 0.0)
