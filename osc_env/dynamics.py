@@ -18,7 +18,6 @@ a < b (and its mirror H_ba). With all factors 1 the compensation is the bias.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -61,14 +60,14 @@ class Lumped:
     @classmethod
     def of(cls, params: ChainParams, *, g: float = GRAVITY) -> Lumped:
         n = params.n
-        m, l, c, inertia = params.masses, params.lengths, params.coms, params.inertias
+        m, length, c, inertia = params.masses, params.lengths, params.coms, params.inertias
         beyond = np.array([m[k + 1 :].sum() for k in range(n)])  # M_k
-        phi = m * c + l * beyond
+        phi = m * c + length * beyond
         coupling = np.zeros((n, n))
         for a in range(n):
             for b in range(a + 1, n):
-                coupling[a, b] = coupling[b, a] = l[a] * phi[b]
-        diag = inertia + m * c**2 + l**2 * beyond
+                coupling[a, b] = coupling[b, a] = length[a] * phi[b]
+        diag = inertia + m * c**2 + length**2 * beyond
         return cls(phi, coupling, diag, float(g))
 
     def mass_matrix_upright(self) -> np.ndarray:
@@ -176,7 +175,9 @@ def kernel_columns(s: np.ndarray, c: np.ndarray, w2: np.ndarray, gphi: np.ndarra
     return np.cumsum(q_abs[::-1], axis=0)[::-1]
 
 
-def kernel_scalar(s: list[float], c: list[float], w2: list[float], gphi: list[float], coupling: list[list[float]]) -> list[float]:
+def kernel_scalar(
+    s: list[float], c: list[float], w2: list[float], gphi: list[float], coupling: list[list[float]]
+) -> list[float]:
     """`kernel_columns` for one state, on Python floats (the single-experiment hot path)."""
     n = len(s)
     tau = [0.0] * n

@@ -158,7 +158,7 @@ class OscIdEnv(gym.Env):
     | rate_noise    | 0.0             | std of joint-rate reading noise (rad/s), seeded       |
     | delay         | 0               | control delay (steps)                                 |
     | hysteresis    | 3.0             | crossing band of the measurement, in noise standard deviations |
-    | randomize     | 0.0             | r: each reset draws the true robot's masses, lengths and centres of mass uniformly within +-r (relative) of nominal |
+    | randomize     | 0.0             | r: each reset draws masses, lengths, coms within +-r of nominal |
     | render_mode   | None            | "rgb_array" for MuJoCo frames                         |
     | width, height | 480, 480        | frame size                                            |
 
@@ -257,7 +257,9 @@ class OscIdEnv(gym.Env):
         inertias = masses * lengths**2 / 12 if self._rod_inertia else nom.inertias * scale()
         return ChainParams.make(n, lengths=lengths, masses=masses, coms=coms, inertias=inertias)
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         if options:
             raise ValueError(f"reset takes no options, got {sorted(options)}")
@@ -279,7 +281,8 @@ class OscIdEnv(gym.Env):
             raise ValueError(f"action must be {self.action_space.shape[0]} mass factors, got {action!r}") from exc
         if a.shape != self.action_space.shape:
             raise ValueError(
-                f"action must have shape {self.action_space.shape} ({', '.join(self.factor_names)}), got shape {a.shape}"
+                f"action must have shape {self.action_space.shape} ({', '.join(self.factor_names)}), "
+                f"got shape {a.shape}"
             )
         if not np.all(np.isfinite(a)):
             raise ValueError(f"action must be finite, got {a.tolist()}")

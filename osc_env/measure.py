@@ -80,7 +80,9 @@ class Meter:
         band_v: the same for qdot (rad/s).
     """
 
-    def __init__(self, q0: np.ndarray, qdot0: np.ndarray, timestep: float, *, band_q: float = 0.0, band_v: float = 0.0) -> None:
+    def __init__(
+        self, q0: np.ndarray, qdot0: np.ndarray, timestep: float, *, band_q: float = 0.0, band_v: float = 0.0
+    ) -> None:
         self.dt = float(timestep)
         self.q = _Crossings(q0, band_q)
         self.v = _Crossings(qdot0, band_v)

@@ -69,7 +69,7 @@ def test_periods_drop_monotonically_towards_one(experiments: dict, n: int) -> No
         result = experiments[n].run(f)
         assert not result.fell
         periods.append(result.periods[0])
-    assert all(a >= b for a, b in zip(periods, periods[1:])), periods
+    assert all(a >= b for a, b in zip(periods, periods[1:], strict=False)), periods
     assert periods[0] > periods[-1]
 
 
@@ -120,7 +120,7 @@ def test_batch_equals_single_to_the_bit(experiments: dict, n: int) -> None:
     pushes = rng.normal(0, 0.02, (12, n))
     batch = exp.run_batch(factors, pushes=pushes, record=True)
     assert any(r.fell for r in batch) and not all(r.fell for r in batch)
-    for f, p, b in zip(factors, pushes, batch):
+    for f, p, b in zip(factors, pushes, batch, strict=True):
         single = exp.run(f, push=p, record=True)
         assert b.same_measurement(single)
         assert np.array_equal(b.qpos, single.qpos) and np.array_equal(b.qvel, single.qvel)
@@ -131,7 +131,7 @@ def test_batch_all_fall_and_short_horizons(experiments: dict) -> None:
     factors = np.array([[0.5, 0.5, 1.0], [0.6, 0.9, 1.0]])
     batch = exp.run_batch(factors)
     assert all(r.fell for r in batch)
-    for f, b in zip(factors, batch):
+    for f, b in zip(factors, batch, strict=True):
         assert b.same_measurement(exp.run(f))
         assert np.all(np.isfinite(b.frequency)) and np.all(np.isfinite(b.amplitude))
 

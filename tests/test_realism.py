@@ -61,7 +61,7 @@ def test_delay_changes_the_run_and_batch_still_equals_single() -> None:
     delayed = one_dof(steps=2000, delay=2)
     assert not base.run([1.2]).same_measurement(delayed.run([1.2]))
     factors = np.array([[1.2], [1.05], [0.97]])
-    for f, b in zip(factors, delayed.run_batch(factors)):
+    for f, b in zip(factors, delayed.run_batch(factors), strict=True):
         assert b.same_measurement(delayed.run(f))
 
 
@@ -120,6 +120,6 @@ def test_hysteresis_makes_noisy_frequencies_honest() -> None:
     theory = [Experiment(ChainParams.make(1)).lumped.linear_frequencies(x)[0] for x in f]
     banded = one_dof(angle_noise=1e-4, rate_noise=1e-4).run_batch(f, seeds=[0, 1, 2])
     raw = one_dof(angle_noise=1e-4, rate_noise=1e-4, hysteresis=0.0).run_batch(f, seeds=[0, 1, 2])
-    for b, r, w in zip(banded, raw, theory):
+    for b, w in zip(banded, theory, strict=True):
         assert b.frequency[0] == pytest.approx(w, rel=0.05)
     assert raw[2].frequency[0] > 2 * theory[2]
