@@ -1,0 +1,278 @@
+"""MuJoCo's own identification (`mujoco.sysid`, the `mujoco[sysid]` extra) on the excitation data.
+
+`mujoco.sysid` is simulation-error identification: it recompiles an
+`MjSpec` with candidate parameters, rolls the model out under the recorded
+controls from recorded initial states (`mujoco.rollout`) and minimises the
+difference to the recorded sensors with MuJoCo's own Levenberg-Marquardt
+least squares (`mujoco.minimize.least_squares`, finite-difference Jacobian).
+
+## Setup used here
+
+- Data: the same excitation experiment as `baselines.least_squares`
+  (computed-torque tracking of a sum of sines about upright, 5000 steps of
+  1/60 s = 83.3 s by default, one experiment), with the rates recorded
+  (`derivatives="simulator"`), so the angles and torques, and their noise,
+  are those the least-squares baseline sees.
+- Model: the nominal chain (paper defaults: 1 kg, 1 m slender rods, the
+  known lengths) with `jointpos` and `jointvel` sensors added through
+  `MjSpec`.
+- Parameters, per link k: mass m_k (0.1 to 5 kg), centre of mass c_k (the
+  body's `ipos` z, 0 to l_k) and rotational inertia I_k (`inertia`,
+  isotropic, 1e-3 to 1 kg m^2), each written into the spec by a modifier.
+- Multiple shooting: the upright chain is unstable open loop, so one rollout
+  over 83 s under the recorded torques diverges for any wrong parameter.
+  The recording is cut into segments of `segment` steps (default 60, 1 s);
+  each starts from its own recorded state, and all are residuals of one
+  problem (`ModelSequences` with one sequence per segment).
+- Conversion: the identified (m, c, I) go through `Lumped.of` to phi, H, J;
+  factors = phi_est / phi_true (gravity) and the same scale fit as least
+  squares for the couplings (`baselines.least_squares.to_factors`). Masses
+  alone are not identifiable (e.g. m_n and m_{n-1} c_{n-1} only enter
+  through phi_{n-1}); the lumped parameters are.
+
+Failures: a non-finite optimum, or any end of MuJoCo's least squares but
+its two convergence tests (norm(dx) < tol, norm(gradient) < tol), i.e.
+maximum iterations, insufficient reduction or a failed factorisation,
+raise `RuntimeError`.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from baselines.least_squares import ExcitationConfig, ExcitationData, noise_from, run_excitation, to_factors
+from osc_env.dynamics import Lumped
+from osc_env.robot import ChainParams, make_model
+from search.base import Evaluation, SearchResult, Strategy, register
+
+
+def import_sysid() -> Any:
+    """`mujoco.sysid`, or a RuntimeError saying which extra is missing."""
+    import mujoco.sysid as sysid
+
+    if not hasattr(sysid, "optimize"):  # the package swallows ModuleNotFoundError of its extras
+        try:
+            from mujoco.sysid._src import parameter  # noqa: F401
+        except ModuleNotFoundError as exc:
+            raise RuntimeError(
+                f"mujoco.sysid needs the mujoco[sysid] extra ({exc}); "
+                "install it with: pip install 'mujoco[sysid]' -c constraints.txt"
+            ) from exc
+        raise RuntimeError("mujoco.sysid is present but exports no optimize(); unsupported MuJoCo version")
+    return sysid
+
+
+def sysid_spec(params: ChainParams, *, timestep: float = 1 / 60, integrator: str = "euler") -> mujoco.MjSpec:
+    """The chain's `MjSpec` with `q{k}` (jointpos) and `v{k}` (jointvel) sensors."""
+    spec = mujoco.MjSpec.from_string(make_model(params, timestep=timestep, integrator=integrator))
+    for kind, prefix in ((mujoco.mjtSensor.mjSENS_JOINTPOS, "q"), (mujoco.mjtSensor.mjSENS_JOINTVEL, "v")):
+        for k in range(1, params.n + 1):
+            spec.add_sensor(name=f"{prefix}{k}", type=kind, objtype=mujoco.mjtObj.mjOBJ_JOINT, objname=f"joint{k}")
+    return spec
+
+
+def _setter(body: str, attribute: str) -> Any:
+    """A `mujoco.sysid` modifier writing a scalar parameter into `body`'s inertial.
+
+    mass -> `mass`; ipos -> centre of mass at (0, 0, value) along the link;
+    inertia -> isotropic diagonal inertia (value, value, value).
+    """
+
+    def modify(spec: mujoco.MjSpec, param: Any) -> None:
+        v = float(param.value[0])
+        target = spec.body(body)
+        if attribute == "mass":
+            target.mass = v
+        elif attribute == "ipos":
+            target.ipos = [0.0, 0.0, v]
+        else:
+            target.inertia = [v, v, v]
+
+    return modify
+
+
+@dataclass(frozen=True)
+class SysidEstimate:
+    """What `mujoco.sysid` identified.
+
+    Attributes:
+        masses, coms, inertias: (n,) identified link parameters.
+        lumped: their lumped parameters.
+        factors: (2n - 1,) estimate / truth.
+        cost: final sum of squared residuals.
+        iterations: optimiser iterations.
+        segments: number of shooting segments.
+        seconds: wall time of the optimisation.
+    """
+
+    masses: np.ndarray
+    coms: np.ndarray
+    inertias: np.ndarray
+    lumped: Lumped
+    factors: np.ndarray
+    cost: float
+    iterations: int
+    segments: int
+    seconds: float
+
+
+def identify_sysid(
+    data: ExcitationData,
+    truth: Lumped,
+    *,
+    lengths: np.ndarray,
+    segment: int = 60,
+    max_iters: int = 100,
+    nthread: int | None = None,
+    verbose: bool = False,
+) -> SysidEstimate:
+    """Identify masses, centres of mass and inertias with `mujoco.sysid` from excitation data.
+
+    Args:
+        data: the excitation recorded with `derivatives="simulator"` (raw q,
+            qdot and tau at every step).
+        truth: the true lumped parameters (only to express the estimate as factors).
+        lengths: (n,) the known link lengths (m).
+        segment: steps per shooting segment (>= 2).
+        max_iters: optimiser iteration limit.
+        nthread: rollout threads (None: all CPUs).
+        verbose: print the optimiser's iterations.
+
+    Raises:
+        ValueError: data without raw rates, or a bad segment length.
+        RuntimeError: the optimiser did not converge or returned non-finite values.
+    """
+    sysid = import_sysid()
+    if data.source != "simulator":
+        raise ValueError(f"mujoco.sysid needs the recorded rates (derivatives='simulator'), got {data.source!r}")
+    if isinstance(segment, bool) or not isinstance(segment, (int, np.integer)) or segment < 2:
+        raise ValueError(f"segment must be an integer >= 2 steps, got {segment!r}")
+    n = data.q.shape[1]
+    lengths = np.asarray(lengths, dtype=float)
+    nominal = ChainParams.make(n, lengths=lengths)
+    dt = data.timestep
+    spec = sysid_spec(nominal, timestep=dt)
+    model = spec.compile()
+    starts = range(0, data.q.shape[0] - segment + 1, segment)
+    if len(starts) == 0:
+        raise ValueError(f"excitation of {data.q.shape[0]} samples is shorter than one segment ({segment})")
+    inits, controls, sensors, names = [], [], [], []
+    for s, k0 in enumerate(starts):
+        sl = slice(k0, k0 + segment)
+        inits.append(sysid.create_initial_state(model, data.q[k0], data.qdot[k0]))
+        controls.append(sysid.TimeSeries(np.arange(segment) * dt, data.tau[sl]))
+        # A rollout's sensor row i is read before step i and stamped with the time after it.
+        sensors.append(sysid.TimeSeries.from_names(np.arange(1, segment + 1) * dt,
+                                                   np.hstack([data.q[sl], data.qdot[sl]]), model))
+        names.append(f"segment{s}")
+    sequences = sysid.ModelSequences("oscid_chain", spec, names, inits, controls, sensors)
+    params = sysid.ParameterDict()
+    for k in range(n):
+        body, length = f"link{k + 1}", float(lengths[k])
+        params.add(sysid.Parameter(f"{body}_mass", nominal=float(nominal.masses[k]), min_value=0.1, max_value=5.0,
+                                   modifier=_setter(body, "mass")))
+        params.add(sysid.Parameter(f"{body}_com", nominal=length / 2, min_value=0.0, max_value=length,
+                                   modifier=_setter(body, "ipos")))
+        params.add(sysid.Parameter(f"{body}_inertia", nominal=float(nominal.inertias[k]), min_value=1e-3,
+                                   max_value=1.0, modifier=_setter(body, "inertia")))
+    kwargs: dict[str, Any] = {"models_sequences": [sequences]}
+    if nthread is not None:
+        kwargs["n_threads"] = int(nthread)
+    residual_fn = sysid.build_residual_fn(**kwargs)
+    start = time.time()
+    out = io.StringIO()
+    opt, result = sysid.optimize(initial_params=params, residual_fn=residual_fn, optimizer="mujoco",
+                                 verbose=False, max_iters=max_iters, output=out)
+    seconds = time.time() - start
+    log = out.getvalue()
+    if verbose:
+        print(log)
+    iterations = len(result.extras.get("objective", []))
+    x = np.asarray(result.x, dtype=float)
+    if not np.all(np.isfinite(x)):
+        raise RuntimeError(f"mujoco.sysid returned non-finite parameters {x.tolist()}")
+    ended = [line for line in log.splitlines() if line.startswith("Terminated")]
+    ok = ("norm(dx) < tol." in ended[-1] or "norm(gradient) < tol." in ended[-1]) if ended else False
+    if not ok:
+        raise RuntimeError(f"mujoco.sysid did not converge: {ended[-1] if ended else 'no termination message'}")
+    masses = np.array([float(opt[f"link{k + 1}_mass"].value[0]) for k in range(n)])
+    coms = np.array([float(opt[f"link{k + 1}_com"].value[0]) for k in range(n)])
+    inertias = np.array([float(opt[f"link{k + 1}_inertia"].value[0]) for k in range(n)])
+    est = Lumped.of(ChainParams.make(n, lengths=lengths, masses=masses, coms=coms, inertias=inertias), g=truth.g)
+    residuals, _, _ = residual_fn(x, opt)
+    cost = float(sum(np.sum(np.square(r)) for r in residuals))
+    return SysidEstimate(masses, coms, inertias, est, to_factors(est, truth), cost, iterations, len(names), seconds)
+
+
+@register("mujoco-sysid")
+class MujocoSysidStrategy(Strategy):
+    """`mujoco.sysid` as a strategy: one excitation run, one simulation-error fit.
+
+    Cost: 1 experiment (the excitation, `steps` plant steps, 83.3 s by
+    default), plus 1 oscillation experiment with the estimated factors when
+    the budget allows (`verify`), as for `least-squares`.
+
+    Options:
+        angle_noise, rate_noise, torque_noise: sensor noise (rad, rad/s,
+            N m); None: what the experiment declares, else 0.
+        steps: excitation length in plant steps (default 5000).
+        segment: shooting segment length in steps (default 60).
+        max_iters: optimiser iterations (default 100).
+        verify: run the oscillation check when budget >= 2 (default True).
+    """
+
+    def __init__(self, *, angle_noise: float | None = None, rate_noise: float | None = None,
+                 torque_noise: float | None = None, steps: int = 5000, segment: int = 60, max_iters: int = 100,
+                 verify: bool = True, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.angle_noise, self.rate_noise, self.torque_noise = angle_noise, rate_noise, torque_noise
+        self.steps = steps
+        self.segment = segment
+        self.max_iters = int(max_iters)
+        self.verify = bool(verify)
+        self.estimate: SysidEstimate | None = None
+        ExcitationConfig(steps=steps)
+
+    def ask(self) -> np.ndarray:
+        raise RuntimeError("mujoco-sysid runs its own excitation experiment; call optimize(objective)")
+
+    def optimize(self, objective: Any, *, callback: Any = None) -> SearchResult:
+        exp = objective.experiment
+        if exp.n != self.n_links:
+            raise ValueError(f"strategy built for {self.n_links} links, objective has {exp.n}")
+
+        def level(name: str, given: float | None) -> float:
+            return noise_from(objective, name) if given is None else given
+
+        cfg = ExcitationConfig(steps=self.steps, angle_noise=level("angle_noise", self.angle_noise),
+                               rate_noise=level("rate_noise", self.rate_noise),
+                               torque_noise=level("torque_noise", self.torque_noise), derivatives="simulator")
+        data = run_excitation(exp.params, config=cfg, model=exp.model, rng=self.rng)
+        if hasattr(objective, "experiments"):
+            objective.experiments += 1  # the excitation run is one experiment
+        self.estimate = identify_sysid(data, exp.lumped, lengths=exp.params.lengths, segment=self.segment,
+                                       max_iters=self.max_iters, nthread=getattr(objective, "nthread", None))
+        f = self.estimate.factors
+        self.history.append(Evaluation(f.copy(), math.inf, False))
+        if self.verify and self.remaining > 0:
+            x = np.clip(f, self.low, self.high)[None]
+            values, fell = objective.evaluate_batch(x)
+            self.history.append(Evaluation(x[0].copy(), float(values[0]), bool(fell[0])))
+        if callback is not None:
+            callback(self)
+        return self.result
+
+    @property
+    def result(self) -> SearchResult:
+        if self.estimate is None:
+            return super().result
+        falls = sum(e.fell for e in self.history)
+        return SearchResult(self.estimate.factors.copy(), self.history[-1].value, len(self.history), falls,
+                            list(self.history))
