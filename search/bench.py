@@ -15,9 +15,10 @@ box drawn per seed, and writes next to `--out`:
 - `bench_error.png` (error versus experiments, median and quartiles over
   seeds) and `bench_ecdf.png` (ECDF of experiments to each target).
 
-"Best so far" after k experiments is what the strategy's result rule would
-return from its first k experiments: the lowest objective among those that
-stood. Its error is infinite until some experiment stood.
+"Best so far" after k experiments is the strategy's estimate at that point:
+its own (`best_at`, for grid and bisection) or else the base rule, the lowest
+objective among the first k experiments that stood. Its error is infinite
+until there is one.
 """
 
 from __future__ import annotations
@@ -134,13 +135,24 @@ class RunSpec:
         return (self.strategy, self.env, str(self.seed), str(self.budget), self.options_json)
 
 
-def error_trace(history: Sequence[Any], n_links: int) -> list[float]:
-    """Max gravity error of the best-so-far standing factors after each experiment (inf before any stood)."""
+def error_trace(strategy: Any) -> list[float]:
+    """Max gravity error of the best-so-far factors after each experiment of a finished strategy.
+
+    Best so far is the strategy's own estimate (`best_at(k)`) where it names
+    one, else the base rule: the lowest objective among the first k
+    experiments that stood. Infinite while there is none.
+    """
+    n = strategy.n_links
+    history = strategy.history
+    best_at = getattr(strategy, "best_at", None)
     trace, best_v, best_err = [], math.inf, math.inf
-    for e in history:
-        if not e.fell and e.value < best_v:
+    for k, e in enumerate(history, start=1):
+        if best_at is not None:
+            b = best_at(k)
+            best_err = math.inf if b is None else float(np.max(np.abs(b.factors[:n] - 1.0)))
+        elif not e.fell and e.value < best_v:
             best_v = e.value
-            best_err = float(np.max(np.abs(np.asarray(e.factors[:n_links]) - 1.0)))
+            best_err = float(np.max(np.abs(np.asarray(e.factors[:n]) - 1.0)))
         trace.append(best_err)
     return trace
 
@@ -167,7 +179,7 @@ def run_one(spec: RunSpec, nthread: int | None = 1) -> tuple[dict[str, str], dic
     t0 = time.perf_counter()
     result = strategy.optimize(objective)
     wall = time.perf_counter() - t0
-    trace = error_trace(result.history, n)
+    trace = error_trace(strategy)
     err = np.abs(result.best_factors - 1.0)
     row = dict(zip(KEY_COLUMNS, spec.key, strict=True))
     row.update(

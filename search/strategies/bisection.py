@@ -6,12 +6,13 @@ from typing import Any
 
 import numpy as np
 
-from search.base import Strategy, register
+from search.base import register
+from search.strategies.estimate import TracksEstimate
 from search.strategies.grid import LineGrid
 
 
 @register("bisection")
-class Bisection(Strategy):
+class Bisection(TracksEstimate):
     """Find, per gravity factor, the lowest value at which the arm still stands.
 
     It does not assume the answer: it only looks for where falling starts.
@@ -40,6 +41,11 @@ class Bisection(Strategy):
        weakly identified. `coriolis="hold"` keeps them at the box centre and
        stops after step 3.
 
+    The result is the refined point, or the Coriolis-scan point that measured
+    lowest (probes with the other factors held high are never the answer);
+    for one link every standing probe is a whole candidate, the lowest one
+    being the estimate.
+
     Args:
         xtol: bracket width at which a gravity factor's bisection stops.
         coriolis: "scan" or "hold", see step 4.
@@ -65,8 +71,7 @@ class Bisection(Strategy):
         self.phase = "safe"
         self.raise_count = 0
         self.refined: np.ndarray | None = None
-        self.best_v = float("inf")
-        self.best_x: np.ndarray | None = None
+        self._init_estimate()
         coords = list(range(n, self.dim))
         self.lines = LineGrid(self.low, self.high, coords, points=points) if coords else None
         self._asked: list[tuple[str, int]] = []  # what each row of the last ask was for
@@ -112,17 +117,17 @@ class Bisection(Strategy):
         while self.phase == "refine":
             x = self._refined_point()
             seen = self._seen(x)
+            self._asked = [("refine", -1)]
             if seen is None:
-                self._asked = [("refine", -1)]
                 return x[None, :]
             # Already measured (always so for one link): no new experiment.
-            self._asked = [("refine", -1)]
-            self._learn(x[None, :], np.array([seen[0]]), np.array([seen[1]]))
+            e = self.history[seen]
+            self._learn(x[None, :], np.array([e.value]), np.array([e.fell]), [seen])
         if self.phase in ("stuck", "done"):
             return np.empty((0, self.dim))
-        # Coriolis scan through the refined point.
+        # Coriolis scan through the current estimate.
         assert self.lines is not None and self.refined is not None
-        base = self.best_x if self.best_x is not None else self.refined
+        base = self.result.best_factors
         x = self.lines.nodes(base)
         while len(x) == 0:
             self.lines.advance()
@@ -130,41 +135,51 @@ class Bisection(Strategy):
         self._asked = [("scan", -1)] * len(x)
         return x[: self.remaining]
 
-    def _seen(self, x: np.ndarray) -> tuple[float, bool] | None:
-        for e in self.history:
+    def _seen(self, x: np.ndarray) -> int | None:
+        for index, e in enumerate(self.history):
             if np.array_equal(e.factors, x):
-                return e.value, e.fell
+                return index
         return None
 
     def tell(self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray) -> None:
         super().tell(factors, values, fell)
-        self._learn(factors, values, fell)
+        k = len(np.atleast_1d(values))
+        self._learn(factors, values, fell, list(range(len(self.history) - k, len(self.history))))
 
-    def _learn(self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray) -> None:
+    def _learn(self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray, indices: list[int]) -> None:
         x = np.atleast_2d(factors)
         v, f = np.atleast_1d(values), np.atleast_1d(fell)
-        for row, (kind, i), vk, fk in zip(x, self._asked, v, f, strict=False):
+        one_link = self.n_links == 1
+        for row, (kind, i), vk, fk, index in zip(x, self._asked, v, f, indices, strict=False):
             if kind == "safe":
                 self.phase = "bisect" if not fk else "stuck"
+                if one_link and not fk:
+                    self._estimate(index)
             elif kind == "mid":
                 if fk:
                     self.lo[i], self.lo_fell[i] = row[i], True
                 else:
                     self.hi[i] = row[i]
+                    if one_link:  # a probe of one link is a whole candidate
+                        self._estimate(index)
             elif kind == "low":
                 self.lo_tried[i] = True
                 if fk:
                     self.lo_fell[i] = True
                 else:
                     self.hi[i] = self.lo[i] = row[i]
+                    if one_link:
+                        self._estimate(index)
             elif kind == "refine":
                 if fk and self.raise_count < 20:
                     self.raise_count += 1
                 else:
                     self.refined = np.array(row, dtype=float)
                     self.phase = "scan" if (self.lines is not None and self.coriolis == "scan" and not fk) else "done"
-            if kind in ("refine", "scan") and not fk and vk < self.best_v:
-                self.best_v, self.best_x = float(vk), np.array(row, dtype=float)
+                    if not fk:
+                        self._estimate(index)
+            elif kind == "scan" and not fk and vk < self.result.best_value:
+                self._estimate(index)
         if self._asked and self._asked[0][0] == "scan":
             self.lines.advance()  # type: ignore[union-attr]
         self._asked = []

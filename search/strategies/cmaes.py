@@ -66,8 +66,9 @@ class CMAES(Strategy):
         if self.popsize is not None:
             opts["popsize"] = self.popsize
         if self.dim == 1:
-            # cma needs dimension >= 2; a 1-D problem runs in 2-D with a dummy
-            # coordinate that the objective never sees.
+            # cma 4.x fails in one dimension with bounds (its step limits need a
+            # dimension); a 1-D problem runs in 2-D with a dummy coordinate in
+            # [0, 1] that the objective never sees.
             opts["bounds"] = [self.low.tolist() + [0.0], self.high.tolist() + [1.0]]
             opts["CMA_stds"] = (self.high - self.low).tolist() + [1.0]
             x0 = np.append(x0, 0.5)

@@ -6,7 +6,8 @@ from typing import Any
 
 import numpy as np
 
-from search.base import Strategy, register
+from search.base import register
+from search.strategies.estimate import TracksEstimate
 
 
 def check_points(points: Any) -> int:
@@ -64,7 +65,7 @@ class LineGrid:
 
 
 @register("grid")
-class Grid(Strategy):
+class Grid(TracksEstimate):
     """Coarse-to-fine grid over every factor, one line at a time, within the budget.
 
     The first experiment is the box centre. Then, in turn for f_g1..f_gn,
@@ -90,8 +91,8 @@ class Grid(Strategy):
       (METHOD.md section 5), so the value reported for them is whichever
       node happened to measure lowest: weakly identified.
 
-    The result is the base rule (lowest objective among the experiments that
-    stood), as for every strategy.
+    The result is the grid's current point (not the lowest objective seen,
+    which a near-neutral mode measuring 0.0 frequency could win).
 
     Args:
         points: nodes per line, odd >= 3 (default 5).
@@ -109,6 +110,8 @@ class Grid(Strategy):
         self.point: np.ndarray | None = None  # the current point of the grid
         self.point_value = float("inf")
         self.point_fell = True
+        self.point_index = -1
+        self._init_estimate()
         self._line: int | None = None  # coordinate of the line in flight
 
     def ask(self) -> np.ndarray:
@@ -127,10 +130,13 @@ class Grid(Strategy):
         x = np.atleast_2d(np.asarray(factors, dtype=float))
         v = np.atleast_1d(np.asarray(values, dtype=float))
         f = np.atleast_1d(np.asarray(fell, dtype=bool))
+        first = len(self.history) - len(x)
+        index = list(range(first, len(self.history)))
         if self.point is not None:
             x = np.vstack([self.point[None, :], x])
             v = np.concatenate([[self.point_value], v])
             f = np.concatenate([[self.point_fell], f])
+            index = [self.point_index, *index]
         d = self._line
         if d is not None and d < self.n_links and self.select == "boundary":
             if (~f).any():
@@ -140,6 +146,8 @@ class Grid(Strategy):
         else:
             i = int(np.argmin(v))
         self.point, self.point_value, self.point_fell = x[i].copy(), float(v[i]), bool(f[i])
+        self.point_index = index[i]
+        self._estimate(self.point_index)
         if d is not None:
             self.lines.advance()
         self._line = None
