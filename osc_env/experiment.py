@@ -286,16 +286,17 @@ class Experiment:
         z = np.random.default_rng(seed).standard_normal((steps + 1, 2, n)) if cfg.noisy else None
         mujoco.mj_resetData(m, d)
         d.qvel[:] = p
-        qs = np.zeros((steps + 1, n))
-        vs = np.zeros((steps + 1, n))
         gphi, coupling = scaled_terms(self.lumped, f)
         q, v = [0.0] * n, p.tolist()
         if z is not None:
             q = [x + sq * e for x, e in zip(q, z[0, 0].tolist())]  # noqa: B905
             v = [x + sv * e for x, e in zip(v, z[0, 1].tolist())]  # noqa: B905
-        qs[0], vs[0] = q, v
+        q_log, v_log = [q], [v]  # readings 0 .. last, as Python lists: cheaper than array rows
         pending = deque([[0.0] * n] * cfg.delay)
         fall_step = None
+        # Locals, not attribute look-ups, in the hot loop.
+        sin, cos, isfinite, mj_step = math.sin, math.cos, math.isfinite, mujoco.mj_step
+        qpos, qvel, ctrl, delay = d.qpos, d.qvel, d.ctrl, cfg.delay
         with quiet_mujoco() as warned:
             for k in range(1, steps + 1):
                 th = w = 0.0
@@ -303,25 +304,36 @@ class Experiment:
                 for qk, vk in zip(q, v):  # noqa: B905 - both have n entries
                     th = th + qk
                     w = w + vk
-                    s.append(math.sin(th))
-                    c.append(math.cos(th))
+                    s.append(sin(th))
+                    c.append(cos(th))
                     w2.append(w * w)
                 tau = kernel_scalar(s, c, w2, gphi, coupling)
-                if cfg.delay:
+                if delay:
                     pending.append(tau)
                     tau = pending.popleft()
-                d.ctrl[:] = tau
-                mujoco.mj_step(m, d)
-                q = d.qpos.tolist()
-                v = d.qvel.tolist()
-                if warned or _fallen(q, v, window):
+                ctrl[:] = tau
+                mj_step(m, d)
+                q = qpos.tolist()
+                v = qvel.tolist()
+                # The fall rule on the true state: an absolute angle outside
+                # the window (NaN included), non-finite rates, or a warning.
+                th = 0.0
+                inside = True
+                for qk in q:
+                    th = th + qk
+                    inside = inside and abs(th) <= window
+                if warned or not inside or not isfinite(sum(v)):
                     fall_step = k
                     break
                 if z is not None:
                     q = [x + sq * e for x, e in zip(q, z[k, 0].tolist())]  # noqa: B905
                     v = [x + sv * e for x, e in zip(v, z[k, 1].tolist())]  # noqa: B905
-                qs[k] = q
-                vs[k] = v
+                q_log.append(q)
+                v_log.append(v)
+        qs = np.zeros((steps + 1, n))
+        vs = np.zeros((steps + 1, n))
+        qs[: len(q_log)] = q_log
+        vs[: len(v_log)] = v_log
         return self._result(f, p, qs, vs, fall_step, record)
 
     def _result(
@@ -368,17 +380,6 @@ class Experiment:
         from osc_env.batch import run_batch
 
         return run_batch(self, factors, pushes=pushes, seeds=seeds, record=record, nthread=nthread)
-
-
-def _fallen(q: list[float], v: list[float], window: float) -> bool:
-    """An absolute angle left the window, or the state is not finite."""
-    th = 0.0
-    for qk in q:
-        th = th + qk
-        if not abs(th) <= window:  # also catches NaN
-            return True
-    total = sum(v)
-    return not math.isfinite(total)
 
 
 def make_result(
