@@ -27,8 +27,9 @@ class Objective:
         fall_penalty: P of the graded fall penalty; taken from the env's
             options when `target` is an id and the options name one.
         nthread: threads for the batched engine (None: all CPUs).
-        seed: seeds the stream of per-experiment sensor-noise seeds (used
-            only when the env has noise on).
+        seed: seeds the env's reset (which draws the true robot when the env
+            has `randomize` on) and the stream of per-experiment sensor-noise
+            seeds (used only when the env has noise on).
     """
 
     def __init__(
@@ -53,6 +54,7 @@ class Objective:
             if target not in gym.registry:
                 raise ValueError(f"unknown env id {target!r}; registered OscId ids: {sorted(osc_env.ENV_IDS)}")
             env = gym.make(target, **(env_kwargs or {})).unwrapped
+            env.reset(seed=seed)  # with `randomize`, this draws the run's true robot
             self.experiment = env.experiment
             penalty = env.fall_penalty if fall_penalty is None else fall_penalty
         self.fall_penalty = check_fall_penalty(penalty)
