@@ -648,6 +648,11 @@ def _plan(args: argparse.Namespace) -> _Plan:
             env = gym.make(e, **options)
         except (ValueError, TypeError) as exc:
             raise BenchError(f"env {e!r} rejects --env-option {options}: {exc}") from exc
+        from osc_env.env import OscIdEnv
+
+        if not isinstance(env.unwrapped, OscIdEnv):
+            env.close()
+            raise BenchError(f"env {e!r} is not a one-experiment OscId env; choose from {', '.join(osc_env.ENV_IDS)}")
         max_links = max(max_links, int(env.unwrapped.n_links))
         env.close()
     out = Path(args.out)

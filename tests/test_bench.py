@@ -1,0 +1,241 @@
+"""The benchmark command: determinism across runs and backends, kill and resume, bad flags, the claims.
+
+The small configuration shortens the experiments (`steps`) because these
+tests are about the benchmark's bookkeeping, not the physics; the claim
+"CMA-ES and grid beat random search" runs on the real 5000-step envs.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from search.bench import main, sidecar_paths
+
+ROOT = Path(__file__).resolve().parent.parent
+SMALL = [
+    "--strategies",
+    "grid,bisection,cmaes,random",
+    "--envs",
+    "OscId-1dof,OscId-2dof",
+    "--seeds",
+    "2",
+    "--budget",
+    "8",
+    "--env-option",
+    "steps=2000",
+    "--no-plots",
+    "--quiet",
+]
+N_SMALL = 4 * 2 * 2
+
+
+def read_rows(path: Path, *, drop_wall: bool = True) -> list[dict[str, str]]:
+    with path.open() as fh:
+        rows = list(csv.DictReader(fh))
+    if drop_wall:
+        for r in rows:
+            r.pop("wall_s")
+    return rows
+
+
+def keys(rows: list[dict[str, str]]) -> list[tuple[str, ...]]:
+    return [(r["strategy"], r["env"], r["seed"], r["budget"], r["env_options"]) for r in rows]
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The small benchmark run once with local processes."""
+    out = tmp_path_factory.mktemp("ref") / "bench.csv"
+    assert main([*SMALL, "--workers", "2", "--out", str(out)]) == 0
+    return out
+
+
+# -- results files ----------------------------------------------------------------------------
+
+
+def test_results_file_has_the_promised_columns(reference: Path) -> None:
+    rows = read_rows(reference, drop_wall=False)
+    assert len(rows) == N_SMALL
+    assert len(set(keys(rows))) == N_SMALL
+    for col in ("strategy", "env", "seed", "budget", "experiments", "falls", "max_gravity_error", "wall_s"):
+        assert col in rows[0]
+    for col in (
+        "f_g1",
+        "f_g2",
+        "f_c2",
+        "err_f_g1",
+        "err_f_g2",
+        "err_f_c2",
+        "experiments_to_1e-2",
+        "experiments_to_1e-3",
+    ):
+        assert col in rows[0]
+    for r in rows:
+        assert 1 <= int(r["experiments"]) <= 8
+        assert json.loads(r["env_options"]) == {"steps": 2000}
+        f = float(r["f_g1"])
+        assert float(r["err_f_g1"]) == abs(f - 1.0)
+        if r["env"] == "OscId-1dof":
+            assert r["f_g2"] == "" and r["max_coriolis_error"] == ""
+    traces = [json.loads(line) for line in sidecar_paths(reference)["traces"].read_text().splitlines()]
+    assert [tuple(t["key"]) for t in traces] == keys(rows)
+    for t, r in zip(traces, rows, strict=True):
+        assert len(t["trace"]) == int(r["experiments"])
+    md = sidecar_paths(reference)["md"].read_text()
+    assert "### OscId-1dof" in md and "### OscId-2dof" in md and "| bisection |" in md
+
+
+def test_same_seeds_same_file_in_process(reference: Path, tmp_path: Path) -> None:
+    out = tmp_path / "bench.csv"
+    assert main([*SMALL, "--workers", "1", "--out", str(out)]) == 0
+    assert read_rows(out) == read_rows(reference)
+    assert sidecar_paths(out)["traces"].read_text() == sidecar_paths(reference)["traces"].read_text()
+
+
+def test_same_seeds_same_file_with_ray(reference: Path, tmp_path: Path) -> None:
+    pytest.importorskip("ray")
+    out = tmp_path / "bench.csv"
+    assert main([*SMALL, "--backend", "ray", "--workers", "2", "--out", str(out)]) == 0
+    assert read_rows(out) == read_rows(reference)
+    assert sidecar_paths(out)["traces"].read_text() == sidecar_paths(reference)["traces"].read_text()
+
+
+def test_killed_benchmark_resumes_without_repeating_or_losing_runs(reference: Path, tmp_path: Path) -> None:
+    out = tmp_path / "bench.csv"
+    args = [sys.executable, "-m", "search.bench", *SMALL, "--workers", "2", "--out", str(out)]
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    proc = subprocess.Popen(args, cwd=ROOT, env=env, start_new_session=True, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None:
+            if out.exists() and out.read_text().count("\n") >= 3:  # header and two runs
+                break
+            time.sleep(0.02)
+        assert proc.poll() is None, "the benchmark finished before it could be killed"
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)  # the benchmark and its worker processes
+        proc.wait()
+    rows = read_rows(out, drop_wall=False)
+    before = dict(zip(keys(rows), rows, strict=True))
+    assert 2 <= len(before) < N_SMALL
+
+    assert main([*SMALL, "--workers", "2", "--out", str(out)]) == 0
+    after = read_rows(out, drop_wall=False)
+    assert len(after) == N_SMALL and len(set(keys(after))) == N_SMALL
+    for k, r in zip(keys(after), after, strict=True):
+        if k in before:
+            assert r == before[k]  # same wall time: the run was not repeated
+    for r in after:
+        r.pop("wall_s")
+    assert after == read_rows(reference)
+    assert sidecar_paths(out)["traces"].read_text() == sidecar_paths(reference)["traces"].read_text()
+
+
+def test_rerun_skips_finished_runs_and_mends_a_torn_line(tmp_path: Path) -> None:
+    out = tmp_path / "bench.csv"
+    one = ["--strategies", "bisection", "--envs", "OscId-1dof", "--seeds", "1", "--budget", "5"]
+    opts = ["--env-option", "steps=600", "--no-plots", "--quiet", "--out", str(out)]
+    assert main([*one, *opts]) == 0
+    first = read_rows(out, drop_wall=False)
+    with out.open("a") as fh:
+        fh.write("grid,OscId-1dof,0,5,{")  # a run killed mid-write
+    # Adding a 2-DOF env widens the header; the finished 1-DOF run is kept as it was.
+    both = ["--strategies", "bisection", "--envs", "OscId-1dof,OscId-2dof", "--seeds", "1", "--budget", "5"]
+    assert main([*both, *opts]) == 0
+    rows = read_rows(out, drop_wall=False)
+    assert [r["env"] for r in rows] == ["OscId-1dof", "OscId-2dof"]
+    assert rows[0]["wall_s"] == first[0]["wall_s"] and "f_g2" in rows[0]
+    assert not out.read_text().count("grid,")
+
+
+def test_plots_and_table_are_written(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "sub" / "b.csv"
+    argv = ["--strategies", "random,grid", "--envs", "OscId-2dof", "--seeds", "2", "--budget", "6"]
+    assert main([*argv, "--env-option", "steps=600", "--out", str(out)]) == 0
+    paths = sidecar_paths(out)
+    for name in ("md", "error_png", "ecdf_png", "traces"):
+        assert paths[name].exists() and paths[name].stat().st_size > 0
+    printed = capsys.readouterr().out
+    assert "| random | 2 |" in printed and "| grid | 2 |" in printed
+
+
+# -- bad flags --------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["--strategies", "grid,nope"], "nope"),
+        (["--envs", "OscId-9dof"], "OscId-9dof"),
+        (["--envs", "OscIdSearch-1dof"], "OscIdSearch-1dof"),
+        (["--budget", "0"], "0"),
+        (["--budget", "-3"], "-3"),
+        (["--budget", "many"], "many"),
+        (["--seeds", "0"], "0"),
+        (["--workers", "0"], "0"),
+        (["--backend", "slurm"], "slurm"),
+        (["--env-option", "colour=3"], "colour"),
+        (["--env-option", "steps"], "steps"),
+        (["--frobnicate"], "frobnicate"),
+    ],
+)
+def test_bad_flags_give_one_line_and_exit_code_2(
+    argv: list[str], needle: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code = main([*argv, "--out", str(tmp_path / "b.csv"), "--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert len(err) == 1 and err[0].startswith("bench: error:") and needle in err[0], err
+
+
+def test_unwritable_out_gives_one_line_and_exit_code_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder")
+    for out in (blocker / "bench.csv", tmp_path):
+        code = main(["--out", str(out), "--quiet", "--budget", "1"])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2
+        assert len(err) == 1 and err[0].startswith("bench: error:") and str(out) in err[0], err
+    assert not list(tmp_path.glob("*.csv"))
+
+
+def test_module_entry_point_exit_code(tmp_path: Path) -> None:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.run(
+        [sys.executable, "-m", "search.bench", "--budget", "0", "--out", str(tmp_path / "b.csv")],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == ["bench: error: --budget must be >= 1, got 0"]
+
+
+# -- the claim on the real envs ------------------------------------------------------------------
+
+
+def test_cmaes_and_grid_beat_random_on_every_env(tmp_path: Path) -> None:
+    out = tmp_path / "bench.csv"
+    argv = ["--strategies", "grid,cmaes,random", "--seeds", "3", "--budget", "100", "--workers", "2"]
+    assert main([*argv, "--no-plots", "--quiet", "--out", str(out)]) == 0
+    rows = read_rows(out)
+    assert len(rows) == 3 * 3 * 3
+    for env in ("OscId-1dof", "OscId-2dof", "OscId-3dof"):
+        med = {
+            s: np.median([float(r["max_gravity_error"]) for r in rows if r["env"] == env and r["strategy"] == s])
+            for s in ("grid", "cmaes", "random")
+        }
+        assert med["cmaes"] < med["random"] and med["grid"] < med["random"], (env, med)
