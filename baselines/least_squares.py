@@ -7,14 +7,17 @@ parameters, and a cvxpy solve, plain and physically consistent.
 ## The excitation experiment
 
 A tracked trajectory about upright (the method's own configuration): each
-joint follows a sum of three sinusoids,
+absolute link angle follows a sum of three sinusoids,
 
-    theta_des_i(t) = sum_k A_ik sin(w_ik t + p_ik),   |theta_des_i| <= `amplitude`,
+    theta_des_a(t) = sum_k A_ak sin(w_ak t + p_ak),   |theta_des_a| <= `amplitude` (0.8 rad),
 
-with frequencies drawn in [0.2, 1.2] Hz and phases drawn from the seeded
-generator, tracked by computed torque on a *nominal* model (the paper's
-default rod chain, not the truth): tau = M_nom (qdd_des + Kp e + Kd edot) +
-b_nom, Kp = w0^2, Kd = 2 w0 (critically damped, w0 = 8 rad/s). The controller
+with frequencies drawn in [0.2, 1.2] Hz, weights and phases from the seeded
+generator, differenced into joint angles (so no link nears the fall
+window). It is tracked by computed torque on a *nominal* model (the known
+lengths with the paper's default 1 kg slender rods, not the truth):
+tau = M_nom(q) (qdd_des + Kp e + Kd edot) + b_nom(q, qdot), through
+`mj_inverse` on the nominal model, Kp = w0^2, Kd = 2 w0 (critically damped,
+w0 = 8 rad/s). The controller
 only has to keep the arm moving richly; the identification uses the torque
 that was actually applied, whatever model produced it. The duration is
 `steps` plant steps at the plant's timestep (default 5000 steps of 1/60 s,

@@ -49,14 +49,16 @@ ALGOS: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC}
 #: Defaults tuned for one-step episodes on 2 cores (small nets, short rollouts).
 DEFAULT_HYPERPARAMS: dict[str, dict[str, Any]] = {
     "ppo": {
-        "n_steps": 8,  # per env; 8 envs -> 64 experiments per update
+        "n_steps": 4,  # per env; 16 envs -> 64 experiments per update
         "batch_size": 32,
         "n_epochs": 10,
-        "learning_rate": 3e-4,
+        "learning_rate": 3e-3,
         "gamma": 0.0,  # every episode is one step: there is no future to discount
         "gae_lambda": 1.0,
         "ent_coef": 0.0,
-        "policy_kwargs": {"net_arch": [32, 32], "log_std_init": -1.0},
+        # A small initial std (0.05 in [-1, 1] units): exploring far below the
+        # cliff costs -100 to -200 a sample and pushes the mean away from it.
+        "policy_kwargs": {"net_arch": [32, 32], "log_std_init": -3.0},
     },
     "sac": {
         "learning_starts": 32,
@@ -65,7 +67,11 @@ DEFAULT_HYPERPARAMS: dict[str, dict[str, Any]] = {
         "learning_rate": 1e-3,
         "gamma": 0.0,
         "train_freq": 1,
-        "gradient_steps": 1,
+        "gradient_steps": 8,  # per environment step of n_envs experiments
+        # A fixed small entropy weight: the automatic one keeps the policy wide,
+        # and a wide policy keeps its mean far above the cliff (measured: it
+        # parked at the box's top, f = 2.5, for 2048 experiments).
+        "ent_coef": 1e-3,
         "policy_kwargs": {"net_arch": [64, 64]},
     },
 }
@@ -103,7 +109,7 @@ class BanditVecEnv(VecEnv):
         budget: the most experiments; None for no limit.
     """
 
-    def __init__(self, objective: Objective, low: np.ndarray, high: np.ndarray, *, n_envs: int = 8,
+    def __init__(self, objective: Objective, low: np.ndarray, high: np.ndarray, *, n_envs: int = 16,
                  budget: int | None = None) -> None:
         if isinstance(n_envs, bool) or not isinstance(n_envs, (int, np.integer)) or n_envs < 1:
             raise ValueError(f"n_envs must be an integer >= 1, got {n_envs!r}")
@@ -277,7 +283,7 @@ def train(
     low: np.ndarray | None = None,
     high: np.ndarray | None = None,
     seed: int = 0,
-    n_envs: int = 8,
+    n_envs: int = 16,
     save_path: str | Path | None = None,
     progress: bool = False,
     verbose: int = 0,
@@ -373,7 +379,7 @@ class RLStrategy(Strategy):
     flag. Falls count every training experiment that fell, plus the check.
 
     Options:
-        n_envs: experiments per environment step (default 8).
+        n_envs: experiments per environment step (default 16).
         save_path: save the trained model there (None: not saved).
         progress: show a progress bar (default False).
         hyperparams: overrides of `DEFAULT_HYPERPARAMS`.
@@ -381,7 +387,7 @@ class RLStrategy(Strategy):
 
     algo = ""
 
-    def __init__(self, *, n_envs: int = 8, save_path: str | None = None, progress: bool = False,
+    def __init__(self, *, n_envs: int = 16, save_path: str | None = None, progress: bool = False,
                  hyperparams: dict[str, Any] | None = None, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self.n_envs = int(n_envs)
@@ -438,7 +444,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--env", default="OscId-1dof")
     parser.add_argument("--budget", type=int, default=2000, help="experiments (= environment steps)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--n-envs", type=int, default=8)
+    parser.add_argument("--n-envs", type=int, default=16)
     parser.add_argument("--steps", type=int, default=None, help="env option: steps per experiment (default 5000)")
     parser.add_argument("--save", default=None, help="path to save the model (.zip) and summary (.json)")
     parser.add_argument("--verbose", type=int, default=0)
