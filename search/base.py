@@ -67,7 +67,9 @@ class Strategy(ABC):
 
     name: str = ""
 
-    def __init__(self, *, n_links: int, low: np.ndarray, high: np.ndarray, budget: int, seed: int = 0, **options: Any) -> None:
+    def __init__(
+        self, *, n_links: int, low: np.ndarray, high: np.ndarray, budget: int, seed: int = 0, **options: Any
+    ) -> None:
         self.n_links = int(n_links)
         self.dim = 2 * self.n_links - 1
         self.low = np.asarray(low, dtype=float)
@@ -75,7 +77,9 @@ class Strategy(ABC):
         if self.low.shape != (self.dim,) or self.high.shape != (self.dim,):
             raise ValueError(f"low and high must have shape ({self.dim},), got {self.low.shape} and {self.high.shape}")
         if not np.all(self.low < self.high):
-            raise ValueError(f"search box needs low < high everywhere, got low={self.low.tolist()} high={self.high.tolist()}")
+            raise ValueError(
+                f"search box needs low < high everywhere, got low={self.low.tolist()} high={self.high.tolist()}"
+            )
         if isinstance(budget, bool) or not isinstance(budget, (int, np.integer)) or budget < 1:
             raise ValueError(f"budget must be an integer >= 1, got {budget!r}")
         if options:
@@ -112,7 +116,9 @@ class Strategy(ABC):
         falls = sum(e.fell for e in self.history)
         return SearchResult(best.factors.copy(), best.value, len(self.history), falls, list(self.history))
 
-    def optimize(self, objective: BatchObjective, *, callback: Callable[[Strategy], None] | None = None) -> SearchResult:
+    def optimize(
+        self, objective: BatchObjective, *, callback: Callable[[Strategy], None] | None = None
+    ) -> SearchResult:
         """Ask, evaluate in one batch, tell, until `stop()`."""
         while not self.stop():
             x = np.atleast_2d(self.ask())[: self.remaining]

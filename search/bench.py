@@ -523,9 +523,15 @@ def _run_ray(
             ray.init(address=address, runtime_env={"py_modules": modules}, log_to_driver=False)
         else:
             # Local workers import the project from the same tree as the driver.
-            path = os.environ.get("PYTHONPATH", "")
+            path = os.environ.get("PYTHONPATH")
             os.environ["PYTHONPATH"] = root + (os.pathsep + path if path else "")
-            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+            try:
+                ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+            finally:  # the local cluster has taken its copy of the environment
+                if path is None:
+                    del os.environ["PYTHONPATH"]
+                else:
+                    os.environ["PYTHONPATH"] = path
         started = True
     try:
         task = ray.remote(num_cpus=1)(_ray_task)

@@ -83,8 +83,9 @@ class Grid(TracksEstimate):
       node). Each gravity factor's cliff sits where it sits whatever the
       others are (METHOD.md section 5), while the mean frequency along one
       factor need not fall monotonically when the others are far from 1:
-      on 3-DOF, pure minimisation line by line stalls around 0.4 from 1.0
-      (worse than random search), which is why this is the default.
+      on OscId-3dof (benchmark seeds 0-2, budget 100) pure minimisation
+      line by line ended 0.42-0.93 from 1.0 (median 0.51; random search
+      0.48), which is why this is the default.
     - gravity factor, `select="objective"`: the lowest objective (a fall
       scores above any standing value).
     - Coriolis factor: the lowest objective. Their objective is nearly flat
