@@ -149,7 +149,7 @@ def error_trace(strategy: Any) -> list[float]:
     for k, e in enumerate(history, start=1):
         if best_at is not None:
             b = best_at(k)
-            best_err = math.inf if b is None else float(np.max(np.abs(b.factors[:n] - 1.0)))
+            best_err = math.inf if b is None or b.fell else float(np.max(np.abs(b.factors[:n] - 1.0)))
         elif not e.fell and e.value < best_v:
             best_v = e.value
             best_err = float(np.max(np.abs(np.asarray(e.factors[:n]) - 1.0)))
