@@ -22,6 +22,8 @@ from osc_env.dynamics import check_factors, kernel_columns, n_factors, scaled_te
 from osc_env.experiment import Experiment, ExperimentResult, check_seed, make_result, quiet_mujoco
 
 CHUNK = 256  # steps per measurement chunk: (CHUNK, n, N) buffers
+MIN_BATCH = 5  # smaller batches run one by one (same bits; Batch's per-step overhead costs more)
+SINGLE_THREAD_BELOW = 32  # thread hand-off per step outweighs the work below this many simulations
 
 
 def check_batch_factors(factors: np.ndarray, n: int) -> np.ndarray:
@@ -78,8 +80,17 @@ def run_batch(
     seeds: Sequence[int] | np.ndarray | None = None,
     record: bool = False,
     nthread: int | None = None,
+    min_batch: int = MIN_BATCH,
 ) -> list[ExperimentResult]:
-    """Run N experiments of `exp` at once; see `Experiment.run_batch`."""
+    """Run N experiments of `exp` at once; see `Experiment.run_batch`.
+
+    Fewer than `min_batch` experiments run one by one through `Experiment.run`,
+    which gives the same results to the bit: MuJoCo's `Batch` pays a fixed
+    cost per step (the Python round trip and, with threads, the hand-off to
+    the pool) that only many simulations amortise. With `nthread=None` the
+    batch uses one thread below `SINGLE_THREAD_BELOW` simulations and all
+    CPUs above.
+    """
     n, cfg = exp.n, exp.config
     f_all = check_batch_factors(factors, n)
     count = f_all.shape[0]
@@ -92,8 +103,12 @@ def run_batch(
         seed_list = [check_seed(int(s) if isinstance(s, np.integer) else s, cfg.noisy) for s in seeds]
     if nthread is not None and (isinstance(nthread, bool) or not isinstance(nthread, (int, np.integer)) or nthread < 0):
         raise ValueError(f"nthread must be a non-negative integer or None, got {nthread!r}")
+    if count < min_batch:
+        return [exp.run(f, push=p, seed=s, record=record) for f, p, s in zip(f_all, p_all, seed_list, strict=True)]
+    if nthread is None:
+        nthread = 1 if count < SINGLE_THREAD_BELOW else 0
 
-    batch = Batch(exp.model, nsim=count, nthread=0 if nthread is None else int(nthread))
+    batch = Batch(exp.model, nsim=count, nthread=int(nthread))
     qpos, qvel, ctrl = batch.bind("qpos"), batch.bind("qvel"), batch.bind("ctrl")
     batch.reset()
     qvel[:] = p_all

@@ -6,6 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from osc_env.batch import run_batch
 from osc_env.experiment import Experiment, ExperimentConfig
 from osc_env.robot import ChainParams
 
@@ -129,7 +130,7 @@ def test_batch_equals_single_to_the_bit(experiments: dict, n: int) -> None:
 def test_batch_all_fall_and_short_horizons(experiments: dict) -> None:
     exp = Experiment(ChainParams.make(2), ExperimentConfig(steps=300))
     factors = np.array([[0.5, 0.5, 1.0], [0.6, 0.9, 1.0]])
-    batch = exp.run_batch(factors)
+    batch = run_batch(exp, factors, min_batch=1)  # the batched engine even for two
     assert all(r.fell for r in batch)
     for f, b in zip(factors, batch, strict=True):
         assert b.same_measurement(exp.run(f))
@@ -165,6 +166,13 @@ def test_tip_impulse_push_is_the_momentum_of_the_impulse() -> None:
 def test_bad_config(kwargs: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         ExperimentConfig(**kwargs)
+
+
+def test_small_batches_run_one_by_one_with_the_same_bits(experiments: dict) -> None:
+    exp = experiments[2]
+    factors = np.array([[1.2, 1.1, 1.0], [0.9, 1.3, 1.0]])
+    for engine, sequential in zip(run_batch(exp, factors, min_batch=1), exp.run_batch(factors), strict=True):
+        assert engine.same_measurement(sequential)
 
 
 def test_bad_factors_and_push(experiments: dict) -> None:

@@ -7,6 +7,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from osc_env.batch import run_batch
 from osc_env.experiment import Experiment, ExperimentConfig, quiet_mujoco
 from osc_env.robot import ChainParams
 
@@ -61,7 +62,7 @@ def test_delay_changes_the_run_and_batch_still_equals_single() -> None:
     delayed = one_dof(steps=2000, delay=2)
     assert not base.run([1.2]).same_measurement(delayed.run([1.2]))
     factors = np.array([[1.2], [1.05], [0.97]])
-    for f, b in zip(factors, delayed.run_batch(factors), strict=True):
+    for f, b in zip(factors, run_batch(delayed, factors, min_batch=1), strict=True):
         assert b.same_measurement(delayed.run(f))
 
 
@@ -71,7 +72,7 @@ def test_sensor_noise_is_seeded_and_batch_equals_single() -> None:
     a, b, c = exp.run(f, seed=1, record=True), exp.run(f, seed=1, record=True), exp.run(f, seed=2, record=True)
     assert a.same_measurement(b) and np.array_equal(a.qpos, b.qpos)
     assert not np.array_equal(a.qpos, c.qpos)
-    batch = exp.run_batch(np.tile(f, (3, 1)), seeds=[1, 2, 3], record=True)
+    batch = run_batch(exp, np.tile(f, (3, 1)), seeds=[1, 2, 3], record=True, min_batch=1)
     assert batch[0].same_measurement(a) and np.array_equal(batch[1].qpos, c.qpos)
     with pytest.raises(ValueError, match="give a seed for the noise"):
         exp.run(f)
@@ -105,7 +106,7 @@ def test_mujoco_instability_is_a_fall_not_noise_or_nan(capfd) -> None:
     assert caught and "unstable" in caught[0]  # MuJoCo itself calls this unstable
     factors = np.array([[1.2, 1.2, 1.0], [1.1, 1.3, 1.0]])
     single = exp.run(factors[0])
-    batch = exp.run_batch(factors)
+    batch = run_batch(exp, factors, min_batch=1)
     assert single.fell and single.fall_step == 1 and batch[0].same_measurement(single)
     assert all(r.fell and np.all(np.isfinite(r.frequency)) and np.all(np.isfinite(r.amplitude)) for r in batch)
     out, err = capfd.readouterr()
