@@ -106,6 +106,15 @@ class Strategy(ABC):
         """Whether the search is done; by default when the budget is spent."""
         return self.remaining <= 0
 
+    def best_at(self, k: int) -> Evaluation | None:
+        """The search's answer after its first `k` experiments, for error traces.
+
+        By default the lowest objective among those that stood (None before
+        any stood); strategies that track an estimate of their own override it.
+        """
+        standing = [e for e in self.history[:k] if not e.fell]
+        return min(standing, key=lambda e: e.value) if standing else None
+
     @property
     def result(self) -> SearchResult:
         if not self.history:

@@ -38,6 +38,8 @@ from typing import Any
 
 import numpy as np
 
+from search.base import Strategy
+
 DEFAULT_STRATEGIES = ("grid", "bisection", "cmaes", "random")
 DEFAULT_ENVS = ("OscId-1dof", "OscId-2dof", "OscId-3dof")
 DEFAULT_SEEDS = 3
@@ -135,25 +137,18 @@ class RunSpec:
         return (self.strategy, self.env, str(self.seed), str(self.budget), self.options_json)
 
 
-def error_trace(strategy: Any) -> list[float]:
+def error_trace(strategy: Strategy) -> list[float]:
     """Max gravity error of the best-so-far factors after each experiment of a finished strategy.
 
-    Best so far is the strategy's own estimate (`best_at(k)`) where it names
-    one, else the base rule: the lowest objective among the first k
-    experiments that stood. Infinite while there is none.
+    Best so far is `Strategy.best_at(k)`: the strategy's own estimate where it
+    tracks one, else the lowest objective among the first k experiments that
+    stood. Infinite while there is none.
     """
     n = strategy.n_links
-    history = strategy.history
-    best_at = getattr(strategy, "best_at", None)
-    trace, best_v, best_err = [], math.inf, math.inf
-    for k, e in enumerate(history, start=1):
-        if best_at is not None:
-            b = best_at(k)
-            best_err = math.inf if b is None or b.fell else float(np.max(np.abs(b.factors[:n] - 1.0)))
-        elif not e.fell and e.value < best_v:
-            best_v = e.value
-            best_err = float(np.max(np.abs(np.asarray(e.factors[:n]) - 1.0)))
-        trace.append(best_err)
+    trace = []
+    for k in range(1, len(strategy.history) + 1):
+        b = strategy.best_at(k)
+        trace.append(math.inf if b is None or b.fell else float(np.max(np.abs(b.factors[:n] - 1.0))))
     return trace
 
 
@@ -171,7 +166,7 @@ def run_one(spec: RunSpec, nthread: int | None = 1) -> tuple[dict[str, str], dic
     from search.base import make_strategy
     from search.objective import Objective
 
-    objective = Objective(spec.env, env_kwargs=spec.env_options, nthread=nthread)
+    objective = Objective(spec.env, env_kwargs=spec.env_options, nthread=nthread, seed=spec.seed)
     n = objective.n_links
     names = factor_names(n)
     low, high = draw_box(spec.seed, len(names))
