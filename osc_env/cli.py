@@ -14,18 +14,23 @@ class CliError(Exception):
     """A bad flag or value: printed as one line, exit code 2."""
 
 
-def parse_env_options(items: list[str] | None) -> dict[str, Any]:
-    """`KEY=VALUE` strings as env keyword arguments; VALUE is JSON when it parses."""
-    out: dict[str, Any] = {}
-    for item in items or []:
-        key, sep, raw = item.partition("=")
-        if not sep or not key:
-            raise CliError(f"--env-option expects KEY=VALUE, got {item!r}")
-        try:
-            out[key] = json.loads(raw)
-        except json.JSONDecodeError:
-            out[key] = raw
-    return out
+class Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one `CliError` line, not usage text."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        raise CliError(message)
+
+
+def env_option(text: str) -> tuple[str, Any]:
+    """One `KEY=VALUE` env option (an argparse type); VALUE is JSON when it parses."""
+    key, sep, raw = text.partition("=")
+    if not sep or not key.strip():
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
+    try:
+        value = json.loads(raw)
+    except json.JSONDecodeError:
+        value = raw
+    return key.strip(), value
 
 
 def parse_factor_vector(text: str, n_factors: int) -> np.ndarray:
@@ -49,7 +54,7 @@ def sweep(args: argparse.Namespace) -> int:
     if args.env not in gym.registry or not args.env.startswith("OscId"):
         raise CliError(f"unknown env {args.env!r}; choose one of {sorted(osc_env.ENV_IDS)}")
     try:
-        env = gym.make(args.env, **parse_env_options(args.env_option)).unwrapped
+        env = gym.make(args.env, **dict(args.env_option or [])).unwrapped
     except ValueError as exc:
         raise CliError(str(exc)) from exc
     factors = np.array([parse_factor_vector(t, env.action_space.shape[0]) for t in args.factors])
@@ -82,12 +87,14 @@ def sweep(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="oscid", description=__doc__)
+    parser = Parser(prog="oscid", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("sweep", help="run the experiment for a list of factor vectors and print one row each")
     p.add_argument("factors", nargs="+", help="factor vectors: '1.1' for every factor, or '1.1,1.05,...' (2n - 1)")
     p.add_argument("--env", default="OscId-1dof", help="env id (default OscId-1dof)")
-    p.add_argument("--env-option", action="append", metavar="KEY=VALUE", help="env option (JSON value), repeatable")
+    p.add_argument(
+        "--env-option", action="append", type=env_option, metavar="KEY=VALUE", help="env option (JSON), repeatable"
+    )
     p.set_defaults(func=sweep)
     sub.add_parser("bench", help="the search benchmark (see `oscid bench --help`)", add_help=False)
     return parser
@@ -99,9 +106,8 @@ def main(argv: list[str] | None = None) -> int:
         from search.bench import main as bench_main
 
         return bench_main(argv[1:])
-    parser = build_parser()
-    args = parser.parse_args(argv)
     try:
+        args = build_parser().parse_args(argv)
         return args.func(args)
     except CliError as exc:
         print(f"oscid: error: {exc}", file=sys.stderr)

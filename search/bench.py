@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from osc_env.cli import env_option
 from search.base import Strategy
 
 DEFAULT_STRATEGIES = ("grid", "bisection", "cmaes", "random")
@@ -554,21 +555,10 @@ def _names(values: list[str] | None) -> list[str] | None:
     return out
 
 
-def _env_option(text: str) -> tuple[str, Any]:
-    key, sep, raw = text.partition("=")
-    if not sep or not key.strip():
-        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
-    try:
-        value = json.loads(raw)
-    except ValueError:
-        value = raw
-    return key.strip(), value
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The `bench` command line."""
     p = _Parser(
-        prog="bench",
+        prog="oscid bench",
         description="Run search strategies x envs x seeds against the analytic optimum (every factor 1.0).",
     )
     p.add_argument(
@@ -595,7 +585,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--env-option",
         action="append",
-        type=_env_option,
+        type=env_option,
         default=[],
         metavar="KEY=VALUE",
         help="gym.make option for every env, VALUE parsed as JSON else a string; repeatable",
@@ -687,7 +677,7 @@ def main(argv: list[str] | None = None) -> int:
         plan = _plan(args)
         return _execute(args, plan)
     except BenchError as exc:
-        print(f"bench: error: {exc}", file=sys.stderr)
+        print(f"oscid bench: error: {exc}", file=sys.stderr)
         return 2
     except SystemExit as exc:  # --help
         return int(exc.code or 0)

@@ -86,7 +86,9 @@ CLI_CASES = [
     (["sweep", "--env", "OscId-2dof", "1.1,1.2"], "factor vector '1.1,1.2' has 2 entries; this env takes 3"),
     (["sweep", "1.1,abc"], "factor vector '1.1,abc' is not a comma-separated list of numbers"),
     (["sweep", "7"], r"action outside the box \[0.5, 2.5\]: \{'f_g1': 7.0\}"),
-    (["sweep", "--env-option", "steps", "1.1"], "--env-option expects KEY=VALUE, got 'steps'"),
+    (["sweep", "--env-option", "steps", "1.1"], "expected KEY=VALUE, got 'steps'"),
+    (["sweep"], "the following arguments are required: factors"),
+    (["frobnicate"], "invalid choice: 'frobnicate'"),
     (["sweep", "--env-option", "masses=-1", "1.1"], r"masses must be positive, got \[-1.0\]"),
     (["sweep", "--env-option", "wobble=1", "1.1"], r"unknown option\(s\) \['wobble'\]"),
 ]

@@ -196,7 +196,7 @@ def test_bad_flags_give_one_line_and_exit_code_2(
     code = main([*argv, "--out", str(tmp_path / "b.csv"), "--quiet"])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2
-    assert len(err) == 1 and err[0].startswith("bench: error:") and needle in err[0], err
+    assert len(err) == 1 and err[0].startswith("oscid bench: error:") and needle in err[0], err
 
 
 def test_unwritable_out_gives_one_line_and_exit_code_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -206,7 +206,7 @@ def test_unwritable_out_gives_one_line_and_exit_code_2(tmp_path: Path, capsys: p
         code = main(["--out", str(out), "--quiet", "--budget", "1"])
         err = capsys.readouterr().err.strip().splitlines()
         assert code == 2
-        assert len(err) == 1 and err[0].startswith("bench: error:") and str(out) in err[0], err
+        assert len(err) == 1 and err[0].startswith("oscid bench: error:") and str(out) in err[0], err
     assert not list(tmp_path.glob("*.csv"))
 
 
@@ -221,7 +221,7 @@ def test_module_entry_point_exit_code(tmp_path: Path) -> None:
         timeout=120,
     )
     assert proc.returncode == 2
-    assert proc.stderr.strip().splitlines() == ["bench: error: --budget must be >= 1, got 0"]
+    assert proc.stderr.strip().splitlines() == ["oscid bench: error: --budget must be >= 1, got 0"]
 
 
 # -- the claim on the real envs ------------------------------------------------------------------
