@@ -244,7 +244,10 @@ def load_rows(out: Path) -> tuple[list[str] | None, dict[tuple[str, ...], dict[s
     """Finished runs in an existing CSV, by key; a torn last line (killed mid-write) is dropped."""
     if not out.exists():
         return None, {}
-    text = out.read_text()
+    try:
+        text = out.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise BenchError(f"--out {str(out)!r} exists and is not a benchmark results file (not UTF-8 text)") from exc
     if text and not text.endswith("\n"):
         text = text[: text.rfind("\n") + 1]
     reader = csv.DictReader(io.StringIO(text))
@@ -660,6 +663,7 @@ def _plan(args: argparse.Namespace) -> _Plan:
 def _check_writable(out: Path) -> None:
     if out.exists() and out.is_dir():
         raise BenchError(f"--out {str(out)!r} is a directory; give a file path such as {DEFAULT_OUT}")
+    load_rows(out)  # a foreign or corrupted file is refused before anything is written beside it
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         with out.open("a"):

@@ -101,3 +101,44 @@ def test_bad_cli_input_is_one_line_and_exit_code_2(argv: list, message: str, cap
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("oscid: error: ")
     assert re.search(message, lines[0]), lines[0]
+
+
+RESULTS_FILE_CASES = [
+    (b"a,b,c\n1,2,3\n", r"exists and is not a benchmark results file \(header \['a', 'b', 'c'\]"),
+    (b"\x00\x01garbage\xff\n", r"exists and is not a benchmark results file \(not UTF-8 text\)"),
+    (b'{"strategy": "grid"}\n', "exists and is not a benchmark results file"),
+]
+
+
+@pytest.mark.parametrize("content, message", RESULTS_FILE_CASES)
+def test_foreign_or_corrupted_results_file_is_refused_untouched(tmp_path, content: bytes, message: str, capsys) -> None:
+    from search.bench import main as bench
+
+    out = tmp_path / "results.csv"
+    out.write_bytes(content)
+    code = bench(["--envs", "OscId-1dof", "--strategies", "random", "--seeds", "1", "--budget", "2", "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and re.search(message, err[0]), err
+    assert out.read_bytes() == content
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["results.csv"]  # nothing written beside it
+
+
+BENCH_FLAG_CASES = [
+    (["--strategies", "simulated-annealing"], "unknown strategy 'simulated-annealing'"),
+    (["--envs", "CartPole-v1"], "is not a one-experiment OscId env|unknown env"),
+    (["--budget", "0"], "--budget must be >= 1, got 0"),
+    (["--seeds", "0"], "--seeds must be >= 1, got 0"),
+    (["--backend", "dask"], "invalid choice: 'dask'"),
+    (["--env-option", "masses=-1"], "masses must be positive"),
+]
+
+
+@pytest.mark.parametrize("argv, message", BENCH_FLAG_CASES)
+def test_bad_bench_flags(tmp_path, argv: list, message: str, capsys) -> None:
+    from search.bench import main as bench
+
+    out = tmp_path / "b.csv"
+    assert bench([*argv, "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("oscid bench: error: ") and re.search(message, err[0]), err
+    assert not out.exists()
