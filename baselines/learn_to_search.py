@@ -16,7 +16,7 @@ lowest mean frequency, its error max_a |true_factor_a - 1|, and the falls.
 Full run (documented, not in CI):
 
     python -m baselines.learn_to_search --env OscIdSearch-1dof --session-length 12 \
-        --train-experiments 12000 --eval-robots 20 --save runs/l2s_1dof
+        --train-experiments 20000 --eval-robots 20 --save runs/l2s_1dof
 """
 
 from __future__ import annotations
@@ -44,7 +44,7 @@ PPO_DEFAULTS: dict[str, Any] = {
     "n_steps": 192,
     "batch_size": 64,
     "n_epochs": 10,
-    "learning_rate": 3e-4,
+    "learning_rate": 1e-3,
     "gamma": 1.0,  # the return telescopes to the session's final precision
     "gae_lambda": 0.95,
     "ent_coef": 0.0,

@@ -30,10 +30,11 @@ least squares (`mujoco.minimize.least_squares`, finite-difference Jacobian).
   alone are not identifiable (e.g. m_n and m_{n-1} c_{n-1} only enter
   through phi_{n-1}); the lumped parameters are.
 
-Failures: a non-finite optimum, or any end of MuJoCo's least squares but
-its two convergence tests (norm(dx) < tol, norm(gradient) < tol), i.e.
-maximum iterations, insufficient reduction or a failed factorisation,
-raise `RuntimeError`.
+Failures: a non-finite optimum, or an end of MuJoCo's least squares other
+than its convergence tests (norm(dx) < tol, norm(gradient) < tol) or
+"insufficient reduction" (no step lowers the cost: the usual end on noisy
+data), i.e. maximum iterations or a failed factorisation, raise
+`RuntimeError`.
 """
 
 from __future__ import annotations
@@ -51,6 +52,11 @@ from baselines.least_squares import ExcitationConfig, ExcitationData, noise_from
 from osc_env.dynamics import Lumped
 from osc_env.robot import ChainParams, make_model
 from search.base import Evaluation, SearchResult, Strategy, register
+
+#: Ends of `mujoco.minimize.least_squares` accepted as converged. "insufficient
+#: reduction" is no step lowering the cost any more: with noisy data the usual
+#: end at the minimum. Maximum iterations and a failed factorisation are not.
+ACCEPTED = ("norm(dx) < tol.", "norm(gradient) < tol.", "insufficient reduction.")
 
 
 def import_sysid() -> Any:
@@ -110,6 +116,7 @@ class SysidEstimate:
         iterations: optimiser iterations.
         segments: number of shooting segments.
         seconds: wall time of the optimisation.
+        status: how the optimiser ended (one of `ACCEPTED`).
     """
 
     masses: np.ndarray
@@ -121,6 +128,7 @@ class SysidEstimate:
     iterations: int
     segments: int
     seconds: float
+    status: str = ""
 
 
 def identify_sysid(
@@ -199,8 +207,8 @@ def identify_sysid(
     if not np.all(np.isfinite(x)):
         raise RuntimeError(f"mujoco.sysid returned non-finite parameters {x.tolist()}")
     ended = [line for line in log.splitlines() if line.startswith("Terminated")]
-    ok = ("norm(dx) < tol." in ended[-1] or "norm(gradient) < tol." in ended[-1]) if ended else False
-    if not ok:
+    status = next((a for a in ACCEPTED if ended and a in ended[-1]), None)
+    if status is None:
         raise RuntimeError(f"mujoco.sysid did not converge: {ended[-1] if ended else 'no termination message'}")
     masses = np.array([float(opt[f"link{k + 1}_mass"].value[0]) for k in range(n)])
     coms = np.array([float(opt[f"link{k + 1}_com"].value[0]) for k in range(n)])
@@ -208,7 +216,8 @@ def identify_sysid(
     est = Lumped.of(ChainParams.make(n, lengths=lengths, masses=masses, coms=coms, inertias=inertias), g=truth.g)
     residuals, _, _ = residual_fn(x, opt)
     cost = float(sum(np.sum(np.square(r)) for r in residuals))
-    return SysidEstimate(masses, coms, inertias, est, to_factors(est, truth), cost, iterations, len(names), seconds)
+    return SysidEstimate(masses, coms, inertias, est, to_factors(est, truth), cost, iterations, len(names), seconds,
+                         status)
 
 
 @register("mujoco-sysid")

@@ -61,8 +61,10 @@ class OscIdSearchEnv(gym.Env):
 
     ## Observation Space
 
-    `Box(-1, 1, (2n + 6,), float32)`. Factors are mapped to [-1, 1] over the
-    action box; frequencies (rad/s) through `tanh(omega / 4)`.
+    `Box(-1, 1, (3n + 8,), float32)`. Factors are mapped to [-1, 1] over the
+    action box; frequencies (rad/s) through `tanh(omega / 4)`. The best
+    standing and the closest fall together are the session's bracket (for
+    1-DOF exactly bisection's [lo, hi]).
 
     | Index        | Observation                                                |
     |--------------|------------------------------------------------------------|
@@ -74,6 +76,9 @@ class OscIdSearchEnv(gym.Env):
     | n + 4 .. 2n + 3 | best factors so far (scaled): the standing one with the lowest mean frequency; 0 if none |
     | 2n + 4       | its mean frequency (scaled)                                |
     | 2n + 5       | whether any experiment has stood yet (0 or 1)              |
+    | 2n + 6 .. 3n + 5 | closest fall so far (scaled): the fallen one that ran longest; 0 if none |
+    | 3n + 6       | its fraction of the horizon run                            |
+    | 3n + 7       | whether any experiment has fallen yet (0 or 1)             |
 
     At reset, before any experiment, everything but index 0 is zero.
 
@@ -162,7 +167,7 @@ class OscIdSearchEnv(gym.Env):
         self.nominal = ChainParams.make(n)
         self.nominal_lumped = Lumped.of(self.nominal)
         self.action_space = spaces.Box(self.low, self.high, shape=(n,), dtype=np.float64)
-        self.observation_space = spaces.Box(-1.0, 1.0, shape=(2 * n + 6,), dtype=np.float32)
+        self.observation_space = spaces.Box(-1.0, 1.0, shape=(3 * n + 8,), dtype=np.float32)
         self.experiment: Experiment | None = None
         self.params: ChainParams | None = None
         self.optimum = np.ones(n)
@@ -173,6 +178,7 @@ class OscIdSearchEnv(gym.Env):
         self.falls = 0
         self.last: tuple[np.ndarray, ExperimentResult] | None = None
         self.best: tuple[np.ndarray, float] | None = None
+        self.closest_fall: tuple[np.ndarray, float] | None = None
         self.potential = self._potential(self.high.copy())
 
     def _scale(self, f: np.ndarray) -> np.ndarray:
@@ -242,6 +248,9 @@ class OscIdSearchEnv(gym.Env):
         omega = float(np.mean(result.frequency))
         if result.fell:
             self.falls += 1
+            ran = result.steps_run / self.config.steps
+            if self.closest_fall is None or ran > self.closest_fall[1]:
+                self.closest_fall = (f.copy(), ran)
         elif self.best is None or omega < self.best[1]:
             self.best = (f.copy(), omega)
         answer = self.best[0] if self.best is not None else self.high
@@ -266,7 +275,7 @@ class OscIdSearchEnv(gym.Env):
 
     def _observe(self) -> np.ndarray:
         n = self.n_links
-        obs = np.zeros(2 * n + 6, dtype=np.float64)
+        obs = np.zeros(3 * n + 8, dtype=np.float64)
         obs[0] = self.k / self.session_length
         if self.last is not None:
             f, r = self.last
@@ -278,4 +287,8 @@ class OscIdSearchEnv(gym.Env):
             obs[n + 4 : 2 * n + 4] = self._scale(self.best[0])
             obs[2 * n + 4] = self._freq(self.best[1])
             obs[2 * n + 5] = 1.0
+        if self.closest_fall is not None:
+            obs[2 * n + 6 : 3 * n + 6] = self._scale(self.closest_fall[0])
+            obs[3 * n + 6] = self.closest_fall[1]
+            obs[3 * n + 7] = 1.0
         return np.clip(obs, -1.0, 1.0).astype(np.float32)
