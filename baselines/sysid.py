@@ -13,15 +13,19 @@ least squares (`mujoco.minimize.least_squares`, finite-difference Jacobian).
   1/60 s = 83.3 s by default, one experiment), with the rates recorded
   (`derivatives="simulator"`), so the angles and torques, and their noise,
   are those the least-squares baseline sees.
-- Model: the nominal chain (paper defaults: 1 kg, 1 m slender rods, the
-  known lengths) with `jointpos` and `jointvel` sensors added through
-  `MjSpec`.
+- Model: the nominal chain (slender rods with the known lengths) with
+  `jointpos` and `jointvel` sensors added through `MjSpec`. The initial
+  guess is the paper's 1 kg rods with masses (and so inertias) times
+  `guess_scale` (default 1.25): the default env's robot *is* the paper's
+  rods, and a fit started at the truth would be no test.
 - Parameters, per link k: mass m_k (0.1 to 5 kg), centre of mass c_k (the
   body's `ipos` z, 0 to l_k) and rotational inertia I_k (`inertia`,
   isotropic, 1e-3 to 1 kg m^2), each written into the spec by a modifier.
 - Multiple shooting: the upright chain is unstable open loop, so one rollout
   over 83 s under the recorded torques diverges for any wrong parameter.
-  The recording is cut into segments of `segment` steps (default 60, 1 s);
+  The recording is cut into segments of `segment` steps (default 30, 0.5 s;
+  with 1 s segments a 2-DOF fit from the 1.25 guess stopped in a spurious
+  local minimum, centre of mass and inertia on their bounds);
   each starts from its own recorded state, and all are residuals of one
   problem (`ModelSequences` with one sequence per segment).
 - Conversion: the identified (m, c, I) go through `Lumped.of` to phi, H, J;
@@ -136,8 +140,9 @@ def identify_sysid(
     truth: Lumped,
     *,
     lengths: np.ndarray,
-    segment: int = 60,
+    segment: int = 30,
     max_iters: int = 100,
+    guess_scale: float = 1.25,
     nthread: int | None = None,
     verbose: bool = False,
 ) -> SysidEstimate:
@@ -150,6 +155,7 @@ def identify_sysid(
         lengths: (n,) the known link lengths (m).
         segment: steps per shooting segment (>= 2).
         max_iters: optimiser iteration limit.
+        guess_scale: initial masses are 1 kg times this (inertias follow as rods).
         nthread: rollout threads (None: all CPUs).
         verbose: print the optimiser's iterations.
 
@@ -164,7 +170,9 @@ def identify_sysid(
         raise ValueError(f"segment must be an integer >= 2 steps, got {segment!r}")
     n = data.q.shape[1]
     lengths = np.asarray(lengths, dtype=float)
-    nominal = ChainParams.make(n, lengths=lengths)
+    if not (isinstance(guess_scale, (int, float)) and 0.1 < guess_scale < 5.0):
+        raise ValueError(f"guess_scale must be in (0.1, 5) (initial masses in kg), got {guess_scale!r}")
+    nominal = ChainParams.make(n, lengths=lengths, masses=float(guess_scale))
     dt = data.timestep
     spec = sysid_spec(nominal, timestep=dt)
     model = spec.compile()
@@ -210,6 +218,16 @@ def identify_sysid(
     status = next((a for a in ACCEPTED if ended and a in ended[-1]), None)
     if status is None:
         raise RuntimeError(f"mujoco.sysid did not converge: {ended[-1] if ended else 'no termination message'}")
+    lo, hi = params.get_bounds()
+    span = np.asarray(hi) - np.asarray(lo)
+    on_bound = (x - lo <= 1e-6 * span) | (hi - x <= 1e-6 * span)
+    if np.any(on_bound):
+        names_x = [f"link{k + 1}_{a}" for k in range(n) for a in ("mass", "com", "inertia")]
+        bad = {names_x[i]: float(x[i]) for i in np.flatnonzero(on_bound)}
+        raise RuntimeError(
+            f"mujoco.sysid ended on a parameter bound {bad}: a spurious local minimum of the simulation error, "
+            f"not an estimate; try shorter segments (segment={segment}) or another guess_scale ({guess_scale})"
+        )
     masses = np.array([float(opt[f"link{k + 1}_mass"].value[0]) for k in range(n)])
     coms = np.array([float(opt[f"link{k + 1}_com"].value[0]) for k in range(n)])
     inertias = np.array([float(opt[f"link{k + 1}_inertia"].value[0]) for k in range(n)])
@@ -232,19 +250,21 @@ class MujocoSysidStrategy(Strategy):
         angle_noise, rate_noise, torque_noise: sensor noise (rad, rad/s,
             N m); None: what the experiment declares, else 0.
         steps: excitation length in plant steps (default 5000).
-        segment: shooting segment length in steps (default 60).
+        segment: shooting segment length in steps (default 30).
+        guess_scale: initial guess, 1 kg rods with masses times this (1.25).
         max_iters: optimiser iterations (default 100).
         verify: run the oscillation check when budget >= 2 (default True).
     """
 
     def __init__(self, *, angle_noise: float | None = None, rate_noise: float | None = None,
-                 torque_noise: float | None = None, steps: int = 5000, segment: int = 60, max_iters: int = 100,
-                 verify: bool = True, **kwargs: Any) -> None:
+                 torque_noise: float | None = None, steps: int = 5000, segment: int = 30, max_iters: int = 100,
+                 guess_scale: float = 1.25, verify: bool = True, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self.angle_noise, self.rate_noise, self.torque_noise = angle_noise, rate_noise, torque_noise
         self.steps = steps
         self.segment = segment
         self.max_iters = int(max_iters)
+        self.guess_scale = float(guess_scale)
         self.verify = bool(verify)
         self.estimate: SysidEstimate | None = None
         ExcitationConfig(steps=steps)
@@ -267,7 +287,8 @@ class MujocoSysidStrategy(Strategy):
         if hasattr(objective, "experiments"):
             objective.experiments += 1  # the excitation run is one experiment
         self.estimate = identify_sysid(data, exp.lumped, lengths=exp.params.lengths, segment=self.segment,
-                                       max_iters=self.max_iters, nthread=getattr(objective, "nthread", None))
+                                       max_iters=self.max_iters, guess_scale=self.guess_scale,
+                                       nthread=getattr(objective, "nthread", None))
         f = self.estimate.factors
         self.history.append(Evaluation(f.copy(), math.inf, False))
         if self.verify and self.remaining > 0:

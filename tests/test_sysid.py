@@ -28,7 +28,7 @@ def test_noiseless_recovers_lumped_factors(n: int) -> None:
     data = run_excitation(truth, config=ExcitationConfig(steps=600, derivatives="simulator"))
     est = identify_sysid(data, Lumped.of(truth), lengths=truth.lengths, nthread=1)
     np.testing.assert_allclose(est.factors, 1.0, atol=1e-6)
-    assert est.segments == 10 and est.iterations >= 1
+    assert est.segments == 20 and est.iterations >= 1
 
 
 def test_needs_raw_rates_and_valid_segments() -> None:
@@ -46,6 +46,14 @@ def test_non_convergence_is_an_error() -> None:
     data = run_excitation(truth, config=ExcitationConfig(steps=300, derivatives="simulator"))
     with pytest.raises(RuntimeError, match="did not converge"):
         identify_sysid(data, Lumped.of(truth), lengths=truth.lengths, max_iters=1, nthread=1)
+
+
+def test_spurious_local_minimum_is_an_error() -> None:
+    """Measured: with 1 s segments this fit stops with a centre of mass and an inertia on their bounds."""
+    truth = ChainParams.make(2, masses=[1.2, 0.8], coms=[0.45, 0.55])
+    data = run_excitation(truth, config=ExcitationConfig(steps=600, derivatives="simulator"))
+    with pytest.raises(RuntimeError, match="bound"):
+        identify_sysid(data, Lumped.of(truth), lengths=truth.lengths, segment=60, nthread=1)
 
 
 def test_strategy_smoke() -> None:
