@@ -181,14 +181,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--env", default="OscIdSearch-1dof")
     parser.add_argument("--session-length", type=int, default=12)
     parser.add_argument("--steps", type=int, default=5000, help="steps per experiment")
-    parser.add_argument("--train-experiments", type=int, default=12000)
+    parser.add_argument("--fall-cost", type=float, default=0.5, help="env option fall_cost (reward per fall)")
+    parser.add_argument("--train-experiments", type=int, default=20000)
     parser.add_argument("--eval-robots", type=int, default=20)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--n-envs", type=int, default=2)
     parser.add_argument("--save", default=None, help="path for the model (.zip) and the comparison (.json)")
     parser.add_argument("--verbose", type=int, default=1)
     args = parser.parse_args(argv)
-    env_kwargs = {"session_length": args.session_length, "steps": args.steps}
+    env_kwargs = {"session_length": args.session_length, "steps": args.steps, "fall_cost": args.fall_cost}
     start = time.time()
     model = train(args.env, experiments=args.train_experiments, seed=args.seed, n_envs=args.n_envs,
                   env_kwargs=env_kwargs, save_path=args.save, verbose=args.verbose)
