@@ -67,10 +67,10 @@ def naive_experiment(exp: Experiment, factors: np.ndarray) -> tuple[np.ndarray, 
             last = k - 1
             break
         qs[k], vs[k] = d.qpos, d.qvel
-    meter = exp.config.meter(qs[None, 0], vs[None, 0])
-    valid = np.zeros((1, steps), dtype=bool)
-    valid[0, :last] = True
-    meter.update(qs[None, 1:], vs[None, 1:], 1, valid)
+    meter = exp.config.meter(qs[0, :, None], vs[0, :, None])
+    valid = np.zeros((steps, 1), dtype=bool)
+    valid[:last] = True
+    meter.update(qs[1:, :, None], vs[1:, :, None], 1, valid)
     return meter.results()
 
 

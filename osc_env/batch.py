@@ -131,7 +131,7 @@ def run_batch(
         z0 = noise.draw(1, alive)[0]
         q_t = q_t + sq * z0[0]
         v_t = v_t + sv * z0[1]
-    meter = cfg.meter(q_t.T, v_t.T)
+    meter = cfg.meter(q_t, v_t)
     traj_q = traj_v = None
     if record:
         traj_q = np.zeros((count, steps + 1, n))
@@ -169,14 +169,15 @@ def run_batch(
             # Same rule as the single path, on the true state: an absolute
             # angle outside the window (NaN included), non-finite rates, or a
             # MuJoCo warning (a diverging simulation).
-            down = ~(np.abs(cumulative(q_t)) <= window).all(axis=0) | ~np.isfinite(v_t.sum(axis=0))
+            theta = cumulative(q_t)
+            down = ~(np.abs(theta) <= window).all(axis=0) | ~np.isfinite(v_t.sum(axis=0))
             if len(warned) > n_warned:
                 down |= batch.warning[alive, :, 1].any(axis=1)
-            if z is not None:
+            if z is not None:  # the controller and the meter see the readings
                 live_z = z[j] if everyone else z[j][..., alive]
                 q_t = q_t + sq * live_z[0]
                 v_t = v_t + sv * live_z[1]
-            theta = cumulative(q_t)
+                theta = cumulative(q_t)
             rate = cumulative(v_t)
             if everyone:
                 buf_q[j] = q_t
@@ -195,13 +196,11 @@ def run_batch(
                 q_t, v_t, theta, rate = q_t[:, keep], v_t[:, keep], theta[:, keep], rate[:, keep]
             if j == chunk - 1 or k == steps or len(alive) == 0:
                 width = j + 1
-                chunk_q = buf_q[:width].transpose(2, 0, 1)  # (sim, step, joint)
-                chunk_v = buf_v[:width].transpose(2, 0, 1)
-                ok = valid[:width].T
-                meter.update(chunk_q, chunk_v, first, ok)
-                if record:
-                    traj_q[:, first : k + 1] = np.where(ok[:, :, None], chunk_q, 0.0)
-                    traj_v[:, first : k + 1] = np.where(ok[:, :, None], chunk_v, 0.0)
+                meter.update(buf_q[:width], buf_v[:width], first, valid[:width])
+                if record:  # trajectories are (sim, step, joint)
+                    ok = valid[:width].T[:, :, None]
+                    traj_q[:, first : k + 1] = np.where(ok, buf_q[:width].transpose(2, 0, 1), 0.0)
+                    traj_v[:, first : k + 1] = np.where(ok, buf_v[:width].transpose(2, 0, 1), 0.0)
                 valid[:] = False
                 first = k + 1
             if len(alive) == 0:

@@ -105,7 +105,7 @@ class ExperimentConfig:
         return self.angle_noise > 0 or self.rate_noise > 0
 
     def meter(self, q0: np.ndarray, qdot0: np.ndarray) -> Meter:
-        """A `Meter` for readings starting at (q0, qdot0), (N, n) each, with this config's bands."""
+        """A `Meter` for readings starting at (q0, qdot0), (n, N) each, with this config's bands."""
         return Meter(
             q0,
             qdot0,
@@ -347,10 +347,10 @@ class Experiment:
     ) -> ExperimentResult:
         steps = self.config.steps
         last = steps if fall_step is None else fall_step - 1  # last sample measured
-        meter = self.config.meter(qs[None, 0], vs[None, 0])
-        valid = np.zeros((1, steps), dtype=bool)
-        valid[0, :last] = True
-        meter.update(qs[None, 1:], vs[None, 1:], 1, valid)
+        meter = self.config.meter(qs[0, :, None], vs[0, :, None])
+        valid = np.zeros((steps, 1), dtype=bool)
+        valid[:last] = True
+        meter.update(qs[1:, :, None], vs[1:, :, None], 1, valid)
         traj = (qs[: last + 1], vs[: last + 1]) if record else (None, None)
         return make_result(meter.results(), 0, f, p, fall_step, steps, *traj)
 
