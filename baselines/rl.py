@@ -19,8 +19,8 @@ experiments, enforced (a step beyond the budget raises).
 
 Full runs (documented, not in CI):
 
-    python -m baselines.rl --algo ppo --env OscId-1dof --budget 4000 --seed 0 --save runs/ppo_1dof
-    python -m baselines.rl --algo sac --env OscId-1dof --budget 2000 --seed 0 --save runs/sac_1dof
+    python -m baselines.rl --algo ppo --env OscId-1dof --budget 8192 --seed 0 --save runs/ppo_1dof
+    python -m baselines.rl --algo sac --env OscId-1dof --budget 4096 --seed 0 --save runs/sac_1dof
 """
 
 from __future__ import annotations

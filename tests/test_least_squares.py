@@ -127,3 +127,15 @@ def test_strategy_smoke_counts_experiments() -> None:
     assert np.isfinite(result.best_value)
     with pytest.raises(RuntimeError, match="optimize"):
         strategy.ask()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("n", [1, 3])
+def test_full_excitation_noisy_matches_the_readme(n: int) -> None:
+    """5000-step excitation, 'low' noise (1e-4 rad, 1e-2 N m): measured below 2e-4 on seeds 0-2."""
+    params = ChainParams.make(n)
+    for seed in range(3):
+        cfg = ExcitationConfig(angle_noise=1e-4, torque_noise=1e-2)
+        data = run_excitation(params, config=cfg, rng=np.random.default_rng(seed))
+        est = identify(data, Lumped.of(params), lengths=params.lengths)
+        assert np.max(np.abs(est.factors[:n] - 1)) < 5e-4

@@ -80,3 +80,12 @@ def test_bad_inputs_raise() -> None:
         train("ppo", objective, budget=10)
     with pytest.raises(ValueError, match="n_envs"):
         BanditVecEnv(objective, np.array([0.5]), np.array([2.5]), n_envs=0)
+
+
+@pytest.mark.slow
+def test_ppo_full_run_gets_close_on_1dof() -> None:
+    """The documented full run (about 6 min on 2 cores): measured 1.4e-2 at 8192 experiments, seed 0."""
+    objective = Objective("OscId-1dof")
+    result = train("ppo", objective, budget=8192, seed=0)
+    assert abs(result.factors[0] - 1.0) < 5e-2
+    assert result.factors[0] > 1.0  # PPO stays on the standing side of the cliff
