@@ -18,8 +18,10 @@ a < b (and its mirror H_ba). With all factors 1 the compensation is the bias.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import cache
 from typing import Any
 
 import numpy as np
@@ -165,8 +167,9 @@ def kernel_columns(s: np.ndarray, c: np.ndarray, w2: np.ndarray, gphi: np.ndarra
         coupling: (n, n, N) f_c[max(a, b)] H_ab.
 
     Returns:
-        (n, N) torques. `kernel_scalar` performs the same floating-point
-        operations in the same order for one state, so both agree to the bit.
+        (n, N) torques. `scalar_compensator(n)` performs the same
+        floating-point operations in the same order for one state, so both
+        agree to the bit.
     """
     d = s[:, None, :] * c[None, :, :] - c[:, None, :] * s[None, :, :]  # sin(theta_a - theta_b)
     terms = coupling * d
@@ -175,22 +178,39 @@ def kernel_columns(s: np.ndarray, c: np.ndarray, w2: np.ndarray, gphi: np.ndarra
     return np.cumsum(q_abs[::-1], axis=0)[::-1]
 
 
-def kernel_scalar(
-    s: list[float], c: list[float], w2: list[float], gphi: list[float], coupling: list[list[float]]
-) -> list[float]:
-    """`kernel_columns` for one state, on Python floats (the single-experiment hot path)."""
-    n = len(s)
-    tau = [0.0] * n
-    total = 0.0
-    for a in range(n - 1, -1, -1):
-        sa, ca, row = s[a], c[a], coupling[a]
-        acc = row[0] * (sa * c[0] - ca * s[0]) * w2[0]
-        for b in range(1, n):
-            acc = acc + row[b] * (sa * c[b] - ca * s[b]) * w2[b]
-        q_a = acc - gphi[a] * sa
-        total = q_a if a == n - 1 else total + q_a
-        tau[a] = total
-    return tau
+@cache
+def scalar_compensator(n: int) -> Callable[[list[float], list[list[float]]], Callable[..., tuple[float, ...]]]:
+    """The single-experiment hot path: `kernel_columns` unrolled for n links, on Python floats.
+
+    Returns `make(gphi, coupling)`, which binds the coefficients of
+    `scaled_terms` for one factor vector and returns `torque(q, v)`: relative
+    joint angles and rates (n floats each) to the n joint torques. The code is
+    generated once per n, straight-line, and performs the floating-point
+    operations of `kernel_columns` (and `osc_env.batch.cumulative`) in the
+    same order, so one experiment and a batch agree to the bit.
+    """
+    idx = range(n)
+    body = [
+        f"    {', '.join(f'G{a}' for a in idx)}, = gphi",
+        *(f"    {', '.join(f'H{a}_{b}' for b in idx)}, = coupling[{a}]" for a in idx),
+        "    def torque(q, v):",
+        f"        {', '.join(f'q{a}' for a in idx)}, = q",
+        f"        {', '.join(f'v{a}' for a in idx)}, = v",
+        "        t0 = q0",
+        "        r0 = v0",
+        *(f"        t{a} = t{a - 1} + q{a}" for a in idx if a),
+        *(f"        r{a} = r{a - 1} + v{a}" for a in idx if a),
+        *(f"        s{a} = sin(t{a})\n        c{a} = cos(t{a})\n        w{a} = r{a} * r{a}" for a in idx),
+    ]
+    for a in reversed(idx):
+        terms = " + ".join(f"H{a}_{b} * (s{a} * c{b} - c{a} * s{b}) * w{b}" for b in idx)
+        body.append(f"        Q{a} = ({terms}) - G{a} * s{a}")
+        body.append(f"        T{a} = Q{a}" if a == n - 1 else f"        T{a} = T{a + 1} + Q{a}")
+    body.append(f"        return ({', '.join(f'T{a}' for a in idx)},)")
+    body.append("    return torque")
+    namespace: dict[str, Any] = {"sin": math.sin, "cos": math.cos}
+    exec("def make(gphi, coupling):\n" + "\n".join(body), namespace)  # noqa: S102 - generated from n only
+    return namespace["make"]
 
 
 def compensation(lumped: Lumped, q: np.ndarray, qdot: np.ndarray, factors: np.ndarray) -> np.ndarray:

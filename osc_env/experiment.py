@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from osc_env.dynamics import Lumped, check_factors, kernel_scalar, n_factors, scaled_terms
+from osc_env.dynamics import Lumped, check_factors, n_factors, scalar_compensator, scaled_terms
 from osc_env.measure import Meter
 from osc_env.robot import INTEGRATORS, ChainParams, load_model
 
@@ -286,28 +286,20 @@ class Experiment:
         z = np.random.default_rng(seed).standard_normal((steps + 1, 2, n)) if cfg.noisy else None
         mujoco.mj_resetData(m, d)
         d.qvel[:] = p
-        gphi, coupling = scaled_terms(self.lumped, f)
+        torque = scalar_compensator(n)(*scaled_terms(self.lumped, f))
         q, v = [0.0] * n, p.tolist()
         if z is not None:
             q = [x + sq * e for x, e in zip(q, z[0, 0].tolist())]  # noqa: B905
             v = [x + sv * e for x, e in zip(v, z[0, 1].tolist())]  # noqa: B905
         q_log, v_log = [q], [v]  # readings 0 .. last, as Python lists: cheaper than array rows
-        pending = deque([[0.0] * n] * cfg.delay)
+        pending = deque([(0.0,) * n] * cfg.delay)
         fall_step = None
         # Locals, not attribute look-ups, in the hot loop.
-        sin, cos, isfinite, mj_step = math.sin, math.cos, math.isfinite, mujoco.mj_step
+        isfinite, mj_step = math.isfinite, mujoco.mj_step
         qpos, qvel, ctrl, delay = d.qpos, d.qvel, d.ctrl, cfg.delay
         with quiet_mujoco() as warned:
             for k in range(1, steps + 1):
-                th = w = 0.0
-                s, c, w2 = [], [], []
-                for qk, vk in zip(q, v):  # noqa: B905 - both have n entries
-                    th = th + qk
-                    w = w + vk
-                    s.append(sin(th))
-                    c.append(cos(th))
-                    w2.append(w * w)
-                tau = kernel_scalar(s, c, w2, gphi, coupling)
+                tau = torque(q, v)
                 if delay:
                     pending.append(tau)
                     tau = pending.popleft()

@@ -117,3 +117,22 @@ def test_bad_chain_parameters(kwargs: dict, match: str) -> None:
 def test_bad_link_count(n: object) -> None:
     with pytest.raises(ValueError, match="n_links must be an integer >= 1"):
         ChainParams.make(n)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("n", range(1, 7))
+def test_scalar_hot_path_equals_batched_kernel_to_the_bit(n: int) -> None:
+    """The generated single-experiment compensator mirrors kernel_columns operation for operation."""
+    from osc_env.batch import cumulative
+    from osc_env.dynamics import kernel_columns, scalar_compensator, scaled_terms
+
+    rng = np.random.default_rng(50 + n)
+    lumped = Lumped.of(random_chain(rng, n))
+    factors = rng.uniform(0.5, 2.5, (64, n_factors(n)))
+    q = rng.uniform(-np.pi, np.pi, (n, 64))
+    qdot = rng.uniform(-5, 5, (n, 64))
+    theta, rate = cumulative(q), cumulative(qdot)
+    gphi, coupling = scaled_terms(lumped, factors)
+    batched = kernel_columns(np.sin(theta), np.cos(theta), rate * rate, gphi, coupling)
+    for i in range(64):
+        torque = scalar_compensator(n)(*scaled_terms(lumped, factors[i]))
+        assert np.array_equal(np.array(torque(q[:, i].tolist(), qdot[:, i].tolist())), batched[:, i])
