@@ -9,8 +9,9 @@ and 3-DOF 5000-step experiments:
   (c) `batched_*_n{N}`: `Experiment.run_batch` at N = 64, 256, 1024;
   (d) `ceiling_*_n{N}`: `mujoco.batch.Batch` stepping the same model with zero
       control, one `step()` call per step like (c): the most (c) could reach;
-  then the peak memory of an N = 1024 3-DOF batch (a fresh process, no
-  trajectories), and last `batched_3dof_exp_per_s` (best N) and
+  then the peak memory of an N = 1024 3-DOF batch without trajectories, in
+  a fresh process: its peak RSS (imports included) and the peak of the
+  allocations the run itself made (tracemalloc); and last `batched_3dof_exp_per_s` (best N) and
   `ratio_batched_vs_ceiling` (3-DOF, at that N).
 
 Each figure is the best of `--repeats` runs (the machine is shared; the best
@@ -94,27 +95,27 @@ def ceiling(exp: Experiment, count: int) -> None:
 
 
 MEMORY_CHILD = """
-import json, resource, sys
+import json, resource, sys, tracemalloc
 import numpy as np
 from osc_env.experiment import Experiment, ExperimentConfig
 from osc_env.robot import ChainParams
-count, steps, run = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3] == "run"
+count, steps = int(sys.argv[1]), int(sys.argv[2])
 exp = Experiment(ChainParams.make(3), ExperimentConfig(steps=steps))
 f = np.ones((count, 5)); f[:, :3] = 1.1
-if run:
-    exp.run_batch(f)
-print(json.dumps(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss))
+tracemalloc.start()
+exp.run_batch(f)
+traced = tracemalloc.get_traced_memory()[1]
+print(json.dumps([resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, traced]))
 """
 
 
-def peak_rss_mb(count: int, steps: int, run: bool) -> float:
+def peak_memory_mb(count: int, steps: int) -> tuple[float, float]:
+    """(peak RSS of a fresh process that ran the batch, peak of the allocations the run traced), MB."""
     out = subprocess.run(
-        [sys.executable, "-c", MEMORY_CHILD, str(count), str(steps), "run" if run else "idle"],
-        check=True,
-        capture_output=True,
-        text=True,
+        [sys.executable, "-c", MEMORY_CHILD, str(count), str(steps)], check=True, capture_output=True, text=True
     )
-    return json.loads(out.stdout.strip().splitlines()[-1]) / 1024.0  # ru_maxrss is in KiB on Linux
+    rss_kib, traced = json.loads(out.stdout.strip().splitlines()[-1])  # ru_maxrss is in KiB on Linux
+    return rss_kib / 1024.0, traced / 2**20
 
 
 def main() -> None:
@@ -149,10 +150,9 @@ def main() -> None:
         sys.stdout.flush()
 
     mem_steps = 500 if args.quick else 5000
-    idle = peak_rss_mb(1024, mem_steps, run=False)
-    peak = peak_rss_mb(1024, mem_steps, run=True)
-    print(f"peak_rss_mb_3dof_n1024: {peak:.1f}")
-    print(f"peak_rss_mb_3dof_n1024_above_idle_process: {peak - idle:.1f}")
+    rss, traced = peak_memory_mb(1024, mem_steps)
+    print(f"peak_rss_mb_3dof_n1024: {rss:.1f}")
+    print(f"peak_traced_alloc_mb_3dof_n1024: {traced:.1f}")
     print(f"batched_3dof_exp_per_s: {best_3dof[0]:.1f}")
     print(f"ratio_batched_vs_ceiling: {best_3dof[1]:.3f}")
 
