@@ -597,6 +597,16 @@ class LeastSquaresStrategy(Strategy):
             callback(self)
         return self.result
 
+    def best_at(self, k: int) -> Evaluation | None:
+        """The estimate once known (after the excitation, k >= 1); from k = 2 its oscillation check.
+
+        The check carries the measured value and whether the arm fell with the
+        estimate (a fallen estimate counts as no estimate in the benchmark).
+        """
+        if k < 1 or not self.history:
+            return None
+        return self.history[min(k, len(self.history)) - 1]
+
     @property
     def result(self) -> SearchResult:
         if self.estimate is None:

@@ -415,6 +415,12 @@ class RLStrategy(Strategy):
             callback(self)
         return self.result
 
+    def best_at(self, k: int) -> Evaluation | None:
+        """None during training (samples are exploration, not answers); the greedy check at the end."""
+        if self.check is None or k < len(self.history):
+            return None
+        return self.check
+
     @property
     def result(self) -> SearchResult:
         if self.check is None:

@@ -139,3 +139,12 @@ def test_full_excitation_noisy_matches_the_readme(n: int) -> None:
         data = run_excitation(params, config=cfg, rng=np.random.default_rng(seed))
         est = identify(data, Lumped.of(params), lengths=params.lengths)
         assert np.max(np.abs(est.factors[:n] - 1)) < 5e-4
+
+
+def test_best_at_follows_the_estimate_then_its_check() -> None:
+    exp = Experiment(ChainParams.make(1), ExperimentConfig(steps=300))
+    strategy = make_strategy("least-squares", n_links=1, low=np.array([0.5]), high=np.array([2.5]), budget=2)
+    strategy.optimize(Objective(exp))
+    assert strategy.best_at(0) is None
+    assert strategy.best_at(1) is strategy.history[0] and strategy.best_at(2) is strategy.history[1]
+    np.testing.assert_allclose(strategy.best_at(2).factors, 1.0, atol=1e-6)

@@ -89,3 +89,11 @@ def test_ppo_full_run_gets_close_on_1dof() -> None:
     result = train("ppo", objective, budget=8192, seed=0)
     assert abs(result.factors[0] - 1.0) < 5e-2
     assert result.factors[0] > 1.0  # PPO stays on the standing side of the cliff
+
+
+def test_rl_best_at_is_the_greedy_check_only() -> None:
+    objective = Objective("OscId-1dof", env_kwargs=SMOKE)
+    strategy = make_strategy("rl-ppo", n_links=1, low=np.array([0.5]), high=np.array([2.5]), budget=65, seed=0)
+    strategy.optimize(objective)
+    assert strategy.best_at(10) is None and strategy.best_at(64) is None
+    assert strategy.best_at(65) is strategy.check
