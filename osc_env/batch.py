@@ -59,17 +59,21 @@ def _check_pushes(exp: Experiment, pushes: np.ndarray | None, count: int) -> np.
 
 
 class _Noise:
-    """Per-simulation sensor-noise streams, drawn a chunk at a time as (rows, 2, n, N)."""
+    """Per-simulation noise streams, drawn a chunk at a time with simulations last.
 
-    def __init__(self, seeds: list[int | None], n: int) -> None:
+    `shape` is one step's draw: (2, n) for angle and rate readings, (n,) for
+    torques; `seed` is what `np.random.default_rng` gets for simulation i.
+    """
+
+    def __init__(self, seeds: list, shape: tuple[int, ...]) -> None:
         self.rngs = [np.random.default_rng(s) for s in seeds]
-        self.n = n
+        self.shape = shape
 
     def draw(self, rows: int, live: np.ndarray) -> np.ndarray:
-        out = np.zeros((len(self.rngs), rows, 2, self.n))
+        out = np.zeros((len(self.rngs), rows, *self.shape))
         for i in live:
-            out[i] = self.rngs[i].standard_normal((rows, 2, self.n))
-        return out.transpose(1, 2, 3, 0)
+            out[i] = self.rngs[i].standard_normal((rows, *self.shape))
+        return np.moveaxis(out, 0, -1)
 
 
 def run_batch(
@@ -115,7 +119,8 @@ def run_batch(
 
     steps, window = cfg.steps, cfg.fall_window
     sq, sv = cfg.angle_noise, cfg.rate_noise
-    noise = _Noise(seed_list, n) if cfg.noisy else None
+    noise = _Noise(seed_list, (2, n)) if cfg.sensor_noisy else None
+    torque_noise = _Noise([[s, 1] for s in seed_list], (n,)) if cfg.torque_noise > 0 else None
     chunk = min(CHUNK, steps)
     # Chunk buffers laid out (step, joint, sim) so each step writes contiguous rows.
     buf_q = np.zeros((chunk, n, count))
@@ -144,17 +149,23 @@ def run_batch(
     theta = cumulative(q_t)
     rate = cumulative(v_t)
     first = 1
-    z = None
+    z = zt = None
     everyone = True  # no simulation has fallen yet: whole-array writes, no index lists
     with quiet_mujoco() as warned:
         for k in range(1, steps + 1):
             j = k - first
-            if noise is not None and j == 0:
-                z = noise.draw(min(chunk, steps - first + 1), alive)
+            if j == 0:
+                rows = min(chunk, steps - first + 1)
+                if noise is not None:
+                    z = noise.draw(rows, alive)
+                if torque_noise is not None:
+                    zt = cfg.torque_noise * torque_noise.draw(rows, alive)
             tau = kernel_columns(np.sin(theta), np.cos(theta), rate * rate, gphi, coupling)
             if cfg.delay:
                 tau, pending[slot] = pending[slot].copy(), tau
                 slot = (slot + 1) % cfg.delay
+            if zt is not None:
+                tau = tau + (zt[j] if everyone else zt[j][:, alive])
             n_warned = len(warned)
             if everyone:
                 ctrl[:] = tau.T

@@ -44,6 +44,7 @@ OPTIONS = (
     "torque_limit",
     "angle_noise",
     "rate_noise",
+    "torque_noise",
     "delay",
     "randomize",
     "hysteresis",
@@ -156,6 +157,7 @@ class OscIdEnv(gym.Env):
     | torque_limit  | None            | motor torque limit (N m); None: unlimited             |
     | angle_noise   | 0.0             | std of joint-angle reading noise (rad), seeded        |
     | rate_noise    | 0.0             | std of joint-rate reading noise (rad/s), seeded       |
+    | torque_noise  | 0.0             | std of noise on every applied torque (N m), seeded    |
     | delay         | 0               | control delay (steps)                                 |
     | hysteresis    | 3.0             | crossing band of the measurement, in noise standard deviations |
     | randomize     | 0.0             | r: each reset draws masses, lengths, coms within +-r of nominal |
@@ -194,6 +196,7 @@ class OscIdEnv(gym.Env):
             torque_limit=opts.get("torque_limit"),
             angle_noise=opts.get("angle_noise", 0.0),
             rate_noise=opts.get("rate_noise", 0.0),
+            torque_noise=opts.get("torque_noise", 0.0),
             delay=opts.get("delay", 0),
             hysteresis=opts.get("hysteresis", 3.0),
         )

@@ -61,6 +61,10 @@ class ExperimentConfig:
             reading (rad). The controller and the measurement see the
             readings; needs a seed per experiment.
         rate_noise: the same on joint-rate readings (rad/s).
+        torque_noise: standard deviation of Gaussian noise added to every
+            applied joint torque (N m): actuator noise. Drawn from its own
+            stream of the same seed; the excitation baselines record it as
+            torque-sensor noise.
         delay: control delay in steps: the torque sent at step k is computed
             from the readings k - delay steps earlier (zero before that, the
             compensation of the arm held upright at rest).
@@ -78,6 +82,7 @@ class ExperimentConfig:
     torque_limit: float | None = None
     angle_noise: float = 0.0
     rate_noise: float = 0.0
+    torque_noise: float = 0.0
     delay: int = 0
     hysteresis: float = 3.0
 
@@ -96,13 +101,19 @@ class ExperimentConfig:
             _check_real("torque_limit", self.torque_limit, allow_low=False, unit=" N m (or None)")
         _check_real("angle_noise", self.angle_noise, unit=" rad")
         _check_real("rate_noise", self.rate_noise, unit=" rad/s")
+        _check_real("torque_noise", self.torque_noise, unit=" N m")
         if isinstance(self.delay, bool) or not isinstance(self.delay, (int, np.integer)) or self.delay < 0:
             raise ValueError(f"delay must be an integer >= 0 steps, got {self.delay!r}")
         _check_real("hysteresis", self.hysteresis, unit=" noise standard deviations")
 
     @property
-    def noisy(self) -> bool:
+    def sensor_noisy(self) -> bool:
         return self.angle_noise > 0 or self.rate_noise > 0
+
+    @property
+    def noisy(self) -> bool:
+        """Any noise on: each experiment then needs a seed."""
+        return self.sensor_noisy or self.torque_noise > 0
 
     def meter(self, q0: np.ndarray, qdot0: np.ndarray) -> Meter:
         """A `Meter` for readings starting at (q0, qdot0), (n, N) each, with this config's bands."""
@@ -145,7 +156,7 @@ def check_seed(seed: object, noisy: bool) -> int | None:
     """A noise seed: a non-negative integer, required when sensor noise is on."""
     if seed is None:
         if noisy:
-            raise ValueError("sensor noise is on (angle_noise/rate_noise > 0): give a seed for the noise")
+            raise ValueError("noise is on (angle_noise, rate_noise or torque_noise > 0): give a seed for the noise")
         return None
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
@@ -283,7 +294,11 @@ class Experiment:
         sq, sv = cfg.angle_noise, cfg.rate_noise
         # Reading k (k = 0 .. steps) uses noise row k, drawn in one go; the
         # batch draws the same stream chunk by chunk.
-        z = np.random.default_rng(seed).standard_normal((steps + 1, 2, n)) if cfg.noisy else None
+        z = np.random.default_rng(seed).standard_normal((steps + 1, 2, n)) if cfg.sensor_noisy else None
+        # Torque noise of step k is row k - 1 of its own stream, scaled in numpy as the batch does.
+        zt = None
+        if cfg.torque_noise > 0:
+            zt = (cfg.torque_noise * np.random.default_rng([seed, 1]).standard_normal((steps, n))).tolist()
         mujoco.mj_resetData(m, d)
         d.qvel[:] = p
         torque = scalar_compensator(n)(*scaled_terms(self.lumped, f))
@@ -303,6 +318,8 @@ class Experiment:
                 if delay:
                     pending.append(tau)
                     tau = pending.popleft()
+                if zt is not None:
+                    tau = [t + e for t, e in zip(tau, zt[k - 1])]  # noqa: B905
                 ctrl[:] = tau
                 mj_step(m, d)
                 q = qpos.tolist()

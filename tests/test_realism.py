@@ -124,3 +124,18 @@ def test_hysteresis_makes_noisy_frequencies_honest() -> None:
     for b, w in zip(banded, theory, strict=True):
         assert b.frequency[0] == pytest.approx(w, rel=0.05)
     assert raw[2].frequency[0] > 2 * theory[2]
+
+
+def test_torque_noise_is_seeded_separately_and_batch_equals_single() -> None:
+    cfg = ExperimentConfig(steps=1500, torque_noise=1e-3)
+    exp = Experiment(ChainParams.make(2), cfg)
+    f = np.array([1.2, 1.1, 1.0])
+    clean = Experiment(ChainParams.make(2), ExperimentConfig(steps=1500)).run(f, record=True)
+    a, b = exp.run(f, seed=4, record=True), exp.run(f, seed=5, record=True)
+    assert not np.array_equal(a.qpos, clean.qpos) and not np.array_equal(a.qpos, b.qpos)
+    batch = run_batch(exp, np.tile(f, (2, 1)), seeds=[4, 5], record=True, min_batch=1)
+    assert batch[0].same_measurement(a) and np.array_equal(batch[1].qpos, b.qpos)
+    # Sensor and actuator noise together: still the same bits.
+    both = Experiment(ChainParams.make(2), ExperimentConfig(steps=800, angle_noise=1e-4, torque_noise=1e-3, delay=1))
+    pair = run_batch(both, np.tile(f, (2, 1)), seeds=[7, 8], min_batch=1)
+    assert pair[1].same_measurement(both.run(f, seed=8))
