@@ -593,6 +593,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="KEY=VALUE",
         help="gym.make option for every env, VALUE parsed as JSON else a string; repeatable",
     )
+    p.add_argument(
+        "--noise",
+        type=float,
+        default=0.0,
+        metavar="L",
+        help="noise level: angle_noise L rad, rate_noise 10 L rad/s, torque_noise 100 L N m (default 0)",
+    )
     p.add_argument("--no-plots", action="store_true", help="skip the matplotlib figures")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no table on stdout")
     return p
@@ -605,6 +612,26 @@ class _Plan:
     specs: list[RunSpec]
     max_links: int
     out: Path
+
+
+NOISE_SCALES = {"angle_noise": 1.0, "rate_noise": 10.0, "torque_noise": 100.0}
+
+
+def noise_options(level: float, options: dict[str, Any]) -> dict[str, float]:
+    """The env options of `--noise L`: readings in rad and rad/s, torques in N m.
+
+    The scales make L = 1e-4 a modest encoder (1e-4 rad, 1e-3 rad/s) with
+    1e-2 N m of torque noise; the oscillation experiment applies all three,
+    the excitation baselines record them.
+    """
+    if not (math.isfinite(level) and level >= 0):
+        raise BenchError(f"--noise must be a finite level >= 0, got {level}")
+    if level == 0:
+        return {}
+    clash = sorted(set(NOISE_SCALES) & set(options))
+    if clash:
+        raise BenchError(f"--noise sets {clash}; do not also give them as --env-option")
+    return {name: scale * level for name, scale in NOISE_SCALES.items()}
 
 
 def _plan(args: argparse.Namespace) -> _Plan:
@@ -634,6 +661,7 @@ def _plan(args: argparse.Namespace) -> _Plan:
     if args.workers is not None and args.workers < 1:
         raise BenchError(f"--workers must be >= 1, got {args.workers}")
     options = dict(args.env_option)
+    options.update(noise_options(args.noise, options))
     max_links = 1
     for e in envs:
         if e not in gym.registry:

@@ -130,6 +130,8 @@ BENCH_FLAG_CASES = [
     (["--seeds", "0"], "--seeds must be >= 1, got 0"),
     (["--backend", "dask"], "invalid choice: 'dask'"),
     (["--env-option", "masses=-1"], "masses must be positive"),
+    (["--noise", "-1"], "--noise must be a finite level >= 0, got -1.0"),
+    (["--noise", "1e-4", "--env-option", "rate_noise=0.1"], r"--noise sets \['rate_noise'\]"),
 ]
 
 

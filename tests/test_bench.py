@@ -239,3 +239,15 @@ def test_cmaes_and_grid_beat_random_on_every_env(tmp_path: Path) -> None:
             for s in ("grid", "cmaes", "random")
         }
         assert med["cmaes"] < med["random"] and med["grid"] < med["random"], (env, med)
+
+
+def test_noise_level_reaches_the_experiments(tmp_path) -> None:
+    """--noise L runs the same strategies on noisy experiments, recorded in env_options."""
+    from search.bench import main as bench
+
+    out = tmp_path / "noisy.csv"
+    args = ["--envs", "OscId-1dof", "--strategies", "random", "--seeds", "1", "--budget", "3", "--quiet", "--no-plots"]
+    assert bench([*args, "--noise", "1e-4", "--out", str(out), "--env-option", "steps=300"]) == 0
+    (row,) = list(csv.DictReader(out.open()))
+    options = json.loads(row["env_options"])
+    assert options == {"angle_noise": 1e-4, "rate_noise": 1e-3, "steps": 300, "torque_noise": 1e-2}
