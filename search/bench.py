@@ -41,7 +41,7 @@ import numpy as np
 from osc_env.cli import env_option
 from search.base import Strategy
 
-DEFAULT_STRATEGIES = ("grid", "bisection", "cmaes", "random")
+DEFAULT_STRATEGIES = ("grid", "bisection", "cmaes", "random", "least-squares")
 DEFAULT_ENVS = ("OscId-1dof", "OscId-2dof", "OscId-3dof")
 DEFAULT_SEEDS = 3
 DEFAULT_BUDGET = 100
