@@ -68,6 +68,7 @@ RUN_COLUMNS = (
     "experiments_to_1e-3",
     "box_low",
     "box_high",
+    "error",
 )
 
 
@@ -173,7 +174,13 @@ def run_one(spec: RunSpec, nthread: int | None = 1) -> tuple[dict[str, str], dic
     low, high = draw_box(spec.seed, len(names))
     strategy = make_strategy(spec.strategy, n_links=n, low=low, high=high, budget=spec.budget, seed=spec.seed)
     t0 = time.perf_counter()
-    result = strategy.optimize(objective)
+    try:
+        result = strategy.optimize(objective)
+    except Exception as exc:  # a run that fails is a result too (e.g. a solver refusing), never a lost benchmark
+        return _failed_row(spec, names, low, high, objective, exc, time.perf_counter() - t0), {
+            "key": list(spec.key),
+            "trace": error_trace(strategy),
+        }
     wall = time.perf_counter() - t0
     trace = error_trace(strategy)
     err = np.abs(result.best_factors - 1.0)
@@ -188,6 +195,7 @@ def run_one(spec: RunSpec, nthread: int | None = 1) -> tuple[dict[str, str], dic
             "max_coriolis_error": repr(float(err[n:].max())) if len(names) > n else "",
             "box_low": json.dumps([float(v) for v in low]),
             "box_high": json.dumps([float(v) for v in high]),
+            "error": "",
         }
     )
     for target in TARGETS:
@@ -198,6 +206,30 @@ def run_one(spec: RunSpec, nthread: int | None = 1) -> tuple[dict[str, str], dic
         row[f"err_{name}"] = repr(float(e))
     row["wall_s"] = f"{wall:.3f}"
     return row, {"key": list(spec.key), "trace": trace}
+
+
+def _failed_row(
+    spec: RunSpec, names: list[str], low: np.ndarray, high: np.ndarray, objective: Any, exc: Exception, wall: float
+) -> dict[str, str]:
+    """The CSV row of a run whose strategy raised: no estimate, the error recorded."""
+    row = dict(zip(KEY_COLUMNS, spec.key, strict=True))
+    row.update({c: "" for c in RUN_COLUMNS})
+    row.update(
+        {
+            "experiments": str(objective.experiments),
+            "falls": str(objective.falls),
+            "best_value": "inf",
+            "best_fell": "1",
+            "max_gravity_error": "inf",
+            "box_low": json.dumps([float(v) for v in low]),
+            "box_high": json.dumps([float(v) for v in high]),
+            "error": " ".join(f"{type(exc).__name__}: {exc}".split()),
+        }
+    )
+    for name in names:
+        row[name] = row[f"err_{name}"] = ""
+    row["wall_s"] = f"{wall:.3f}"
+    return row
 
 
 def _best_fell(result: Any) -> bool:
@@ -372,7 +404,9 @@ def summarize(rows: Iterable[dict[str, str]], *, envs: Sequence[str], strategies
             errs = np.array([_num(r["max_gravity_error"]) for r in rs])
             falls = np.array([_num(r["falls"]) for r in rs])
             used = np.array([_num(r["experiments"]) for r in rs])
-            cells = [s, str(len(rs)), f"{np.median(errs):.2e} [{errs.min():.1e}, {errs.max():.1e}]"]
+            failed = sum(1 for r in rs if r.get("error"))
+            seeds = f"{len(rs)} ({failed} failed)" if failed else str(len(rs))
+            cells = [s, seeds, f"{np.median(errs):.2e} [{errs.min():.1e}, {errs.max():.1e}]"]
             for target in TARGETS:
                 col = f"experiments_to_{target:.0e}".replace("e-0", "e-")
                 met = np.array([_num(r[col]) for r in rs])
@@ -396,7 +430,8 @@ def summarize(rows: Iterable[dict[str, str]], *, envs: Sequence[str], strategies
         "To 1e-k: runs (seeds) whose best-so-far standing factors reached that error, the median "
         "experiments they needed, and COCO's expected running time (experiments spent by all runs "
         "until success or budget, over successes). Coriolis factors are weakly identifiable "
-        "(METHOD.md section 5): their error is reported, not targeted."
+        "(METHOD.md section 5): their error is reported, not targeted. A failed run (the strategy "
+        "raised, its message in the CSV's error column) counts as error inf."
     )
     return "\n\n".join(parts) + "\n\n" + note + "\n"
 
@@ -776,6 +811,9 @@ def _execute(args: argparse.Namespace, plan: _Plan) -> int:
             f"wrote {out} ({len(mine)} runs, {skipped} already done), {paths['md'].name}"
             + ("" if args.no_plots else f", {paths['error_png'].name}, {paths['ecdf_png'].name}")
         )
+    failed = [r for r in mine if r.get("error")]
+    for r in failed:
+        print(f"oscid bench: run failed: {r['strategy']} {r['env']} seed {r['seed']}: {r['error']}", file=sys.stderr)
     return 0
 
 

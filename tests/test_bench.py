@@ -251,3 +251,30 @@ def test_noise_level_reaches_the_experiments(tmp_path) -> None:
     (row,) = list(csv.DictReader(out.open()))
     options = json.loads(row["env_options"])
     assert options == {"angle_noise": 1e-4, "rate_noise": 1e-3, "steps": 300, "torque_noise": 1e-2}
+
+
+def test_a_failing_strategy_is_recorded_not_fatal(tmp_path, capsys) -> None:
+    """A strategy that raises becomes a row with its error; the other runs finish."""
+    import csv
+
+    from search.base import STRATEGIES, Strategy, register
+    from search.bench import main as bench
+
+    if "always-fails" not in STRATEGIES:
+
+        @register("always-fails")
+        class AlwaysFails(Strategy):
+            def ask(self):
+                raise RuntimeError("solver said no")
+
+    out = tmp_path / "f.csv"
+    argv = ["--envs", "OscId-1dof", "--strategies", "random", "always-fails", "--seeds", "2", "--budget", "2"]
+    assert bench([*argv, "--workers", "1", "--out", str(out), "--env-option", "steps=200", "--no-plots"]) == 0
+    rows = list(csv.DictReader(out.open()))
+    assert len(rows) == 4
+    failed = [r for r in rows if r["strategy"] == "always-fails"]
+    assert [r["error"] for r in failed] == ["RuntimeError: solver said no"] * 2
+    assert all(r["max_gravity_error"] == "inf" for r in failed)
+    assert all(r["error"] == "" and float(r["max_gravity_error"]) < 1 for r in rows if r["strategy"] == "random")
+    captured = capsys.readouterr()
+    assert "2 (2 failed)" in captured.out and captured.err.count("run failed: always-fails") == 2
