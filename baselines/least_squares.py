@@ -509,83 +509,66 @@ def noise_from(objective: Any, name: str) -> float:
     return 0.0
 
 
-@register("least-squares")
-class LeastSquaresStrategy(Strategy):
-    """Classical identification as a strategy: one excitation run, one cvxpy solve.
+class ExcitationStrategy(Strategy):
+    """Identification from one excitation experiment, as a strategy: the shared accounting.
 
     Cost: 1 experiment (the excitation, `steps` plant steps, 83.3 s by
     default), plus 1 oscillation experiment with the estimated factors when
     the budget allows (`verify`), so the benchmark row has a measured value
     and fall flag like every other strategy. Falls count only the
     oscillation check (the tracked excitation never falls; if it would, it
-    raises).
+    raises). Subclasses say how to identify (`identify_from`) and may add
+    excitation options (`excitation_options`).
 
     Options (keyword, after the standard ones):
-        consistent: physically consistent solve (default True); False: plain.
-        angle_noise: std on recorded angles (rad); None: the experiment's
-            `angle_noise` if it declares one, else 0.
-        rate_noise: std on recorded rates (rad/s); None: the experiment's
-            `rate_noise` if it declares one, else 0.
-        torque_noise: std on recorded torques (N m); None: the experiment's
-            `torque_noise` if it declares one, else 0.
-        filter_hz: low-pass cutoff (Hz) of the regression, see
-            `ExcitationConfig`.
+        angle_noise, rate_noise, torque_noise: std on recorded angles (rad),
+            rates (rad/s) and torques (N m); None: what the objective's
+            experiment declares, else 0.
         steps: excitation length in plant steps (default 5000).
-        derivatives: "auto", "simulator" or "differences".
-        solver: cvxpy solver name (None: cvxpy's default).
         verify: run the oscillation check when budget >= 2 (default True).
     """
 
     def __init__(
         self,
         *,
-        consistent: bool = True,
         angle_noise: float | None = None,
         rate_noise: float | None = None,
         torque_noise: float | None = None,
-        filter_hz: float | None = None,
         steps: int = 5000,
-        derivatives: str = "auto",
-        solver: str | None = None,
         verify: bool = True,
         **kwargs: Any,
     ) -> None:
         super().__init__(**kwargs)
-        self.consistent = bool(consistent)
-        self.angle_noise = angle_noise
-        self.rate_noise = rate_noise
-        self.torque_noise = torque_noise
-        self.filter_hz = filter_hz
+        self.noise = {"angle_noise": angle_noise, "rate_noise": rate_noise, "torque_noise": torque_noise}
         self.steps = steps
-        self.derivatives = derivatives
-        self.solver = solver
         self.verify = bool(verify)
-        self.estimate: LSEstimate | None = None
+        self.estimate: Any = None
         self.data: ExcitationData | None = None
         # Validate the excitation options now, not after a run.
-        ExcitationConfig(steps=steps, derivatives=derivatives, filter_hz=filter_hz)
+        ExcitationConfig(steps=steps, **self.excitation_options())
+
+    def excitation_options(self) -> dict[str, Any]:
+        """Extra `ExcitationConfig` fields of this identification."""
+        return {}
+
+    def identify_from(self, data: ExcitationData, objective: Any) -> Any:
+        """An estimate with `.factors` from the excitation data."""
+        raise NotImplementedError
 
     def ask(self) -> np.ndarray:
-        raise RuntimeError("least-squares runs its own excitation experiment; call optimize(objective)")
+        raise RuntimeError(f"{self.name} runs its own excitation experiment; call optimize(objective)")
 
     def optimize(self, objective: Any, *, callback: Any = None) -> SearchResult:
         """Excite the objective's plant, identify, and (budget allowing) check the estimate once."""
         exp = objective.experiment
         if exp.n != self.n_links:
             raise ValueError(f"strategy built for {self.n_links} links, objective has {exp.n}")
-        cfg = ExcitationConfig(
-            steps=self.steps,
-            angle_noise=noise_from(objective, "angle_noise") if self.angle_noise is None else self.angle_noise,
-            rate_noise=noise_from(objective, "rate_noise") if self.rate_noise is None else self.rate_noise,
-            torque_noise=noise_from(objective, "torque_noise") if self.torque_noise is None else self.torque_noise,
-            derivatives=self.derivatives,
-            filter_hz=self.filter_hz,
-        )
+        levels = {k: noise_from(objective, k) if v is None else v for k, v in self.noise.items()}
+        cfg = ExcitationConfig(steps=self.steps, **levels, **self.excitation_options())
         self.data = run_excitation(exp.params, config=cfg, model=exp.model, rng=self.rng)
         if hasattr(objective, "experiments"):
             objective.experiments += 1  # the excitation run is one experiment
-        self.estimate = identify(self.data, exp.lumped, lengths=exp.params.lengths, consistent=self.consistent,
-                                 solver=self.solver)
+        self.estimate = self.identify_from(self.data, objective)
         f = self.estimate.factors
         # The excitation is one experiment; its "value" is not an oscillation measurement.
         self.history.append(Evaluation(f.copy(), math.inf, False))
@@ -614,3 +597,39 @@ class LeastSquaresStrategy(Strategy):
         falls = sum(e.fell for e in self.history)
         value = self.history[-1].value
         return SearchResult(self.estimate.factors.copy(), value, len(self.history), falls, list(self.history))
+
+
+@register("least-squares")
+class LeastSquaresStrategy(ExcitationStrategy):
+    """Classical identification as a strategy: one excitation run, one cvxpy solve.
+
+    Accounting as `ExcitationStrategy`. Options (keyword, besides those of
+    `ExcitationStrategy`):
+        consistent: physically consistent solve (default True); False: plain.
+        filter_hz: low-pass cutoff (Hz) of the regression, see
+            `ExcitationConfig`.
+        derivatives: "auto", "simulator" or "differences".
+        solver: cvxpy solver name (None: cvxpy's default).
+    """
+
+    def __init__(
+        self,
+        *,
+        consistent: bool = True,
+        filter_hz: float | None = None,
+        derivatives: str = "auto",
+        solver: str | None = None,
+        **kwargs: Any,
+    ) -> None:
+        self.consistent = bool(consistent)
+        self.filter_hz = filter_hz
+        self.derivatives = derivatives
+        self.solver = solver
+        super().__init__(**kwargs)
+
+    def excitation_options(self) -> dict[str, Any]:
+        return {"derivatives": self.derivatives, "filter_hz": self.filter_hz}
+
+    def identify_from(self, data: ExcitationData, objective: Any) -> LSEstimate:
+        exp = objective.experiment
+        return identify(data, exp.lumped, lengths=exp.params.lengths, consistent=self.consistent, solver=self.solver)

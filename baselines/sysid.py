@@ -44,7 +44,6 @@ data), i.e. maximum iterations or a failed factorisation, raise
 from __future__ import annotations
 
 import io
-import math
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -52,10 +51,10 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from baselines.least_squares import ExcitationConfig, ExcitationData, noise_from, run_excitation, to_factors
+from baselines.least_squares import ExcitationData, ExcitationStrategy, to_factors
 from osc_env.dynamics import Lumped
 from osc_env.robot import ChainParams, make_model
-from search.base import Evaluation, SearchResult, Strategy, register
+from search.base import register
 
 #: Ends of `mujoco.minimize.least_squares` accepted as converged. "insufficient
 #: reduction" is no step lowering the cost any more: with noisy data the usual
@@ -239,80 +238,33 @@ def identify_sysid(
 
 
 @register("mujoco-sysid")
-class MujocoSysidStrategy(Strategy):
+class MujocoSysidStrategy(ExcitationStrategy):
     """`mujoco.sysid` as a strategy: one excitation run, one simulation-error fit.
 
-    Cost: 1 experiment (the excitation, `steps` plant steps, 83.3 s by
-    default), plus 1 oscillation experiment with the estimated factors when
-    the budget allows (`verify`), as for `least-squares`.
-
-    Options:
-        angle_noise, rate_noise, torque_noise: sensor noise (rad, rad/s,
-            N m); None: what the experiment declares, else 0.
-        steps: excitation length in plant steps (default 5000).
+    Accounting as `ExcitationStrategy` (and `least-squares`). Options
+    (keyword, besides those of `ExcitationStrategy`):
         segment: shooting segment length in steps (default 30).
         guess_scale: initial guess, 1 kg rods with masses times this (1.25).
         max_iters: optimiser iterations (default 100).
-        verify: run the oscillation check when budget >= 2 (default True).
     """
 
-    def __init__(self, *, angle_noise: float | None = None, rate_noise: float | None = None,
-                 torque_noise: float | None = None, steps: int = 5000, segment: int = 30, max_iters: int = 100,
-                 guess_scale: float = 1.25, verify: bool = True, **kwargs: Any) -> None:
-        super().__init__(**kwargs)
-        self.angle_noise, self.rate_noise, self.torque_noise = angle_noise, rate_noise, torque_noise
-        self.steps = steps
+    def __init__(self, *, segment: int = 30, max_iters: int = 100, guess_scale: float = 1.25, **kwargs: Any) -> None:
         self.segment = segment
         self.max_iters = int(max_iters)
         self.guess_scale = float(guess_scale)
-        self.verify = bool(verify)
-        self.estimate: SysidEstimate | None = None
-        ExcitationConfig(steps=steps)
+        super().__init__(**kwargs)
 
-    def ask(self) -> np.ndarray:
-        raise RuntimeError("mujoco-sysid runs its own excitation experiment; call optimize(objective)")
+    def excitation_options(self) -> dict[str, Any]:
+        return {"derivatives": "simulator"}
 
-    def optimize(self, objective: Any, *, callback: Any = None) -> SearchResult:
+    def identify_from(self, data: ExcitationData, objective: Any) -> SysidEstimate:
         exp = objective.experiment
-        if exp.n != self.n_links:
-            raise ValueError(f"strategy built for {self.n_links} links, objective has {exp.n}")
-
-        def level(name: str, given: float | None) -> float:
-            return noise_from(objective, name) if given is None else given
-
-        cfg = ExcitationConfig(steps=self.steps, angle_noise=level("angle_noise", self.angle_noise),
-                               rate_noise=level("rate_noise", self.rate_noise),
-                               torque_noise=level("torque_noise", self.torque_noise), derivatives="simulator")
-        data = run_excitation(exp.params, config=cfg, model=exp.model, rng=self.rng)
-        if hasattr(objective, "experiments"):
-            objective.experiments += 1  # the excitation run is one experiment
-        self.estimate = identify_sysid(data, exp.lumped, lengths=exp.params.lengths, segment=self.segment,
-                                       max_iters=self.max_iters, guess_scale=self.guess_scale,
-                                       nthread=getattr(objective, "nthread", None))
-        f = self.estimate.factors
-        self.history.append(Evaluation(f.copy(), math.inf, False))
-        if self.verify and self.remaining > 0:
-            x = np.clip(f, self.low, self.high)[None]
-            values, fell = objective.evaluate_batch(x)
-            self.history.append(Evaluation(x[0].copy(), float(values[0]), bool(fell[0])))
-        if callback is not None:
-            callback(self)
-        return self.result
-
-    def best_at(self, k: int) -> Evaluation | None:
-        """The estimate once known (after the excitation, k >= 1); from k = 2 its oscillation check.
-
-        The check carries the measured value and whether the arm fell with the
-        estimate (a fallen estimate counts as no estimate in the benchmark).
-        """
-        if k < 1 or not self.history:
-            return None
-        return self.history[min(k, len(self.history)) - 1]
-
-    @property
-    def result(self) -> SearchResult:
-        if self.estimate is None:
-            return super().result
-        falls = sum(e.fell for e in self.history)
-        return SearchResult(self.estimate.factors.copy(), self.history[-1].value, len(self.history), falls,
-                            list(self.history))
+        return identify_sysid(
+            data,
+            exp.lumped,
+            lengths=exp.params.lengths,
+            segment=self.segment,
+            max_iters=self.max_iters,
+            guess_scale=self.guess_scale,
+            nthread=getattr(objective, "nthread", None),
+        )
