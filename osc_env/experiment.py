@@ -283,7 +283,7 @@ class Experiment:
         Args:
             factors: (2n - 1,) mass factors `[f_g1..f_gn, f_c2..f_cn]`.
             push: (n,) initial joint velocities; None for the default.
-            seed: seed of the sensor noise (required when noise is on).
+            seed: seed of the sensor and actuator noise (required when noise is on).
             record: keep the `qpos` and `qvel` readings in the result.
         """
         f = check_factors(factors, self.n)
