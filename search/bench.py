@@ -72,6 +72,11 @@ RUN_COLUMNS = (
 )
 
 
+def target_column(target: float) -> str:
+    """The CSV column of experiments until `target` was met, e.g. `experiments_to_1e-2`."""
+    return f"experiments_to_{target:.0e}".replace("e-0", "e-")
+
+
 class BenchError(Exception):
     """A bad flag or an unusable output: reported as one line, exit code 2."""
 
@@ -200,7 +205,7 @@ def run_one(spec: RunSpec, nthread: int | None = 1) -> tuple[dict[str, str], dic
     )
     for target in TARGETS:
         met = first_met(trace, target)
-        row[f"experiments_to_{target:.0e}".replace("e-0", "e-")] = "" if met is None else str(met)
+        row[target_column(target)] = "" if met is None else str(met)
     for name, f, e in zip(names, result.best_factors, err, strict=True):
         row[name] = repr(float(f))
         row[f"err_{name}"] = repr(float(e))
@@ -408,7 +413,7 @@ def summarize(rows: Iterable[dict[str, str]], *, envs: Sequence[str], strategies
             seeds = f"{len(rs)} ({failed} failed)" if failed else str(len(rs))
             cells = [s, seeds, f"{np.median(errs):.2e} [{errs.min():.1e}, {errs.max():.1e}]"]
             for target in TARGETS:
-                col = f"experiments_to_{target:.0e}".replace("e-0", "e-")
+                col = target_column(target)
                 met = np.array([_num(r[col]) for r in rs])
                 ok = ~np.isnan(met)
                 if ok.any():
@@ -482,7 +487,7 @@ def plot(
 
     fig, axes = plt.subplots(1, len(TARGETS), figsize=(4.5 * len(TARGETS), 3.8), squeeze=False)
     for ax, target in zip(axes[0], TARGETS, strict=True):
-        col = f"experiments_to_{target:.0e}".replace("e-0", "e-")
+        col = target_column(target)
         for s in strategies:
             rs = [r for r in rows if r["strategy"] == s]
             if not rs:
