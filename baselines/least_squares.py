@@ -95,6 +95,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from osc_env.checks import is_integer
 from osc_env.dynamics import Lumped, n_factors
 from osc_env.robot import ChainParams, load_model
 from search.base import Evaluation, SearchResult, Strategy, register
@@ -132,7 +133,7 @@ class ExcitationConfig:
     filter_hz: float | None = None
 
     def __post_init__(self) -> None:
-        if isinstance(self.steps, bool) or not isinstance(self.steps, (int, np.integer)) or self.steps < 20:
+        if not is_integer(self.steps, 20):
             raise ValueError(f"steps must be an integer >= 20, got {self.steps!r}")
         for name in ("amplitude", "omega0"):
             v = getattr(self, name)

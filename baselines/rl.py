@@ -41,6 +41,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
+from osc_env.checks import is_integer
 from search.base import Evaluation, SearchResult, Strategy, register
 from search.objective import Objective
 
@@ -111,7 +112,7 @@ class BanditVecEnv(VecEnv):
 
     def __init__(self, objective: Objective, low: np.ndarray, high: np.ndarray, *, n_envs: int = 16,
                  budget: int | None = None) -> None:
-        if isinstance(n_envs, bool) or not isinstance(n_envs, (int, np.integer)) or n_envs < 1:
+        if not is_integer(n_envs, 1):
             raise ValueError(f"n_envs must be an integer >= 1, got {n_envs!r}")
         self.objective = objective
         self.low = np.asarray(low, dtype=float)

@@ -52,6 +52,7 @@ import mujoco
 import numpy as np
 
 from baselines.least_squares import ExcitationData, ExcitationStrategy, to_factors
+from osc_env.checks import is_integer
 from osc_env.dynamics import Lumped
 from osc_env.robot import ChainParams, make_model
 from search.base import register
@@ -165,7 +166,7 @@ def identify_sysid(
     sysid = import_sysid()
     if data.source != "simulator":
         raise ValueError(f"mujoco.sysid needs the recorded rates (derivatives='simulator'), got {data.source!r}")
-    if isinstance(segment, bool) or not isinstance(segment, (int, np.integer)) or segment < 2:
+    if not is_integer(segment, 2):
         raise ValueError(f"segment must be an integer >= 2 steps, got {segment!r}")
     n = data.q.shape[1]
     lengths = np.asarray(lengths, dtype=float)

@@ -18,6 +18,7 @@ from collections.abc import Sequence
 import numpy as np
 from mujoco.batch import Batch
 
+from osc_env.checks import is_integer
 from osc_env.dynamics import check_factors, kernel_columns, n_factors, scaled_terms
 from osc_env.experiment import Experiment, ExperimentResult, check_seed, make_result, quiet_mujoco
 
@@ -105,7 +106,7 @@ def run_batch(
         if len(seeds) != count:
             raise ValueError(f"seeds must have {count} entries (one per experiment), got {len(seeds)}")
         seed_list = [check_seed(int(s) if isinstance(s, np.integer) else s, cfg.noisy) for s in seeds]
-    if nthread is not None and (isinstance(nthread, bool) or not isinstance(nthread, (int, np.integer)) or nthread < 0):
+    if nthread is not None and not is_integer(nthread, 0):
         raise ValueError(f"nthread must be a non-negative integer or None, got {nthread!r}")
     if count < min_batch:
         return [exp.run(f, push=p, seed=s, record=record) for f, p, s in zip(f_all, p_all, seed_list, strict=True)]

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from osc_env.checks import is_integer
 from osc_env.dynamics import Lumped, check_factors, n_factors, scalar_compensator, scaled_terms
 from osc_env.measure import Meter
 from osc_env.robot import INTEGRATORS, ChainParams, load_model
@@ -88,7 +89,7 @@ class ExperimentConfig:
 
     def __post_init__(self) -> None:
         _check_real("timestep", self.timestep, allow_low=False, unit=" s")
-        if isinstance(self.steps, bool) or not isinstance(self.steps, (int, np.integer)) or self.steps < 1:
+        if not is_integer(self.steps, 1):
             raise ValueError(f"steps must be an integer >= 1, got {self.steps!r}")
         if not isinstance(self.integrator, str) or self.integrator not in INTEGRATORS:
             raise ValueError(f"unknown integrator {self.integrator!r}; choose one of {sorted(INTEGRATORS)}")
@@ -102,7 +103,7 @@ class ExperimentConfig:
         _check_real("angle_noise", self.angle_noise, unit=" rad")
         _check_real("rate_noise", self.rate_noise, unit=" rad/s")
         _check_real("torque_noise", self.torque_noise, unit=" N m")
-        if isinstance(self.delay, bool) or not isinstance(self.delay, (int, np.integer)) or self.delay < 0:
+        if not is_integer(self.delay, 0):
             raise ValueError(f"delay must be an integer >= 0 steps, got {self.delay!r}")
         _check_real("hysteresis", self.hysteresis, unit=" noise standard deviations")
 
@@ -158,7 +159,7 @@ def check_seed(seed: object, noisy: bool) -> int | None:
         if noisy:
             raise ValueError("noise is on (angle_noise, rate_noise or torque_noise > 0): give a seed for the noise")
         return None
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+    if not is_integer(seed, 0):
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
     return int(seed)
 

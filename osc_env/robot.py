@@ -15,6 +15,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from osc_env.checks import is_integer
+
 GRAVITY = 9.81
 
 #: MuJoCo integrators by the names users pass.
@@ -80,7 +82,7 @@ class ChainParams:
         Defaults: l = 1 m, m = 1 kg, slender rod (c = l / 2, I = m l^2 / 12),
         the rod values computed from the given lengths and masses.
         """
-        if isinstance(n_links, bool) or not isinstance(n_links, (int, np.integer)) or n_links < 1:
+        if not is_integer(n_links, 1):
             raise ValueError(f"n_links must be an integer >= 1, got {n_links!r}")
         n = int(n_links)
         l_arr = _as_positive_vector("lengths", 1.0 if lengths is None else lengths, n, allow_zero=False)

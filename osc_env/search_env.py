@@ -9,6 +9,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from osc_env.checks import is_integer
 from osc_env.dynamics import Lumped, n_factors
 from osc_env.experiment import Experiment, ExperimentConfig, ExperimentResult
 from osc_env.robot import ChainParams
@@ -141,11 +142,11 @@ class OscIdSearchEnv(gym.Env):
         if unknown:
             raise ValueError(f"unknown option(s) {unknown}; valid options are {list(SEARCH_OPTIONS)}")
         n = kwargs.get("n_links", 1)
-        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        if not is_integer(n, 1):
             raise ValueError(f"n_links must be an integer >= 1, got {n!r}")
         self.n_links = n = int(n)
         k = kwargs.get("session_length", 16)
-        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
+        if not is_integer(k, 1):
             raise ValueError(f"session_length must be an integer >= 1, got {k!r}")
         self.session_length = int(k)
         spread = kwargs.get("mass_spread", 0.3)

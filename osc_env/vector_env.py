@@ -18,6 +18,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from osc_env.checks import is_integer
 from osc_env.env import OscIdEnv
 
 
@@ -33,7 +34,7 @@ class OscIdVectorEnv(VectorEnv):
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
 
     def __init__(self, num_envs: int = 1, *, nthread: int | None = None, **kwargs: Any) -> None:
-        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+        if not is_integer(num_envs, 1):
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         if kwargs.get("render_mode") is not None:
             raise ValueError("the vector env does not render; make a single env with render_mode='rgb_array'")

@@ -18,6 +18,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from osc_env.checks import is_integer
+
 
 @dataclass(frozen=True)
 class Evaluation:
@@ -80,7 +82,7 @@ class Strategy(ABC):
             raise ValueError(
                 f"search box needs low < high everywhere, got low={self.low.tolist()} high={self.high.tolist()}"
             )
-        if isinstance(budget, bool) or not isinstance(budget, (int, np.integer)) or budget < 1:
+        if not is_integer(budget, 1):
             raise ValueError(f"budget must be an integer >= 1, got {budget!r}")
         if options:
             raise ValueError(f"unknown option(s) for strategy {self.name!r}: {sorted(options)}")

@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from osc_env.checks import is_integer
 from osc_env.cli import env_option
 from search.base import Strategy
 
@@ -109,9 +110,9 @@ def draw_box(seed: int, n_factors: int) -> tuple[np.ndarray, np.ndarray]:
     the centre, a grid node or a bisection midpoint (dyadic points to depth
     6) are drawn again. Every strategy of a seed gets the same box.
     """
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+    if not is_integer(seed, 0):
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
-    if isinstance(n_factors, bool) or not isinstance(n_factors, (int, np.integer)) or n_factors < 1:
+    if not is_integer(n_factors, 1):
         raise ValueError(f"n_factors must be an integer >= 1, got {n_factors!r}")
     rng = np.random.default_rng([int(seed), int(n_factors)])
     for _ in range(10_000):

@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 
+from osc_env.checks import is_integer
 from search.base import Strategy, register
 
 
@@ -39,7 +40,7 @@ class CMAES(Strategy):
         if not (isinstance(sigma0, (int, float)) and not isinstance(sigma0, bool) and 0 < sigma0 < np.inf):
             raise ValueError(f"sigma0 must be a positive finite number, got {sigma0!r}")
         if popsize is not None and (
-            isinstance(popsize, bool) or not isinstance(popsize, (int, np.integer)) or popsize < 2
+            not is_integer(popsize, 2)
         ):
             raise ValueError(f"popsize must be an integer >= 2 or None, got {popsize!r}")
         self.sigma0 = float(sigma0)

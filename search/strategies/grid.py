@@ -6,13 +6,14 @@ from typing import Any
 
 import numpy as np
 
+from osc_env.checks import is_integer
 from search.base import register
 from search.strategies.estimate import TracksEstimate
 
 
 def check_points(points: Any) -> int:
     """`points` as an odd integer >= 3, or a ValueError."""
-    if isinstance(points, bool) or not isinstance(points, (int, np.integer)) or points < 3 or points % 2 == 0:
+    if not is_integer(points, 3) or points % 2 == 0:
         raise ValueError(f"points must be an odd integer >= 3, got {points!r}")
     return int(points)
 

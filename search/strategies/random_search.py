@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 
+from osc_env.checks import is_integer
 from search.base import Strategy, register
 
 
@@ -23,7 +24,7 @@ class RandomSearch(Strategy):
 
     def __init__(self, *, batch: int = 50, **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        if isinstance(batch, bool) or not isinstance(batch, (int, np.integer)) or batch < 1:
+        if not is_integer(batch, 1):
             raise ValueError(f"batch must be an integer >= 1, got {batch!r}")
         self.batch = int(batch)
 
