@@ -39,9 +39,7 @@ class CMAES(Strategy):
         super().__init__(**kwargs)
         if not (isinstance(sigma0, (int, float)) and not isinstance(sigma0, bool) and 0 < sigma0 < np.inf):
             raise ValueError(f"sigma0 must be a positive finite number, got {sigma0!r}")
-        if popsize is not None and (
-            not is_integer(popsize, 2)
-        ):
+        if popsize is not None and not is_integer(popsize, 2):
             raise ValueError(f"popsize must be an integer >= 2 or None, got {popsize!r}")
         self.sigma0 = float(sigma0)
         self.popsize = None if popsize is None else int(popsize)
