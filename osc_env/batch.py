@@ -137,7 +137,7 @@ def run_batch(
         z0 = noise.draw(1, alive)[0]
         q_t = q_t + sq * z0[0]
         v_t = v_t + sv * z0[1]
-    meter = cfg.meter(q_t, v_t)
+    meter = cfg.meter(q_t, v_t, p_all.T)
     traj_q = traj_v = None
     if record:
         traj_q = np.zeros((count, steps + 1, n))

@@ -24,7 +24,7 @@ import numpy as np
 
 from osc_env.checks import is_integer
 from osc_env.dynamics import Lumped, check_factors, n_factors, scalar_compensator, scaled_terms
-from osc_env.measure import Meter
+from osc_env.measure import Meter, motion_bands
 from osc_env.robot import INTEGRATORS, ChainParams, load_model
 
 DEFAULT_PUSH = 0.01  # rad/s on joint 1, the push METHOD.md section 6 found resolves every cliff
@@ -70,8 +70,10 @@ class ExperimentConfig:
             from the readings k - delay steps earlier (zero before that, the
             compensation of the arm held upright at rest).
         hysteresis: the measurement counts a zero crossing of a reading only
-            once it has left a band of this many noise standard deviations
-            (`osc_env.measure`); no band without noise.
+            once it has left a band of this many noise standard deviations,
+            or the motion floor (1e-3 of the amplitude scale the push sets),
+            whichever is larger (`osc_env.measure`): a joint that never
+            leaves the band has frequency 0.
     """
 
     timestep: float = 1 / 60
@@ -116,15 +118,19 @@ class ExperimentConfig:
         """Any noise on: each experiment then needs a seed."""
         return self.sensor_noisy or self.torque_noise > 0
 
-    def meter(self, q0: np.ndarray, qdot0: np.ndarray) -> Meter:
-        """A `Meter` for readings starting at (q0, qdot0), (n, N) each, with this config's bands."""
-        return Meter(
-            q0,
-            qdot0,
+    def meter(self, q0: np.ndarray, qdot0: np.ndarray, push: np.ndarray) -> Meter:
+        """A `Meter` for readings starting at (q0, qdot0), (n, N) each, with this config's bands.
+
+        `push` is the (n, N) true push, which sets the motion floor (`osc_env.measure.motion_bands`).
+        """
+        band_q, band_v = motion_bands(
+            push,
             self.timestep,
-            band_q=self.hysteresis * self.angle_noise,
-            band_v=self.hysteresis * self.rate_noise,
+            angle_noise=self.angle_noise,
+            rate_noise=self.rate_noise,
+            hysteresis=self.hysteresis,
         )
+        return Meter(q0, qdot0, self.timestep, band_q=band_q, band_v=band_v)
 
     def model_options(self) -> dict[str, float | str | None]:
         """The options of `make_model` this config sets."""
@@ -357,7 +363,7 @@ class Experiment:
     ) -> ExperimentResult:
         steps = self.config.steps
         last = steps if fall_step is None else fall_step - 1  # last sample measured
-        meter = self.config.meter(qs[0, :, None], vs[0, :, None])
+        meter = self.config.meter(qs[0, :, None], vs[0, :, None], p[:, None])
         valid = np.zeros((steps, 1), dtype=bool)
         valid[:last] = True
         meter.update(qs[1:, :, None], vs[1:, :, None], 1, valid)

@@ -12,8 +12,24 @@ number of sign changes of q.
 Noisy readings chatter around zero, so a crossing counts only once the signal
 has left a band of half-width h on the other side (a Schmitt trigger): the
 event is the last raw zero crossing before the exit. With h = 0 this is
-exactly "every sign change". The engines set h to a multiple of the sensor
-noise (`ExperimentConfig.hysteresis`), zero without noise.
+exactly "every sign change". The engines set h per experiment from the
+noise and from the push (`motion_bands`): the larger of
+
+- the noise band: `ExperimentConfig.hysteresis` times the reading noise
+  standard deviation (zero without noise), and
+- the motion floor: `MEASURABLE` (1e-3) of the amplitude scale the push
+  sets. A push p (rad/s) gives a joint oscillating at omega an amplitude of
+  about |p| / omega, and omega cannot exceed the clock's Nyquist rate
+  pi / dt, so no oscillation the push excites is smaller than
+  |p|inf dt / pi (2.7e-5 rad for the default push and clock). The floor is
+  1e-3 of that for q (5.3e-8 rad by default) and 1e-3 |p|inf for qdot
+  (1e-5 rad/s).
+
+A joint that never leaves the band has not moved measurably: it counts no
+events and its frequency is 0. Without the floor, at exactly f = 1.0 the 2-
+and 3-DOF arms' outer joints (which stay at rest up to round-off while joint 1
+drifts) read as a ~4e-12 rad wobble at 4 to 29 rad/s, which scored the
+optimum worse than f = 1.01.
 
 `Meter` accumulates over chunks of samples so a batch of many long
 experiments never has to hold whole trajectories; one experiment is one
@@ -24,13 +40,38 @@ from __future__ import annotations
 
 import numpy as np
 
+#: The motion floor, as a fraction of the amplitude scale the push sets (see the module docstring).
+MEASURABLE = 1e-3
+
+
+def motion_bands(
+    push: np.ndarray, timestep: float, *, angle_noise: float, rate_noise: float, hysteresis: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The crossing bands of N experiments: the noise band or the motion floor, whichever is larger.
+
+    Args:
+        push: (n, N) initial joint velocities (rad/s), the true ones (not the readings).
+        timestep: seconds per step.
+        angle_noise, rate_noise: reading-noise standard deviations (rad, rad/s).
+        hysteresis: the noise band in noise standard deviations.
+
+    Returns:
+        band_q, band_v: (1, N) half-widths for q (rad) and qdot (rad/s).
+    """
+    scale = np.max(np.abs(np.asarray(push, dtype=float)), axis=0, keepdims=True)  # (1, N) |p|inf
+    band_q = np.maximum(hysteresis * angle_noise, MEASURABLE * scale * timestep / np.pi)
+    band_v = np.maximum(hysteresis * rate_noise, MEASURABLE * scale)
+    return band_q, band_v
+
 
 class _Crossings:
     """Schmitt-trigger zero crossings of one signal, for (n, N) channels (joint, simulation)."""
 
-    def __init__(self, start: np.ndarray, band: float) -> None:
-        self.band = float(band)
+    def __init__(self, start: np.ndarray, band: float | np.ndarray) -> None:
         self.prev = np.array(start, dtype=float)
+        # A scalar or an array that broadcasts against (n, N); all zero: every sign change counts.
+        self.band = np.asarray(band, dtype=float)
+        self.strict = not np.any(self.band)
         # Confirmed side (+1 / -1), 0 until the signal first leaves the band.
         self.side = np.where(np.abs(self.prev) > self.band, np.sign(self.prev), 0.0)
         self.last_raw = np.zeros(self.prev.shape)  # time of the last raw zero crossing
@@ -44,7 +85,7 @@ class _Crossings:
         np.multiply(x[1:], x[:-1], out=prod[1:])
         raw = prod < 0.0
         raw &= mask
-        if self.band == 0.0:
+        if self.strict:
             self._strict(x, raw, t_prev, dt)
             return
         before = np.concatenate([self.prev[None], x[:-1]], axis=0)
@@ -94,12 +135,20 @@ class Meter:
         q0: (n, N) joint-angle readings at t = 0.
         qdot0: (n, N) joint-rate readings at t = 0 (the push).
         timestep: seconds between samples.
-        band_q: Schmitt band half-width for q (rad); 0 counts every sign change.
+        band_q: Schmitt band half-width for q (rad), a scalar or an array that
+            broadcasts against (n, N) (e.g. (1, N), one per experiment); 0
+            counts every sign change.
         band_v: the same for qdot (rad/s).
     """
 
     def __init__(
-        self, q0: np.ndarray, qdot0: np.ndarray, timestep: float, *, band_q: float = 0.0, band_v: float = 0.0
+        self,
+        q0: np.ndarray,
+        qdot0: np.ndarray,
+        timestep: float,
+        *,
+        band_q: float | np.ndarray = 0.0,
+        band_v: float | np.ndarray = 0.0,
     ) -> None:
         self.dt = float(timestep)
         self.q = _Crossings(q0, band_q)

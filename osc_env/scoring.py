@@ -30,7 +30,7 @@ def reward(result: ExperimentResult, *, steps: int, fall_penalty: float = DEFAUL
     """The env's reward for one experiment (higher is better, at most 0)."""
     if result.fell:
         return -fall_penalty * (2.0 - result.fall_step / steps)
-    return -float(np.mean(result.frequency))
+    return 0.0 - float(np.mean(result.frequency))  # 0.0 - x: an arm that never moved scores 0.0, not -0.0
 
 
 def objective(result: ExperimentResult, *, steps: int, fall_penalty: float = DEFAULT_FALL_PENALTY) -> float:
