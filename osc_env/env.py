@@ -159,7 +159,7 @@ class OscIdEnv(gym.Env):
     | rate_noise    | 0.0             | std of joint-rate reading noise (rad/s), seeded       |
     | torque_noise  | 0.0             | std of noise on every applied torque (N m), seeded    |
     | delay         | 0               | control delay (steps)                                 |
-    | hysteresis    | 3.0             | crossing band of the measurement, in noise standard deviations (at least the motion floor of `osc_env.measure`) |
+    | hysteresis    | 3.0             | crossing band in noise std (at least the motion floor, `osc_env.measure`) |
     | randomize     | 0.0             | r: each reset draws masses, lengths, coms within +-r of nominal |
     | render_mode   | None            | "rgb_array" for MuJoCo frames                         |
     | width, height | 480, 480        | frame size                                            |
