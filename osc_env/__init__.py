@@ -5,6 +5,9 @@ and `OscId-3dof` (Jamisola & Dadios, 2009). The experiment runs without
 gymnasium too: see `osc_env.experiment.Experiment`.
 """
 
+import osc_env._gl  # noqa: F401  first: a headless OpenGL backend before anything imports mujoco
+
+# isort: split
 from gymnasium.envs.registration import register
 
 from osc_env.dynamics import Lumped, factor_names, n_factors

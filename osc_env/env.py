@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import atexit
 import math
+import weakref
 from collections.abc import Sequence
 from typing import Any
 
@@ -11,6 +13,7 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
+from osc_env import _gl
 from osc_env.dynamics import factor_names, n_factors
 from osc_env.experiment import Experiment, ExperimentConfig, ExperimentResult
 from osc_env.robot import ChainParams
@@ -48,10 +51,21 @@ OPTIONS = (
     "delay",
     "randomize",
     "hysteresis",
+    "record",
     "render_mode",
     "width",
     "height",
 )
+
+#: Renderers alive, closed at exit while the GL libraries are still loaded (OSMesa's teardown
+#: otherwise prints a ctypes traceback from `Renderer.__del__`).
+_RENDERERS: weakref.WeakSet[mujoco.Renderer] = weakref.WeakSet()
+
+
+@atexit.register
+def _close_renderers() -> None:
+    for renderer in list(_RENDERERS):
+        renderer.close()
 
 
 class OscIdEnv(gym.Env):
@@ -161,7 +175,8 @@ class OscIdEnv(gym.Env):
     | delay         | 0               | control delay (steps)                                 |
     | hysteresis    | 3.0             | crossing band in noise std (at least the motion floor, `osc_env.measure`) |
     | randomize     | 0.0             | r: each reset draws masses, lengths, coms within +-r of nominal |
-    | render_mode   | None            | "rgb_array" for MuJoCo frames                         |
+    | record        | False           | keep each experiment's readings (`last_result.qpos`)  |
+    | render_mode   | None            | "rgb_array" for MuJoCo frames ("human" is refused)    |
     | width, height | 480, 480        | frame size                                            |
 
     ## Version History
@@ -171,7 +186,14 @@ class OscIdEnv(gym.Env):
       delay, randomised robots).
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 60}
+    # A property, not a class attribute: `gym.make` then passes render_mode="human" to __init__,
+    # which refuses it in one line, instead of wrapping the env in HumanRendering (a pygame window
+    # that fails on first render without a display).
+    @property
+    def metadata(self) -> dict[str, Any]:  # type: ignore[override]
+        config = self.__dict__.get("config")
+        fps = 60 if config is None else max(1, round(1 / config.timestep))
+        return {"render_modes": ["rgb_array"], "render_fps": fps}
 
     def __init__(self, **kwargs: Any) -> None:
         unknown = sorted(set(kwargs) - set(OPTIONS))
@@ -210,8 +232,16 @@ class OscIdEnv(gym.Env):
         if self._push is not None and self._impulse is not None:
             raise ValueError("give either push or tip_impulse, not both")
         self._build(self.nominal)
+        self.record = opts.get("record", False)
+        if not isinstance(self.record, bool):
+            raise ValueError(f"record must be True or False, got {self.record!r}")
         render_mode = opts.get("render_mode")
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+        if render_mode == "human":
+            raise ValueError(
+                "unknown render_mode 'human': OscId has no on-screen viewer; choose None or 'rgb_array' "
+                "(frames of one experiment: record=True and osc_env.plotting.save_animation)"
+            )
+        if render_mode is not None and render_mode not in ("rgb_array",):
             raise ValueError(f"unknown render_mode {render_mode!r}; choose None or 'rgb_array'")
         self.render_mode = render_mode
         self.width, self.height = int(opts.get("width", 480)), int(opts.get("height", 480))
@@ -297,7 +327,7 @@ class OscIdEnv(gym.Env):
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         a = self.check_action(action)
-        result = self.experiment.run(a, seed=self.noise_seed())
+        result = self.experiment.run(a, seed=self.noise_seed(), record=self.record)
         self.last_result = result
         return self.observe(result), self.score(result), True, False, self.describe(result)
 
@@ -342,7 +372,11 @@ class OscIdEnv(gym.Env):
         """A (height, width, 3) uint8 frame of the arm at joint angles `qpos`."""
         exp = self.experiment
         if self._renderer is None:
-            self._renderer = mujoco.Renderer(exp.model, height=self.height, width=self.width)
+            try:
+                self._renderer = mujoco.Renderer(exp.model, height=self.height, width=self.width)
+            except Exception as exc:  # FatalError, RuntimeError or ImportError from the GL backend
+                raise RuntimeError(_gl.render_error(exc)) from exc
+            _RENDERERS.add(self._renderer)
         data = mujoco.MjData(exp.model)
         data.qpos[:] = qpos
         mujoco.mj_forward(exp.model, data)
@@ -353,3 +387,9 @@ class OscIdEnv(gym.Env):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickle without the renderer (an OpenGL context); the copy opens its own on first render."""
+        state = self.__dict__.copy()
+        state["_renderer"] = None
+        return state

@@ -116,7 +116,8 @@ def make_model(
     Every body has an explicit `<inertial>` and geoms carry no mass
     (`inertiafromgeom="false"`, no collisions), so the drawing never changes
     the dynamics. Motors are direct-torque actuators (gear 1), unlimited
-    unless `torque_limit` (N m) clamps them. Joints get viscous `damping`
+    unless `torque_limit` (N m) clamps them. The world holds a floor, a
+    sky box and a light for the frames: massless, without contacts. Joints get viscous `damping`
     (N m s / rad) and Coulomb `frictionloss` (N m), zero by default. MuJoCo's
     automatic reset on a diverging state is disabled, so a blow-up shows as a
     non-finite state (a fall) and never as a silent restart.
@@ -155,9 +156,21 @@ def make_model(
   <option timestep="{timestep!r}" integrator="{mj_name[integrator]}" gravity="0 0 {-GRAVITY!r}">
     <flag contact="disable" autoreset="disable"/>
   </option>
-  <visual><global offwidth="1024" offheight="1024"/></visual>
+  <visual>
+    <global offwidth="1024" offheight="1024"/>
+    <headlight ambient="0.3 0.3 0.3" diffuse="0.5 0.5 0.5" specular="0.1 0.1 0.1"/>
+  </visual>
+  <asset>
+    <texture name="sky" type="skybox" builtin="gradient" rgb1="0.55 0.7 0.85" rgb2="0.08 0.1 0.15"
+             width="256" height="256"/>
+    <texture name="checker" type="2d" builtin="checker" rgb1="0.22 0.25 0.28" rgb2="0.32 0.35 0.38"
+             mark="edge" markrgb="0.45 0.48 0.5" width="256" height="256"/>
+    <material name="floor" texture="checker" texrepeat="6 6" reflectance="0.05"/>
+  </asset>
   <worldbody>
-    <light name="top" pos="0 -2 {2 * total!r}" dir="0 0.5 -1"/>
+    <light name="top" pos="0 -2 {2 * total!r}" dir="0 0.5 -1" diffuse="0.7 0.7 0.7"/>
+    <geom name="floor" type="plane" size="{2 * total!r} {2 * total!r} 0.05" pos="0 0 {-2 * radius!r}"
+          material="floor" contype="0" conaffinity="0"/>
     <camera name="side" pos="0 {-1.9 * total!r} {0.3 * total!r}" xyaxes="1 0 0 0 0 1"/>
     <geom name="base" type="box" size="{2 * radius!r} {2 * radius!r} {radius!r}" pos="0 0 {-radius!r}"
           rgba="0.3 0.3 0.3 1"/>
