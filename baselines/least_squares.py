@@ -1,4 +1,4 @@
-"""Classical least-squares identification of the lumped parameters (METHOD.md section 7).
+"""Classical least-squares identification of the lumped parameters (docs/method.md section 7).
 
 The anchor the oscillation method is measured against: one exciting
 experiment on the same MuJoCo plant, a regressor linear in the same lumped
@@ -49,7 +49,7 @@ while removing the high-frequency part of the differentiated noise.
 
 ## The regressor
 
-With absolute angles theta_a = q_1 + ... + q_a (METHOD.md section 2),
+With absolute angles theta_a = q_1 + ... + q_a (docs/method.md section 2),
 
     Q_a   = J_a thetadd_a - g phi_a sin(theta_a)
             + sum_{b != a} H_ab [cos(theta_a - theta_b) thetadd_b + sin(theta_a - theta_b) thetad_b^2]

@@ -1,6 +1,6 @@
 """Reinforcement-learning baselines: PPO and SAC from stable-baselines3.
 
-An OscId episode is one experiment (METHOD.md section 4), so the problem is a
+An OscId episode is one experiment (docs/method.md section 4), so the problem is a
 contextual bandit with a single context: the observation at reset is always
 zeros, the policy's action is a factor vector, the reward is the env's
 (`-mean frequency` standing, a graded penalty of -100 to -200 fallen). The

@@ -1,7 +1,7 @@
 """How joint friction moves the 1-DOF fall boundary, measured and predicted.
 
 The fall boundary f* is the smallest gravity factor at which the arm does not
-fall within the horizon. Without friction it sits at 1.0 (METHOD.md section
+fall within the horizon. Without friction it sits at 1.0 (docs/method.md section
 5), up to the finite horizon. Measured here by a refining grid on the batched
 engine (each level 64 factors, 4 levels: resolution about 1e-7 of the
 bracket), next to the linear theory:

@@ -1,4 +1,4 @@
-"""The closed-form lumped model of the chain (METHOD.md sections 3 and 5).
+"""The closed-form lumped model of the chain (docs/method.md sections 3 and 5).
 
 Lumped parameters, with M_k = sum of m_j for j > k:
 

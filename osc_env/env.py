@@ -82,7 +82,7 @@ class OscIdEnv(gym.Env):
     oscillate about upright (larger error, higher frequency); a gravity
     factor below the truth makes it fall. With factors relative to the true
     robot, the optimum is every factor = 1.0: the lowest frequency that does
-    not fall. Implements Jamisola & Dadios (2009), see METHOD.md.
+    not fall. Implements Jamisola & Dadios (2009), see docs/method.md.
 
     ## Action Space
 

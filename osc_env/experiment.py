@@ -1,4 +1,4 @@
-"""One natural-oscillation experiment on the MuJoCo plant (METHOD.md section 4).
+"""One natural-oscillation experiment on the MuJoCo plant (docs/method.md section 4).
 
 1. Reset upright at rest; 2. push (an initial joint-velocity vector);
 3. every step send the compensation computed from the current state
@@ -27,7 +27,7 @@ from osc_env.dynamics import Lumped, check_factors, n_factors, scalar_compensato
 from osc_env.measure import Meter, motion_bands
 from osc_env.robot import INTEGRATORS, ChainParams, load_model
 
-DEFAULT_PUSH = 0.01  # rad/s on joint 1, the push METHOD.md section 6 found resolves every cliff
+DEFAULT_PUSH = 0.01  # rad/s on joint 1, the push docs/method.md section 6 found resolves every cliff
 
 
 def _check_real(name: str, value: object, *, low: float = 0.0, allow_low: bool = True, unit: str = "") -> float:
@@ -51,7 +51,7 @@ class ExperimentConfig:
         steps: steps per experiment (default 5000, the paper's horizon, ~83 s).
         integrator: 'euler' (semi-implicit, default), 'rk4', 'implicit',
             'implicitfast'. RK4 with a held torque injects energy
-            (METHOD.md section 8).
+            (docs/method.md section 8).
         fall_window: the arm has fallen when any absolute link angle leaves
             [-fall_window, fall_window] (rad, default pi / 2, at most pi).
             The rule reads the true state, not the noisy sensors.

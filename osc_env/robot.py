@@ -1,6 +1,6 @@
 """The plant: a planar n-link chain standing upright in the vertical x-z plane.
 
-`ChainParams` holds the link parameters (METHOD.md section 2) and checks them;
+`ChainParams` holds the link parameters (docs/method.md section 2) and checks them;
 `make_model` is the one pure function that turns them into MJCF. Hinges turn
 about +y, so a joint rotated by +q tips its link toward +x and a link's
 direction is (sin theta, cos theta) in (x, z). q = 0 is upright.

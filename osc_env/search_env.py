@@ -40,14 +40,14 @@ class OscIdSearchEnv(gym.Env):
     The agent knows only the nominal model (the paper's default chain) and
     chooses, K times in a row, the gravity factors of the compensation
     *relative to that nominal model*; each choice runs one full experiment
-    (METHOD.md section 4) on the drawn robot. The optimum in the action's
+    (docs/method.md section 4) on the drawn robot. The optimum in the action's
     coordinates is therefore robot-specific,
     f*_a = phi_a(true) / phi_a(nominal), and not a constant a policy could
     memorise; converted back to the truth (`info["true_factors"]` =
     f_a * phi_a(nominal) / phi_a(true)) it is every factor = 1.0, as in
     every OscId env. Coriolis factors are held at 1 (the nominal couplings):
     they move neither the cliff nor the small-amplitude frequency
-    (METHOD.md section 5).
+    (docs/method.md section 5).
 
     ## Action Space
 

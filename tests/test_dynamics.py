@@ -69,7 +69,7 @@ def test_factors_scale_the_documented_terms() -> None:
 
 
 def test_one_link_linear_theory_matches_method() -> None:
-    """METHOD.md section 5: f = 1.10 gives omega = 1.213 rad/s for the default rod."""
+    """docs/method.md section 5: f = 1.10 gives omega = 1.213 rad/s for the default rod."""
     lumped = Lumped.of(ChainParams.make(1))
     omega = lumped.linear_frequencies([1.10])[0]
     assert omega == pytest.approx(np.sqrt(0.10 * 3 * 9.81 / 2), rel=1e-12)

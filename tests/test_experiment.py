@@ -1,4 +1,4 @@
-"""The experiment against the linear theory of METHOD.md section 5, and its rules."""
+"""The experiment against the linear theory of docs/method.md section 5, and its rules."""
 
 import math
 
@@ -75,7 +75,7 @@ def test_periods_drop_monotonically_towards_one(experiments: dict, n: int) -> No
 
 
 def test_one_dof_matches_method_figures(experiments: dict) -> None:
-    """METHOD.md: f = 1.10 gives 16.1 periods in 5000 steps of 1/60 s."""
+    """docs/method.md: f = 1.10 gives 16.1 periods in 5000 steps of 1/60 s."""
     result = experiments[1].run([1.10])
     assert result.periods[0] == 16.0
     assert result.frequency[0] == pytest.approx(1.213, abs=2e-3)
@@ -98,7 +98,7 @@ def test_euler_injects_no_energy(experiments: dict, n: int) -> None:
 
 
 def test_rk4_with_held_torque_injects_energy() -> None:
-    """METHOD.md section 8: the trap the default integrator avoids."""
+    """docs/method.md section 8: the trap the default integrator avoids."""
     rk4 = Experiment(ChainParams.make(1), ExperimentConfig(integrator="rk4"))
     result = rk4.run([1.10], record=True)
     amp = np.abs(result.qpos[:, 0])

@@ -1,4 +1,4 @@
-"""Least-squares identification (METHOD.md section 7): regressor against MuJoCo, known answers, failures."""
+"""Least-squares identification (docs/method.md section 7): regressor against MuJoCo, known answers, failures."""
 
 import mujoco
 import numpy as np

@@ -24,7 +24,7 @@ class Bisection(TracksEstimate):
        with the invariant "hi stands". Each round runs the midpoint of every
        unfinished bracket, one experiment per factor with the other factors
        held at the safe point, as one batch: a fall moves lo up, standing
-       moves hi down. Linear theory (METHOD.md section 5) gives each gravity
+       moves hi down. Linear theory (docs/method.md section 5) gives each gravity
        factor its own cliff, independent of the others, which is what makes
        the one-at-a-time brackets valid. A bracket is finished when narrower
        than `xtol`; if lo never fell, low_i itself is tried once (the boundary

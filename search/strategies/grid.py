@@ -82,7 +82,7 @@ class Grid(TracksEstimate):
     - gravity factor, `select="boundary"` (default): the lowest node that
       stood, the paper's "just before it falls" (if none stood, the highest
       node). Each gravity factor's cliff sits where it sits whatever the
-      others are (METHOD.md section 5), while the mean frequency along one
+      others are (docs/method.md section 5), while the mean frequency along one
       factor need not fall monotonically when the others are far from 1:
       on OscId-3dof (benchmark seeds 0-2, budget 100) pure minimisation
       line by line ended 0.42-0.93 from 1.0 (median 0.51; random search
@@ -90,7 +90,7 @@ class Grid(TracksEstimate):
     - gravity factor, `select="objective"`: the lowest objective (a fall
       scores above any standing value).
     - Coriolis factor: the lowest objective. Their objective is nearly flat
-      (METHOD.md section 5), so the value reported for them is whichever
+      (docs/method.md section 5), so the value reported for them is whichever
       node happened to measure lowest: weakly identified.
 
     The result is the grid's current point (not the lowest objective seen,

@@ -1,0 +1,163 @@
+"""Every command and Python block in the README runs as written.
+
+The README's fenced ```bash and ```python blocks and its inline commands
+(code spans starting with `oscid`, `python`, `bash` or `pip`) are extracted;
+`test_every_readme_command_has_a_test` fails when one is added without a line
+in FAST or SLOW below. FAST commands and the Python blocks run in the default
+suite, in a scratch folder; SLOW ones (full benchmarks, installs, the scripts
+that set up `.venv` from nothing) run as written under `-m slow`, each in a
+fresh copy of the repository. `oscid bench` also runs in the default suite
+with a tiny budget, through its documented flags.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+import sys
+import sysconfig
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+PROGRAMS = ("oscid", "python", "bash", "pip")
+
+#: Commands run as written in the default suite.
+FAST = {"oscid sweep --env OscId-1dof 1.2 1.1 1.01 0.99"}
+#: Commands run as written under -m slow (minutes to an hour each).
+SLOW = {
+    "bash scripts/bench.sh",
+    "bash scripts/test.sh",
+    "bash scripts/test.sh -m slow",
+    "oscid bench",
+    "oscid bench --strategies grid bisection cmaes random least-squares mujoco-sysid rl-ppo rl-sac",
+    "oscid bench --strategies bisection grid least-squares --envs OscId-1dof OscId-3dof",
+    "python benchmarks/throughput.py",
+    "python benchmarks/friction_boundary.py",
+    "python benchmarks/random_actions.py",
+    "pip install -e .",
+    'pip install -c constraints.txt -e ".[rl,ls]"',
+    'pip install -c constraints.txt -e ".[all]"',
+}
+PIP = sorted(c for c in SLOW if c.startswith("pip "))
+
+
+def _fences(text: str, lang: str) -> list[str]:
+    return re.findall(rf"^```{lang}\n(.*?)^```", text, flags=re.S | re.M)
+
+
+def python_blocks() -> list[str]:
+    return _fences(README.read_text(), "python")
+
+
+def commands() -> list[str]:
+    """The README's commands, in order, without duplicates or trailing comments."""
+    text = README.read_text()
+    found = []
+    for block in _fences(text, "bash"):
+        for line in block.splitlines():
+            line = line.split(" #", 1)[0].strip()
+            if line and not line.startswith("#"):
+                found.append(line)
+    prose = re.sub(r"^```.*?^```", "", text, flags=re.S | re.M)
+    for span in re.findall(r"`([^`]+)`", prose.replace("\n", " ")):
+        span = " ".join(span.split())
+        if span.split()[0] in PROGRAMS and len(span.split()) > 1 and "..." not in span:
+            found.append(span)
+    return list(dict.fromkeys(found))
+
+
+def shell_env(venv_bin: Path | None = None) -> dict[str, str]:
+    """The environment a reader's shell would have: this venv's bin first on PATH, the checkout importable."""
+    bin_dir = str(venv_bin or Path(sys.executable).parent)
+    return {**os.environ, "PATH": bin_dir + os.pathsep + os.environ.get("PATH", ""), "PYTHONPATH": str(ROOT)}
+
+
+def run(command: str, cwd: Path, *, env: dict[str, str] | None = None, timeout: float) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        ["bash", "-c", command], cwd=cwd, env=env or shell_env(), capture_output=True, text=True, timeout=timeout
+    )
+
+
+def fresh_copy(tmp_path: Path) -> Path:
+    """The working tree as a fresh clone would have it: no .venv, no results, no caches."""
+    out = tmp_path / "clone"
+    ignore = shutil.ignore_patterns(".git", ".venv", "results", "__pycache__", ".pytest_cache", "*.egg-info")
+    shutil.copytree(ROOT, out, ignore=ignore)
+    return out
+
+
+def test_every_readme_command_has_a_test() -> None:
+    found = commands()
+    untested, gone = sorted(set(found) - FAST - SLOW), sorted((FAST | SLOW) - set(found))
+    assert not untested and not gone, {"untested": untested, "gone": gone}
+    assert len(python_blocks()) == 2
+
+
+@pytest.mark.parametrize("index", range(2))
+def test_python_block_runs_as_written(index: int, tmp_path: Path) -> None:
+    code = python_blocks()[index]
+    proc = subprocess.run(
+        [sys.executable, "-c", code], cwd=tmp_path, env=shell_env(), capture_output=True, text=True, timeout=300
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    if index == 0:
+        standing, fallen = proc.stdout.strip().splitlines()
+        reward, fall_step = fallen.split()
+        assert float(reward) == pytest.approx(-100 * (2 - int(fall_step) / 5000)), fallen
+    else:
+        assert (tmp_path / "run.gif").stat().st_size > 1000 and (tmp_path / "run.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("command", sorted(FAST))
+def test_fast_command_runs_as_written(command: str, tmp_path: Path) -> None:
+    proc = run(command, tmp_path, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert len(proc.stdout.strip().splitlines()) >= 5  # a header and one row per factor vector
+
+
+def test_bench_runs_with_a_tiny_budget(tmp_path: Path) -> None:
+    """`oscid bench` through its documented flags (--budget, --seeds, --envs, --strategies, --out)."""
+    out = tmp_path / "bench.csv"
+    proc = run(
+        f"oscid bench --envs OscId-1dof --strategies bisection random --seeds 1 --budget 4 --out {out}",
+        tmp_path,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert out.exists() and (tmp_path / "bench.md").exists() and (tmp_path / "bench_error.png").exists()
+    assert len(out.read_text().splitlines()) == 3  # header and two runs
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(os.environ.get("OSCID_README_TEST") == "1", reason="inside a README command already")
+@pytest.mark.parametrize("command", sorted(SLOW - set(PIP)))
+def test_slow_command_runs_as_written(command: str, tmp_path: Path) -> None:
+    """Each in a fresh copy; `bash scripts/*.sh` set up `.venv` there from nothing (network, minutes)."""
+    clone = fresh_copy(tmp_path)
+    env = {**shell_env(), "OSCID_README_TEST": "1", "PYTHONPATH": str(clone)}
+    proc = run(command, clone, env=env, timeout=4 * 3600)
+    assert proc.returncode == 0, (proc.stdout[-2000:], proc.stderr[-3000:])
+
+
+@pytest.mark.slow
+def test_pip_install_lines_run_as_written_without_deprecation_warnings(tmp_path: Path) -> None:
+    """In a new venv that sees this one's packages (so nothing large is downloaded; the build backend is)."""
+    clone = fresh_copy(tmp_path)
+    venv = tmp_path / "venv"
+    subprocess.run([getattr(sys, "_base_executable", sys.executable), "-m", "venv", str(venv)], check=True)
+    site = next(venv.glob("lib/python*/site-packages"))
+    (site / "outer.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
+    env = {**shell_env(venv / "bin")}
+    env.pop("PYTHONPATH")
+    for command in PIP:
+        proc = run(command, clone, env=env, timeout=1800)
+        assert proc.returncode == 0, (command, proc.stderr[-3000:])
+    verbose = run("pip install -v --no-deps -e .", clone, env=env, timeout=1800)
+    assert verbose.returncode == 0 and "deprecated" not in verbose.stdout + verbose.stderr, verbose.stdout[-3000:]
+    check = run("python -c 'import osc_env; print(osc_env.__file__)'", tmp_path, env=env, timeout=300)
+    assert check.stdout.strip() == str(clone / "osc_env" / "__init__.py"), check
