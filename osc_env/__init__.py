@@ -44,3 +44,10 @@ SEARCH_ENV_IDS: dict[str, int] = {"OscIdSearch-1dof": 1, "OscIdSearch-2dof": 2, 
 
 for _env_id, _n in SEARCH_ENV_IDS.items():
     register(id=_env_id, entry_point="osc_env.search_env:OscIdSearchEnv", kwargs={"n_links": _n})
+
+#: The OscId envs with a float32 action in [-1, 1] mapped onto the factor box, for learners with
+#: default settings (`osc_env.wrappers.UnitAction`), and their number of links.
+UNIT_ENV_IDS: dict[str, int] = {"OscIdUnit-1dof": 1, "OscIdUnit-2dof": 2, "OscIdUnit-3dof": 3}
+
+for _env_id, _n in UNIT_ENV_IDS.items():
+    register(id=_env_id, entry_point="osc_env.wrappers:make_unit_env", kwargs={"n_links": _n})
