@@ -143,7 +143,8 @@ class OscIdEnv(gym.Env):
     ## Info
 
     From `step`: `periods`, `frequency`, `below_one_period`, `amplitude` (each
-    (n,)), `fell`, `fall_step` (int or None), `steps_run`, `factors`,
+    (n,)), `fell`, `fall_step` (the 1-based step of the fall, 0 when it stood: an int
+    either way, so that vector envs can batch it), `steps_run`, `factors`,
     `factor_error` (f - 1 per factor), `max_gravity_error` (max abs(f_g - 1)),
     `linear_frequency` (linear-theory modal frequencies for the action,
     rad/s, 0 for unstable modes), `true_params`.
@@ -302,9 +303,11 @@ class OscIdEnv(gym.Env):
         mujoco.mj_resetData(self.experiment.model, self.experiment.data)
         return np.zeros(self.observation_space.shape, dtype=np.float32), {"true_params": self.params.as_dict()}
 
-    def noise_seed(self) -> int | None:
-        """A seed for the next experiment's sensor noise, from `self.np_random`."""
-        return int(self.np_random.integers(2**63 - 1)) if self.config.noisy else None
+    def noise_seed(self, rng: np.random.Generator | None = None) -> int | None:
+        """A seed for the next experiment's noise, from `rng` (default `self.np_random`); None without noise."""
+        if not self.config.noisy:
+            return None
+        return int((self.np_random if rng is None else rng).integers(2**63 - 1))
 
     def check_action(self, action: Any) -> np.ndarray:
         """The action as a (2n - 1,) float64 array inside the box, or a ValueError."""
@@ -352,7 +355,7 @@ class OscIdEnv(gym.Env):
             "below_one_period": result.below_one_period,
             "amplitude": result.amplitude,
             "fell": bool(result.fell),
-            "fall_step": result.fall_step,
+            "fall_step": 0 if result.fall_step is None else int(result.fall_step),
             "steps_run": int(result.steps_run),
             "factors": result.factors,
             "factor_error": err,

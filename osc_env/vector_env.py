@@ -1,13 +1,26 @@
 """N OscId envs as one `gymnasium.vector.VectorEnv`, stepped by the batched engine.
 
 `gym.make_vec("OscId-3dof", num_envs=N)` builds this through the ids'
-`vector_entry_point`. One `step(actions)` runs all N experiments in a single
-`Experiment.run_batch` call. Every episode is one step long, so autoreset is
-`SAME_STEP`: each env is reset inside the step that ended its episode, the
-returned observation is the reset observation (zeros) that the next action
-answers, and the measurement is in `infos["final_obs"]` (with
-`infos["final_info"]`). No call is spent on a reset-only step, and the N
-results equal those of N single envs to the bit.
+`vector_entry_point`, and it is the recommended route: one `step(actions)`
+runs all N experiments in a single `Experiment.run_batch` call, and the N
+results equal those of N single envs to the bit, noise included.
+
+Seeds follow Gymnasium's vector convention: `reset(seed=s)` seeds sub-env i
+with s + i, `reset(seed=[s0, s1, ...])` each with its own, `reset()` each
+from fresh entropy; sub-env i then draws its noise seeds exactly as a single
+env reset with the same seed would.
+
+Autoreset is `SAME_STEP`: every episode is one step long, so each sub-env is
+reset inside the step that ended its episode. `step` returns the reset
+observation (zeros), which the next action answers, and the infos Gymnasium's
+`SyncVectorEnv` gives in that mode: `infos["final_obs"]` (an object array of
+the N measured observations) and `infos["final_info"]` (the N step infos,
+batched: `infos["final_info"]["frequency"]` is (N, n)), each key with its
+boolean `_key` mask, beside the reset infos (`true_params`). No call and no
+experiment is spent on a reset-only step. (Gymnasium's own
+`vectorization_mode="sync"` or `"async"` default to `NEXT_STEP` autoreset,
+where every second call only resets and ignores its actions; pass
+`vector_kwargs={"autoreset_mode": AutoresetMode.SAME_STEP}` there.)
 """
 
 from __future__ import annotations
@@ -15,6 +28,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
@@ -51,37 +65,50 @@ class OscIdVectorEnv(VectorEnv):
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.render_mode = None
+        self._rngs: list[np.random.Generator] | None = None
+        self._reset_info: dict[str, Any] = {"true_params": self.env.params.as_dict()}
 
     def reset(
         self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        if isinstance(seed, list):
+        """Reset every sub-env; `seed`: None, an int s (sub-env i gets s + i) or one seed per sub-env."""
+        if seed is None or is_integer(seed, 0):
+            seeds = [None if seed is None else int(seed) + i for i in range(self.num_envs)]
+        elif isinstance(seed, (list, tuple)):
             if len(seed) != self.num_envs:
-                raise ValueError(f"seed list must have {self.num_envs} entries, got {len(seed)}")
-            seed = seed[0]
-        super().reset(seed=seed)
-        obs, _ = self.env.reset(seed=seed, options=options)
-        return np.tile(obs, (self.num_envs, 1)), {}
+                raise ValueError(f"seed list must have {self.num_envs} entries (one per sub-env), got {len(seed)}")
+            seeds = list(seed)
+        else:
+            raise ValueError(f"seed must be None, a non-negative integer or a list of {self.num_envs}, got {seed!r}")
+        for s in seeds:
+            if s is not None and not is_integer(s, 0):
+                raise ValueError(f"seeds must be non-negative integers or None, got {s!r}")
+        super().reset(seed=seeds[0])
+        obs, info = self.env.reset(seed=seeds[0], options=options)
+        # One generator per sub-env, seeded as a single env's `np_random` would be.
+        self._rngs = [seeding.np_random(None if s is None else int(s))[0] for s in seeds]
+        self._reset_info = info
+        infos: dict[str, Any] = {}
+        for i in range(self.num_envs):
+            infos = self._add_info(infos, info, i)
+        return np.tile(obs, (self.num_envs, 1)), infos
 
     def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         a = np.asarray(actions, dtype=np.float64)
         if a.shape != self.action_space.shape:
             raise ValueError(f"actions must have shape {self.action_space.shape}, got shape {a.shape}")
         checked = np.array([self.env.check_action(row) for row in a])
-        seeds = [self.env.noise_seed() for _ in range(self.num_envs)] if self.env.config.noisy else None
-        results = self.env.experiment.run_batch(checked, seeds=seeds, nthread=self.nthread)
-        final_obs = np.array([self.env.observe(r) for r in results])
+        if self._rngs is None:  # stepped before any reset: fresh entropy, as Gymnasium's envs do
+            self._rngs = [seeding.np_random(None)[0] for _ in range(self.num_envs)]
+        seeds = [self.env.noise_seed(rng) for rng in self._rngs] if self.env.config.noisy else None
+        results = self.env.experiment.run_batch(checked, seeds=seeds, record=self.env.record, nthread=self.nthread)
         rewards = np.array([self.env.score(r) for r in results], dtype=np.float64)
         terminated = np.ones(self.num_envs, dtype=bool)
         truncated = np.zeros(self.num_envs, dtype=bool)
-        details = [self.env.describe(r) for r in results]
-        infos: dict[str, Any] = {
-            key: np.array([d[key] for d in details], dtype=object if key in ("fall_step", "true_params") else None)
-            for key in details[0]
-        }
-        infos["final_obs"] = final_obs
-        infos["final_info"] = details
-        infos["_final_obs"] = terminated.copy()
+        infos: dict[str, Any] = {}
+        for i, r in enumerate(results):
+            infos = self._add_info(infos, {"final_obs": self.env.observe(r), "final_info": self.env.describe(r)}, i)
+            infos = self._add_info(infos, self._reset_info, i)
         obs = np.zeros(self.observation_space.shape, dtype=self.single_observation_space.dtype)
         return obs, rewards, terminated, truncated, infos
 

@@ -54,7 +54,7 @@ def test_episode_contract(env_id: str) -> None:
     assert isinstance(reward, float) and np.isfinite(reward)
     assert env.observation_space.contains(obs)
     assert reward == pytest.approx(-np.mean(info["frequency"]))
-    assert info["fell"] is False and info["fall_step"] is None
+    assert info["fell"] is False and info["fall_step"] == 0
     np.testing.assert_allclose(info["factor_error"], action - 1.0)
     assert info["max_gravity_error"] == pytest.approx(0.1)
     assert info["linear_frequency"].shape == (n,)
