@@ -176,20 +176,46 @@ def compare(env_id: str, model: PPO, *, robots: int, env_kwargs: dict[str, Any] 
     return {"ppo": summary("ppo"), "bisection": summary("bisection"), "rows": rows}
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description="PPO on OscIdSearch sessions vs bisection on unseen robots")
-    parser.add_argument("--env", default="OscIdSearch-1dof")
-    parser.add_argument("--session-length", type=int, default=12)
-    parser.add_argument("--steps", type=int, default=5000, help="steps per experiment")
-    parser.add_argument("--fall-cost", type=float, default=0.5, help="env option fall_cost (reward per fall)")
-    parser.add_argument("--train-experiments", type=int, default=20000)
-    parser.add_argument("--eval-robots", type=int, default=20)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--n-envs", type=int, default=2)
-    parser.add_argument("--save", default=None, help="path for the model (.zip) and the comparison (.json)")
-    parser.add_argument("--verbose", type=int, default=1)
-    args = parser.parse_args(argv)
+PROG = "python -m baselines.learn_to_search"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from osc_env.cli import Parser, finite_at_least, int_at_least
+
+    parser = Parser(prog=PROG, description="PPO on OscIdSearch sessions vs bisection on unseen robots")
+    parser.add_argument("--env", default="OscIdSearch-1dof", help="learn-to-search env id (default OscIdSearch-1dof)")
+    parser.add_argument(
+        "--session-length", type=int_at_least(1), default=12, help="experiments per session (default 12)"
+    )
+    parser.add_argument("--steps", type=int_at_least(1), default=5000, help="steps per experiment (default 5000)")
+    parser.add_argument(
+        "--fall-cost", type=finite_at_least(0.0), default=0.5, help="env option fall_cost: reward lost per fall"
+    )
+    parser.add_argument(
+        "--train-experiments", type=int_at_least(1), default=20000, help="training experiments (default 20000)"
+    )
+    parser.add_argument(
+        "--eval-robots", type=int_at_least(1), default=20, help="unseen robots to compare on (default 20)"
+    )
+    parser.add_argument("--seed", type=int_at_least(0), default=0, help="seed of training (default 0)")
+    parser.add_argument("--n-envs", type=int_at_least(1), default=2, help="parallel sessions (default 2)")
+    parser.add_argument(
+        "--save", default=None, help="path for the model (.zip) and the comparison (.json); its folder must exist"
+    )
+    parser.add_argument("--verbose", type=int, choices=(0, 1, 2), default=1, help="stable-baselines3 verbosity")
+    return parser
+
+
+def _main(argv: list[str] | None) -> int:
+    from osc_env.cli import CliError
+
+    args = build_parser().parse_args(argv)
+    if args.env not in osc_env.SEARCH_ENV_IDS:
+        raise CliError(f"--env must be one of {sorted(osc_env.SEARCH_ENV_IDS)}, got {args.env!r}")
+    if args.save is not None and not Path(args.save).resolve().parent.is_dir():
+        raise CliError(f"--save {args.save!r}: folder {str(Path(args.save).resolve().parent)!r} does not exist")
     env_kwargs = {"session_length": args.session_length, "steps": args.steps, "fall_cost": args.fall_cost}
+    gym.make(args.env, **env_kwargs)  # bad options fail here, in one line, before any training
     start = time.time()
     model = train(args.env, experiments=args.train_experiments, seed=args.seed, n_envs=args.n_envs,
                   env_kwargs=env_kwargs, save_path=args.save, verbose=args.verbose)
@@ -201,7 +227,15 @@ def main(argv: list[str] | None = None) -> None:
     print(text)
     if args.save is not None:
         Path(args.save).with_suffix(".json").write_text(json.dumps(out, indent=2))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line: train PPO on sessions and compare it with bisection (exit 2 on bad input)."""
+    from osc_env.cli import run_cli
+
+    return run_cli(PROG, _main, argv)
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

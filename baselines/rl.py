@@ -444,18 +444,42 @@ class SACStrategy(RLStrategy):
     algo = "sac"
 
 
-def main(argv: list[str] | None = None) -> None:
-    """Command line: train one algorithm on one env and print what it identified."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--algo", choices=sorted(ALGOS), required=True)
-    parser.add_argument("--env", default="OscId-1dof")
-    parser.add_argument("--budget", type=int, default=2000, help="experiments (= environment steps)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--n-envs", type=int, default=16)
-    parser.add_argument("--steps", type=int, default=None, help="env option: steps per experiment (default 5000)")
-    parser.add_argument("--save", default=None, help="path to save the model (.zip) and summary (.json)")
-    parser.add_argument("--verbose", type=int, default=0)
-    args = parser.parse_args(argv)
+PROG = "python -m baselines.rl"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from osc_env.cli import Parser, int_at_least
+
+    parser = Parser(prog=PROG, description=__doc__.splitlines()[0])
+    parser.add_argument("--algo", choices=sorted(ALGOS), required=True, help="the stable-baselines3 algorithm")
+    parser.add_argument("--env", default="OscId-1dof", help="one-experiment env id (default OscId-1dof)")
+    parser.add_argument(
+        "--budget", type=int_at_least(1), default=2000, help="experiments (= environment steps), default 2000"
+    )
+    parser.add_argument("--seed", type=int_at_least(0), default=0, help="seed of the learner and the env (default 0)")
+    parser.add_argument("--n-envs", type=int_at_least(1), default=16, help="parallel envs per step (default 16)")
+    parser.add_argument(
+        "--steps", type=int_at_least(1), default=None, help="env option: steps per experiment (default 5000)"
+    )
+    parser.add_argument(
+        "--save", default=None, help="path to save the model (.zip) and summary (.json); its folder must exist"
+    )
+    parser.add_argument("--verbose", type=int, choices=(0, 1, 2), default=0, help="stable-baselines3 verbosity")
+    return parser
+
+
+def _main(argv: list[str] | None) -> int:
+    import gymnasium as gym
+
+    from osc_env.cli import CliError
+
+    args = build_parser().parse_args(argv)
+    import osc_env
+
+    if args.env not in osc_env.ENV_IDS and not (args.env in gym.registry and args.env.startswith("OscId-")):
+        raise CliError(f"--env must be a one-experiment OscId env such as {sorted(osc_env.ENV_IDS)}, got {args.env!r}")
+    if args.save is not None and not Path(args.save).resolve().parent.is_dir():
+        raise CliError(f"--save {args.save!r}: folder {str(Path(args.save).resolve().parent)!r} does not exist")
     env_kwargs = {} if args.steps is None else {"steps": args.steps}
     objective = Objective(args.env, env_kwargs=env_kwargs)
     result = train(args.algo, objective, budget=args.budget, seed=args.seed, n_envs=args.n_envs,
@@ -472,7 +496,15 @@ def main(argv: list[str] | None = None) -> None:
     }, indent=2))
     if not math.isfinite(float(np.sum(result.factors))):
         raise RuntimeError(f"non-finite factors {result.factors.tolist()}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line: train one algorithm on one env and print what it identified (exit 2 on bad input)."""
+    from osc_env.cli import run_cli
+
+    return run_cli(PROG, _main, argv)
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

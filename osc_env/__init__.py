@@ -14,7 +14,11 @@ from osc_env.dynamics import Lumped, factor_names, n_factors
 from osc_env.experiment import Experiment, ExperimentConfig, ExperimentResult
 from osc_env.robot import ChainParams, make_model
 
+#: The package version, the one source of it (pyproject.toml reads it from here).
+__version__ = "0.1.0"
+
 __all__ = [
+    "__version__",
     "ChainParams",
     "Experiment",
     "ExperimentConfig",

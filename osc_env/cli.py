@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from typing import Any
 
@@ -19,6 +20,48 @@ class Parser(argparse.ArgumentParser):
 
     def error(self, message: str) -> None:  # type: ignore[override]
         raise CliError(message)
+
+
+def int_at_least(low: int) -> Any:
+    """An argparse type: an integer >= `low` (a bad one is one `argument --x: ...` line)."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {value}")
+        return value
+
+    parse.__name__ = f"integer >= {low}"
+    return parse
+
+
+def finite_at_least(low: float) -> Any:
+    """An argparse type: a finite number >= `low`."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a finite number >= {low:g}, got {text!r}") from None
+        if not (math.isfinite(value) and value >= low):
+            raise argparse.ArgumentTypeError(f"expected a finite number >= {low:g}, got {value!r}")
+        return value
+
+    parse.__name__ = f"number >= {low:g}"
+    return parse
+
+
+def run_cli(prog: str, body: Any, argv: list[str] | None) -> int:
+    """Run `body(argv)`; a `CliError` or `ValueError` becomes one `prog: error: ...` line and exit code 2."""
+    try:
+        return int(body(argv) or 0)
+    except (CliError, ValueError) as exc:
+        message = " ".join(str(exc).split())
+        print(f"{prog}: error: {message}", file=sys.stderr)
+        return 2
 
 
 def env_option(text: str) -> tuple[str, Any]:
@@ -87,7 +130,10 @@ def sweep(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from osc_env import __version__
+
     parser = Parser(prog="oscid", description=__doc__)
+    parser.add_argument("--version", action="version", version=f"oscid {__version__}", help="print the version")
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("sweep", help="run the experiment for a list of factor vectors and print one row each")
     p.add_argument("factors", nargs="+", help="factor vectors: '1.1' for every factor, or '1.1,1.05,...' (2n - 1)")

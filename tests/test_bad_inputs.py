@@ -144,3 +144,78 @@ def test_bad_bench_flags(tmp_path, argv: list, message: str, capsys) -> None:
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("oscid bench: error: ") and re.search(message, err[0]), err
     assert not out.exists()
+
+
+BASELINE_CLI_CASES = [
+    ("baselines.rl", [], "the following arguments are required: --algo"),
+    ("baselines.rl", ["--algo", "dqn"], r"argument --algo: invalid choice: 'dqn'"),
+    ("baselines.rl", ["--algo", "ppo", "--budget", "0"], "argument --budget: expected an integer >= 1, got 0"),
+    ("baselines.rl", ["--algo", "ppo", "--budget", "many"], "argument --budget: expected an integer >= 1, got 'many'"),
+    ("baselines.rl", ["--algo", "ppo", "--seed", "-3"], "argument --seed: expected an integer >= 0, got -3"),
+    ("baselines.rl", ["--algo", "ppo", "--n-envs", "0"], "argument --n-envs: expected an integer >= 1, got 0"),
+    ("baselines.rl", ["--algo", "ppo", "--steps", "1e9"], "argument --steps: expected an integer >= 1, got '1e9'"),
+    ("baselines.rl", ["--algo", "ppo", "--env", "CartPole-v1"], "--env must be a one-experiment OscId env"),
+    ("baselines.rl", ["--algo", "ppo", "--env", "OscIdSearch-1dof"], "--env must be a one-experiment OscId env"),
+    ("baselines.rl", ["--algo", "ppo", "--verbose", "7"], r"argument --verbose: invalid choice: 7"),
+    ("baselines.rl", ["--algo", "ppo", "--save", "/no/such/dir/m"], "--save '/no/such/dir/m': folder '/no/such/dir'"),
+    ("baselines.rl", ["--algo", "ppo", "--frobnicate"], "unrecognized arguments: --frobnicate"),
+    ("baselines.learn_to_search", ["--env", "OscId-1dof"], r"--env must be one of \['OscIdSearch-1dof'"),
+    ("baselines.learn_to_search", ["--session-length", "0"], "argument --session-length: expected an integer >= 1"),
+    ("baselines.learn_to_search", ["--fall-cost", "nan"], "argument --fall-cost: expected a finite number >= 0"),
+    ("baselines.learn_to_search", ["--fall-cost", "-1"], "argument --fall-cost: expected a finite number >= 0"),
+    ("baselines.learn_to_search", ["--train-experiments", "x"], "argument --train-experiments: expected an integer"),
+    ("baselines.learn_to_search", ["--eval-robots", "0"], "argument --eval-robots: expected an integer >= 1, got 0"),
+    ("baselines.learn_to_search", ["--steps", "0"], "argument --steps: expected an integer >= 1, got 0"),
+    ("baselines.learn_to_search", ["--save", "/no/such/dir/m"], "--save '/no/such/dir/m': folder '/no/such/dir'"),
+]
+
+
+@pytest.mark.parametrize("module, argv, message", BASELINE_CLI_CASES)
+def test_bad_baseline_flags_are_one_line_and_exit_code_2(tmp_path, monkeypatch, module, argv, message, capsys) -> None:
+    import importlib
+
+    monkeypatch.chdir(tmp_path)
+    main = importlib.import_module(module).main
+    assert main(argv) == 2
+    out, err = capsys.readouterr()
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"python -m {module}: error: "), lines
+    assert re.search(message, lines[0]), lines[0]
+    assert out == "" and list(tmp_path.iterdir()) == []  # nothing trained, nothing written
+
+
+def test_every_flag_of_every_command_line_has_help_text() -> None:
+    import argparse
+
+    from baselines import learn_to_search, rl
+    from osc_env.cli import build_parser
+
+    parsers = [rl.build_parser(), learn_to_search.build_parser(), build_parser()]
+    for p in list(parsers):
+        for action in p._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                parsers.extend(action.choices.values())
+    try:
+        from search.bench import build_parser as bench_parser
+    except ImportError:  # the bench package names it in its cli module
+        from search.bench.cli import build_parser as bench_parser
+    parsers.append(bench_parser())
+    missing = [
+        f"{p.prog} {'/'.join(a.option_strings) or a.dest}"
+        for p in parsers
+        for a in p._actions
+        if not isinstance(a, argparse._SubParsersAction) and not (a.help and a.help.strip())
+    ]
+    assert missing == []
+
+
+def test_version() -> None:
+    import subprocess
+    import sys
+
+    assert re.fullmatch(r"\d+\.\d+\.\d+", osc_env.__version__)
+    with pytest.raises(SystemExit) as done:
+        oscid(["--version"])
+    assert done.value.code == 0
+    proc = subprocess.run([sys.executable, "-m", "osc_env.cli", "--version"], capture_output=True, text=True)
+    assert proc.returncode == 0 and proc.stdout.strip() == f"oscid {osc_env.__version__}"
