@@ -1,23 +1,35 @@
 """OscId: identify a robot arm's dynamics parameters by minimising its natural oscillation.
 
 Importing the package registers the environments `OscId-1dof`, `OscId-2dof`
-and `OscId-3dof` (Jamisola & Dadios, 2009). The experiment runs without
-gymnasium too: see `osc_env.experiment.Experiment`.
+and `OscId-3dof` (Jamisola & Dadios, 2009) and the learn-to-search ids
+`OscIdSearch-*` with Gymnasium, by "module:Class" entry points: nothing heavy
+is imported. When Gymnasium is not loaded yet, the ids are registered the
+moment it is (a one-shot import hook), so `import osc_env` loads neither
+Gymnasium nor MuJoCo, and `import osc_env; gym.make("OscId-3dof")` works in
+either order. The package's names (`Experiment`, `ExperimentConfig`, ...) are
+imported on first access. The experiment runs without Gymnasium:
+see `osc_env.experiment.Experiment`.
 """
 
-from gymnasium.envs.registration import register
+from __future__ import annotations
 
-from osc_env.dynamics import Lumped, factor_names, n_factors
-from osc_env.experiment import Experiment, ExperimentConfig, ExperimentResult
-from osc_env.robot import ChainParams, make_model
+import importlib
+import importlib.abc
+import importlib.machinery
+import importlib.util
+import sys
+from types import ModuleType
+from typing import Any
 
 __all__ = [
+    "ENV_IDS",
+    "SEARCH_ENV_IDS",
     "ChainParams",
     "Experiment",
     "ExperimentConfig",
     "ExperimentResult",
+    "FactorSpace",
     "Lumped",
-    "ENV_IDS",
     "factor_names",
     "make_model",
     "n_factors",
@@ -26,18 +38,79 @@ __all__ = [
 #: Registered ids and their number of links.
 ENV_IDS: dict[str, int] = {"OscId-1dof": 1, "OscId-2dof": 2, "OscId-3dof": 3}
 
-for _env_id, _n in ENV_IDS.items():
-    register(
-        id=_env_id,
-        entry_point="osc_env.env:OscIdEnv",
-        vector_entry_point="osc_env.vector_env:make_vector",
-        kwargs={"n_links": _n},
-        disable_env_checker=False,
-    )
-
 #: Learn-to-search ids (an episode is a session of K experiments, see
 #: `osc_env.search_env.OscIdSearchEnv`) and their number of links.
 SEARCH_ENV_IDS: dict[str, int] = {"OscIdSearch-1dof": 1, "OscIdSearch-2dof": 2, "OscIdSearch-3dof": 3}
 
-for _env_id, _n in SEARCH_ENV_IDS.items():
-    register(id=_env_id, entry_point="osc_env.search_env:OscIdSearchEnv", kwargs={"n_links": _n})
+#: Public names, imported from their modules on first access.
+_LAZY: dict[str, str] = {
+    "ChainParams": "osc_env.robot",
+    "make_model": "osc_env.robot",
+    "Experiment": "osc_env.experiment",
+    "ExperimentConfig": "osc_env.config",
+    "ExperimentResult": "osc_env.result",
+    "FactorSpace": "osc_env.space",
+    "Lumped": "osc_env.dynamics",
+    "factor_names": "osc_env.dynamics",
+    "n_factors": "osc_env.dynamics",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'osc_env' has no attribute {name!r}")
+
+
+def register_envs() -> None:
+    """Register the OscId ids with Gymnasium (idempotent); imports Gymnasium's registry only."""
+    from gymnasium.envs.registration import register, registry
+
+    for env_id, n in ENV_IDS.items():
+        if env_id not in registry:
+            register(
+                id=env_id,
+                entry_point="osc_env.env:OscIdEnv",
+                vector_entry_point="osc_env.vector_env:make_vector",
+                kwargs={"n_links": n},
+                disable_env_checker=False,
+            )
+    for env_id, n in SEARCH_ENV_IDS.items():
+        if env_id not in registry:
+            register(id=env_id, entry_point="osc_env.search_env:OscIdSearchEnv", kwargs={"n_links": n})
+
+
+class _RegisteringLoader(importlib.abc.Loader):
+    """Gymnasium's own loader, followed by `register_envs()`."""
+
+    def __init__(self, inner: importlib.abc.Loader) -> None:
+        self.inner = inner
+
+    def create_module(self, spec: importlib.machinery.ModuleSpec) -> ModuleType | None:
+        return self.inner.create_module(spec)
+
+    def exec_module(self, module: ModuleType) -> None:
+        self.inner.exec_module(module)
+        register_envs()
+
+
+class _OnGymnasiumImport(importlib.abc.MetaPathFinder):
+    """A one-shot finder: when `gymnasium` is first imported, register the ids right after."""
+
+    def find_spec(self, fullname: str, path: Any, target: Any = None) -> importlib.machinery.ModuleSpec | None:
+        if fullname != "gymnasium":
+            return None
+        sys.meta_path.remove(self)
+        spec = importlib.util.find_spec("gymnasium")
+        if spec is None or spec.loader is None:
+            return spec
+        spec.loader = _RegisteringLoader(spec.loader)
+        return spec
+
+
+if "gymnasium" in sys.modules:
+    register_envs()
+elif not any(isinstance(f, _OnGymnasiumImport) for f in sys.meta_path):
+    sys.meta_path.insert(0, _OnGymnasiumImport())

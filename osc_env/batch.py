@@ -14,17 +14,37 @@ chunk by chunk, which yields exactly the numbers the single path draws at once.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Protocol
 
+import mujoco
 import numpy as np
 from mujoco.batch import Batch
 
-from osc_env.checks import is_integer
-from osc_env.dynamics import check_factors, kernel_columns, n_factors, scaled_terms
-from osc_env.experiment import Experiment, ExperimentResult, check_seed, make_result, quiet_mujoco
+from osc_env.checks import check_int
+from osc_env.config import ExperimentConfig, check_seed
+from osc_env.dynamics import Lumped, check_factors, kernel_columns, n_factors, scaled_terms
+from osc_env.result import ExperimentResult, make_result, quiet_mujoco
 
 CHUNK = 256  # steps per measurement chunk: (CHUNK, n, N) buffers
 MIN_BATCH = 5  # smaller batches run one by one (same bits; Batch's per-step overhead costs more)
 SINGLE_THREAD_BELOW = 32  # thread hand-off per step outweighs the work below this many simulations
+
+
+class Plant(Protocol):
+    """What the batched engine needs of an `osc_env.experiment.Experiment`."""
+
+    n: int
+    config: ExperimentConfig
+    model: mujoco.MjModel
+    lumped: Lumped
+    push: np.ndarray
+
+    def check_push(self, push: Sequence[float] | np.ndarray) -> np.ndarray: ...
+
+    def run(
+        self, factors: Sequence[float] | np.ndarray, *, push: Sequence[float] | np.ndarray | None = ...,
+        seed: int | None = ..., record: bool = ...,
+    ) -> ExperimentResult: ...
 
 
 def check_batch_factors(factors: np.ndarray, n: int) -> np.ndarray:
@@ -48,7 +68,7 @@ def cumulative(rows: np.ndarray) -> np.ndarray:
     return out
 
 
-def _check_pushes(exp: Experiment, pushes: np.ndarray | None, count: int) -> np.ndarray:
+def _check_pushes(exp: Plant, pushes: np.ndarray | None, count: int) -> np.ndarray:
     if pushes is None:
         return np.tile(exp.push, (count, 1))
     p_arr = np.asarray(pushes, dtype=float)
@@ -78,7 +98,7 @@ class _Noise:
 
 
 def run_batch(
-    exp: Experiment,
+    exp: Plant,
     factors: np.ndarray,
     *,
     pushes: np.ndarray | None = None,
@@ -106,8 +126,7 @@ def run_batch(
         if len(seeds) != count:
             raise ValueError(f"seeds must have {count} entries (one per experiment), got {len(seeds)}")
         seed_list = [check_seed(int(s) if isinstance(s, np.integer) else s, cfg.noisy) for s in seeds]
-    if nthread is not None and not is_integer(nthread, 0):
-        raise ValueError(f"nthread must be a non-negative integer or None, got {nthread!r}")
+    check_int("nthread", nthread, low=0, optional=True)
     if count < min_batch:
         return [exp.run(f, push=p, seed=s, record=record) for f, p, s in zip(f_all, p_all, seed_list, strict=True)]
     if nthread is None:

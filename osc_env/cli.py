@@ -1,13 +1,17 @@
-"""The `oscid` command line: `oscid sweep` (experiments for listed factors) and `oscid bench`."""
+"""The `oscid` command line: `oscid sweep` (experiments for listed factors) and `oscid bench`.
+
+The top layer: the one module of `osc_env` that may import `search` (it hands
+`oscid bench` to `search.bench.cli`).
+"""
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-from typing import Any
 
 import numpy as np
+
+from osc_env.options import env_option
 
 
 class CliError(Exception):
@@ -19,18 +23,6 @@ class Parser(argparse.ArgumentParser):
 
     def error(self, message: str) -> None:  # type: ignore[override]
         raise CliError(message)
-
-
-def env_option(text: str) -> tuple[str, Any]:
-    """One `KEY=VALUE` env option (an argparse type); VALUE is JSON when it parses."""
-    key, sep, raw = text.partition("=")
-    if not sep or not key.strip():
-        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
-    try:
-        value = json.loads(raw)
-    except json.JSONDecodeError:
-        value = raw
-    return key.strip(), value
 
 
 def parse_factor_vector(text: str, n_factors: int) -> np.ndarray:
@@ -55,7 +47,7 @@ def sweep(args: argparse.Namespace) -> int:
         raise CliError(f"unknown env {args.env!r}; choose one of {sorted(osc_env.ENV_IDS)}")
     try:
         env = gym.make(args.env, **dict(args.env_option or [])).unwrapped
-    except ValueError as exc:
+    except (ValueError, TypeError) as exc:  # a TypeError names an unknown option
         raise CliError(str(exc)) from exc
     factors = np.array([parse_factor_vector(t, env.action_space.shape[0]) for t in args.factors])
     for row in factors:
@@ -103,7 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] == "bench":
-        from search.bench import main as bench_main
+        from search.bench.cli import main as bench_main
 
         return bench_main(argv[1:])
     try:

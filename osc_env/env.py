@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -11,10 +10,15 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
+from osc_env.checks import check_real
+from osc_env.config import ExperimentConfig
 from osc_env.dynamics import factor_names, n_factors
-from osc_env.experiment import Experiment, ExperimentConfig, ExperimentResult
+from osc_env.experiment import Experiment
+from osc_env.result import ExperimentResult
 from osc_env.robot import ChainParams
-from osc_env.scoring import DEFAULT_FALL_PENALTY, check_fall_penalty, reward
+from osc_env.scoring import DEFAULT_FALL_PENALTY, check_fall_penalty, max_gravity_error, reward
+
+_CFG = ExperimentConfig()  # the one place of the experiment options' defaults
 
 FACTOR_LOW = 0.5
 FACTOR_HIGH = 2.5
@@ -25,34 +29,6 @@ PAPER_NAMES: dict[int, list[str]] = {
     2: ["f_m2", "f_m3", "f_m1"],
     3: ["f_m1", "f_m2", "f_m3", "f_m5", "f_m4"],
 }
-
-OPTIONS = (
-    "n_links",
-    "lengths",
-    "masses",
-    "coms",
-    "inertias",
-    "timestep",
-    "steps",
-    "integrator",
-    "fall_window",
-    "push",
-    "tip_impulse",
-    "fall_penalty",
-    "damping",
-    "frictionloss",
-    "torque_limit",
-    "angle_noise",
-    "rate_noise",
-    "torque_noise",
-    "delay",
-    "randomize",
-    "hysteresis",
-    "render_mode",
-    "width",
-    "height",
-)
-
 
 class OscIdEnv(gym.Env):
     """Identify a chain's mass factors by minimising its natural oscillation.
@@ -132,11 +108,18 @@ class OscIdEnv(gym.Env):
     (n,)), `fell`, `fall_step` (int or None), `steps_run`, `factors`,
     `factor_error` (f - 1 per factor), `max_gravity_error` (max abs(f_g - 1)),
     `linear_frequency` (linear-theory modal frequencies for the action,
-    rad/s, 0 for unstable modes), `true_params`.
+    rad/s, 0 for unstable modes), `true_params`; with `record=True` also
+    `qpos` and `qvel`, the joint readings the sensors saw, (T + 1, n) up to
+    the fall.
+
+    `env.unwrapped.experiment` (read-only) is the experiment of the current
+    true robot, for running batches outside `step`.
 
     ## Arguments
 
-    `gym.make("OscId-3dof", **kwargs)`:
+    `gym.make("OscId-3dof", **kwargs)`; the defaults are `ExperimentConfig`'s
+    (`inspect.signature(OscIdEnv)` shows them). An unknown option is a
+    `TypeError` naming it.
 
     | Argument      | Default         | Meaning                                               |
     |---------------|-----------------|-------------------------------------------------------|
@@ -161,6 +144,7 @@ class OscIdEnv(gym.Env):
     | delay         | 0               | control delay (steps)                                 |
     | hysteresis    | 3.0             | crossing band of the measurement, in noise standard deviations |
     | randomize     | 0.0             | r: each reset draws masses, lengths, coms within +-r of nominal |
+    | record        | False           | put the readings `qpos`, `qvel` ((T+1, n), up to the fall) in `step`'s info |
     | render_mode   | None            | "rgb_array" for MuJoCo frames                         |
     | width, height | 480, 480        | frame size                                            |
 
@@ -173,48 +157,68 @@ class OscIdEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 60}
 
-    def __init__(self, **kwargs: Any) -> None:
-        unknown = sorted(set(kwargs) - set(OPTIONS))
-        if unknown:
-            raise ValueError(f"unknown option(s) {unknown}; valid options are {list(OPTIONS)}")
-        opts = {"n_links": 3, **kwargs}
-        self.nominal = ChainParams.make(
-            opts["n_links"],
-            lengths=opts.get("lengths"),
-            masses=opts.get("masses"),
-            coms=opts.get("coms"),
-            inertias=opts.get("inertias"),
-        )
-        self._rod_inertia = opts.get("inertias") is None
+    def __init__(
+        self,
+        n_links: int = 3,
+        *,
+        lengths: float | Sequence[float] | None = None,
+        masses: float | Sequence[float] | None = None,
+        coms: float | Sequence[float] | None = None,
+        inertias: float | Sequence[float] | None = None,
+        timestep: float = _CFG.timestep,
+        steps: int = _CFG.steps,
+        integrator: str = _CFG.integrator,
+        fall_window: float = _CFG.fall_window,
+        push: Sequence[float] | None = None,
+        tip_impulse: Sequence[float] | None = None,
+        fall_penalty: float = DEFAULT_FALL_PENALTY,
+        damping: float = _CFG.damping,
+        frictionloss: float = _CFG.frictionloss,
+        torque_limit: float | None = _CFG.torque_limit,
+        angle_noise: float = _CFG.angle_noise,
+        rate_noise: float = _CFG.rate_noise,
+        torque_noise: float = _CFG.torque_noise,
+        delay: int = _CFG.delay,
+        hysteresis: float = _CFG.hysteresis,
+        randomize: float = 0.0,
+        record: bool = False,
+        render_mode: str | None = None,
+        width: int = 480,
+        height: int = 480,
+    ) -> None:
+        self.nominal = ChainParams.make(n_links, lengths=lengths, masses=masses, coms=coms, inertias=inertias)
+        self._rod_inertia = inertias is None
         self.config = ExperimentConfig(
-            timestep=opts.get("timestep", 1 / 60),
-            steps=opts.get("steps", 5000),
-            integrator=opts.get("integrator", "euler"),
-            fall_window=opts.get("fall_window", math.pi / 2),
-            damping=opts.get("damping", 0.0),
-            frictionloss=opts.get("frictionloss", 0.0),
-            torque_limit=opts.get("torque_limit"),
-            angle_noise=opts.get("angle_noise", 0.0),
-            rate_noise=opts.get("rate_noise", 0.0),
-            torque_noise=opts.get("torque_noise", 0.0),
-            delay=opts.get("delay", 0),
-            hysteresis=opts.get("hysteresis", 3.0),
+            timestep=timestep,
+            steps=steps,
+            integrator=integrator,
+            fall_window=fall_window,
+            damping=damping,
+            frictionloss=frictionloss,
+            torque_limit=torque_limit,
+            angle_noise=angle_noise,
+            rate_noise=rate_noise,
+            torque_noise=torque_noise,
+            delay=delay,
+            hysteresis=hysteresis,
         )
-        self.fall_penalty = check_fall_penalty(opts.get("fall_penalty", DEFAULT_FALL_PENALTY))
-        self.randomize = opts.get("randomize", 0.0)
-        r = self.randomize
-        if isinstance(r, bool) or not isinstance(r, (int, float)) or not (math.isfinite(r) and 0 <= r < 0.5):
-            raise ValueError(f"randomize must be a relative spread in [0, 0.5), got {r!r}")
-        self._push: Sequence[float] | None = opts.get("push")
-        self._impulse = opts.get("tip_impulse")
+        self.fall_penalty = check_fall_penalty(fall_penalty)
+        self.randomize = check_real(
+            "randomize", randomize, low=0.0, high=0.5, high_open=True, constraint="a relative spread in [0, 0.5)"
+        )
+        if not isinstance(record, bool):
+            raise ValueError(f"record must be True or False, got {record!r}")
+        self.record = record
+        self._push: Sequence[float] | None = push
+        self._impulse = tip_impulse
         if self._push is not None and self._impulse is not None:
             raise ValueError("give either push or tip_impulse, not both")
+        self._renderer: mujoco.Renderer | None = None
         self._build(self.nominal)
-        render_mode = opts.get("render_mode")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"unknown render_mode {render_mode!r}; choose None or 'rgb_array'")
         self.render_mode = render_mode
-        self.width, self.height = int(opts.get("width", 480)), int(opts.get("height", 480))
+        self.width, self.height = int(width), int(height)
         if not (1 <= self.width <= 1024 and 1 <= self.height <= 1024):
             raise ValueError(f"width and height must be in [1, 1024] pixels, got {self.width} x {self.height}")
 
@@ -228,18 +232,28 @@ class OscIdEnv(gym.Env):
             [np.full(n, np.pi / dt), np.full(n, steps), np.full(n, 2 * np.pi), [1.0, 1.0]]
         ).astype(np.float32)
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
-        self._renderer: mujoco.Renderer | None = None
         self.last_result: ExperimentResult | None = None
 
     def _build(self, params: ChainParams) -> None:
         """Make `params` the true robot: plant, model and push."""
         self.params = params
-        self.experiment = Experiment(params, self.config, push=self._push)
+        self._experiment = Experiment(params, self.config, push=self._push)
         if self._impulse is not None:
-            self.experiment.push = self.experiment.tip_impulse_push(self._impulse)
-        if getattr(self, "_renderer", None) is not None:
+            self._experiment.push = self._experiment.tip_impulse_push(self._impulse)
+        if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+    @property
+    def experiment(self) -> Experiment:
+        """The experiment of the current true robot (read-only; rebuilt at reset when `randomize` > 0).
+
+        The public way to run this env's experiments without Gymnasium's
+        step: `env.unwrapped.experiment.run_batch(factors)` (the vector env,
+        `search.objective.Objective` and the command line use it). Its
+        `params` are the true robot: privileged, for scoring and baselines.
+        """
+        return self._experiment
 
     def draw_robot(self) -> ChainParams:
         """A true robot drawn around the nominal one from `self.np_random`.
@@ -297,7 +311,7 @@ class OscIdEnv(gym.Env):
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         a = self.check_action(action)
-        result = self.experiment.run(a, seed=self.noise_seed())
+        result = self.experiment.run(a, seed=self.noise_seed(), record=self.record)
         self.last_result = result
         return self.observe(result), self.score(result), True, False, self.describe(result)
 
@@ -314,9 +328,8 @@ class OscIdEnv(gym.Env):
 
     def describe(self, result: ExperimentResult) -> dict[str, Any]:
         """The `info` dict for one result."""
-        n = self.n_links
         err = result.factors - 1.0
-        return {
+        info: dict[str, Any] = {
             "periods": result.periods,
             "frequency": result.frequency,
             "below_one_period": result.below_one_period,
@@ -326,10 +339,13 @@ class OscIdEnv(gym.Env):
             "steps_run": int(result.steps_run),
             "factors": result.factors,
             "factor_error": err,
-            "max_gravity_error": float(np.max(np.abs(err[:n]))),
+            "max_gravity_error": max_gravity_error(result.factors, self.experiment.space),
             "linear_frequency": self.experiment.lumped.linear_frequencies(result.factors),
             "true_params": self.params.as_dict(),
         }
+        if self.record:
+            info["qpos"], info["qvel"] = result.qpos, result.qvel
+        return info
 
     def render(self) -> np.ndarray | None:
         """A frame of the arm in its current state (end of the last experiment)."""

@@ -15,198 +15,21 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
-from dataclasses import dataclass, field
+from collections.abc import Sequence
 
 import mujoco
 import numpy as np
 
-from osc_env.checks import is_integer
+from osc_env.batch import run_batch
+from osc_env.checks import as_finite_array
+from osc_env.config import DEFAULT_PUSH, ExperimentConfig, check_seed
 from osc_env.dynamics import Lumped, check_factors, n_factors, scalar_compensator, scaled_terms
-from osc_env.measure import Meter
-from osc_env.robot import INTEGRATORS, ChainParams, load_model
+from osc_env.result import ExperimentResult, make_result, quiet_mujoco
+from osc_env.robot import ChainParams, load_model
+from osc_env.space import FactorSpace
 
-DEFAULT_PUSH = 0.01  # rad/s on joint 1, the push METHOD.md section 6 found resolves every cliff
+__all__ = ["DEFAULT_PUSH", "Experiment", "ExperimentConfig", "ExperimentResult", "check_seed", "quiet_mujoco"]
 
-
-def _check_real(name: str, value: object, *, low: float = 0.0, allow_low: bool = True, unit: str = "") -> float:
-    """A finite real number >= low (or > low), or a ValueError naming it."""
-    ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
-    if ok:
-        v = float(value)
-        ok = math.isfinite(v) and (v >= low if allow_low else v > low)
-    if not ok:
-        bound = f">= {low:g}" if allow_low else f"> {low:g}"
-        raise ValueError(f"{name} must be a finite number {bound}{unit}, got {value!r}")
-    return float(value)
-
-
-@dataclass(frozen=True)
-class ExperimentConfig:
-    """Experiment clock, rules and realism options (all realism off by default).
-
-    Attributes:
-        timestep: seconds per step (default 1/60).
-        steps: steps per experiment (default 5000, the paper's horizon, ~83 s).
-        integrator: 'euler' (semi-implicit, default), 'rk4', 'implicit',
-            'implicitfast'. RK4 with a held torque injects energy
-            (METHOD.md section 8).
-        fall_window: the arm has fallen when any absolute link angle leaves
-            [-fall_window, fall_window] (rad, default pi / 2, at most pi).
-            The rule reads the true state, not the noisy sensors.
-        damping: viscous joint damping (N m s / rad), MuJoCo `damping`.
-        frictionloss: Coulomb joint friction (N m), MuJoCo `frictionloss`.
-        torque_limit: motor torque limit (N m), or None for unlimited.
-        angle_noise: standard deviation of Gaussian noise on every joint-angle
-            reading (rad). The controller and the measurement see the
-            readings; needs a seed per experiment.
-        rate_noise: the same on joint-rate readings (rad/s).
-        torque_noise: standard deviation of Gaussian noise added to every
-            applied joint torque (N m): actuator noise. Drawn from its own
-            stream of the same seed; the excitation baselines record it as
-            torque-sensor noise.
-        delay: control delay in steps: the torque sent at step k is computed
-            from the readings k - delay steps earlier (zero before that, the
-            compensation of the arm held upright at rest).
-        hysteresis: the measurement counts a zero crossing of a reading only
-            once it has left a band of this many noise standard deviations
-            (`osc_env.measure`); no band without noise.
-    """
-
-    timestep: float = 1 / 60
-    steps: int = 5000
-    integrator: str = "euler"
-    fall_window: float = math.pi / 2
-    damping: float = 0.0
-    frictionloss: float = 0.0
-    torque_limit: float | None = None
-    angle_noise: float = 0.0
-    rate_noise: float = 0.0
-    torque_noise: float = 0.0
-    delay: int = 0
-    hysteresis: float = 3.0
-
-    def __post_init__(self) -> None:
-        _check_real("timestep", self.timestep, allow_low=False, unit=" s")
-        if not is_integer(self.steps, 1):
-            raise ValueError(f"steps must be an integer >= 1, got {self.steps!r}")
-        if not isinstance(self.integrator, str) or self.integrator not in INTEGRATORS:
-            raise ValueError(f"unknown integrator {self.integrator!r}; choose one of {sorted(INTEGRATORS)}")
-        w = self.fall_window
-        if not isinstance(w, (int, float)) or isinstance(w, bool) or not (math.isfinite(w) and 0 < w <= math.pi):
-            raise ValueError(f"fall_window must be in (0, pi] rad, got {w!r}")
-        _check_real("damping", self.damping, unit=" N m s/rad")
-        _check_real("frictionloss", self.frictionloss, unit=" N m")
-        if self.torque_limit is not None:
-            _check_real("torque_limit", self.torque_limit, allow_low=False, unit=" N m (or None)")
-        _check_real("angle_noise", self.angle_noise, unit=" rad")
-        _check_real("rate_noise", self.rate_noise, unit=" rad/s")
-        _check_real("torque_noise", self.torque_noise, unit=" N m")
-        if not is_integer(self.delay, 0):
-            raise ValueError(f"delay must be an integer >= 0 steps, got {self.delay!r}")
-        _check_real("hysteresis", self.hysteresis, unit=" noise standard deviations")
-
-    @property
-    def sensor_noisy(self) -> bool:
-        return self.angle_noise > 0 or self.rate_noise > 0
-
-    @property
-    def noisy(self) -> bool:
-        """Any noise on: each experiment then needs a seed."""
-        return self.sensor_noisy or self.torque_noise > 0
-
-    def meter(self, q0: np.ndarray, qdot0: np.ndarray) -> Meter:
-        """A `Meter` for readings starting at (q0, qdot0), (n, N) each, with this config's bands."""
-        return Meter(
-            q0,
-            qdot0,
-            self.timestep,
-            band_q=self.hysteresis * self.angle_noise,
-            band_v=self.hysteresis * self.rate_noise,
-        )
-
-    def model_options(self) -> dict[str, float | str | None]:
-        """The options of `make_model` this config sets."""
-        return {
-            "timestep": self.timestep,
-            "integrator": self.integrator,
-            "damping": self.damping,
-            "frictionloss": self.frictionloss,
-            "torque_limit": self.torque_limit,
-        }
-
-
-@contextmanager
-def quiet_mujoco() -> Iterator[list[str]]:
-    """Collect MuJoCo's warnings instead of printing them (and writing MUJOCO_LOG.TXT).
-
-    Yields the list the warnings are appended to; the previous handler is
-    restored on exit. The engines classify a warned simulation as fallen.
-    """
-    caught: list[str] = []
-    previous = mujoco.get_mju_user_warning()
-    mujoco.set_mju_user_warning(caught.append)
-    try:
-        yield caught
-    finally:
-        mujoco.set_mju_user_warning(previous)
-
-
-def check_seed(seed: object, noisy: bool) -> int | None:
-    """A noise seed: a non-negative integer, required when sensor noise is on."""
-    if seed is None:
-        if noisy:
-            raise ValueError("noise is on (angle_noise, rate_noise or torque_noise > 0): give a seed for the noise")
-        return None
-    if not is_integer(seed, 0):
-        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
-    return int(seed)
-
-
-@dataclass(frozen=True)
-class ExperimentResult:
-    """What one experiment measured. Per-joint arrays are (n,).
-
-    Attributes:
-        factors: (2n - 1,) the mass factors used.
-        push: (n,) the initial joint velocities (rad/s).
-        periods: half the number of sign changes of each joint angle, the
-            paper's count of oscillation periods within the horizon.
-        frequency: per-joint frequency (rad/s) from quarter-period events,
-            finer than whole periods; 0.0 if no event was seen.
-        below_one_period: True where fewer than one full period was seen, so
-            `frequency` rests on a fraction of a period.
-        amplitude: per-joint peak |q| (rad).
-        fell: whether the arm left the fall window or the state went
-            non-finite.
-        fall_step: the step (1-based) at which it fell, or None.
-        steps_run: steps simulated (`fall_step` if it fell, else all steps);
-            the measurement uses the samples before the fall.
-        qpos: (steps_run + 1, n) joint-angle readings from t = 0 (with sensor
-            noise when it is on), if recorded.
-        qvel: (steps_run + 1, n) joint-rate readings, if recorded.
-    """
-
-    factors: np.ndarray
-    push: np.ndarray
-    periods: np.ndarray
-    frequency: np.ndarray
-    below_one_period: np.ndarray
-    amplitude: np.ndarray
-    fell: bool
-    fall_step: int | None
-    steps_run: int
-    qpos: np.ndarray | None = field(default=None, repr=False)
-    qvel: np.ndarray | None = field(default=None, repr=False)
-
-    def same_measurement(self, other: ExperimentResult) -> bool:
-        """Bitwise equality of everything measured (trajectories aside)."""
-        arrays = ("factors", "push", "periods", "frequency", "below_one_period", "amplitude")
-        return (
-            all(np.array_equal(getattr(self, a), getattr(other, a)) for a in arrays)
-            and (self.fell, self.fall_step, self.steps_run) == (other.fell, other.fall_step, other.steps_run)
-        )
 
 
 class Experiment:
@@ -241,26 +64,24 @@ class Experiment:
     def n_factors(self) -> int:
         return n_factors(self.n)
 
+    @property
+    def space(self) -> FactorSpace:
+        """The factor space: 2n - 1 factors of a planar n-link chain."""
+        return FactorSpace.for_chain(self.n)
+
     def check_push(self, push: Sequence[float] | np.ndarray) -> np.ndarray:
         """A push as a finite (n,) array of joint velocities, or a ValueError."""
-        try:
-            p = np.asarray(push, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"push must be {self.n} joint velocities (rad/s), got {push!r}") from exc
-        if p.shape != (self.n,):
-            raise ValueError(f"push must have shape ({self.n},) (one rate per joint), got shape {p.shape}")
-        if not np.all(np.isfinite(p)):
-            raise ValueError(f"push must be finite, got {p.tolist()}")
-        return p
+        return as_finite_array("push", push, (self.n,), what=f"{self.n} joint velocities (rad/s)")
 
     def tip_impulse_push(self, impulse_xz: Sequence[float]) -> np.ndarray:
         """Joint velocities produced by an impulse (N s) at the tip, upright at rest.
 
         qdot = M^-1 J^T p with the tip's translational Jacobian J at q = 0.
         """
-        p = np.asarray(impulse_xz, dtype=float)
-        if p.shape != (2,) or not np.all(np.isfinite(p)):
-            raise ValueError(f"impulse_xz must be 2 finite numbers (x, z), got {impulse_xz!r}")
+        try:
+            p = as_finite_array("impulse_xz", impulse_xz, (2,))
+        except ValueError as exc:
+            raise ValueError(f"impulse_xz must be 2 finite numbers (x, z), got {impulse_xz!r}") from exc
         d = mujoco.MjData(self.model)
         mujoco.mj_forward(self.model, d)
         jacp = np.zeros((3, self.model.nv))
@@ -387,33 +208,4 @@ class Experiment:
         Returns:
             N results, equal to the bit to `run` on the same inputs.
         """
-        from osc_env.batch import run_batch
-
         return run_batch(self, factors, pushes=pushes, seeds=seeds, record=record, nthread=nthread)
-
-
-def make_result(
-    measured: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
-    i: int,
-    f: np.ndarray,
-    p: np.ndarray,
-    fall_step: int | None,
-    steps: int,
-    qpos: np.ndarray | None,
-    qvel: np.ndarray | None,
-) -> ExperimentResult:
-    """Experiment i's record from `Meter.results()` of its batch."""
-    periods, freq, below, amp = measured
-    return ExperimentResult(
-        factors=f.copy(),
-        push=p.copy(),
-        periods=periods[i],
-        frequency=freq[i],
-        below_one_period=below[i],
-        amplitude=amp[i],
-        fell=fall_step is not None,
-        fall_step=fall_step,
-        steps_run=steps if fall_step is None else fall_step,
-        qpos=qpos,
-        qvel=qvel,
-    )

@@ -8,14 +8,13 @@ direction is (sin theta, cos theta) in (x, z). q = 0 is upright.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
-from osc_env.checks import is_integer
+from osc_env.checks import check_int, check_real
 
 GRAVITY = 9.81
 
@@ -82,9 +81,7 @@ class ChainParams:
         Defaults: l = 1 m, m = 1 kg, slender rod (c = l / 2, I = m l^2 / 12),
         the rod values computed from the given lengths and masses.
         """
-        if not is_integer(n_links, 1):
-            raise ValueError(f"n_links must be an integer >= 1, got {n_links!r}")
-        n = int(n_links)
+        n = check_int("n_links", n_links, low=1)
         l_arr = _as_positive_vector("lengths", 1.0 if lengths is None else lengths, n, allow_zero=False)
         m_arr = _as_positive_vector("masses", 1.0 if masses is None else masses, n, allow_zero=False)
         c_arr = _as_positive_vector("coms", l_arr / 2 if coms is None else coms, n, allow_zero=True)
@@ -123,13 +120,11 @@ def make_model(
     """
     if integrator not in INTEGRATORS:
         raise ValueError(f"unknown integrator {integrator!r}; choose one of {sorted(INTEGRATORS)}")
-    if not (math.isfinite(timestep) and timestep > 0):
-        raise ValueError(f"timestep must be a positive finite number, got {timestep!r}")
-    for name, value in (("damping", damping), ("frictionloss", frictionloss)):
-        if not (math.isfinite(value) and value >= 0):
-            raise ValueError(f"{name} must be a non-negative finite number, got {value!r}")
-    if torque_limit is not None and not (math.isfinite(torque_limit) and torque_limit > 0):
-        raise ValueError(f"torque_limit must be a positive finite number of N m or None, got {torque_limit!r}")
+    check_real("timestep", timestep, low=0.0, low_open=True, unit=" s")
+    check_real("damping", damping, low=0.0, unit=" N m s/rad")
+    check_real("frictionloss", frictionloss, low=0.0, unit=" N m")
+    if torque_limit is not None:
+        check_real("torque_limit", torque_limit, low=0.0, low_open=True, unit=" N m (or None)")
     mj_name = {"euler": "Euler", "rk4": "RK4", "implicit": "implicit", "implicitfast": "implicitfast"}
     total = float(np.sum(params.lengths))
     radius = 0.03 * total / params.n

@@ -1,4 +1,4 @@
-"""From a measurement to one number: the reward of the env and the objective of search.
+"""From a measurement to one number: the reward of the env, the objective of search, the headline metric.
 
 Standing: reward = -mean over joints of the measured frequency (rad/s). The
 paper watched link 1; the mean keeps every joint in the score and equals the
@@ -7,32 +7,73 @@ for a fall at step s of S, in [-2 penalty, -penalty): always below any
 standing score (frequencies stay far under `penalty`), and graded so that an
 earlier fall (a factor further below 1.0) scores worse, which gives search and
 RL a slope on the infeasible side instead of a plateau. Always finite.
+
+The headline metric of identification, `max_gravity_error`, is defined here
+once: the env's info, the benchmark, the benchmark scripts and the tests use it.
 """
 
 from __future__ import annotations
 
 import math
+from typing import Protocol
 
 import numpy as np
 
-from osc_env.experiment import ExperimentResult
+from osc_env.checks import check_real
+from osc_env.space import FactorSpace
 
 DEFAULT_FALL_PENALTY = 100.0
 
 
-def check_fall_penalty(value: float) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
-        raise ValueError(f"fall_penalty must be a positive finite number, got {value!r}")
-    return float(value)
+class Measured(Protocol):
+    """What scoring reads of an experiment's result (`osc_env.experiment.ExperimentResult`)."""
+
+    @property
+    def fell(self) -> bool: ...
+    @property
+    def fall_step(self) -> int | None: ...
+    @property
+    def frequency(self) -> np.ndarray: ...
 
 
-def reward(result: ExperimentResult, *, steps: int, fall_penalty: float = DEFAULT_FALL_PENALTY) -> float:
+def check_fall_penalty(value: object) -> float:
+    """The fall penalty P as a positive finite float, or a ValueError."""
+    return check_real("fall_penalty", value, low=0.0, low_open=True, constraint="a positive finite number")
+
+
+def reward(result: Measured, *, steps: int, fall_penalty: float = DEFAULT_FALL_PENALTY) -> float:
     """The env's reward for one experiment (higher is better, at most 0)."""
     if result.fell:
+        assert result.fall_step is not None
         return -fall_penalty * (2.0 - result.fall_step / steps)
     return -float(np.mean(result.frequency))
 
 
-def objective(result: ExperimentResult, *, steps: int, fall_penalty: float = DEFAULT_FALL_PENALTY) -> float:
+def objective(result: Measured, *, steps: int, fall_penalty: float = DEFAULT_FALL_PENALTY) -> float:
     """The value a search minimises: `-reward`."""
     return -reward(result, steps=steps, fall_penalty=fall_penalty)
+
+
+def _max_error(factors: np.ndarray, mask: tuple[bool, ...], optimum: float) -> float:
+    f = np.asarray(factors, dtype=float)
+    if f.shape != (len(mask),):
+        raise ValueError(f"factors must have shape ({len(mask)},) for this factor space, got shape {f.shape}")
+    if not any(mask):
+        return math.nan
+    return float(np.max(np.abs(f[np.asarray(mask)] - optimum)))
+
+
+def max_gravity_error(factors: np.ndarray, space: FactorSpace, optimum: float = 1.0) -> float:
+    """The headline metric: max over gravity factors of |f - optimum|.
+
+    Args:
+        factors: (space.dim,) a factor vector.
+        space: which factors are gravity factors.
+        optimum: the factors' known optimum (1.0: factors relative to the truth).
+    """
+    return _max_error(factors, space.gravity, optimum)
+
+
+def max_coriolis_error(factors: np.ndarray, space: FactorSpace, optimum: float = 1.0) -> float:
+    """Max over Coriolis factors of |f - optimum| (reported, not scored); NaN when there are none."""
+    return _max_error(factors, space.coriolis, optimum)

@@ -3,28 +3,21 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from osc_env.checks import is_integer
+from osc_env.checks import check_int, check_real
+from osc_env.config import ExperimentConfig
 from osc_env.dynamics import Lumped, n_factors
-from osc_env.experiment import Experiment, ExperimentConfig, ExperimentResult
+from osc_env.experiment import Experiment
+from osc_env.result import ExperimentResult
 from osc_env.robot import ChainParams
 
-SEARCH_OPTIONS = (
-    "n_links",
-    "session_length",
-    "mass_spread",
-    "low",
-    "high",
-    "steps",
-    "timestep",
-    "fall_cost",
-    "error_floor",
-)
+_CFG = ExperimentConfig()
 
 
 class OscIdSearchEnv(gym.Env):
@@ -137,34 +130,34 @@ class OscIdSearchEnv(gym.Env):
 
     metadata = {"render_modes": []}
 
-    def __init__(self, **kwargs: Any) -> None:
-        unknown = sorted(set(kwargs) - set(SEARCH_OPTIONS))
-        if unknown:
-            raise ValueError(f"unknown option(s) {unknown}; valid options are {list(SEARCH_OPTIONS)}")
-        n = kwargs.get("n_links", 1)
-        if not is_integer(n, 1):
-            raise ValueError(f"n_links must be an integer >= 1, got {n!r}")
-        self.n_links = n = int(n)
-        k = kwargs.get("session_length", 16)
-        if not is_integer(k, 1):
-            raise ValueError(f"session_length must be an integer >= 1, got {k!r}")
-        self.session_length = int(k)
-        spread = kwargs.get("mass_spread", 0.3)
-        if isinstance(spread, bool) or not isinstance(spread, (int, float)) or not 0 <= spread < 1:
-            raise ValueError(f"mass_spread must be in [0, 1), got {spread!r}")
-        self.mass_spread = float(spread)
-        self.low = np.broadcast_to(np.asarray(kwargs.get("low", 0.5), dtype=float), (n,)).copy()
-        self.high = np.broadcast_to(np.asarray(kwargs.get("high", 2.5), dtype=float), (n,)).copy()
+    def __init__(
+        self,
+        n_links: int = 1,
+        *,
+        session_length: int = 16,
+        mass_spread: float = 0.3,
+        low: float | Sequence[float] = 0.5,
+        high: float | Sequence[float] = 2.5,
+        steps: int = _CFG.steps,
+        timestep: float = _CFG.timestep,
+        fall_cost: float = 0.5,
+        error_floor: float = 1e-4,
+    ) -> None:
+        self.n_links = n = check_int("n_links", n_links, low=1)
+        k = session_length
+        self.session_length = check_int("session_length", k, low=1)
+        spread = mass_spread
+        self.mass_spread = check_real("mass_spread", spread, low=0.0, high=1.0, high_open=True, constraint="in [0, 1)")
+        self.low = np.broadcast_to(np.asarray(low, dtype=float), (n,)).copy()
+        self.high = np.broadcast_to(np.asarray(high, dtype=float), (n,)).copy()
         if not (np.all(np.isfinite(self.low)) and np.all(np.isfinite(self.high)) and np.all(self.low < self.high)
                 and np.all(self.low > 0)):
             raise ValueError(f"need 0 < low < high, finite, got low={self.low.tolist()} high={self.high.tolist()}")
-        self.fall_cost = float(kwargs.get("fall_cost", 0.5))
-        if not (math.isfinite(self.fall_cost) and self.fall_cost >= 0):
-            raise ValueError(f"fall_cost must be a non-negative finite number, got {self.fall_cost!r}")
-        self.error_floor = float(kwargs.get("error_floor", 1e-4))
-        if not (math.isfinite(self.error_floor) and self.error_floor > 0):
-            raise ValueError(f"error_floor must be a positive finite number, got {self.error_floor!r}")
-        self.config = ExperimentConfig(timestep=kwargs.get("timestep", 1 / 60), steps=kwargs.get("steps", 5000))
+        self.fall_cost = check_real("fall_cost", fall_cost, low=0.0,
+                                    constraint="a non-negative finite number")
+        self.error_floor = check_real("error_floor", error_floor, low=0.0, low_open=True,
+                                      constraint="a positive finite number")
+        self.config = ExperimentConfig(timestep=timestep, steps=steps)
         self.nominal = ChainParams.make(n)
         self.nominal_lumped = Lumped.of(self.nominal)
         self.action_space = spaces.Box(self.low, self.high, shape=(n,), dtype=np.float64)

@@ -18,8 +18,11 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from osc_env.checks import is_integer
+from osc_env.checks import check_int
 from osc_env.env import OscIdEnv
+
+#: Info keys kept as one Python object per env (int-or-None, dicts, readings up to each fall).
+_PER_ENV_OBJECTS = ("fall_step", "true_params", "qpos", "qvel")
 
 
 class OscIdVectorEnv(VectorEnv):
@@ -34,8 +37,7 @@ class OscIdVectorEnv(VectorEnv):
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
 
     def __init__(self, num_envs: int = 1, *, nthread: int | None = None, **kwargs: Any) -> None:
-        if not is_integer(num_envs, 1):
-            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        check_int("num_envs", num_envs, low=1)
         if kwargs.get("render_mode") is not None:
             raise ValueError("the vector env does not render; make a single env with render_mode='rgb_array'")
         if kwargs.get("randomize"):
@@ -69,16 +71,21 @@ class OscIdVectorEnv(VectorEnv):
             raise ValueError(f"actions must have shape {self.action_space.shape}, got shape {a.shape}")
         checked = np.array([self.env.check_action(row) for row in a])
         seeds = [self.env.noise_seed() for _ in range(self.num_envs)] if self.env.config.noisy else None
-        results = self.env.experiment.run_batch(checked, seeds=seeds, nthread=self.nthread)
+        results = self.env.experiment.run_batch(checked, seeds=seeds, record=self.env.record, nthread=self.nthread)
         final_obs = np.array([self.env.observe(r) for r in results])
         rewards = np.array([self.env.score(r) for r in results], dtype=np.float64)
         terminated = np.ones(self.num_envs, dtype=bool)
         truncated = np.zeros(self.num_envs, dtype=bool)
         details = [self.env.describe(r) for r in results]
-        infos: dict[str, Any] = {
-            key: np.array([d[key] for d in details], dtype=object if key in ("fall_step", "true_params") else None)
-            for key in details[0]
-        }
+        infos: dict[str, Any] = {}
+        for key in details[0]:
+            if key in _PER_ENV_OBJECTS:  # None or arrays of different lengths: one object per env
+                column = np.empty(self.num_envs, dtype=object)
+                for i, d in enumerate(details):
+                    column[i] = d[key]
+                infos[key] = column
+            else:
+                infos[key] = np.array([d[key] for d in details])
         infos["final_obs"] = final_obs
         infos["final_info"] = details
         infos["_final_obs"] = terminated.copy()

@@ -1,0 +1,118 @@
+"""The experiment's options: clock, fall rule and realism, with their defaults in one place.
+
+`ExperimentConfig`'s field defaults are the defaults of every option the env
+exposes (`osc_env.env.OscIdEnv` takes them from here).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from osc_env.checks import check_int, check_real
+from osc_env.measure import Meter
+from osc_env.robot import INTEGRATORS
+
+DEFAULT_PUSH = 0.01  # rad/s on joint 1, the push METHOD.md section 6 found resolves every cliff
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """Experiment clock, rules and realism options (all realism off by default).
+
+    Attributes:
+        timestep: seconds per step (default 1/60).
+        steps: steps per experiment (default 5000, the paper's horizon, ~83 s).
+        integrator: 'euler' (semi-implicit, default), 'rk4', 'implicit',
+            'implicitfast'. RK4 with a held torque injects energy
+            (METHOD.md section 8).
+        fall_window: the arm has fallen when any absolute link angle leaves
+            [-fall_window, fall_window] (rad, default pi / 2, at most pi).
+            The rule reads the true state, not the noisy sensors.
+        damping: viscous joint damping (N m s / rad), MuJoCo `damping`.
+        frictionloss: Coulomb joint friction (N m), MuJoCo `frictionloss`.
+        torque_limit: motor torque limit (N m), or None for unlimited.
+        angle_noise: standard deviation of Gaussian noise on every joint-angle
+            reading (rad). The controller and the measurement see the
+            readings; needs a seed per experiment.
+        rate_noise: the same on joint-rate readings (rad/s).
+        torque_noise: standard deviation of Gaussian noise added to every
+            applied joint torque (N m): actuator noise. Drawn from its own
+            stream of the same seed; the excitation baselines record it as
+            torque-sensor noise.
+        delay: control delay in steps: the torque sent at step k is computed
+            from the readings k - delay steps earlier (zero before that, the
+            compensation of the arm held upright at rest).
+        hysteresis: the measurement counts a zero crossing of a reading only
+            once it has left a band of this many noise standard deviations
+            (`osc_env.measure`); no band without noise.
+    """
+
+    timestep: float = 1 / 60
+    steps: int = 5000
+    integrator: str = "euler"
+    fall_window: float = math.pi / 2
+    damping: float = 0.0
+    frictionloss: float = 0.0
+    torque_limit: float | None = None
+    angle_noise: float = 0.0
+    rate_noise: float = 0.0
+    torque_noise: float = 0.0
+    delay: int = 0
+    hysteresis: float = 3.0
+
+    def __post_init__(self) -> None:
+        check_real("timestep", self.timestep, low=0.0, low_open=True, unit=" s")
+        check_int("steps", self.steps, low=1)
+        if not isinstance(self.integrator, str) or self.integrator not in INTEGRATORS:
+            raise ValueError(f"unknown integrator {self.integrator!r}; choose one of {sorted(INTEGRATORS)}")
+        check_real("fall_window", self.fall_window, low=0.0, low_open=True, high=math.pi, constraint="in (0, pi] rad")
+        check_real("damping", self.damping, low=0.0, unit=" N m s/rad")
+        check_real("frictionloss", self.frictionloss, low=0.0, unit=" N m")
+        if self.torque_limit is not None:
+            check_real("torque_limit", self.torque_limit, low=0.0, low_open=True, unit=" N m (or None)")
+        check_real("angle_noise", self.angle_noise, low=0.0, unit=" rad")
+        check_real("rate_noise", self.rate_noise, low=0.0, unit=" rad/s")
+        check_real("torque_noise", self.torque_noise, low=0.0, unit=" N m")
+        check_int("delay", self.delay, low=0, unit=" steps")
+        check_real("hysteresis", self.hysteresis, low=0.0, unit=" noise standard deviations")
+
+    @property
+    def sensor_noisy(self) -> bool:
+        return self.angle_noise > 0 or self.rate_noise > 0
+
+    @property
+    def noisy(self) -> bool:
+        """Any noise on: each experiment then needs a seed."""
+        return self.sensor_noisy or self.torque_noise > 0
+
+    def meter(self, q0: np.ndarray, qdot0: np.ndarray) -> Meter:
+        """A `Meter` for readings starting at (q0, qdot0), (n, N) each, with this config's bands."""
+        return Meter(
+            q0,
+            qdot0,
+            self.timestep,
+            band_q=self.hysteresis * self.angle_noise,
+            band_v=self.hysteresis * self.rate_noise,
+        )
+
+    def model_options(self) -> dict[str, float | str | None]:
+        """The options of `make_model` this config sets."""
+        return {
+            "timestep": self.timestep,
+            "integrator": self.integrator,
+            "damping": self.damping,
+            "frictionloss": self.frictionloss,
+            "torque_limit": self.torque_limit,
+        }
+
+
+def check_seed(seed: object, noisy: bool) -> int | None:
+    """A noise seed: a non-negative integer, required when sensor noise is on."""
+    if seed is None:
+        if noisy:
+            raise ValueError("noise is on (angle_noise, rate_noise or torque_noise > 0): give a seed for the noise")
+        return None
+    return check_int("seed", seed, low=0)

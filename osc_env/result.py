@@ -1,0 +1,98 @@
+"""What one experiment measured (`ExperimentResult`), shared by the single and the batched engine."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+
+@contextmanager
+def quiet_mujoco() -> Iterator[list[str]]:
+    """Collect MuJoCo's warnings instead of printing them (and writing MUJOCO_LOG.TXT).
+
+    Yields the list the warnings are appended to; the previous handler is
+    restored on exit. The engines classify a warned simulation as fallen.
+    """
+    caught: list[str] = []
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(caught.append)
+    try:
+        yield caught
+    finally:
+        mujoco.set_mju_user_warning(previous)
+
+
+@dataclass(frozen=True)
+class ExperimentResult:
+    """What one experiment measured. Per-joint arrays are (n,).
+
+    Attributes:
+        factors: (2n - 1,) the mass factors used.
+        push: (n,) the initial joint velocities (rad/s).
+        periods: half the number of sign changes of each joint angle, the
+            paper's count of oscillation periods within the horizon.
+        frequency: per-joint frequency (rad/s) from quarter-period events,
+            finer than whole periods; 0.0 if no event was seen.
+        below_one_period: True where fewer than one full period was seen, so
+            `frequency` rests on a fraction of a period.
+        amplitude: per-joint peak |q| (rad).
+        fell: whether the arm left the fall window or the state went
+            non-finite.
+        fall_step: the step (1-based) at which it fell, or None.
+        steps_run: steps simulated (`fall_step` if it fell, else all steps);
+            the measurement uses the samples before the fall.
+        qpos: (steps_run + 1, n) joint-angle readings from t = 0 (with sensor
+            noise when it is on), if recorded.
+        qvel: (steps_run + 1, n) joint-rate readings, if recorded.
+    """
+
+    factors: np.ndarray
+    push: np.ndarray
+    periods: np.ndarray
+    frequency: np.ndarray
+    below_one_period: np.ndarray
+    amplitude: np.ndarray
+    fell: bool
+    fall_step: int | None
+    steps_run: int
+    qpos: np.ndarray | None = field(default=None, repr=False)
+    qvel: np.ndarray | None = field(default=None, repr=False)
+
+    def same_measurement(self, other: ExperimentResult) -> bool:
+        """Bitwise equality of everything measured (trajectories aside)."""
+        arrays = ("factors", "push", "periods", "frequency", "below_one_period", "amplitude")
+        return (
+            all(np.array_equal(getattr(self, a), getattr(other, a)) for a in arrays)
+            and (self.fell, self.fall_step, self.steps_run) == (other.fell, other.fall_step, other.steps_run)
+        )
+
+
+def make_result(
+    measured: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    i: int,
+    f: np.ndarray,
+    p: np.ndarray,
+    fall_step: int | None,
+    steps: int,
+    qpos: np.ndarray | None,
+    qvel: np.ndarray | None,
+) -> ExperimentResult:
+    """Experiment i's record from `Meter.results()` of its batch."""
+    periods, freq, below, amp = measured
+    return ExperimentResult(
+        factors=f.copy(),
+        push=p.copy(),
+        periods=periods[i],
+        frequency=freq[i],
+        below_one_period=below[i],
+        amplitude=amp[i],
+        fell=fall_step is not None,
+        fall_step=fall_step,
+        steps_run=steps if fall_step is None else fall_step,
+        qpos=qpos,
+        qvel=qvel,
+    )
