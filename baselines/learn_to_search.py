@@ -36,6 +36,8 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 import osc_env  # noqa: F401  (registers the ids)
 from osc_env.search_env import OscIdSearchEnv
+from osc_env.space import FactorSpace
+from search.base import Outcome, run_search
 
 EVAL_SEED_BASE = 1_000_000
 
@@ -79,10 +81,10 @@ class SessionObjective:
     def falls(self) -> int:
         return self.inner.falls
 
-    def evaluate_batch(self, factors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def evaluate_batch(self, factors: np.ndarray, *, record: bool = False) -> Outcome:
         x = np.atleast_2d(np.asarray(factors, dtype=float))
         full = np.stack([self.env.full_factors(row[: self.n_links]) for row in x])
-        return self.inner.evaluate_batch(full)
+        return self.inner.evaluate_batch(full, record=record)
 
 
 @dataclass(frozen=True)
@@ -96,16 +98,16 @@ class SessionScore:
 
 def run_bisection(env: OscIdSearchEnv, seed: int) -> SessionScore:
     """Bisection with the env's budget on the robot drawn by `env.reset(seed=seed)`."""
-    from search.base import make_strategy
+    from search.registry import make_strategy
 
     env.reset(seed=seed)
     n = env.n_links
     objective = SessionObjective(env)
     low = np.concatenate([env.low, np.full(n - 1, 0.5)])
     high = np.concatenate([env.high, np.full(n - 1, 2.5)])
-    strategy = make_strategy("bisection", n_links=n, low=low, high=high, budget=env.session_length, seed=seed,
-                             coriolis="hold")
-    result = strategy.optimize(objective)
+    strategy = make_strategy("bisection", space=FactorSpace.for_chain(n), low=low, high=high,
+                             budget=env.session_length, seed=seed, coriolis="hold")
+    result = run_search(strategy, objective)
     err = float(np.max(np.abs(env.true_factors(result.best_factors[:n]) - 1.0)))
     return SessionScore(err, result.falls, result.experiments)
 

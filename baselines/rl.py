@@ -29,7 +29,6 @@ import argparse
 import json
 import math
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -41,8 +40,10 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
-from osc_env.checks import is_integer
-from search.base import Evaluation, SearchResult, Strategy, register
+from osc_env.checks import check_int
+from osc_env.scoring import max_gravity_error
+from osc_env.space import FactorSpace
+from search.base import Evaluation, Identifier, SearchResult
 from search.objective import Objective
 
 ALGOS: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC}
@@ -112,8 +113,7 @@ class BanditVecEnv(VecEnv):
 
     def __init__(self, objective: Objective, low: np.ndarray, high: np.ndarray, *, n_envs: int = 16,
                  budget: int | None = None) -> None:
-        if not is_integer(n_envs, 1):
-            raise ValueError(f"n_envs must be an integer >= 1, got {n_envs!r}")
+        check_int("n_envs", n_envs, low=1)
         self.objective = objective
         self.low = np.asarray(low, dtype=float)
         self.high = np.asarray(high, dtype=float)
@@ -148,7 +148,8 @@ class BanditVecEnv(VecEnv):
                 f"({self.experiments} used)"
             )
         factors = to_factors(self._actions.reshape(self.num_envs, -1), self.low, self.high)
-        values, fell = self.objective.evaluate_batch(factors)
+        out = self.objective.evaluate_batch(factors)
+        values, fell = out.values, out.fell
         rewards = -values.astype(np.float32)
         infos = []
         for f, v, d, r in zip(factors, values, fell, rewards, strict=True):
@@ -257,9 +258,9 @@ class TrainResult:
 class CurveCallback(BaseCallback):
     """Records (experiments, recent mean reward, greedy gravity error) every `every` experiments."""
 
-    def __init__(self, n_links: int, every: int = 64) -> None:
+    def __init__(self, space: FactorSpace, every: int = 64) -> None:
         super().__init__()
-        self.n_links = n_links
+        self.space = space
         self.every = every
         self.rows: list[tuple[float, float, float]] = []
         self.last = 0
@@ -271,7 +272,7 @@ class CurveCallback(BaseCallback):
             env: BanditVecEnv = self.training_env  # type: ignore[assignment]
             greedy = greedy_factors(self.model, env.low, env.high)
             recent = env.history[-self.every :]
-            err = float(np.max(np.abs(greedy[: self.n_links] - 1.0)))
+            err = max_gravity_error(greedy, self.space)
             self.rows.append((float(n), -float(np.mean([e.value for e in recent])), err))
         return True
 
@@ -311,7 +312,7 @@ def train(
     """
     if algo not in ALGOS:
         raise ValueError(f"unknown algo {algo!r}; choose one of {sorted(ALGOS)}")
-    dim = 2 * objective.n_links - 1
+    dim = objective.space.dim
     low = np.full(dim, 0.5) if low is None else np.asarray(low, dtype=float)
     high = np.full(dim, 2.5) if high is None else np.asarray(high, dtype=float)
     params = {**DEFAULT_HYPERPARAMS[algo], **(hyperparams or {})}
@@ -332,7 +333,7 @@ def train(
         params["learning_starts"] = min(int(params["learning_starts"]), max(total - n_envs, 0))
     env = BanditVecEnv(objective, low, high, n_envs=n_envs, budget=total)
     model = ALGOS[algo]("MlpPolicy", env, seed=seed, verbose=verbose, device="cpu", **params)
-    curve = CurveCallback(objective.n_links, every=max(n_envs, 64))
+    curve = CurveCallback(objective.space, every=max(n_envs, 64))
     callbacks: list[BaseCallback] = [curve, ProgressCallback(total, show=progress)]
     start = time.time()
     model.learn(total_timesteps=total, callback=callbacks, progress_bar=False)
@@ -371,8 +372,8 @@ def save(result: TrainResult, path: str | Path, *, algo: str, seed: int, budget:
     return path.with_suffix(".zip")
 
 
-class RLStrategy(Strategy):
-    """An RL algorithm as a search strategy: train within the budget, report the greedy action.
+class RLStrategy(Identifier):
+    """An RL algorithm as an `Identifier`: train within the budget, report the greedy action.
 
     Budget = environment steps = experiments: training uses all but one
     (rounded down to whole PPO rollouts or SAC batches), and the last one
@@ -386,7 +387,7 @@ class RLStrategy(Strategy):
         hyperparams: overrides of `DEFAULT_HYPERPARAMS`.
     """
 
-    algo = ""
+    algo: str = ""
 
     def __init__(self, *, n_envs: int = 16, save_path: str | None = None, progress: bool = False,
                  hyperparams: dict[str, Any] | None = None, **kwargs: Any) -> None:
@@ -398,22 +399,18 @@ class RLStrategy(Strategy):
         self.trained: TrainResult | None = None
         self.check: Evaluation | None = None
 
-    def ask(self) -> np.ndarray:
-        raise RuntimeError(f"{self.name} trains on the objective itself; call optimize(objective)")
-
-    def optimize(self, objective: Any, *, callback: Callable[[Strategy], None] | None = None) -> SearchResult:
-        if objective.n_links != self.n_links:
-            raise ValueError(f"strategy built for {self.n_links} links, objective has {objective.n_links}")
+    def identify(self, objective: Any) -> SearchResult:
+        """Train on `objective` within the budget, then measure the greedy factors once."""
+        if objective.space != self.space:
+            raise ValueError(f"strategy built for factors {self.space.names}, objective has {objective.space.names}")
         self.trained = train(
             self.algo, objective, budget=self.budget - 1, low=self.low, high=self.high, seed=self.seed,
             n_envs=self.n_envs, save_path=self.save_path, progress=self.progress, hyperparams=self.hyperparams,
         )
         self.history.extend(self.trained.history)
-        values, fell = objective.evaluate_batch(self.trained.factors[None])
-        self.check = Evaluation(self.trained.factors.copy(), float(values[0]), bool(fell[0]))
+        out = objective.evaluate_batch(self.trained.factors[None])
+        self.check = Evaluation(self.trained.factors.copy(), float(out.values[0]), bool(out.fell[0]))
         self.history.append(self.check)
-        if callback is not None:
-            callback(self)
         return self.result
 
     def best_at(self, k: int) -> Evaluation | None:
@@ -430,14 +427,12 @@ class RLStrategy(Strategy):
         return SearchResult(self.check.factors.copy(), self.check.value, len(self.history), falls, list(self.history))
 
 
-@register("rl-ppo")
 class PPOStrategy(RLStrategy):
     """PPO (stable-baselines3) on the one-step bandit; see `RLStrategy`."""
 
     algo = "ppo"
 
 
-@register("rl-sac")
 class SACStrategy(RLStrategy):
     """SAC (stable-baselines3) on the one-step bandit; see `RLStrategy`."""
 
@@ -461,14 +456,13 @@ def main(argv: list[str] | None = None) -> None:
     result = train(args.algo, objective, budget=args.budget, seed=args.seed, n_envs=args.n_envs,
                    save_path=args.save, progress=True, verbose=args.verbose)
     check = objective.run_batch(result.factors[None])[0]
-    n = objective.n_links
     print(json.dumps({
         "algo": args.algo, "env": args.env, "budget": args.budget, "seed": args.seed,
         "experiments": result.experiments, "falls": result.falls, "seconds": round(result.seconds, 1),
         "factors": result.factors.tolist(),
-        "max_gravity_error": float(np.max(np.abs(result.factors[:n] - 1.0))),
+        "max_gravity_error": max_gravity_error(result.factors, objective.space),
         "check_fell": bool(check.fell), "check_frequency": check.frequency.tolist(),
-        "reached_1e-2": bool(np.max(np.abs(result.factors[:n] - 1.0)) <= 1e-2),
+        "reached_1e-2": bool(max_gravity_error(result.factors, objective.space) <= 1e-2),
     }, indent=2))
     if not math.isfinite(float(np.sum(result.factors))):
         raise RuntimeError(f"non-finite factors {result.factors.tolist()}")

@@ -51,11 +51,11 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from baselines.least_squares import ExcitationData, ExcitationStrategy, to_factors
-from osc_env.checks import is_integer
+from baselines.least_squares import ExcitationStrategy, to_factors
+from osc_env.checks import check_int, check_real
 from osc_env.dynamics import Lumped
+from osc_env.excitation import ExcitationData
 from osc_env.robot import ChainParams, make_model
-from search.base import register
 
 #: Ends of `mujoco.minimize.least_squares` accepted as converged. "insufficient
 #: reduction" is no step lowering the cost any more: with noisy data the usual
@@ -166,12 +166,11 @@ def identify_sysid(
     sysid = import_sysid()
     if data.source != "simulator":
         raise ValueError(f"mujoco.sysid needs the recorded rates (derivatives='simulator'), got {data.source!r}")
-    if not is_integer(segment, 2):
-        raise ValueError(f"segment must be an integer >= 2 steps, got {segment!r}")
+    check_int("segment", segment, low=2, unit=" steps")
     n = data.q.shape[1]
     lengths = np.asarray(lengths, dtype=float)
-    if not (isinstance(guess_scale, (int, float)) and 0.1 < guess_scale < 5.0):
-        raise ValueError(f"guess_scale must be in (0.1, 5) (initial masses in kg), got {guess_scale!r}")
+    check_real("guess_scale", guess_scale, low=0.1, high=5.0, low_open=True, high_open=True,
+               constraint="in (0.1, 5) (initial masses in kg)")
     nominal = ChainParams.make(n, lengths=lengths, masses=float(guess_scale))
     dt = data.timestep
     spec = sysid_spec(nominal, timestep=dt)
@@ -238,7 +237,6 @@ def identify_sysid(
                          status)
 
 
-@register("mujoco-sysid")
 class MujocoSysidStrategy(ExcitationStrategy):
     """`mujoco.sysid` as a strategy: one excitation run, one simulation-error fit.
 

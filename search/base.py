@@ -1,12 +1,22 @@
-"""The one interface every search strategy follows, in the spirit of pycma.
+"""The interfaces every search follows: `Strategy` (ask/tell, in the spirit of pycma and nevergrad) and `Identifier`.
 
-A strategy proposes factor vectors with `ask()`, learns their objective values
-with `tell()`, says when it is done with `stop()` and reports `result`. The
+A `Strategy` proposes factor vectors with `ask()`, learns their objective
+values with `tell()`, says when it is done with `stop()` and reports
+`result`. The base class owns the history, the budget and the answer
+(template methods): a subclass implements the hooks `_propose()` (the next
+factor vectors), `_update()` (learn from what was told) and, if it names its
+own estimate rather than the lowest standing objective, `_recommend()`. The
 shared `optimize(objective)` loop drives any strategy the same way, and a
 whole `ask()` is evaluated in one batch call so populations and grid levels
 run on the batched engine.
 
-Strategies register themselves by name in `STRATEGIES` with `@register`.
+An `Identifier` cannot ask/tell (it runs its own experiment, or trains on the
+objective): it implements `identify(objective) -> SearchResult` instead, and
+shares the history, `result` and `best_at` record with strategies.
+`run_search(searcher, objective)` drives either.
+
+This module imports numpy and `osc_env`'s dependency-free modules only
+(`checks`, `space`): no MuJoCo, no Gymnasium.
 """
 
 from __future__ import annotations
@@ -14,11 +24,12 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, ClassVar, Protocol
 
 import numpy as np
 
-from osc_env.checks import is_integer
+from osc_env.checks import check_int
+from osc_env.space import FactorSpace
 
 
 @dataclass(frozen=True)
@@ -30,13 +41,46 @@ class Evaluation:
     fell: bool
 
 
+@dataclass(frozen=True)
+class Record:
+    """What the sensors saw in one experiment: never applied torques or true parameters.
+
+    Attributes:
+        factors: (dim,) the factors of the experiment.
+        qpos: (T + 1, n) joint-angle readings from t = 0 up to the fall.
+        qvel: (T + 1, n) joint-rate readings.
+        fall_step: the step (1-based) at which the arm fell, or None.
+        timestep: seconds between readings.
+    """
+
+    factors: np.ndarray
+    qpos: np.ndarray
+    qvel: np.ndarray
+    fall_step: int | None
+    timestep: float
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What a batch of k experiments returned to a search.
+
+    Attributes:
+        values: (k,) objective values.
+        fell: (k,) whether each arm fell.
+        records: the k readings when asked for (`record=True`), else None.
+    """
+
+    values: np.ndarray
+    fell: np.ndarray
+    records: list[Record] | None = None
+
+
 @dataclass
 class SearchResult:
     """What a search found.
 
     Attributes:
-        best_factors: (2n - 1,) the factors with the lowest objective among the
-            experiments that did not fall (or the lowest overall if all fell).
+        best_factors: (dim,) the factors of the search's answer.
         best_value: their objective value.
         experiments: experiments used.
         falls: experiments in which the arm fell.
@@ -51,29 +95,30 @@ class SearchResult:
 
 
 class BatchObjective(Protocol):
-    """What `Strategy.optimize` needs: values and falls for a batch of factor vectors."""
+    """What `Strategy.optimize` needs: an `Outcome` for a batch of factor vectors."""
 
-    def evaluate_batch(self, factors: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+    def evaluate_batch(self, factors: np.ndarray, *, record: bool = False) -> Outcome: ...
 
 
-class Strategy(ABC):
-    """Base of all strategies.
+class Searcher:
+    """What strategies and identifiers share: the box, the budget, the generator and the history.
 
     Args:
-        n_links: number of links n; factors are 2n - 1, gravity ones first.
-        low: (2n - 1,) lower bounds of the search box.
-        high: (2n - 1,) upper bounds.
+        space: the factor space (names, gravity and Coriolis masks).
+        low: (dim,) lower bounds of the search box.
+        high: (dim,) upper bounds.
         budget: the most experiments the search may use (>= 1).
-        seed: seed of the strategy's own `numpy.random.Generator`.
+        seed: seed of the search's own `numpy.random.Generator`.
     """
 
-    name: str = ""
+    #: The name the registry knows it by (set by `search.registry`).
+    name: ClassVar[str] = ""
 
-    def __init__(
-        self, *, n_links: int, low: np.ndarray, high: np.ndarray, budget: int, seed: int = 0, **options: Any
-    ) -> None:
-        self.n_links = int(n_links)
-        self.dim = 2 * self.n_links - 1
+    def __init__(self, *, space: FactorSpace, low: np.ndarray, high: np.ndarray, budget: int, seed: int = 0) -> None:
+        if not isinstance(space, FactorSpace):
+            raise ValueError(f"space must be an osc_env.space.FactorSpace, got {space!r}")
+        self.space = space
+        self.dim = space.dim
         self.low = np.asarray(low, dtype=float)
         self.high = np.asarray(high, dtype=float)
         if self.low.shape != (self.dim,) or self.high.shape != (self.dim,):
@@ -82,99 +127,163 @@ class Strategy(ABC):
             raise ValueError(
                 f"search box needs low < high everywhere, got low={self.low.tolist()} high={self.high.tolist()}"
             )
-        if not is_integer(budget, 1):
-            raise ValueError(f"budget must be an integer >= 1, got {budget!r}")
-        if options:
-            raise ValueError(f"unknown option(s) for strategy {self.name!r}: {sorted(options)}")
-        self.budget = int(budget)
+        self.budget = check_int("budget", budget, low=1)
         self.seed = int(seed)
         self.rng = np.random.default_rng(self.seed)
         self.history: list[Evaluation] = []
 
     @property
     def remaining(self) -> int:
+        """Experiments left in the budget."""
         return self.budget - len(self.history)
 
-    @abstractmethod
-    def ask(self) -> np.ndarray:
-        """Factor vectors to evaluate next, (k, 2n - 1), k <= `remaining`."""
+    def _lowest_standing(self, k: int | None = None) -> int | None:
+        """Index of the lowest objective among the first `k` experiments that stood (None if none stood)."""
+        best = None
+        for i, e in enumerate(self.history[:k]):
+            if not e.fell and (best is None or e.value < self.history[best].value):
+                best = i
+        return best
 
-    def tell(self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray) -> None:
-        """Record the outcomes of the last `ask()`; subclasses extend this."""
-        for x, v, f in zip(np.atleast_2d(factors), np.atleast_1d(values), np.atleast_1d(fell), strict=True):
-            self.history.append(Evaluation(np.array(x, dtype=float), float(v), bool(f)))
+    def best_at(self, k: int) -> Evaluation | None:
+        """The search's answer after its first `k` experiments, for error traces.
+
+        By default the lowest objective among those that stood (None before
+        any stood).
+        """
+        i = self._lowest_standing(k)
+        return None if i is None else self.history[i]
+
+    def _answer(self) -> Evaluation | None:
+        """The experiment the result reports; by default the lowest standing one (else the lowest)."""
+        i = self._lowest_standing()
+        if i is None and self.history:
+            i = min(range(len(self.history)), key=lambda j: self.history[j].value)
+        return None if i is None else self.history[i]
+
+    @property
+    def result(self) -> SearchResult:
+        """The answer so far, with the whole history."""
+        best = self._answer()
+        if best is None:
+            return SearchResult((self.low + self.high) / 2, float("inf"), len(self.history), 0, list(self.history))
+        falls = sum(e.fell for e in self.history)
+        return SearchResult(best.factors.copy(), best.value, len(self.history), falls, list(self.history))
+
+
+class Strategy(Searcher, ABC):
+    """Base of the ask/tell strategies: owns history, budget and result; subclasses implement the hooks.
+
+    Hooks:
+        `_propose()`: the next factor vectors, (k, dim); the base trims them to the budget.
+        `_update(factors, values, fell, records)`: learn from a told batch
+            (the history already holds it).
+        `_recommend()`: the history index of the strategy's own estimate, or
+            None for the base rule (the lowest standing objective). A
+            strategy that names its estimate sets `recommends = True`; its
+            `result` and `best_at` then follow the estimates it named.
+
+    Set `wants_records = True` to be handed the sensor readings (`Record`) of
+    every experiment in `_update`.
+    """
+
+    wants_records: ClassVar[bool] = False
+    recommends: ClassVar[bool] = False
+
+    def __init__(self, *, space: FactorSpace, low: np.ndarray, high: np.ndarray, budget: int, seed: int = 0) -> None:
+        super().__init__(space=space, low=low, high=high, budget=budget, seed=seed)
+        self._estimates: list[tuple[int, int]] = []  # (experiments told so far, history index)
+
+    @abstractmethod
+    def _propose(self) -> np.ndarray:
+        """Factor vectors to evaluate next, (k, dim); an empty array ends the search."""
+
+    def _update(self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray, records: list[Record] | None) -> None:
+        """Learn from the batch just told (default: nothing to learn)."""
+        del factors, values, fell, records
+
+    def _recommend(self) -> int | None:
+        """History index of the current estimate, None for none yet (only read when `recommends`)."""
+        return None
+
+    def ask(self) -> np.ndarray:
+        """Factor vectors to evaluate next, (k, dim), k <= `remaining`."""
+        x = np.atleast_2d(self._propose())
+        self._note_estimate()  # a proposal may settle the estimate from experiments already run
+        return x[: self.remaining]
+
+    def tell(
+        self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray, records: list[Record] | None = None
+    ) -> None:
+        """Record the outcomes of the last `ask()` and hand them to `_update`."""
+        x = np.atleast_2d(np.asarray(factors, dtype=float))
+        v = np.atleast_1d(np.asarray(values, dtype=float))
+        f = np.atleast_1d(np.asarray(fell, dtype=bool))
+        for xi, vi, fi in zip(x, v, f, strict=True):
+            self.history.append(Evaluation(np.array(xi, dtype=float), float(vi), bool(fi)))
+        self._update(x, v, f, records)
+        self._note_estimate()
+
+    def _note_estimate(self) -> None:
+        if not self.recommends:
+            return
+        index = self._recommend()
+        if index is not None and (not self._estimates or self._estimates[-1][1] != index):
+            self._estimates.append((len(self.history), int(index)))
 
     def stop(self) -> bool:
         """Whether the search is done; by default when the budget is spent."""
         return self.remaining <= 0
 
     def best_at(self, k: int) -> Evaluation | None:
-        """The search's answer after its first `k` experiments, for error traces.
+        """The answer after the first `k` experiments: the estimate then (if `recommends`), else the base rule."""
+        if not self.recommends:
+            return super().best_at(k)
+        best = None
+        for seen, index in self._estimates:
+            if seen > k:
+                break
+            best = self.history[index]
+        return best
 
-        By default the lowest objective among those that stood (None before
-        any stood); strategies that track an estimate of their own override it.
-        """
-        standing = [e for e in self.history[:k] if not e.fell]
-        return min(standing, key=lambda e: e.value) if standing else None
-
-    @property
-    def result(self) -> SearchResult:
-        if not self.history:
-            mid = (self.low + self.high) / 2
-            return SearchResult(mid, float("inf"), 0, 0, [])
-        standing = [e for e in self.history if not e.fell] or self.history
-        best = min(standing, key=lambda e: e.value)
-        falls = sum(e.fell for e in self.history)
-        return SearchResult(best.factors.copy(), best.value, len(self.history), falls, list(self.history))
+    def _answer(self) -> Evaluation | None:
+        if self.recommends and self._estimates:
+            return self.history[self._estimates[-1][1]]
+        return super()._answer()
 
     def optimize(
         self, objective: BatchObjective, *, callback: Callable[[Strategy], None] | None = None
     ) -> SearchResult:
         """Ask, evaluate in one batch, tell, until `stop()`."""
         while not self.stop():
-            x = np.atleast_2d(self.ask())[: self.remaining]
+            x = self.ask()
             if len(x) == 0:
                 break
-            values, fell = objective.evaluate_batch(x)
-            self.tell(x, values, fell)
+            out = objective.evaluate_batch(x, record=self.wants_records)
+            self.tell(x, out.values, out.fell, out.records)
             if callback is not None:
                 callback(self)
         return self.result
 
 
-STRATEGIES: dict[str, type[Strategy]] = {}
+class Identifier(Searcher, ABC):
+    """Base of the searches that cannot ask/tell: excitation least squares, `mujoco.sysid`, RL.
 
-#: Strategies whose modules pull heavy optional dependencies (torch, cvxpy):
-#: imported only when asked for by name.
-LAZY_STRATEGIES: dict[str, str] = {
-    "rl-ppo": "baselines.rl",
-    "rl-sac": "baselines.rl",
-    "least-squares": "baselines.least_squares",
-    "mujoco-sysid": "baselines.sysid",
-}
+    An identifier runs on the objective itself (its own experiment through
+    the objective, which counts it, or training on the objective) and
+    implements `identify(objective) -> SearchResult`. It appends what it ran
+    to `history` like a strategy, so the benchmark scores both alike.
+    """
 
-
-def register(name: str) -> Callable[[type[Strategy]], type[Strategy]]:
-    """Class decorator: make a strategy available by `name`."""
-
-    def wrap(cls: type[Strategy]) -> type[Strategy]:
-        if name in STRATEGIES:
-            raise ValueError(f"strategy {name!r} is registered twice")
-        cls.name = name
-        STRATEGIES[name] = cls
-        return cls
-
-    return wrap
+    @abstractmethod
+    def identify(self, objective: Any) -> SearchResult:
+        """Identify the factors on `objective` within the budget."""
 
 
-def make_strategy(name: str, **kwargs: Any) -> Strategy:
-    """The strategy registered as `name`, built with `kwargs`."""
-    import importlib
-
-    import search.strategies  # noqa: F401  (registers the built-in strategies)
-
-    if name not in STRATEGIES and name in LAZY_STRATEGIES:
-        importlib.import_module(LAZY_STRATEGIES[name])
-    if name not in STRATEGIES:
-        raise ValueError(f"unknown strategy {name!r}; choose one of {sorted(set(STRATEGIES) | set(LAZY_STRATEGIES))}")
-    return STRATEGIES[name](**kwargs)
+def run_search(searcher: Searcher, objective: Any) -> SearchResult:
+    """Drive a strategy (`optimize`) or an identifier (`identify`) on `objective`."""
+    if isinstance(searcher, Strategy):
+        return searcher.optimize(objective)
+    if isinstance(searcher, Identifier):
+        return searcher.identify(objective)
+    raise TypeError(f"not a Strategy or Identifier: {searcher!r}")

@@ -1,27 +1,72 @@
-"""The objective adapter: an env id (or an `Experiment`) as f(factors) -> value.
+"""The objective adapter: an env id (or an experiment) as f(factors) -> value, with all experiment accounting.
 
 The value is `osc_env.scoring.objective` (the env's negative reward: the mean
 measured frequency when the arm stands, a graded penalty above 100 when it
-falls), so every strategy minimises exactly what an RL agent maximises. Each
-call counts experiments and falls; `evaluate_batch` runs many factor vectors
-in one call of the batched engine.
+falls), so every strategy minimises exactly what an RL agent maximises. Every
+experiment any search runs goes through here and is counted: `evaluate_batch`
+(many factor vectors in one call of the batched engine), `__call__` (one),
+and `excite` (the excitation experiment of the identification baselines).
 """
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Sequence
+from typing import Any, Protocol
 
 import numpy as np
 
-from osc_env.experiment import Experiment, ExperimentResult
 from osc_env.scoring import DEFAULT_FALL_PENALTY, check_fall_penalty, objective
+from osc_env.space import FactorSpace
+from search.base import Outcome, Record
+
+
+class ExperimentConfigLike(Protocol):
+    """The options the objective reads (`osc_env.config.ExperimentConfig`)."""
+
+    @property
+    def steps(self) -> int: ...
+    @property
+    def timestep(self) -> float: ...
+    @property
+    def noisy(self) -> bool: ...
+
+
+class ResultLike(Protocol):
+    """What the objective reads of one result (`osc_env.result.ExperimentResult`)."""
+
+    factors: np.ndarray
+    fell: bool
+    fall_step: int | None
+    frequency: np.ndarray
+    qpos: np.ndarray | None
+    qvel: np.ndarray | None
+
+
+class ExperimentLike(Protocol):
+    """The experiment protocol the objective runs on (`osc_env.experiment.Experiment` follows it).
+
+    A second experiment class (another arm, another engine) needs only these.
+    """
+
+    @property
+    def config(self) -> ExperimentConfigLike: ...
+    @property
+    def space(self) -> FactorSpace: ...
+
+    def run(self, factors: np.ndarray, *, seed: int | None = ..., record: bool = ...) -> Any: ...
+
+    def run_batch(
+        self, factors: np.ndarray, *, seeds: Sequence[int | None] | None = ..., record: bool = ...,
+        nthread: int | None = ...,
+    ) -> Sequence[Any]: ...
 
 
 class Objective:
     """f(factors) for one plant, counting experiments and falls.
 
     Args:
-        target: a registered env id (e.g. "OscId-3dof") or an `Experiment`.
+        target: a registered env id (e.g. "OscId-3dof") or an experiment
+            (`osc_env.experiment.Experiment` or anything following `ExperimentLike`).
         env_kwargs: options for the env (as for `gym.make`) when `target` is
             an id.
         fall_penalty: P of the graded fall penalty; taken from the env's
@@ -34,64 +79,95 @@ class Objective:
 
     def __init__(
         self,
-        target: str | Experiment,
+        target: str | ExperimentLike,
         *,
         env_kwargs: dict[str, Any] | None = None,
         fall_penalty: float | None = None,
         nthread: int | None = None,
         seed: int = 0,
     ) -> None:
-        if isinstance(target, Experiment):
+        if not isinstance(target, str):
             if env_kwargs:
                 raise ValueError("env_kwargs apply only when the target is an env id")
-            self.experiment = target
+            self.experiment: Any = target
             penalty = DEFAULT_FALL_PENALTY if fall_penalty is None else fall_penalty
         else:
             import gymnasium as gym
 
-            import osc_env  # noqa: F401  (registers the ids)
+            import osc_env
 
+            osc_env.register_envs()
             if target not in gym.registry:
                 raise ValueError(f"unknown env id {target!r}; registered OscId ids: {sorted(osc_env.ENV_IDS)}")
             env = gym.make(target, **(env_kwargs or {})).unwrapped
             env.reset(seed=seed)  # with `randomize`, this draws the run's true robot
-            self.experiment = env.experiment
-            penalty = env.fall_penalty if fall_penalty is None else fall_penalty
+            self.experiment = env.experiment  # type: ignore[attr-defined]
+            penalty = env.fall_penalty if fall_penalty is None else fall_penalty  # type: ignore[attr-defined]
         self.fall_penalty = check_fall_penalty(penalty)
-        self.n_links = self.experiment.n
         self.nthread = nthread
         self._noise_seeds = np.random.default_rng(seed)
         self.experiments = 0
         self.falls = 0
 
-    def value(self, result: ExperimentResult) -> float:
+    @property
+    def space(self) -> FactorSpace:
+        """The factor space of the experiment."""
+        space: FactorSpace = self.experiment.space
+        return space
+
+    @property
+    def n_links(self) -> int:
+        """Links of the chain (the space's `chain`); a ValueError for a general arm."""
+        if self.space.chain is None:
+            raise ValueError("this objective's experiment is not a planar chain (space.chain is None)")
+        return self.space.chain
+
+    def value(self, result: ResultLike) -> float:
+        """The objective value of one result."""
         return objective(result, steps=self.experiment.config.steps, fall_penalty=self.fall_penalty)
 
     def __call__(self, factors: np.ndarray) -> float:
-        """Objective of one factor vector, (2n - 1,)."""
+        """Objective of one factor vector, (dim,)."""
         result = self.experiment.run(factors, seed=self._next_seeds(1)[0])
         self._count([result])
         return self.value(result)
 
-    def run_batch(self, factors: np.ndarray) -> list[ExperimentResult]:
-        """Full results for a batch of factor vectors, (k, 2n - 1), counted."""
+    def run_batch(self, factors: np.ndarray, *, record: bool = False) -> list[Any]:
+        """Full results for a batch of factor vectors, (k, dim), counted."""
         x = np.atleast_2d(factors)
-        results = self.experiment.run_batch(x, seeds=self._next_seeds(len(x)), nthread=self.nthread)
+        results = self.experiment.run_batch(x, seeds=self._next_seeds(len(x)), record=record, nthread=self.nthread)
         self._count(results)
-        return results
+        return list(results)
 
     def _next_seeds(self, count: int) -> list[int | None]:
         if not self.experiment.config.noisy:
             return [None] * count
         return [int(s) for s in self._noise_seeds.integers(2**63 - 1, size=count)]
 
-    def evaluate_batch(self, factors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Values (k,) and falls (k,) of a batch of factor vectors, (k, 2n - 1)."""
-        results = self.run_batch(factors)
+    def evaluate_batch(self, factors: np.ndarray, *, record: bool = False) -> Outcome:
+        """Values (k,), falls (k,) and, with `record`, the sensor readings of a batch (k, dim)."""
+        results = self.run_batch(factors, record=record)
         values = np.array([self.value(r) for r in results])
         fell = np.array([r.fell for r in results], dtype=bool)
-        return values, fell
+        records = None
+        if record:
+            dt = float(self.experiment.config.timestep)
+            records = [Record(r.factors.copy(), r.qpos, r.qvel, r.fall_step, dt) for r in results]
+        return Outcome(values, fell, records)
 
-    def _count(self, results: list[ExperimentResult]) -> None:
+    def excite(self, config: Any, rng: np.random.Generator) -> Any:
+        """Run the excitation experiment (`osc_env.excitation.run_excitation`) on this plant, counted as one.
+
+        Args:
+            config: an `osc_env.excitation.ExcitationConfig`.
+            rng: the generator of the trajectory and the recorded noise.
+        """
+        from osc_env.excitation import run_excitation
+
+        data = run_excitation(self.experiment.params, config=config, model=self.experiment.model, rng=rng)
+        self.experiments += 1
+        return data
+
+    def _count(self, results: Sequence[ResultLike]) -> None:
         self.experiments += len(results)
         self.falls += sum(r.fell for r in results)

@@ -1,4 +1,4 @@
-"""The built-in search strategies; importing this package registers them.
+"""The built-in search strategies, one module each, built by name through `search.registry`.
 
 | name        | what it does                                                          |
 |-------------|-----------------------------------------------------------------------|
@@ -6,11 +6,6 @@
 | `bisection` | bisects each gravity factor's fall boundary, then scans Coriolis ones  |
 | `cmaes`     | CMA-ES from the `cma` package, bounds handled by `cma`                 |
 | `random`    | uniform random search in the box: the floor every strategy must beat  |
+
+Importing this package imports none of them (the registry names them lazily).
 """
-
-from search.strategies.bisection import Bisection
-from search.strategies.cmaes import CMAES
-from search.strategies.grid import Grid
-from search.strategies.random_search import RandomSearch
-
-__all__ = ["Bisection", "CMAES", "Grid", "RandomSearch"]

@@ -6,16 +6,17 @@ from typing import Any
 
 import numpy as np
 
-from search.base import register
-from search.strategies.estimate import TracksEstimate
+from osc_env.checks import check_real
+from search.base import Record, Strategy
 from search.strategies.grid import LineGrid
 
 
-@register("bisection")
-class Bisection(TracksEstimate):
+class Bisection(Strategy):
     """Find, per gravity factor, the lowest value at which the arm still stands.
 
     It does not assume the answer: it only looks for where falling starts.
+    The gravity and Coriolis factors are those of `space.gravity` and
+    `space.coriolis`; factors in neither mask are held at the box centre.
 
     1. **Safe point.** Gravity factors at the top of the box, Coriolis factors
        at the box centre. If the arm falls even there, there is no boundary
@@ -50,29 +51,30 @@ class Bisection(TracksEstimate):
         xtol: bracket width at which a gravity factor's bisection stops.
         coriolis: "scan" or "hold", see step 4.
         points: nodes per line of the Coriolis scan (odd, >= 3).
-        **kwargs: as for `Strategy`.
+        **kwargs: the standard keywords of `Strategy`.
     """
+
+    recommends = True
 
     def __init__(self, *, xtol: float = 1e-4, coriolis: str = "scan", points: int = 5, **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        if not (isinstance(xtol, (int, float)) and not isinstance(xtol, bool) and 0 < xtol < np.inf):
-            raise ValueError(f"xtol must be a positive finite number, got {xtol!r}")
+        self.xtol = check_real("xtol", xtol, low=0.0, low_open=True, constraint="a positive finite number")
         if coriolis not in ("scan", "hold"):
             raise ValueError(f"coriolis must be 'scan' or 'hold', got {coriolis!r}")
-        self.xtol = float(xtol)
         self.coriolis = coriolis
-        n = self.n_links
+        self.gravity = [int(i) for i in self.space.gravity_index]  # factor index of each bracket
+        n = len(self.gravity)
         self.safe = (self.low + self.high) / 2.0
-        self.safe[:n] = self.high[:n]
-        self.lo = self.low[:n].copy()
-        self.hi = self.high[:n].copy()
+        self.safe[self.gravity] = self.high[self.gravity]
+        self.lo = self.low[self.gravity].copy()
+        self.hi = self.high[self.gravity].copy()
         self.lo_fell = np.zeros(n, dtype=bool)
         self.lo_tried = np.zeros(n, dtype=bool)
         self.phase = "safe"
         self.raise_count = 0
         self.refined: np.ndarray | None = None
-        self._init_estimate()
-        coords = list(range(n, self.dim))
+        self._current: int | None = None  # history index of the estimate
+        coords = [int(i) for i in self.space.coriolis_index]
         self.lines = LineGrid(self.low, self.high, coords, points=points) if coords else None
         self._asked: list[tuple[str, int]] = []  # what each row of the last ask was for
         self._done = False
@@ -81,26 +83,31 @@ class Bisection(TracksEstimate):
 
     def _bisection_rows(self) -> tuple[list[np.ndarray], list[tuple[str, int]]]:
         rows, tags = [], []
-        for i in range(self.n_links):
+        for i, d in enumerate(self.gravity):
             x = self.safe.copy()
             if self.hi[i] - self.lo[i] > self.xtol:
-                x[i] = 0.5 * (self.lo[i] + self.hi[i])
+                x[d] = 0.5 * (self.lo[i] + self.hi[i])
                 rows.append(x)
                 tags.append(("mid", i))
             elif not self.lo_fell[i] and not self.lo_tried[i]:
-                x[i] = self.low[i]
+                x[d] = self.low[d]
                 rows.append(x)
                 tags.append(("low", i))
         return rows, tags
 
     def _refined_point(self) -> np.ndarray:
         x = self.safe.copy()
-        n = self.n_links
         margin = 0.0 if self.raise_count == 0 else self.xtol * 2.0**self.raise_count
-        x[:n] = np.minimum(self.hi + margin, self.high[:n])
+        x[self.gravity] = np.minimum(self.hi + margin, self.high[self.gravity])
         return x
 
-    def ask(self) -> np.ndarray:
+    def _estimate(self, index: int) -> None:
+        self._current = int(index)
+
+    def _recommend(self) -> int | None:
+        return self._current
+
+    def _propose(self) -> np.ndarray:
         if self.phase == "safe":
             self._asked = [("safe", -1)]
             return self.safe[None, :].copy()
@@ -127,7 +134,8 @@ class Bisection(TracksEstimate):
             return np.empty((0, self.dim))
         # Coriolis scan through the current estimate.
         assert self.lines is not None and self.refined is not None
-        base = self.result.best_factors
+        assert self._current is not None
+        base = self.history[self._current].factors
         x = self.lines.nodes(base)
         while len(x) == 0:
             self.lines.advance()
@@ -141,15 +149,14 @@ class Bisection(TracksEstimate):
                 return index
         return None
 
-    def tell(self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray) -> None:
-        super().tell(factors, values, fell)
-        k = len(np.atleast_1d(values))
+    def _update(self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray, records: list[Record] | None) -> None:
+        k = len(values)
         self._learn(factors, values, fell, list(range(len(self.history) - k, len(self.history))))
 
     def _learn(self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray, indices: list[int]) -> None:
         x = np.atleast_2d(factors)
         v, f = np.atleast_1d(values), np.atleast_1d(fell)
-        one_link = self.n_links == 1
+        one_link = self.dim == 1  # the only factor is the gravity factor: every standing probe is a candidate
         for row, (kind, i), vk, fk, index in zip(x, self._asked, v, f, indices, strict=False):
             if kind == "safe":
                 self.phase = "bisect" if not fk else "stuck"
@@ -157,9 +164,9 @@ class Bisection(TracksEstimate):
                     self._estimate(index)
             elif kind == "mid":
                 if fk:
-                    self.lo[i], self.lo_fell[i] = row[i], True
+                    self.lo[i], self.lo_fell[i] = row[self.gravity[i]], True
                 else:
-                    self.hi[i] = row[i]
+                    self.hi[i] = row[self.gravity[i]]
                     if one_link:  # a probe of one link is a whole candidate
                         self._estimate(index)
             elif kind == "low":
@@ -167,7 +174,7 @@ class Bisection(TracksEstimate):
                 if fk:
                     self.lo_fell[i] = True
                 else:
-                    self.hi[i] = self.lo[i] = row[i]
+                    self.hi[i] = self.lo[i] = row[self.gravity[i]]
                     if one_link:
                         self._estimate(index)
             elif kind == "refine":
@@ -178,7 +185,7 @@ class Bisection(TracksEstimate):
                     self.phase = "scan" if (self.lines is not None and self.coriolis == "scan" and not fk) else "done"
                     if not fk:
                         self._estimate(index)
-            elif kind == "scan" and not fk and vk < self.result.best_value:
+            elif kind == "scan" and not fk and self._current is not None and vk < self.history[self._current].value:
                 self._estimate(index)
         if self._asked and self._asked[0][0] == "scan":
             self.lines.advance()  # type: ignore[union-attr]

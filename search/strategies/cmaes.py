@@ -6,11 +6,10 @@ from typing import Any
 
 import numpy as np
 
-from osc_env.checks import is_integer
-from search.base import Strategy, register
+from osc_env.checks import check_int, check_real
+from search.base import Record, Strategy
 
 
-@register("cmaes")
 class CMAES(Strategy):
     """Covariance matrix adaptation, `cma.CMAEvolutionStrategy`, on the factor box.
 
@@ -32,17 +31,13 @@ class CMAES(Strategy):
     Args:
         sigma0: initial step as a fraction of each side of the box.
         popsize: population size (None: `cma`'s default 4 + 3 ln(dim)).
-        **kwargs: as for `Strategy`.
+        **kwargs: the standard keywords of `Strategy`.
     """
 
     def __init__(self, *, sigma0: float = 0.25, popsize: int | None = None, **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        if not (isinstance(sigma0, (int, float)) and not isinstance(sigma0, bool) and 0 < sigma0 < np.inf):
-            raise ValueError(f"sigma0 must be a positive finite number, got {sigma0!r}")
-        if popsize is not None and not is_integer(popsize, 2):
-            raise ValueError(f"popsize must be an integer >= 2 or None, got {popsize!r}")
-        self.sigma0 = float(sigma0)
-        self.popsize = None if popsize is None else int(popsize)
+        self.sigma0 = check_real("sigma0", sigma0, low=0.0, low_open=True, constraint="a positive finite number")
+        self.popsize = check_int("popsize", popsize, low=2, optional=True)
         self.restarts = 0
         self.es = self._start((self.low + self.high) / 2.0, self.sigma0)
         self._asked: list[np.ndarray] = []
@@ -73,7 +68,7 @@ class CMAES(Strategy):
             x0 = np.append(x0, 0.5)
         return cma.CMAEvolutionStrategy(np.asarray(x0, dtype=float).tolist(), sigma, opts)
 
-    def ask(self) -> np.ndarray:
+    def _propose(self) -> np.ndarray:
         if self.es.stop():
             self.restarts += 1
             best = self.result.best_factors
@@ -82,9 +77,8 @@ class CMAES(Strategy):
         x = np.array([s[: self.dim] for s in self._asked])
         return np.clip(x, self.low, self.high)[: self.remaining]
 
-    def tell(self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray) -> None:
-        super().tell(factors, values, fell)
-        v = np.atleast_1d(values)
+    def _update(self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray, records: list[Record] | None) -> None:
+        v = values
         if len(v) == len(self._asked):
             self.es.tell(self._asked, [float(a) for a in v])
         self._asked = []

@@ -7,8 +7,7 @@ from typing import Any
 import numpy as np
 
 from osc_env.checks import is_integer
-from search.base import register
-from search.strategies.estimate import TracksEstimate
+from search.base import Record, Strategy
 
 
 def check_points(points: Any) -> int:
@@ -65,12 +64,11 @@ class LineGrid:
         self.turn += 1
 
 
-@register("grid")
-class Grid(TracksEstimate):
+class Grid(Strategy):
     """Coarse-to-fine grid over every factor, one line at a time, within the budget.
 
-    The first experiment is the box centre. Then, in turn for f_g1..f_gn,
-    f_c2..f_cn, a line of `points` nodes through the current point (the
+    The first experiment is the box centre. Then, in turn for every factor
+    (f_g1..f_gn, f_c2..f_cn on a chain), a line of `points` nodes through the current point (the
     other factors held there) runs as one batch and one node of it becomes
     the new point; each later line of a factor is centred there with half the
     previous step. A full tensor grid is out of reach for 5 factors and ~100
@@ -78,6 +76,8 @@ class Grid(TracksEstimate):
     the paper incremented one factor at a time.
 
     Which node a line keeps:
+
+    Which factors are gravity factors comes from `space.gravity`.
 
     - gravity factor, `select="boundary"` (default): the lowest node that
       stood, the paper's "just before it falls" (if none stood, the highest
@@ -99,8 +99,10 @@ class Grid(TracksEstimate):
     Args:
         points: nodes per line, odd >= 3 (default 5).
         select: "boundary" or "objective", the rule for gravity lines.
-        **kwargs: as for `Strategy`.
+        **kwargs: the standard keywords of `Strategy`.
     """
+
+    recommends = True
 
     def __init__(self, *, points: int = 5, select: str = "boundary", **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -113,10 +115,12 @@ class Grid(TracksEstimate):
         self.point_value = float("inf")
         self.point_fell = True
         self.point_index = -1
-        self._init_estimate()
         self._line: int | None = None  # coordinate of the line in flight
 
-    def ask(self) -> np.ndarray:
+    def _recommend(self) -> int | None:
+        return self.point_index if self.point_index >= 0 else None
+
+    def _propose(self) -> np.ndarray:
         if self.point is None:
             self._line = None
             return self.centre[None, :].copy()
@@ -127,11 +131,8 @@ class Grid(TracksEstimate):
         self._line = self.lines.coord
         return x[: self.remaining]
 
-    def tell(self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray) -> None:
-        super().tell(factors, values, fell)
-        x = np.atleast_2d(np.asarray(factors, dtype=float))
-        v = np.atleast_1d(np.asarray(values, dtype=float))
-        f = np.atleast_1d(np.asarray(fell, dtype=bool))
+    def _update(self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray, records: list[Record] | None) -> None:
+        x, v, f = factors, values, fell
         first = len(self.history) - len(x)
         index = list(range(first, len(self.history)))
         if self.point is not None:
@@ -140,7 +141,7 @@ class Grid(TracksEstimate):
             f = np.concatenate([[self.point_fell], f])
             index = [self.point_index, *index]
         d = self._line
-        if d is not None and d < self.n_links and self.select == "boundary":
+        if d is not None and self.space.gravity[d] and self.select == "boundary":
             if (~f).any():
                 i = int(np.flatnonzero(~f)[np.argmin(x[~f, d])])
             else:
@@ -149,7 +150,6 @@ class Grid(TracksEstimate):
             i = int(np.argmin(v))
         self.point, self.point_value, self.point_fell = x[i].copy(), float(v[i]), bool(f[i])
         self.point_index = index[i]
-        self._estimate(self.point_index)
         if d is not None:
             self.lines.advance()
         self._line = None

@@ -6,11 +6,10 @@ from typing import Any
 
 import numpy as np
 
-from osc_env.checks import is_integer
-from search.base import Strategy, register
+from osc_env.checks import check_int
+from search.base import Strategy
 
 
-@register("random")
 class RandomSearch(Strategy):
     """Factor vectors drawn uniformly from the box, independently of the outcomes.
 
@@ -19,15 +18,13 @@ class RandomSearch(Strategy):
 
     Args:
         batch: vectors per `ask()` (they run as one batch of the engine).
-        **kwargs: as for `Strategy`.
+        **kwargs: the standard keywords of `Strategy` (space, low, high, budget, seed).
     """
 
     def __init__(self, *, batch: int = 50, **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        if not is_integer(batch, 1):
-            raise ValueError(f"batch must be an integer >= 1, got {batch!r}")
-        self.batch = int(batch)
+        self.batch = check_int("batch", batch, low=1)
 
-    def ask(self) -> np.ndarray:
+    def _propose(self) -> np.ndarray:
         k = min(self.batch, self.remaining)
         return self.rng.uniform(self.low, self.high, size=(k, self.dim))
