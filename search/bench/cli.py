@@ -1,0 +1,254 @@
+"""The `oscid bench` command line (`python -m search.bench`): plan the runs, execute them, write the reports."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from osc_env.options import env_option
+from search.bench.backends import run_local, run_ray
+from search.bench.record import RunRecord, RunSpec, header_for, links_in_header
+from search.bench.report import plot, summarize
+from search.bench.store import (
+    BenchError,
+    ResultsWriter,
+    check_writable,
+    load_records,
+    load_traces,
+    order,
+    sidecar_paths,
+    write_canonical,
+)
+from search.registry import STRATEGIES, load, names
+
+DEFAULT_STRATEGIES = ("grid", "bisection", "cmaes", "random", "least-squares")
+DEFAULT_ENVS = ("OscId-1dof", "OscId-2dof", "OscId-3dof")
+DEFAULT_SEEDS = 3
+DEFAULT_BUDGET = 100
+DEFAULT_OUT = "results/bench.csv"
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # type: ignore[override]
+        raise BenchError(message)
+
+
+def _names(values: list[str] | None) -> list[str] | None:
+    if values is None:
+        return None
+    out = [v.strip() for item in values for v in item.split(",") if v.strip()]
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The `bench` command line."""
+    p = _Parser(
+        prog="oscid bench",
+        description="Run search strategies x envs x seeds against the analytic optimum (every factor 1.0).",
+    )
+    p.add_argument(
+        "--strategies",
+        nargs="+",
+        metavar="NAME",
+        help=f"strategies, space or comma separated (default: {','.join(DEFAULT_STRATEGIES)})",
+    )
+    p.add_argument(
+        "--envs", nargs="+", metavar="ID", help=f"env ids, space or comma separated (default: {','.join(DEFAULT_ENVS)})"
+    )
+    p.add_argument(
+        "--seeds", type=int, default=DEFAULT_SEEDS, metavar="N", help="seeds 0 .. N-1 (default: %(default)s)"
+    )
+    p.add_argument(
+        "--budget", type=int, default=DEFAULT_BUDGET, metavar="N", help="experiments per run (default: %(default)s)"
+    )
+    p.add_argument("--out", default=DEFAULT_OUT, metavar="PATH", help="results CSV (default: %(default)s)")
+    p.add_argument("--backend", choices=("local", "ray"), default="local", help="where runs execute (default: local)")
+    p.add_argument(
+        "--ray-address", default=None, metavar="ADDR", help="Ray cluster to join (default: start a local one)"
+    )
+    p.add_argument("--workers", type=int, default=None, metavar="N", help="parallel runs (default: os.cpu_count())")
+    p.add_argument(
+        "--env-option",
+        action="append",
+        type=env_option,
+        default=[],
+        metavar="KEY=VALUE",
+        help="gym.make option for every env, VALUE parsed as JSON else a string; repeatable",
+    )
+    p.add_argument(
+        "--noise",
+        type=float,
+        default=0.0,
+        metavar="L",
+        help="noise level: angle_noise L rad, rate_noise 10 L rad/s, torque_noise 100 L N m (default 0)",
+    )
+    p.add_argument("--no-plots", action="store_true", help="skip the matplotlib figures")
+    p.add_argument("--quiet", action="store_true", help="no progress bar and no table on stdout")
+    return p
+
+
+@dataclass
+class _Plan:
+    strategies: list[str]
+    envs: list[str]
+    specs: list[RunSpec]
+    max_links: int
+    out: Path
+
+
+NOISE_SCALES = {"angle_noise": 1.0, "rate_noise": 10.0, "torque_noise": 100.0}
+
+
+def noise_options(level: float, options: dict[str, Any]) -> dict[str, float]:
+    """The env options of `--noise L`: readings in rad and rad/s, torques in N m.
+
+    The scales make L = 1e-4 a modest encoder (1e-4 rad, 1e-3 rad/s) with
+    1e-2 N m of torque noise; the oscillation experiment applies all three,
+    the excitation baselines record them.
+    """
+    if not (math.isfinite(level) and level >= 0):
+        raise BenchError(f"--noise must be a finite level >= 0, got {level}")
+    if level == 0:
+        return {}
+    clash = sorted(set(NOISE_SCALES) & set(options))
+    if clash:
+        raise BenchError(f"--noise sets {clash}; do not also give them as --env-option")
+    return {name: scale * level for name, scale in NOISE_SCALES.items()}
+
+
+def _plan(args: argparse.Namespace) -> _Plan:
+    import gymnasium as gym
+
+    import osc_env
+    from osc_env.env import OscIdEnv
+
+    osc_env.register_envs()
+    strategies = _names(args.strategies) or list(DEFAULT_STRATEGIES)
+    envs = _names(args.envs) or list(DEFAULT_ENVS)
+    for s in strategies:
+        if s not in STRATEGIES:
+            raise BenchError(f"unknown strategy {s!r}; choose from {', '.join(sorted(names()))}")
+        try:
+            load(s)
+        except ImportError as exc:
+            raise BenchError(f"strategy {s!r} needs an optional extra that is not installed: {exc}") from exc
+    if args.seeds < 1:
+        raise BenchError(f"--seeds must be >= 1, got {args.seeds}")
+    if args.budget < 1:
+        raise BenchError(f"--budget must be >= 1, got {args.budget}")
+    if args.workers is not None and args.workers < 1:
+        raise BenchError(f"--workers must be >= 1, got {args.workers}")
+    options = dict(args.env_option)
+    options.update(noise_options(args.noise, options))
+    max_links = 1
+    for e in envs:
+        if e not in gym.registry:
+            raise BenchError(f"unknown env {e!r}; registered OscId envs: {', '.join(sorted(osc_env.ENV_IDS))}")
+        try:
+            env = gym.make(e, **options)
+        except (ValueError, TypeError) as exc:
+            raise BenchError(f"env {e!r} rejects --env-option {options}: {exc}") from exc
+        if not isinstance(env.unwrapped, OscIdEnv):
+            env.close()
+            raise BenchError(f"env {e!r} is not a one-experiment OscId env; choose from {', '.join(osc_env.ENV_IDS)}")
+        max_links = max(max_links, int(env.unwrapped.n_links))
+        env.close()
+    out = Path(args.out)
+    check_writable(out, DEFAULT_OUT)
+    specs = [
+        RunSpec(s, e, seed, args.budget, options)
+        for e in envs
+        for s in dict.fromkeys(strategies)
+        for seed in range(args.seeds)
+    ]
+    return _Plan(list(dict.fromkeys(strategies)), list(dict.fromkeys(envs)), specs, max_links, out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the benchmark; returns the exit code (2 for bad flags or an unusable `--out`)."""
+    try:
+        args = build_parser().parse_args(argv)
+        plan = _plan(args)
+        return _execute(args, plan)
+    except BenchError as exc:
+        print(f"oscid bench: error: {exc}", file=sys.stderr)
+        return 2
+    except SystemExit as exc:  # --help
+        return int(exc.code or 0)
+
+
+def _execute(args: argparse.Namespace, plan: _Plan) -> int:
+    from tqdm import tqdm
+
+    out = plan.out
+    header, rows = load_records(out)
+    traces = load_traces(sidecar_paths(out)["traces"])
+    max_links = max(plan.max_links, links_in_header(header) if header else 1)
+    header = header_for(max_links)
+    traces = {k: v for k, v in traces.items() if k in rows}
+    # Start from a clean file: drops a torn line and widens the header if needed.
+    write_canonical(out, header, rows, traces, envs=plan.envs, strategies=plan.strategies)
+    todo = [s for s in plan.specs if s.key not in rows]
+    skipped = len(plan.specs) - len(todo)
+    writer = ResultsWriter(out, header)
+    workers = args.workers or os.cpu_count() or 1
+    bar = tqdm(total=len(plan.specs), initial=skipped, desc="bench", unit="run", file=sys.stderr, disable=args.quiet)
+
+    def on_done(record: RunRecord, trace: dict[str, Any]) -> None:
+        writer.write(record, trace)
+        rows[record.key] = record
+        traces[record.key] = trace["trace"]
+        spec = record.spec
+        bar.set_postfix_str(f"{spec.strategy} {spec.env} seed {spec.seed}", refresh=False)
+        bar.update(1)
+
+    try:
+        if todo:
+            if args.backend == "ray":
+                try:
+                    import ray  # noqa: F401
+                except ImportError as exc:
+                    raise BenchError("--backend ray needs the optional extra: pip install 'oscid[ray]'") from exc
+                run_ray(todo, workers, args.ray_address, on_done)
+            else:
+                run_local(todo, workers, on_done)
+    finally:
+        bar.close()
+    write_canonical(out, header, rows, traces, envs=plan.envs, strategies=plan.strategies)
+    wanted = {s.key for s in plan.specs}
+    mine = [rows[k] for k in sorted(wanted, key=lambda k: order(k, {}, {})) if k in rows]
+    paths = sidecar_paths(out)
+    table = summarize(mine, envs=plan.envs, strategies=plan.strategies)
+    paths["md"].write_text(
+        f"# Benchmark: {', '.join(plan.strategies)} on {', '.join(plan.envs)}\n\n"
+        f"{len(mine)} runs, seeds 0..{args.seeds - 1}, results in `{out.name}`.\n\n{table}"
+    )
+    if not args.no_plots:
+        plot(
+            mine,
+            traces,
+            envs=plan.envs,
+            strategies=plan.strategies,
+            error_png=paths["error_png"],
+            ecdf_png=paths["ecdf_png"],
+        )
+    if not args.quiet:
+        print(table)
+        print(
+            f"wrote {out} ({len(mine)} runs, {skipped} already done), {paths['md'].name}"
+            + ("" if args.no_plots else f", {paths['error_png'].name}, {paths['ecdf_png'].name}")
+        )
+    for r in mine:
+        if r.failed:
+            s = r.spec
+            print(f"oscid bench: run failed: {s.strategy} {s.env} seed {s.seed}: {r.error}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

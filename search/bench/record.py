@@ -1,0 +1,194 @@
+"""One benchmark run: what to run (`RunSpec`) and what it gave (`RunRecord`, one CSV row).
+
+`RunRecord` is typed; `to_row` writes the CSV strings (floats as `repr`, so
+they read back to the bit) and `from_row` reads them back, so a resumed
+benchmark rewrites exactly the rows it read.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from osc_env.space import FactorSpace
+
+TARGETS = (1e-2, 1e-3)
+
+KEY_COLUMNS = ("strategy", "env", "seed", "budget", "env_options")
+RUN_COLUMNS = (
+    "experiments",
+    "falls",
+    "best_value",
+    "best_fell",
+    "max_gravity_error",
+    "max_coriolis_error",
+    "experiments_to_1e-2",
+    "experiments_to_1e-3",
+    "box_low",
+    "box_high",
+    "error",
+)
+
+Key = tuple[str, str, str, str, str]
+
+
+def target_column(target: float) -> str:
+    """The CSV column of experiments until `target` was met, e.g. `experiments_to_1e-2`."""
+    return f"experiments_to_{target:.0e}".replace("e-0", "e-")
+
+
+def options_json(options: Mapping[str, Any]) -> str:
+    """Env options as the canonical JSON of the `env_options` column."""
+    return json.dumps(dict(options), sort_keys=True, separators=(",", ":"))
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of the benchmark."""
+
+    strategy: str
+    env: str
+    seed: int
+    budget: int
+    env_options: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def options_json(self) -> str:
+        return options_json(self.env_options)
+
+    @property
+    def key(self) -> Key:
+        return (self.strategy, self.env, str(self.seed), str(self.budget), self.options_json)
+
+
+def factor_columns(max_links: int) -> list[str]:
+    """The factor and error columns for chains of up to `max_links` links: gravity, Coriolis, then errors."""
+    space = FactorSpace.for_chain(max_links)
+    gravity = [c for c, g in zip(space.names, space.gravity, strict=True) if g]
+    others = [c for c, g in zip(space.names, space.gravity, strict=True) if not g]
+    ordered = gravity + others
+    return ordered + [f"err_{c}" for c in ordered]
+
+
+def header_for(max_links: int) -> list[str]:
+    """The CSV header for chains of up to `max_links` links."""
+    return [*KEY_COLUMNS, *RUN_COLUMNS, *factor_columns(max_links), "wall_s"]
+
+
+def links_in_header(header: Sequence[str]) -> int:
+    """The largest chain a header has columns for."""
+    return sum(1 for c in header if c.startswith("f_g"))
+
+
+def _float_text(x: float | None) -> str:
+    return "" if x is None else repr(float(x))
+
+
+def _float_of(text: str) -> float | None:
+    return None if text == "" else float(text)
+
+
+def _int_of(text: str) -> int | None:
+    return None if text == "" else int(text)
+
+
+@dataclass(frozen=True)
+class RunRecord:
+    """The outcome of one run: one CSV row.
+
+    Attributes:
+        spec: the run.
+        experiments: experiments used.
+        falls: experiments that fell.
+        best_value: the objective value of the answer (inf for a failed run).
+        best_fell: whether the answer's experiment fell (True for a failed run).
+        max_gravity_error: the headline metric of the answer (inf for a failed run).
+        max_coriolis_error: the max Coriolis error, None without Coriolis factors.
+        to_target: experiments until each of `TARGETS` was met, None if never.
+        box_low: the run's search box, low corner.
+        box_high: its high corner.
+        error: the exception of a failed run ("" when it ran).
+        factors: the answer, by factor name (None for a failed run).
+        errors: |f - 1| per factor name (None for a failed run).
+        wall_s: seconds the search took.
+    """
+
+    spec: RunSpec
+    experiments: int
+    falls: int
+    best_value: float
+    best_fell: bool
+    max_gravity_error: float
+    max_coriolis_error: float | None
+    to_target: dict[float, int | None]
+    box_low: list[float]
+    box_high: list[float]
+    error: str
+    factors: dict[str, float | None]
+    errors: dict[str, float | None]
+    wall_s: float
+
+    @property
+    def key(self) -> Key:
+        return self.spec.key
+
+    @property
+    def failed(self) -> bool:
+        return self.error != ""
+
+    def to_row(self) -> dict[str, str]:
+        """The CSV row, every cell a string."""
+        row = dict(zip(KEY_COLUMNS, self.key, strict=True))
+        row.update(
+            {
+                "experiments": str(self.experiments),
+                "falls": str(self.falls),
+                "best_value": repr(float(self.best_value)),
+                "best_fell": str(int(self.best_fell)),
+                "max_gravity_error": repr(float(self.max_gravity_error)),
+                "max_coriolis_error": _float_text(self.max_coriolis_error),
+                "box_low": json.dumps([float(v) for v in self.box_low]),
+                "box_high": json.dumps([float(v) for v in self.box_high]),
+                "error": self.error,
+            }
+        )
+        for target in TARGETS:
+            met = self.to_target.get(target)
+            row[target_column(target)] = "" if met is None else str(met)
+        for name in self.factors:
+            row[name] = _float_text(self.factors[name])
+            row[f"err_{name}"] = _float_text(self.errors[name])
+        row["wall_s"] = f"{self.wall_s:.3f}"
+        return row
+
+    @classmethod
+    def from_row(cls, row: Mapping[str, str]) -> RunRecord:
+        """Read a row written by `to_row` back (unknown columns are ignored)."""
+        options = json.loads(row["env_options"])
+        spec = RunSpec(row["strategy"], row["env"], int(row["seed"]), int(row["budget"]), options)
+        names = [c[len("err_") :] for c in row if c.startswith("err_") and row[c] is not None]
+        present = [n for n in names if row.get(n, "") != "" or row.get(f"err_{n}", "") != ""]
+        return cls(
+            spec=spec,
+            experiments=int(row["experiments"]),
+            falls=int(row["falls"]),
+            best_value=float(row["best_value"]),
+            best_fell=bool(int(row["best_fell"])),
+            max_gravity_error=float(row["max_gravity_error"]),
+            max_coriolis_error=_float_of(row["max_coriolis_error"]),
+            to_target={t: _int_of(row[target_column(t)]) for t in TARGETS},
+            box_low=[float(v) for v in json.loads(row["box_low"])],
+            box_high=[float(v) for v in json.loads(row["box_high"])],
+            error=row["error"],
+            factors={n: _float_of(row[n]) for n in present},
+            errors={n: _float_of(row[f"err_{n}"]) for n in present},
+            wall_s=float(row["wall_s"]),
+        )
+
+    def target_met(self, target: float) -> float:
+        """Experiments to `target` as a float, NaN when never met (for the tables)."""
+        met = self.to_target.get(target)
+        return math.nan if met is None else float(met)
