@@ -1,8 +1,9 @@
 """Identification error of the classical baselines next to the oscillation method, noiseless and noisy.
 
-For each env, noise level and seed: least squares (plain and physically
-consistent), `mujoco-sysid` and the oscillation method (`bisection`, budget
-as given) run on the same plant with the same sensor noise; printed as a
+For each env, noise level and seed (in the search box `oscid bench` draws
+for that seed): least squares (plain and physically consistent),
+`mujoco-sysid` and the oscillation method (`bisection`, budget as given)
+run on the same plant with the same sensor noise; printed as a
 markdown table of max |f_g - 1| (gravity factors) and max |f_c - 1|
 (Coriolis), median over seeds, plus the least-squares condition number.
 
@@ -37,15 +38,16 @@ LEVELS: dict[str, tuple[float, float, float]] = {
 
 
 def run_one(method: str, env_id: str, level: str, seed: int, budget: int) -> dict[str, Any]:
-    from search.base import make_strategy
+    from osc_env.scoring import max_coriolis_error, max_gravity_error
+    from search.base import run_search
+    from search.bench.box import draw_box
     from search.objective import Objective
+    from search.registry import make_strategy
 
     angle, rate, torque = LEVELS[level]
     objective = Objective(env_id, env_kwargs={"angle_noise": angle, "rate_noise": rate}, seed=seed)
-    n = objective.n_links
-    rng = np.random.default_rng(seed)
-    dim = 2 * n - 1
-    low, high = rng.uniform(0.5, 0.9, dim), rng.uniform(1.6, 2.5, dim)
+    space = objective.space
+    low, high = draw_box(seed, space.dim)  # the benchmark's box of this seed
     options: dict[str, Any] = {}
     name = method
     if method.startswith("least-squares"):
@@ -53,15 +55,15 @@ def run_one(method: str, env_id: str, level: str, seed: int, budget: int) -> dic
         options = {"consistent": method.endswith("consistent"), "torque_noise": torque}
     elif method == "mujoco-sysid":
         options = {"torque_noise": torque}
-    strategy = make_strategy(name, n_links=n, low=low, high=high,
+    strategy = make_strategy(name, space=space, low=low, high=high,
                              budget=2 if name != "bisection" else budget, seed=seed, **options)
     start = time.time()
-    result = strategy.optimize(objective)
+    result = run_search(strategy, objective)
     f = result.best_factors
     row = {
         "method": method, "env": env_id, "level": level, "seed": seed,
-        "gravity_error": float(np.max(np.abs(f[:n] - 1.0))),
-        "coriolis_error": float(np.max(np.abs(f[n:] - 1.0))) if n > 1 else float("nan"),
+        "gravity_error": max_gravity_error(f, space),
+        "coriolis_error": max_coriolis_error(f, space),
         "experiments": result.experiments, "falls": result.falls, "seconds": time.time() - start,
     }
     est = getattr(strategy, "estimate", None)

@@ -102,8 +102,21 @@ def make_strategy(name: str, **kwargs: Any) -> Searcher:
     `low`, `high`, `budget` and `seed`; the rest are the class's own options.
     """
     cls = load(name)
-    try:
-        inspect.signature(cls).bind(**kwargs)
-    except TypeError as exc:
-        raise ValueError(f"bad option(s) for strategy {name!r}: {exc}") from exc
+    unknown = sorted(set(kwargs) - options_of(cls))
+    if unknown:
+        raise ValueError(f"unknown option(s) for strategy {name!r}: {unknown}")
     return cls(**kwargs)
+
+
+def options_of(cls: type) -> set[str]:
+    """The keyword options `cls(...)` takes: its `__init__`'s, and its bases' while they pass `**kwargs` on."""
+    names: set[str] = set()
+    for klass in cls.__mro__:
+        init = klass.__dict__.get("__init__")
+        if init is None:
+            continue
+        params = inspect.signature(init).parameters.values()
+        names |= {p.name for p in params if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD) and p.name != "self"}
+        if not any(p.kind is p.VAR_KEYWORD for p in params):
+            break
+    return names

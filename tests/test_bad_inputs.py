@@ -21,7 +21,6 @@ ENV_CASES = [
     ({"masses": "heavy"}, "masses must be a number or a sequence of 3 numbers, got 'heavy'"),
     ({"coms": [0.5, 0.5]}, r"coms must have 3 entries \(one per link\), got shape \(2,\)"),
     ({"inertias": [0.1, float("inf"), 0.1]}, r"inertias must be finite, got \[0.1, inf, 0.1\]"),
-    ({"colour": "red"}, r"unknown option\(s\) \['colour'\]"),
     ({"steps": "many"}, "steps must be an integer >= 1, got 'many'"),
     ({"timestep": -0.01}, "timestep must be a finite number > 0 s, got -0.01"),
     ({"integrator": "rk45"}, "unknown integrator 'rk45'"),
@@ -90,7 +89,7 @@ CLI_CASES = [
     (["sweep"], "the following arguments are required: factors"),
     (["frobnicate"], "invalid choice: 'frobnicate'"),
     (["sweep", "--env-option", "masses=-1", "1.1"], r"masses must be positive, got \[-1.0\]"),
-    (["sweep", "--env-option", "wobble=1", "1.1"], r"unknown option\(s\) \['wobble'\]"),
+    (["sweep", "--env-option", "wobble=1", "1.1"], "unexpected keyword argument 'wobble'"),
 ]
 
 
@@ -144,3 +143,10 @@ def test_bad_bench_flags(tmp_path, argv: list, message: str, capsys) -> None:
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("oscid bench: error: ") and re.search(message, err[0]), err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("env_id", ["OscId-3dof", "OscIdSearch-1dof"])
+def test_an_unknown_env_option_is_an_error_naming_it(env_id: str) -> None:
+    """The options are the env's signature: an unknown one is Python's TypeError naming it."""
+    with pytest.raises(TypeError, match="unexpected keyword argument 'colour'"):
+        gym.make(env_id, colour="red")

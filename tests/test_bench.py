@@ -257,14 +257,15 @@ def test_a_failing_strategy_is_recorded_not_fatal(tmp_path, capsys) -> None:
     """A strategy that raises becomes a row with its error; the other runs finish."""
     import csv
 
-    from search.base import STRATEGIES, Strategy, register
+    from search.base import Strategy
+    from search.registry import STRATEGIES, register
     from search.bench import main as bench
 
     if "always-fails" not in STRATEGIES:
 
         @register("always-fails")
         class AlwaysFails(Strategy):
-            def ask(self):
+            def _propose(self):
                 raise RuntimeError("solver said no")
 
     out = tmp_path / "f.csv"

@@ -114,7 +114,6 @@ def test_bad_actions(action: object, match: str) -> None:
 @pytest.mark.parametrize(
     "kwargs, match",
     [
-        ({"frobnicate": 1}, r"unknown option\(s\) \['frobnicate'\]"),
         ({"masses": [1.0, -2.0, 1.0]}, "masses must be positive"),
         ({"lengths": 0.0}, "lengths must be positive"),
         ({"n_links": 0}, "n_links must be an integer >= 1"),

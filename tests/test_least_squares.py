@@ -7,21 +7,22 @@ import pytest
 pytest.importorskip("cvxpy")
 
 from baselines.least_squares import (  # noqa: E402
-    ExcitationConfig,
     LeastSquaresStrategy,
     identify,
     pack,
     param_names,
     regressor,
-    run_excitation,
     to_factors,
     unpack,
 )
 from osc_env.dynamics import Lumped  # noqa: E402
 from osc_env.experiment import Experiment, ExperimentConfig  # noqa: E402
 from osc_env.robot import ChainParams, load_model  # noqa: E402
-from search.base import make_strategy  # noqa: E402
+from osc_env.excitation import ExcitationConfig, run_excitation  # noqa: E402
+from osc_env.space import FactorSpace  # noqa: E402
+from search.base import Identifier  # noqa: E402
 from search.objective import Objective  # noqa: E402
+from search.registry import make_strategy  # noqa: E402
 
 
 def random_chain(rng: np.random.Generator, n: int) -> ChainParams:
@@ -119,14 +120,13 @@ def test_strategy_smoke_counts_experiments() -> None:
     """The registered strategy: 1 excitation + 1 oscillation check, factors near 1."""
     exp = Experiment(ChainParams.make(2, masses=[1.2, 0.9]), ExperimentConfig(steps=300))
     objective = Objective(exp)
-    strategy = make_strategy("least-squares", n_links=2, low=np.full(3, 0.5), high=np.full(3, 2.5), budget=2, seed=0)
+    strategy = make_strategy("least-squares", space=FactorSpace.for_chain(2), low=np.full(3, 0.5), high=np.full(3, 2.5), budget=2, seed=0)
     assert isinstance(strategy, LeastSquaresStrategy)
-    result = strategy.optimize(objective)
+    result = strategy.identify(objective)
     assert result.experiments == 2 and objective.experiments == 2
     np.testing.assert_allclose(result.best_factors, 1.0, atol=1e-6)
     assert np.isfinite(result.best_value)
-    with pytest.raises(RuntimeError, match="optimize"):
-        strategy.ask()
+    assert isinstance(strategy, Identifier) and not hasattr(strategy, "ask")
 
 
 @pytest.mark.slow
@@ -143,8 +143,8 @@ def test_full_excitation_noisy_matches_the_readme(n: int) -> None:
 
 def test_best_at_follows_the_estimate_then_its_check() -> None:
     exp = Experiment(ChainParams.make(1), ExperimentConfig(steps=300))
-    strategy = make_strategy("least-squares", n_links=1, low=np.array([0.5]), high=np.array([2.5]), budget=2)
-    strategy.optimize(Objective(exp))
+    strategy = make_strategy("least-squares", space=FactorSpace.for_chain(1), low=np.array([0.5]), high=np.array([2.5]), budget=2)
+    strategy.identify(Objective(exp))
     assert strategy.best_at(0) is None
     assert strategy.best_at(1) is strategy.history[0] and strategy.best_at(2) is strategy.history[1]
     np.testing.assert_allclose(strategy.best_at(2).factors, 1.0, atol=1e-6)

@@ -14,9 +14,11 @@ import os
 import numpy as np
 import pytest
 
-from search.base import STRATEGIES, Strategy, make_strategy
+from osc_env.space import FactorSpace
+from search.base import Outcome, Strategy
 from search.bench import RunSpec, box_is_fair, draw_box, error_trace, run_one
 from search.objective import Objective
+from search.registry import STRATEGIES, make_strategy
 from search.strategies.bisection import Bisection
 from search.strategies.grid import Grid
 
@@ -37,7 +39,7 @@ class Cliff:
         self.experiments = 0
         self.falls = 0
 
-    def evaluate_batch(self, factors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def evaluate_batch(self, factors: np.ndarray, *, record: bool = False) -> Outcome:
         x = np.atleast_2d(factors)
         g = x[:, : self.n] - self.b
         fell = (g < 0).any(axis=1)
@@ -45,7 +47,7 @@ class Cliff:
         penalty = 100.0 * (1.0 + np.clip(-g, 0, None).sum(axis=1))
         self.experiments += len(x)
         self.falls += int(fell.sum())
-        return np.where(fell, penalty, standing), fell
+        return Outcome(np.where(fell, penalty, standing), fell)
 
 
 def _box(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -54,7 +56,7 @@ def _box(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
 
 def _run(name: str, n: int, boundary: np.ndarray, budget: int, seed: int = 0, **kw: object) -> tuple[Strategy, Cliff]:
     low, high = _box(n, seed)
-    strategy = make_strategy(name, n_links=n, low=low, high=high, budget=budget, seed=seed, **kw)
+    strategy = make_strategy(name, space=FactorSpace.for_chain(n), low=low, high=high, budget=budget, seed=seed, **kw)
     problem = Cliff(boundary)
     strategy.optimize(problem)
     return strategy, problem
@@ -64,8 +66,6 @@ def _run(name: str, n: int, boundary: np.ndarray, budget: int, seed: int = 0, **
 
 
 def test_registry_has_the_built_in_strategies() -> None:
-    import search.strategies  # noqa: F401
-
     assert set(BUILT_IN) <= set(STRATEGIES)
     for name in BUILT_IN:
         assert STRATEGIES[name].name == name
@@ -74,17 +74,17 @@ def test_registry_has_the_built_in_strategies() -> None:
 def test_unknown_strategy_and_bad_options_raise() -> None:
     low, high = _box(1)
     with pytest.raises(ValueError, match="nope"):
-        make_strategy("nope", n_links=1, low=low, high=high, budget=5)
+        make_strategy("nope", space=FactorSpace.for_chain(1), low=low, high=high, budget=5)
     with pytest.raises(ValueError, match="colour"):
-        make_strategy("grid", n_links=1, low=low, high=high, budget=5, colour=1)
+        make_strategy("grid", space=FactorSpace.for_chain(1), low=low, high=high, budget=5, colour=1)
     with pytest.raises(ValueError, match="4"):
-        make_strategy("grid", n_links=1, low=low, high=high, budget=5, points=4)
+        make_strategy("grid", space=FactorSpace.for_chain(1), low=low, high=high, budget=5, points=4)
     with pytest.raises(ValueError, match="sideways"):
-        make_strategy("bisection", n_links=1, low=low, high=high, budget=5, coriolis="sideways")
+        make_strategy("bisection", space=FactorSpace.for_chain(1), low=low, high=high, budget=5, coriolis="sideways")
     with pytest.raises(ValueError, match="-1"):
-        make_strategy("cmaes", n_links=1, low=low, high=high, budget=5, sigma0=-1.0)
+        make_strategy("cmaes", space=FactorSpace.for_chain(1), low=low, high=high, budget=5, sigma0=-1.0)
     with pytest.raises(ValueError, match="0"):
-        make_strategy("random", n_links=1, low=low, high=high, budget=0)
+        make_strategy("random", space=FactorSpace.for_chain(1), low=low, high=high, budget=0)
 
 
 @pytest.mark.parametrize("name", BUILT_IN)
@@ -237,7 +237,7 @@ def test_error_trace_follows_the_estimate() -> None:
 
 @pytest.mark.parametrize("seed", range(5))
 def test_bisection_one_dof_within_25_experiments(seed: int) -> None:
-    row, record = run_one(RunSpec("bisection", "OscId-1dof", seed, 25))
+    row = run_one(RunSpec("bisection", "OscId-1dof", seed, 25))[0].to_row()
     assert float(row["max_gravity_error"]) <= 1e-3
     assert int(row["experiments"]) <= 25
     assert int(row["experiments_to_1e-3"]) <= 25
@@ -245,7 +245,7 @@ def test_bisection_one_dof_within_25_experiments(seed: int) -> None:
 
 @pytest.mark.parametrize("seed", range(3))
 def test_bisection_three_dof_within_100_experiments(seed: int) -> None:
-    row, record = run_one(RunSpec("bisection", "OscId-3dof", seed, 100))
+    row = run_one(RunSpec("bisection", "OscId-3dof", seed, 100))[0].to_row()
     assert float(row["max_gravity_error"]) <= 2e-3
     assert int(row["experiments"]) <= 100
     assert int(row["experiments_to_1e-3"]) <= 100
@@ -254,6 +254,6 @@ def test_bisection_three_dof_within_100_experiments(seed: int) -> None:
 def test_objective_counts_for_the_real_env() -> None:
     objective = Objective("OscId-1dof", nthread=1)
     low, high = draw_box(0, 1)
-    strategy = make_strategy("bisection", n_links=1, low=low, high=high, budget=25, seed=0)
+    strategy = make_strategy("bisection", space=FactorSpace.for_chain(1), low=low, high=high, budget=25, seed=0)
     res = strategy.optimize(objective)
     assert objective.experiments == res.experiments and objective.falls == res.falls > 0

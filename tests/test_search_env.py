@@ -65,7 +65,7 @@ def test_reward_telescopes_to_precision_minus_falls() -> None:
 
 
 def test_bad_options_and_actions() -> None:
-    with pytest.raises(ValueError, match="unknown option"):
+    with pytest.raises(TypeError, match="unexpected keyword argument 'nope'"):
         gym.make("OscIdSearch-1dof", nope=1)
     with pytest.raises(ValueError, match="mass_spread"):
         OscIdSearchEnv(mass_spread=1.5)

@@ -8,12 +8,13 @@ sysid = pytest.importorskip("mujoco.sysid")
 if not hasattr(sysid, "optimize"):
     pytest.skip("mujoco[sysid] extra not installed", allow_module_level=True)
 
-from baselines.least_squares import ExcitationConfig, run_excitation  # noqa: E402
 from baselines.sysid import MujocoSysidStrategy, identify_sysid, sysid_spec  # noqa: E402
 from osc_env.dynamics import Lumped  # noqa: E402
+from osc_env.excitation import ExcitationConfig, run_excitation  # noqa: E402
+from osc_env.space import FactorSpace  # noqa: E402
 from osc_env.experiment import Experiment, ExperimentConfig  # noqa: E402
 from osc_env.robot import ChainParams  # noqa: E402
-from search.base import make_strategy  # noqa: E402
+from search.registry import make_strategy  # noqa: E402
 from search.objective import Objective  # noqa: E402
 
 
@@ -59,9 +60,9 @@ def test_spurious_local_minimum_is_an_error() -> None:
 def test_strategy_smoke() -> None:
     exp = Experiment(ChainParams.make(1, masses=1.3), ExperimentConfig(steps=300))
     objective = Objective(exp, nthread=1)
-    strategy = make_strategy("mujoco-sysid", n_links=1, low=np.array([0.5]), high=np.array([2.5]), budget=2,
+    strategy = make_strategy("mujoco-sysid", space=FactorSpace.for_chain(1), low=np.array([0.5]), high=np.array([2.5]), budget=2,
                              steps=300)
     assert isinstance(strategy, MujocoSysidStrategy)
-    result = strategy.optimize(objective)
+    result = strategy.identify(objective)
     assert result.experiments == 2 == objective.experiments
     np.testing.assert_allclose(result.best_factors, 1.0, atol=1e-6)
