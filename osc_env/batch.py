@@ -14,7 +14,7 @@ chunk by chunk, which yields exactly the numbers the single path draws at once.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Protocol
+from typing import Any, Protocol
 
 import mujoco
 import numpy as np
@@ -86,7 +86,7 @@ class _Noise:
     torques; `seed` is what `np.random.default_rng` gets for simulation i.
     """
 
-    def __init__(self, seeds: list, shape: tuple[int, ...]) -> None:
+    def __init__(self, seeds: Sequence[Any], shape: tuple[int, ...]) -> None:
         self.rngs = [np.random.default_rng(s) for s in seeds]
         self.shape = shape
 
@@ -102,7 +102,7 @@ def run_batch(
     factors: np.ndarray,
     *,
     pushes: np.ndarray | None = None,
-    seeds: Sequence[int] | np.ndarray | None = None,
+    seeds: Sequence[int | None] | np.ndarray | None = None,
     record: bool = False,
     nthread: int | None = None,
     min_batch: int = MIN_BATCH,
@@ -157,7 +157,8 @@ def run_batch(
         q_t = q_t + sq * z0[0]
         v_t = v_t + sv * z0[1]
     meter = cfg.meter(q_t, v_t)
-    traj_q = traj_v = None
+    traj_q: np.ndarray | None = None
+    traj_v: np.ndarray | None = None
     if record:
         traj_q = np.zeros((count, steps + 1, n))
         traj_v = np.zeros((count, steps + 1, n))
@@ -228,7 +229,7 @@ def run_batch(
             if j == chunk - 1 or k == steps or len(alive) == 0:
                 width = j + 1
                 meter.update(buf_q[:width], buf_v[:width], first, valid[:width])
-                if record:  # trajectories are (sim, step, joint)
+                if traj_q is not None and traj_v is not None:  # recording: trajectories are (sim, step, joint)
                     ok = valid[:width].T[:, :, None]
                     traj_q[:, first : k + 1] = np.where(ok, buf_q[:width].transpose(2, 0, 1), 0.0)
                     traj_v[:, first : k + 1] = np.where(ok, buf_v[:width].transpose(2, 0, 1), 0.0)
@@ -242,7 +243,7 @@ def run_batch(
     for i in range(count):
         fs = int(fall_step[i]) or None
         last = steps if fs is None else fs - 1
-        tq = traj_q[i, : last + 1].copy() if record else None
-        tv = traj_v[i, : last + 1].copy() if record else None
+        tq = None if traj_q is None else traj_q[i, : last + 1].copy()
+        tv = None if traj_v is None else traj_v[i, : last + 1].copy()
         out.append(make_result(measured, i, f_all[i], p_all[i], fs, steps, tq, tv))
     return out

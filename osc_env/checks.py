@@ -18,7 +18,7 @@ __all__ = ["as_finite_array", "check_int", "check_real", "is_integer", "is_real"
 
 def is_integer(value: object, minimum: int) -> bool:
     """Whether `value` is an integer (Python or numpy, not a bool) of at least `minimum`."""
-    return isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= minimum
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool) and bool(value >= minimum)
 
 
 def is_real(value: object) -> bool:

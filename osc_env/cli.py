@@ -45,10 +45,14 @@ def sweep(args: argparse.Namespace) -> int:
 
     if args.env not in gym.registry or not args.env.startswith("OscId"):
         raise CliError(f"unknown env {args.env!r}; choose one of {sorted(osc_env.ENV_IDS)}")
+    from osc_env.env import OscIdEnv
+
     try:
         env = gym.make(args.env, **dict(args.env_option or [])).unwrapped
     except (ValueError, TypeError) as exc:  # a TypeError names an unknown option
         raise CliError(str(exc)) from exc
+    if not isinstance(env, OscIdEnv):
+        raise CliError(f"{args.env!r} is not a one-experiment OscId env; choose one of {sorted(osc_env.ENV_IDS)}")
     factors = np.array([parse_factor_vector(t, env.action_space.shape[0]) for t in args.factors])
     for row in factors:
         try:

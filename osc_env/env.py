@@ -225,13 +225,13 @@ class OscIdEnv(gym.Env):
         n = self.nominal.n
         self.n_links = n
         self.factor_names = factor_names(n)
-        self.action_space = spaces.Box(FACTOR_LOW, FACTOR_HIGH, shape=(n_factors(n),), dtype=np.float64)
+        self.action_space: spaces.Box = spaces.Box(FACTOR_LOW, FACTOR_HIGH, shape=(n_factors(n),), dtype=np.float64)
         dt, steps = self.config.timestep, self.config.steps
         low = np.zeros(3 * n + 2, dtype=np.float32)
         high = np.concatenate(
             [np.full(n, np.pi / dt), np.full(n, steps), np.full(n, 2 * np.pi), [1.0, 1.0]]
         ).astype(np.float32)
-        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        self.observation_space: spaces.Box = spaces.Box(low, high, dtype=np.float32)
         self.last_result: ExperimentResult | None = None
 
     def _build(self, params: ChainParams) -> None:

@@ -120,6 +120,7 @@ class Experiment:
         # Torque noise of step k is row k - 1 of its own stream, scaled in numpy as the batch does.
         zt = None
         if cfg.torque_noise > 0:
+            assert seed is not None  # check_seed requires one when noise is on
             zt = (cfg.torque_noise * np.random.default_rng([seed, 1]).standard_normal((steps, n))).tolist()
         mujoco.mj_resetData(m, d)
         d.qvel[:] = p
@@ -129,14 +130,14 @@ class Experiment:
             q = [x + sq * e for x, e in zip(q, z[0, 0].tolist())]  # noqa: B905
             v = [x + sv * e for x, e in zip(v, z[0, 1].tolist())]  # noqa: B905
         q_log, v_log = [q], [v]  # readings 0 .. last, as Python lists: cheaper than array rows
-        pending = deque([(0.0,) * n] * cfg.delay)
+        pending: deque[Sequence[float]] = deque([(0.0,) * n] * cfg.delay)
         fall_step = None
         # Locals, not attribute look-ups, in the hot loop.
         isfinite, mj_step = math.isfinite, mujoco.mj_step
         qpos, qvel, ctrl, delay = d.qpos, d.qvel, d.ctrl, cfg.delay
         with quiet_mujoco() as warned:
             for k in range(1, steps + 1):
-                tau = torque(q, v)
+                tau: Sequence[float] = torque(q, v)
                 if delay:
                     pending.append(tau)
                     tau = pending.popleft()
@@ -190,7 +191,7 @@ class Experiment:
         factors: np.ndarray,
         *,
         pushes: np.ndarray | None = None,
-        seeds: Sequence[int] | np.ndarray | None = None,
+        seeds: Sequence[int | None] | np.ndarray | None = None,
         record: bool = False,
         nthread: int | None = None,
     ) -> list[ExperimentResult]:

@@ -126,7 +126,7 @@ class Meter:
         self.v.update(qdot, mask, t_prev, self.dt)
         self.amplitude = np.maximum(self.amplitude, np.where(mask, np.abs(q), 0.0).max(axis=0))
         # Carry the last valid sample of each experiment into the next chunk.
-        has = valid.any(axis=0)
+        has: np.ndarray = np.asarray(valid.any(axis=0))
         last = np.where(has, k - 1 - np.argmax(valid[::-1], axis=0), 0)
         sims = np.arange(q.shape[2])
         self.q.carry(q[last, :, sims].T, has)

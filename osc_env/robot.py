@@ -27,7 +27,9 @@ INTEGRATORS: dict[str, int] = {
 }
 
 
-def _as_positive_vector(name: str, value: float | Sequence[float], n: int, *, allow_zero: bool) -> np.ndarray:
+def _as_positive_vector(
+    name: str, value: float | Sequence[float] | np.ndarray, n: int, *, allow_zero: bool
+) -> np.ndarray:
     """Broadcast a scalar or length-n sequence to a finite (n,) float array."""
     try:
         arr = np.asarray(value, dtype=float)
@@ -71,10 +73,10 @@ class ChainParams:
         cls,
         n_links: int = 3,
         *,
-        lengths: float | Sequence[float] | None = None,
-        masses: float | Sequence[float] | None = None,
-        coms: float | Sequence[float] | None = None,
-        inertias: float | Sequence[float] | None = None,
+        lengths: float | Sequence[float] | np.ndarray | None = None,
+        masses: float | Sequence[float] | np.ndarray | None = None,
+        coms: float | Sequence[float] | np.ndarray | None = None,
+        inertias: float | Sequence[float] | np.ndarray | None = None,
     ) -> ChainParams:
         """Build and check the parameters; unset ones take the paper's defaults.
 

@@ -214,6 +214,8 @@ class OscIdSearchEnv(gym.Env):
         n = self.n_links
         out = np.empty(n_factors(n))
         out[:n] = self.true_factors(f)
+        if self.experiment is None:
+            raise RuntimeError("call reset() before full_factors()")
         true_h, nom_h = self.experiment.lumped.coupling, self.nominal_lumped.coupling
         for b in range(1, n):
             out[n + b - 1] = float(nom_h[0, b] / true_h[0, b])  # H_ab = l_a phi_b: one ratio per b
@@ -252,6 +254,7 @@ class OscIdSearchEnv(gym.Env):
         reward = potential - self.potential - self.fall_cost * float(result.fell)
         self.potential = potential
         truncated = self.k >= self.session_length
+        result_masses = self.params.masses.copy() if self.params is not None else None
         info = {
             "factors": f.copy(),
             "true_factors": self.true_factors(f),
@@ -261,7 +264,7 @@ class OscIdSearchEnv(gym.Env):
             "best_true_factors": self.true_factors(answer),
             "best_error": float(np.max(np.abs(self.true_factors(answer) - 1.0))),
             "optimum": self.optimum.copy(),
-            "masses": self.params.masses.copy(),
+            "masses": result_masses,
             "experiments": self.k,
             "falls": self.falls,
         }

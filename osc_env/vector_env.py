@@ -89,7 +89,7 @@ class OscIdVectorEnv(VectorEnv):
         infos["final_obs"] = final_obs
         infos["final_info"] = details
         infos["_final_obs"] = terminated.copy()
-        obs = np.zeros(self.observation_space.shape, dtype=self.single_observation_space.dtype)
+        obs = np.zeros((self.num_envs, *self.env.observation_space.shape), dtype=np.float32)
         return obs, rewards, terminated, truncated, infos
 
     def close_extras(self, **kwargs: Any) -> None:

@@ -258,8 +258,8 @@ def test_a_failing_strategy_is_recorded_not_fatal(tmp_path, capsys) -> None:
     import csv
 
     from search.base import Strategy
-    from search.registry import STRATEGIES, register
     from search.bench import main as bench
+    from search.registry import STRATEGIES, register
 
     if "always-fails" not in STRATEGIES:
 

@@ -16,13 +16,15 @@ from baselines.least_squares import (  # noqa: E402
     unpack,
 )
 from osc_env.dynamics import Lumped  # noqa: E402
+from osc_env.excitation import ExcitationConfig, run_excitation  # noqa: E402
 from osc_env.experiment import Experiment, ExperimentConfig  # noqa: E402
 from osc_env.robot import ChainParams, load_model  # noqa: E402
-from osc_env.excitation import ExcitationConfig, run_excitation  # noqa: E402
 from osc_env.space import FactorSpace  # noqa: E402
 from search.base import Identifier  # noqa: E402
 from search.objective import Objective  # noqa: E402
 from search.registry import make_strategy  # noqa: E402
+
+chain = FactorSpace.for_chain  # the factor space of a planar n-link chain
 
 
 def random_chain(rng: np.random.Generator, n: int) -> ChainParams:
@@ -120,7 +122,7 @@ def test_strategy_smoke_counts_experiments() -> None:
     """The registered strategy: 1 excitation + 1 oscillation check, factors near 1."""
     exp = Experiment(ChainParams.make(2, masses=[1.2, 0.9]), ExperimentConfig(steps=300))
     objective = Objective(exp)
-    strategy = make_strategy("least-squares", space=FactorSpace.for_chain(2), low=np.full(3, 0.5), high=np.full(3, 2.5), budget=2, seed=0)
+    strategy = make_strategy("least-squares", space=chain(2), low=np.full(3, 0.5), high=np.full(3, 2.5), budget=2)
     assert isinstance(strategy, LeastSquaresStrategy)
     result = strategy.identify(objective)
     assert result.experiments == 2 and objective.experiments == 2
@@ -143,7 +145,7 @@ def test_full_excitation_noisy_matches_the_readme(n: int) -> None:
 
 def test_best_at_follows_the_estimate_then_its_check() -> None:
     exp = Experiment(ChainParams.make(1), ExperimentConfig(steps=300))
-    strategy = make_strategy("least-squares", space=FactorSpace.for_chain(1), low=np.array([0.5]), high=np.array([2.5]), budget=2)
+    strategy = make_strategy("least-squares", space=chain(1), low=np.array([0.5]), high=np.array([2.5]), budget=2)
     strategy.identify(Objective(exp))
     assert strategy.best_at(0) is None
     assert strategy.best_at(1) is strategy.history[0] and strategy.best_at(2) is strategy.history[1]

@@ -15,8 +15,10 @@ from baselines.rl import (  # noqa: E402
     train,
 )
 from osc_env.space import FactorSpace  # noqa: E402
-from search.registry import make_strategy  # noqa: E402
 from search.objective import Objective  # noqa: E402
+from search.registry import make_strategy  # noqa: E402
+
+chain = FactorSpace.for_chain  # the factor space of a planar n-link chain
 
 SMOKE = {"steps": 200}  # env option: a 200-step experiment keeps the smoke runs to seconds
 
@@ -64,7 +66,7 @@ def test_train_smoke_is_seeded_and_saves(algo: str, tmp_path) -> None:
 def test_registered_strategy_smoke(name: str, cls: type) -> None:
     objective = Objective("OscId-2dof", env_kwargs=SMOKE)
     low, high = np.array([0.6, 0.7, 0.5]), np.array([2.0, 2.2, 1.9])
-    strategy = make_strategy(name, space=FactorSpace.for_chain(2), low=low, high=high, budget=65, seed=0)
+    strategy = make_strategy(name, space=chain(2), low=low, high=high, budget=65, seed=0)
     assert isinstance(strategy, cls)
     result = strategy.identify(objective)
     assert result.experiments == 65 == objective.experiments  # 64 training + 1 check of the greedy action
@@ -94,7 +96,7 @@ def test_ppo_full_run_gets_close_on_1dof() -> None:
 
 def test_rl_best_at_is_the_greedy_check_only() -> None:
     objective = Objective("OscId-1dof", env_kwargs=SMOKE)
-    strategy = make_strategy("rl-ppo", space=FactorSpace.for_chain(1), low=np.array([0.5]), high=np.array([2.5]), budget=65, seed=0)
+    strategy = make_strategy("rl-ppo", space=chain(1), low=np.array([0.5]), high=np.array([2.5]), budget=65, seed=0)
     strategy.identify(objective)
     assert strategy.best_at(10) is None and strategy.best_at(64) is None
     assert strategy.best_at(65) is strategy.check

@@ -22,6 +22,8 @@ from search.registry import STRATEGIES, make_strategy
 from search.strategies.bisection import Bisection
 from search.strategies.grid import Grid
 
+chain = FactorSpace.for_chain  # the factor space of a planar n-link chain
+
 BUILT_IN = ["grid", "bisection", "cmaes", "random"]
 
 
@@ -56,7 +58,7 @@ def _box(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
 
 def _run(name: str, n: int, boundary: np.ndarray, budget: int, seed: int = 0, **kw: object) -> tuple[Strategy, Cliff]:
     low, high = _box(n, seed)
-    strategy = make_strategy(name, space=FactorSpace.for_chain(n), low=low, high=high, budget=budget, seed=seed, **kw)
+    strategy = make_strategy(name, space=chain(n), low=low, high=high, budget=budget, seed=seed, **kw)
     problem = Cliff(boundary)
     strategy.optimize(problem)
     return strategy, problem
@@ -74,17 +76,17 @@ def test_registry_has_the_built_in_strategies() -> None:
 def test_unknown_strategy_and_bad_options_raise() -> None:
     low, high = _box(1)
     with pytest.raises(ValueError, match="nope"):
-        make_strategy("nope", space=FactorSpace.for_chain(1), low=low, high=high, budget=5)
+        make_strategy("nope", space=chain(1), low=low, high=high, budget=5)
     with pytest.raises(ValueError, match="colour"):
-        make_strategy("grid", space=FactorSpace.for_chain(1), low=low, high=high, budget=5, colour=1)
+        make_strategy("grid", space=chain(1), low=low, high=high, budget=5, colour=1)
     with pytest.raises(ValueError, match="4"):
-        make_strategy("grid", space=FactorSpace.for_chain(1), low=low, high=high, budget=5, points=4)
+        make_strategy("grid", space=chain(1), low=low, high=high, budget=5, points=4)
     with pytest.raises(ValueError, match="sideways"):
-        make_strategy("bisection", space=FactorSpace.for_chain(1), low=low, high=high, budget=5, coriolis="sideways")
+        make_strategy("bisection", space=chain(1), low=low, high=high, budget=5, coriolis="sideways")
     with pytest.raises(ValueError, match="-1"):
-        make_strategy("cmaes", space=FactorSpace.for_chain(1), low=low, high=high, budget=5, sigma0=-1.0)
+        make_strategy("cmaes", space=chain(1), low=low, high=high, budget=5, sigma0=-1.0)
     with pytest.raises(ValueError, match="0"):
-        make_strategy("random", space=FactorSpace.for_chain(1), low=low, high=high, budget=0)
+        make_strategy("random", space=chain(1), low=low, high=high, budget=0)
 
 
 @pytest.mark.parametrize("name", BUILT_IN)
@@ -254,6 +256,6 @@ def test_bisection_three_dof_within_100_experiments(seed: int) -> None:
 def test_objective_counts_for_the_real_env() -> None:
     objective = Objective("OscId-1dof", nthread=1)
     low, high = draw_box(0, 1)
-    strategy = make_strategy("bisection", space=FactorSpace.for_chain(1), low=low, high=high, budget=25, seed=0)
+    strategy = make_strategy("bisection", space=chain(1), low=low, high=high, budget=25, seed=0)
     res = strategy.optimize(objective)
     assert objective.experiments == res.experiments and objective.falls == res.falls > 0

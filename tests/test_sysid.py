@@ -11,11 +11,13 @@ if not hasattr(sysid, "optimize"):
 from baselines.sysid import MujocoSysidStrategy, identify_sysid, sysid_spec  # noqa: E402
 from osc_env.dynamics import Lumped  # noqa: E402
 from osc_env.excitation import ExcitationConfig, run_excitation  # noqa: E402
-from osc_env.space import FactorSpace  # noqa: E402
 from osc_env.experiment import Experiment, ExperimentConfig  # noqa: E402
 from osc_env.robot import ChainParams  # noqa: E402
-from search.registry import make_strategy  # noqa: E402
+from osc_env.space import FactorSpace  # noqa: E402
 from search.objective import Objective  # noqa: E402
+from search.registry import make_strategy  # noqa: E402
+
+chain = FactorSpace.for_chain  # the factor space of a planar n-link chain
 
 
 def test_spec_has_named_sensors() -> None:
@@ -60,7 +62,7 @@ def test_spurious_local_minimum_is_an_error() -> None:
 def test_strategy_smoke() -> None:
     exp = Experiment(ChainParams.make(1, masses=1.3), ExperimentConfig(steps=300))
     objective = Objective(exp, nthread=1)
-    strategy = make_strategy("mujoco-sysid", space=FactorSpace.for_chain(1), low=np.array([0.5]), high=np.array([2.5]), budget=2,
+    strategy = make_strategy("mujoco-sysid", space=chain(1), low=np.array([0.5]), high=np.array([2.5]), budget=2,
                              steps=300)
     assert isinstance(strategy, MujocoSysidStrategy)
     result = strategy.identify(objective)
