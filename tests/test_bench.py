@@ -227,6 +227,7 @@ def test_module_entry_point_exit_code(tmp_path: Path) -> None:
 # -- the claim on the real envs ------------------------------------------------------------------
 
 
+@pytest.mark.slow  # 30-125 s: the benchmark's claim on the real envs
 def test_cmaes_and_grid_beat_random_on_every_env(tmp_path: Path) -> None:
     out = tmp_path / "bench.csv"
     argv = ["--strategies", "grid,cmaes,random", "--seeds", "3", "--budget", "100", "--workers", "2"]
