@@ -12,7 +12,7 @@ from typing import Any
 
 from osc_env.options import env_option
 from search.bench.backends import run_local, run_ray
-from search.bench.record import RunRecord, RunSpec, header_for, links_in_header
+from search.bench.record import Key, RunRecord, RunSpec, header_for, links_in_header
 from search.bench.report import plot, summarize
 from search.bench.store import (
     BenchError,
@@ -222,6 +222,15 @@ def _execute(args: argparse.Namespace, plan: _Plan) -> int:
     write_canonical(out, header, rows, traces, envs=plan.envs, strategies=plan.strategies)
     wanted = {s.key for s in plan.specs}
     mine = [rows[k] for k in sorted(wanted, key=lambda k: order(k, {}, {})) if k in rows]
+    _report(args, plan, mine, traces, skipped)
+    return 0
+
+
+def _report(
+    args: argparse.Namespace, plan: _Plan, mine: list[RunRecord], traces: dict[Key, list[float]], skipped: int
+) -> None:
+    """Write the markdown table and the figures next to the CSV; print the table and the failed runs."""
+    out = plan.out
     paths = sidecar_paths(out)
     table = summarize(mine, envs=plan.envs, strategies=plan.strategies)
     paths["md"].write_text(
@@ -247,7 +256,6 @@ def _execute(args: argparse.Namespace, plan: _Plan) -> int:
         if r.failed:
             s = r.spec
             print(f"oscid bench: run failed: {s.strategy} {s.env} seed {s.seed}: {r.error}", file=sys.stderr)
-    return 0
 
 
 if __name__ == "__main__":
