@@ -68,7 +68,7 @@ def naive_experiment(exp: Experiment, factors: np.ndarray) -> tuple[np.ndarray, 
             last = k - 1
             break
         qs[k], vs[k] = d.qpos, d.qvel
-    meter = exp.config.meter(qs[0, :, None], vs[0, :, None])
+    meter = exp.config.meter(qs[0, :, None], vs[0, :, None], exp.push[:, None])
     valid = np.zeros((steps, 1), dtype=bool)
     valid[:last] = True
     meter.update(qs[1:, :, None], vs[1:, :, None], 1, valid)

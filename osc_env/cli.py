@@ -1,79 +1,19 @@
-"""The `oscid` command line: `oscid sweep` (experiments for listed factors) and `oscid bench`."""
+"""The `oscid` command line: `oscid sweep` (experiments for listed factors) and `oscid bench`.
+
+The top layer: the one module of `osc_env` that may import `search` (it hands
+`oscid bench` to `search.bench.cli`).
+"""
 
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import sys
-from typing import Any
 
 import numpy as np
 
+from osc_env.options import CliError, Parser, env_option, int_at_least
 
-class CliError(Exception):
-    """A bad flag or value: printed as one line, exit code 2."""
-
-
-class Parser(argparse.ArgumentParser):
-    """An argument parser whose errors are one `CliError` line, not usage text."""
-
-    def error(self, message: str) -> None:  # type: ignore[override]
-        raise CliError(message)
-
-
-def int_at_least(low: int) -> Any:
-    """An argparse type: an integer >= `low` (a bad one is one `argument --x: ...` line)."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {text!r}") from None
-        if value < low:
-            raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {value}")
-        return value
-
-    parse.__name__ = f"integer >= {low}"
-    return parse
-
-
-def finite_at_least(low: float) -> Any:
-    """An argparse type: a finite number >= `low`."""
-
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a finite number >= {low:g}, got {text!r}") from None
-        if not (math.isfinite(value) and value >= low):
-            raise argparse.ArgumentTypeError(f"expected a finite number >= {low:g}, got {value!r}")
-        return value
-
-    parse.__name__ = f"number >= {low:g}"
-    return parse
-
-
-def run_cli(prog: str, body: Any, argv: list[str] | None) -> int:
-    """Run `body(argv)`; a `CliError` or `ValueError` becomes one `prog: error: ...` line and exit code 2."""
-    try:
-        return int(body(argv) or 0)
-    except (CliError, ValueError) as exc:
-        message = " ".join(str(exc).split())
-        print(f"{prog}: error: {message}", file=sys.stderr)
-        return 2
-
-
-def env_option(text: str) -> tuple[str, Any]:
-    """One `KEY=VALUE` env option (an argparse type); VALUE is JSON when it parses."""
-    key, sep, raw = text.partition("=")
-    if not sep or not key.strip():
-        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
-    try:
-        value = json.loads(raw)
-    except json.JSONDecodeError:
-        value = raw
-    return key.strip(), value
+__all__ = ["CliError", "Parser", "build_parser", "main", "parse_factor_vector", "sweep"]
 
 
 def parse_factor_vector(text: str, n_factors: int) -> np.ndarray:
@@ -96,17 +36,25 @@ def sweep(args: argparse.Namespace) -> int:
 
     if args.env not in gym.registry or not args.env.startswith("OscId"):
         raise CliError(f"unknown env {args.env!r}; choose one of {sorted(osc_env.ENV_IDS)}")
+    from osc_env.env import OscIdEnv
+
     try:
         env = gym.make(args.env, **dict(args.env_option or [])).unwrapped
-    except ValueError as exc:
+    except (ValueError, TypeError) as exc:  # a TypeError names an unknown option
         raise CliError(str(exc)) from exc
+    if not isinstance(env, OscIdEnv):
+        raise CliError(f"{args.env!r} is not a one-experiment OscId env; choose one of {sorted(osc_env.ENV_IDS)}")
     factors = np.array([parse_factor_vector(t, env.action_space.shape[0]) for t in args.factors])
     for row in factors:
         try:
             env.check_action(row)
         except ValueError as exc:
             raise CliError(str(exc)) from exc
-    results = env.experiment.run_batch(factors)
+    # One reset, seeded: with `randomize` it draws the one true robot every row runs on; then each
+    # row's noise seed is drawn as consecutive `env.step` calls would draw it.
+    env.reset(seed=args.seed)
+    seeds = [env.noise_seed() for _ in factors] if env.config.noisy else None
+    results = env.experiment.run_batch(factors, seeds=seeds)
     n = env.n_links
     header = (
         [f"{name:>9}" for name in env.factor_names]
@@ -141,6 +89,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--env-option", action="append", type=env_option, metavar="KEY=VALUE", help="env option (JSON), repeatable"
     )
+    p.add_argument(
+        "--seed",
+        type=int_at_least(0),
+        default=0,
+        help="seed of the env's reset (the robot drawn with randomize) and of the rows' noise (default 0)",
+    )
     p.set_defaults(func=sweep)
     sub.add_parser("bench", help="the search benchmark (see `oscid bench --help`)", add_help=False)
     return parser
@@ -149,7 +103,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] == "bench":
-        from search.bench import main as bench_main
+        from search.bench.cli import main as bench_main
 
         return bench_main(argv[1:])
     try:

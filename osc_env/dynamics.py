@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from osc_env.checks import as_real_array
 from osc_env.robot import GRAVITY, ChainParams
 
 
@@ -119,10 +120,7 @@ class Lumped:
 
 def check_factors(factors: Any, n: int) -> np.ndarray:
     """One factor vector as a finite (2n - 1,) float array, or a ValueError."""
-    try:
-        f = np.asarray(factors, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"factors must be {n_factors(n)} numbers, got {factors!r}") from exc
+    f = as_real_array("factors", factors, what=f"{n_factors(n)} numbers")
     if f.shape != (n_factors(n),):
         raise ValueError(
             f"factors must have shape ({n_factors(n)},) for a {n}-link chain "

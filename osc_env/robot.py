@@ -8,16 +8,17 @@ direction is (sin theta, cos theta) in (x, z). q = 0 is upright.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
-from osc_env.checks import is_integer
+from osc_env.checks import as_real_array, check_int, check_real, show
 
 GRAVITY = 9.81
+#: The most links a chain may have (the generated compensator grows with n^2; 32 links build in ~3 s).
+MAX_LINKS = 64
 
 #: MuJoCo integrators by the names users pass.
 INTEGRATORS: dict[str, int] = {
@@ -28,18 +29,17 @@ INTEGRATORS: dict[str, int] = {
 }
 
 
-def _as_positive_vector(name: str, value: float | Sequence[float], n: int, *, allow_zero: bool) -> np.ndarray:
+def _as_positive_vector(
+    name: str, value: float | Sequence[float] | np.ndarray, n: int, *, allow_zero: bool
+) -> np.ndarray:
     """Broadcast a scalar or length-n sequence to a finite (n,) float array."""
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a number or a sequence of {n} numbers, got {value!r}") from exc
+    arr = as_real_array(name, value, what=f"a number or a sequence of {n} numbers")
     if arr.ndim == 0:
         arr = np.full(n, float(arr))
     if arr.shape != (n,):
-        raise ValueError(f"{name} must have {n} entries (one per link), got shape {arr.shape}: {value!r}")
+        raise ValueError(f"{name} must have {n} entries (one per link), got shape {arr.shape}: {show(value)}")
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {arr.tolist()}")
+        raise ValueError(f"{name} must be finite, got {show(arr.tolist())}")
     bad = arr < 0 if allow_zero else arr <= 0
     if np.any(bad):
         kind = "non-negative" if allow_zero else "positive"
@@ -72,25 +72,30 @@ class ChainParams:
         cls,
         n_links: int = 3,
         *,
-        lengths: float | Sequence[float] | None = None,
-        masses: float | Sequence[float] | None = None,
-        coms: float | Sequence[float] | None = None,
-        inertias: float | Sequence[float] | None = None,
+        lengths: float | Sequence[float] | np.ndarray | None = None,
+        masses: float | Sequence[float] | np.ndarray | None = None,
+        coms: float | Sequence[float] | np.ndarray | None = None,
+        inertias: float | Sequence[float] | np.ndarray | None = None,
     ) -> ChainParams:
         """Build and check the parameters; unset ones take the paper's defaults.
 
         Defaults: l = 1 m, m = 1 kg, slender rod (c = l / 2, I = m l^2 / 12),
         the rod values computed from the given lengths and masses.
         """
-        if not is_integer(n_links, 1):
-            raise ValueError(f"n_links must be an integer >= 1, got {n_links!r}")
-        n = int(n_links)
+        n = check_int("n_links", n_links, low=1, high=MAX_LINKS)
         l_arr = _as_positive_vector("lengths", 1.0 if lengths is None else lengths, n, allow_zero=False)
         m_arr = _as_positive_vector("masses", 1.0 if masses is None else masses, n, allow_zero=False)
         c_arr = _as_positive_vector("coms", l_arr / 2 if coms is None else coms, n, allow_zero=True)
         i_arr = _as_positive_vector(
             "inertias", m_arr * l_arr**2 / 12 if inertias is None else inertias, n, allow_zero=False
         )
+        # phi_n = m_n c_n is the last link's whole gravity parameter (no mass beyond it): with its centre
+        # of mass on its joint, f_g[n] and f_c[n] scale zero and the action cannot identify anything there.
+        if not c_arr[-1] > 1e-9 * l_arr[-1]:
+            raise ValueError(
+                f"coms: the last link's centre of mass must lie off its joint (c_{n} > 0), got {show(c_arr.tolist())}:"
+                f" with c_{n} = 0 the factors f_g{n}" + (f" and f_c{n}" if n > 1 else "") + " have no effect"
+            )
         return cls(l_arr, m_arr, c_arr, i_arr)
 
     def as_dict(self) -> dict[str, list[float]]:
@@ -124,13 +129,11 @@ def make_model(
     """
     if integrator not in INTEGRATORS:
         raise ValueError(f"unknown integrator {integrator!r}; choose one of {sorted(INTEGRATORS)}")
-    if not (math.isfinite(timestep) and timestep > 0):
-        raise ValueError(f"timestep must be a positive finite number, got {timestep!r}")
-    for name, value in (("damping", damping), ("frictionloss", frictionloss)):
-        if not (math.isfinite(value) and value >= 0):
-            raise ValueError(f"{name} must be a non-negative finite number, got {value!r}")
-    if torque_limit is not None and not (math.isfinite(torque_limit) and torque_limit > 0):
-        raise ValueError(f"torque_limit must be a positive finite number of N m or None, got {torque_limit!r}")
+    check_real("timestep", timestep, low=0.0, low_open=True, unit=" s")
+    check_real("damping", damping, low=0.0, unit=" N m s/rad")
+    check_real("frictionloss", frictionloss, low=0.0, unit=" N m")
+    if torque_limit is not None:
+        check_real("torque_limit", torque_limit, low=0.0, low_open=True, unit=" N m (or None)")
     mj_name = {"euler": "Euler", "rk4": "RK4", "implicit": "implicit", "implicitfast": "implicitfast"}
     total = float(np.sum(params.lengths))
     radius = 0.03 * total / params.n

@@ -32,8 +32,14 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from osc_env.checks import is_integer
+from osc_env.checks import as_real_array, check_int, is_integer
 from osc_env.env import OscIdEnv
+
+#: The most sub-envs (each holds an observation and an action row, and one simulation of the batch).
+MAX_ENVS = 65536
+
+#: Info keys kept as one Python object per env: the readings, up to each fall, differ in length.
+_RAGGED = ("qpos", "qvel")
 
 
 class OscIdVectorEnv(VectorEnv):
@@ -48,8 +54,7 @@ class OscIdVectorEnv(VectorEnv):
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
 
     def __init__(self, num_envs: int = 1, *, nthread: int | None = None, **kwargs: Any) -> None:
-        if not is_integer(num_envs, 1):
-            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        check_int("num_envs", num_envs, low=1, high=MAX_ENVS)
         if kwargs.get("render_mode") is not None:
             raise ValueError("the vector env does not render; make a single env with render_mode='rgb_array'")
         if kwargs.get("randomize"):
@@ -94,7 +99,7 @@ class OscIdVectorEnv(VectorEnv):
         return np.tile(obs, (self.num_envs, 1)), infos
 
     def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
-        a = np.asarray(actions, dtype=np.float64)
+        a = as_real_array("actions", actions, what=f"an {self.action_space.shape} array of mass factors")
         if a.shape != self.action_space.shape:
             raise ValueError(f"actions must have shape {self.action_space.shape}, got shape {a.shape}")
         checked = np.array([self.env.check_action(row) for row in a])
@@ -106,6 +111,8 @@ class OscIdVectorEnv(VectorEnv):
         terminated = np.ones(self.num_envs, dtype=bool)
         truncated = np.zeros(self.num_envs, dtype=bool)
         infos: dict[str, Any] = {}
+        if self.env.record:  # readings up to each fall differ in length: one object per env
+            infos["final_info"] = {key: np.full(self.num_envs, None, dtype=object) for key in _RAGGED}
         for i, r in enumerate(results):
             infos = self._add_info(infos, {"final_obs": self.env.observe(r), "final_info": self.env.describe(r)}, i)
             infos = self._add_info(infos, self._reset_info, i)

@@ -170,6 +170,25 @@ def test_plots_and_table_are_written(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert "| random | 2 |" in printed and "| grid | 2 |" in printed
 
 
+def test_a_trace_of_one_point_is_drawn_with_a_marker(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """least-squares spends two experiments: its trace is a point, which a bare line would not show."""
+    import matplotlib.axes
+
+    drawn: list[tuple[int, dict]] = []
+    real = matplotlib.axes.Axes.plot
+
+    def spy(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+        drawn.append((len(args[0]), kwargs))
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(matplotlib.axes.Axes, "plot", spy)
+    out = tmp_path / "b.csv"
+    assert main(["--strategies", "random", "--envs", "OscId-1dof", "--seeds", "1", "--budget", "1", "--quiet",
+                 "--env-option", "steps=300", "--out", str(out)]) == 0
+    single = [kw for n, kw in drawn if n == 1]
+    assert single and all(kw.get("marker") == "o" for kw in single), drawn
+
+
 # -- bad flags --------------------------------------------------------------------------------
 
 
@@ -221,12 +240,14 @@ def test_module_entry_point_exit_code(tmp_path: Path) -> None:
         timeout=120,
     )
     assert proc.returncode == 2
-    assert proc.stderr.strip().splitlines() == ["oscid bench: error: --budget must be >= 1, got 0"]
+    expected = "oscid bench: error: --budget must be in [1, 100000] experiments, got 0"
+    assert proc.stderr.strip().splitlines() == [expected]
 
 
 # -- the claim on the real envs ------------------------------------------------------------------
 
 
+@pytest.mark.slow  # 30-125 s: the benchmark's claim on the real envs
 def test_cmaes_and_grid_beat_random_on_every_env(tmp_path: Path) -> None:
     out = tmp_path / "bench.csv"
     argv = ["--strategies", "grid,cmaes,random", "--seeds", "3", "--budget", "100", "--workers", "2"]
@@ -257,14 +278,15 @@ def test_a_failing_strategy_is_recorded_not_fatal(tmp_path, capsys) -> None:
     """A strategy that raises becomes a row with its error; the other runs finish."""
     import csv
 
-    from search.base import STRATEGIES, Strategy, register
+    from search.base import Strategy
     from search.bench import main as bench
+    from search.registry import STRATEGIES, register
 
     if "always-fails" not in STRATEGIES:
 
         @register("always-fails")
         class AlwaysFails(Strategy):
-            def ask(self):
+            def _propose(self):
                 raise RuntimeError("solver said no")
 
     out = tmp_path / "f.csv"
