@@ -115,7 +115,7 @@ def test_bad_chain_parameters(kwargs: dict, match: str) -> None:
 
 @pytest.mark.parametrize("n", [0, -1, 2.5, True])
 def test_bad_link_count(n: object) -> None:
-    with pytest.raises(ValueError, match="n_links must be an integer >= 1"):
+    with pytest.raises(ValueError, match=r"n_links must be an integer in \[1, 64\]"):
         ChainParams.make(n)  # type: ignore[arg-type]
 
 

@@ -116,8 +116,8 @@ def test_bad_actions(action: object, match: str) -> None:
     [
         ({"masses": [1.0, -2.0, 1.0]}, "masses must be positive"),
         ({"lengths": 0.0}, "lengths must be positive"),
-        ({"n_links": 0}, "n_links must be an integer >= 1"),
-        ({"steps": -5}, "steps must be an integer >= 1"),
+        ({"n_links": 0}, r"n_links must be an integer in \[1, 64\]"),
+        ({"steps": -5}, r"steps must be an integer in \[1, 1000000\]"),
         ({"integrator": "leapfrog"}, "unknown integrator 'leapfrog'"),
         ({"push": [0.01, 0.0]}, r"push must have shape \(3,\)"),
         ({"push": [0.01, 0, 0], "tip_impulse": [0.01, 0]}, "either push or tip_impulse"),

@@ -157,7 +157,7 @@ def test_tip_impulse_push_is_the_momentum_of_the_impulse() -> None:
     "kwargs, match",
     [
         ({"timestep": 0.0}, "timestep must be a finite number > 0 s"),
-        ({"steps": 0}, "steps must be an integer >= 1"),
+        ({"steps": 0}, r"steps must be an integer in \[1, 1000000\]"),
         ({"steps": 10.5}, "steps must be an integer"),
         ({"integrator": "verlet"}, "unknown integrator 'verlet'"),
         ({"fall_window": 4.0}, r"fall_window must be in \(0, pi\]"),

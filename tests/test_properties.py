@@ -20,7 +20,9 @@ def robots(draw, max_links: int = 5) -> ChainParams:
     # MuJoCo's compiler snaps an inertial offset below ~1e-6 m onto the body
     # frame (body_sameframe), so centres of mass start at 1e-4 of the length.
     fraction = st.one_of(st.just(0.0), st.floats(1e-4, 1.0))
-    fractions = np.array(draw(st.lists(fraction, min_size=n, max_size=n)))
+    # The last link's centre of mass stays off its joint: with c_n = 0 its factors have no effect and
+    # ChainParams refuses the robot (a degenerate robot, tests/test_bad_inputs.py).
+    fractions = np.array(draw(st.lists(fraction, min_size=n - 1, max_size=n - 1)) + [draw(st.floats(1e-4, 1.0))])
     return ChainParams.make(
         n,
         lengths=lengths,

@@ -122,7 +122,7 @@ def test_vector_bad_input() -> None:
         envs.step(np.ones((3, 1)))
     with pytest.raises(ValueError, match="outside the box"):
         envs.step(np.array([[1.1], [9.0]]))
-    with pytest.raises(ValueError, match="num_envs must be an integer >= 1"):
+    with pytest.raises(ValueError, match=r"num_envs must be an integer in \[1, 65536\]"):
         OscIdVectorEnv(0, n_links=1)
     with pytest.raises(ValueError, match="seed list must have 2 entries"):
         envs.reset(seed=[1, 2, 3])
