@@ -77,8 +77,8 @@ class OscIdVectorEnv(VectorEnv):
         self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """Reset every sub-env; `seed`: None, an int s (sub-env i gets s + i) or one seed per sub-env."""
-        if seed is None or is_integer(seed, 0):
-            seeds = [None if seed is None else int(seed) + i for i in range(self.num_envs)]
+        if seed is None or isinstance(seed, (int, np.integer)) and is_integer(seed, 0):
+            seeds: list[int | None] = [None if seed is None else int(seed) + i for i in range(self.num_envs)]
         elif isinstance(seed, (list, tuple)):
             if len(seed) != self.num_envs:
                 raise ValueError(f"seed list must have {self.num_envs} entries (one per sub-env), got {len(seed)}")
@@ -116,7 +116,7 @@ class OscIdVectorEnv(VectorEnv):
         for i, r in enumerate(results):
             infos = self._add_info(infos, {"final_obs": self.env.observe(r), "final_info": self.env.describe(r)}, i)
             infos = self._add_info(infos, self._reset_info, i)
-        obs = np.zeros(self.observation_space.shape, dtype=self.single_observation_space.dtype)
+        obs = np.zeros((self.num_envs, *self.env.observation_space.shape), dtype=np.float32)
         return obs, rewards, terminated, truncated, infos
 
     def close_extras(self, **kwargs: Any) -> None:

@@ -21,6 +21,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from osc_env.checks import as_real_array, show
+
 
 class UnitAction(gym.ActionWrapper):
     """The env's factor `Box(low, high)` as a float32 `Box(-1, 1)` of the same shape.
@@ -36,18 +38,17 @@ class UnitAction(gym.ActionWrapper):
             raise ValueError(f"UnitAction needs a bounded Box action space, got {box}")
         self.low = box.low.astype(np.float64)
         self.high = box.high.astype(np.float64)
+        self.shape: tuple[int, ...] = box.shape
         self.action_space = spaces.Box(-1.0, 1.0, shape=box.shape, dtype=np.float32)
 
     def action(self, action: Any) -> np.ndarray:
         """(2n - 1,) unit action in [-1, 1] -> factors in [low, high] (float64); a ValueError outside."""
-        try:
-            a = np.asarray(action, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"action must be {self.action_space.shape[0]} numbers in [-1, 1], got {action!r}") from exc
-        if a.shape != self.action_space.shape:
-            raise ValueError(f"action must have shape {self.action_space.shape}, got shape {a.shape}")
+        shape = self.shape
+        a = as_real_array("action", action, what=f"{shape[0]} numbers in [-1, 1]")
+        if a.shape != shape:
+            raise ValueError(f"action must have shape {shape}, got shape {a.shape}")
         if not np.all(np.isfinite(a)) or np.any(np.abs(a) > 1.0):
-            raise ValueError(f"action must be finite and in [-1, 1], got {a.tolist()}")
+            raise ValueError(f"action must be finite and in [-1, 1], got {show(action)}")
         return self.to_factors(a)
 
     def to_factors(self, a: np.ndarray) -> np.ndarray:

@@ -76,8 +76,9 @@ def run_ray(todo: list[RunSpec], workers: int, address: str | None, on_done: OnD
             import search
 
             modules = [str(Path(osc_env.__file__).parent), str(Path(search.__file__).parent)]
-            _init_within(ray, RAY_INIT_TIMEOUT_S, address=address, runtime_env={"py_modules": modules},
-                         log_to_driver=False)
+            _init_within(
+                ray, RAY_INIT_TIMEOUT_S, address=address, runtime_env={"py_modules": modules}, log_to_driver=False
+            )
         else:
             # Local workers import the project from the same tree as the driver.
             path = os.environ.get("PYTHONPATH")

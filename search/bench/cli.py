@@ -8,7 +8,7 @@ import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 from osc_env.options import env_option
 from search.bench.backends import run_local, run_ray
@@ -252,13 +252,15 @@ def _report(
     out = plan.out
     paths = sidecar_paths(out)
     table = summarize(mine, envs=plan.envs, strategies=plan.strategies)
-    atomic_write(
-        paths["md"],
-        lambda fh: fh.write(
-            f"# Benchmark: {', '.join(plan.strategies)} on {', '.join(plan.envs)}\n\n"
-            f"{len(mine)} runs, seeds 0..{args.seeds - 1}, results in `{out.name}`.\n\n{table}"
-        ),
+    text = (
+        f"# Benchmark: {', '.join(plan.strategies)} on {', '.join(plan.envs)}\n\n"
+        f"{len(mine)} runs, seeds 0..{args.seeds - 1}, results in `{out.name}`.\n\n{table}"
     )
+
+    def markdown(fh: IO[str]) -> None:
+        fh.write(text)
+
+    atomic_write(paths["md"], markdown)
     if not args.no_plots:
         with atomic_path(paths["error_png"]) as error_png, atomic_path(paths["ecdf_png"]) as ecdf_png:
             plot(mine, traces, envs=plan.envs, strategies=plan.strategies, error_png=error_png, ecdf_png=ecdf_png)

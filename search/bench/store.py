@@ -162,8 +162,14 @@ def load_records(out: Path) -> tuple[list[str] | None, dict[Key, RunRecord]]:
 def _bad_column(row: dict[str, str]) -> str | None:
     """The first column whose value alone fails to parse, to name it in the error."""
     probes: dict[str, Callable[[str], Any]] = {
-        "seed": int, "budget": int, "experiments": int, "falls": int, "best_fell": int,
-        "best_value": float, "max_gravity_error": float, "wall_s": float,
+        "seed": int,
+        "budget": int,
+        "experiments": int,
+        "falls": int,
+        "best_fell": int,
+        "best_value": float,
+        "max_gravity_error": float,
+        "wall_s": float,
         "box_low": lambda t: [float(v) for v in json.loads(t)],
         "box_high": lambda t: [float(v) for v in json.loads(t)],
         "env_options": json.loads,
