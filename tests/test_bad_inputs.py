@@ -182,12 +182,14 @@ def test_sweep_seeds_noise_and_randomize(capsys) -> None:
 
 
 @pytest.mark.parametrize("argv, message", CLI_CASES)
-def test_bad_cli_input_is_one_line_and_exit_code_2(argv: list, message: str, capsys) -> None:
+def test_bad_cli_input_is_one_line_and_exit_code_2(argv: list, message: str, capsys, tmp_path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
     assert oscid(argv) == 2
     out, err = capsys.readouterr()
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("oscid: error: ")
     assert re.search(message, lines[0]), lines[0]
+    assert out == "" and list(tmp_path.iterdir()) == []
 
 
 RESULTS_FILE_CASES = [

@@ -151,8 +151,9 @@ def test_record_puts_the_readings_in_info(env_id: str) -> None:
     vec = gym.make_vec(env_id, num_envs=2, steps=400, record=True)
     vec.reset(seed=0)
     *_, vinfo = vec.step(np.stack([a, np.concatenate([np.full(n, 1.1), np.ones(n - 1)])]))
-    np.testing.assert_array_equal(vinfo["qpos"][0], info["qpos"])
-    assert vinfo["qpos"][1].shape == (401, n)
+    final = vinfo["final_info"]  # Gymnasium's same-step convention: the step infos, batched, with masks
+    np.testing.assert_array_equal(final["qpos"][0], info["qpos"])
+    assert final["qpos"][1].shape == (401, n) and final["_qpos"].all()
 
 
 def test_objective_records_only_what_the_sensors_saw() -> None:

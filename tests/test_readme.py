@@ -27,7 +27,7 @@ README = ROOT / "README.md"
 PROGRAMS = ("oscid", "python", "bash", "pip")
 
 #: Commands run as written in the default suite.
-FAST = {"oscid sweep --env OscId-1dof 1.2 1.1 1.01 0.99"}
+FAST = {"oscid sweep --env OscId-1dof 1.2 1.1 1.01 0.99", "oscid --version"}
 #: Commands run as written under -m slow (minutes to an hour each).
 SLOW = {
     "bash scripts/bench.sh",
@@ -117,7 +117,10 @@ def test_python_block_runs_as_written(index: int, tmp_path: Path) -> None:
 def test_fast_command_runs_as_written(command: str, tmp_path: Path) -> None:
     proc = run(command, tmp_path, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    assert len(proc.stdout.strip().splitlines()) >= 5  # a header and one row per factor vector
+    if "sweep" in command:
+        assert len(proc.stdout.strip().splitlines()) >= 5  # a header and one row per factor vector
+    else:
+        assert proc.stdout.startswith("oscid 0.")
 
 
 def test_bench_runs_with_a_tiny_budget(tmp_path: Path) -> None:
