@@ -26,6 +26,7 @@ from osc_env.dynamics import Lumped, check_factors, kernel_columns, n_factors, s
 from osc_env.result import ExperimentResult, make_result, quiet_mujoco
 
 CHUNK = 256  # steps per measurement chunk: (CHUNK, n, N) buffers
+MAX_RECORD_BYTES = 4 * 2**30  # the readings `record=True` may keep for one batch (angles and rates)
 MIN_BATCH = 5  # smaller batches run one by one (same bits; Batch's per-step overhead costs more)
 SINGLE_THREAD_BELOW = 32  # thread hand-off per step outweighs the work below this many simulations
 
@@ -131,6 +132,12 @@ def run_batch(
             raise ValueError(f"seeds must have {count} entries (one per experiment), got {len(seeds)}")
         seed_list = [check_seed(int(s) if isinstance(s, np.integer) else s, cfg.noisy) for s in seeds]
     check_int("nthread", nthread, low=0, optional=True)
+    if record and count * (cfg.steps + 1) * n * 16 > MAX_RECORD_BYTES:
+        gib = count * (cfg.steps + 1) * n * 16 / 2**30
+        raise ValueError(
+            f"record=True for {count} experiments of {cfg.steps} steps would hold {gib:.1f} GiB of readings "
+            f"(at most {MAX_RECORD_BYTES / 2**30:g} GiB); record fewer experiments or steps"
+        )
     if count < min_batch:
         return [exp.run(f, push=p, seed=s, record=record) for f, p, s in zip(f_all, p_all, seed_list, strict=True)]
     if nthread is None:

@@ -10,14 +10,18 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from osc_env.checks import check_int, check_real
+from osc_env.checks import as_finite_array, check_int, check_real
 from osc_env.config import ExperimentConfig
 from osc_env.dynamics import Lumped, n_factors
 from osc_env.experiment import Experiment
 from osc_env.result import ExperimentResult
-from osc_env.robot import ChainParams
+from osc_env.robot import MAX_LINKS, ChainParams
 
 _CFG = ExperimentConfig()
+
+
+#: The most experiments in one session (the observation keeps a running summary, the history grows with it).
+MAX_SESSION = 100_000
 
 
 class OscIdSearchEnv(gym.Env):
@@ -143,13 +147,13 @@ class OscIdSearchEnv(gym.Env):
         fall_cost: float = 0.5,
         error_floor: float = 1e-4,
     ) -> None:
-        self.n_links = n = check_int("n_links", n_links, low=1)
+        self.n_links = n = check_int("n_links", n_links, low=1, high=MAX_LINKS)
         k = session_length
-        self.session_length = check_int("session_length", k, low=1)
+        self.session_length = check_int("session_length", k, low=1, high=MAX_SESSION)
         spread = mass_spread
         self.mass_spread = check_real("mass_spread", spread, low=0.0, high=1.0, high_open=True, constraint="in [0, 1)")
-        self.low = np.broadcast_to(np.asarray(low, dtype=float), (n,)).copy()
-        self.high = np.broadcast_to(np.asarray(high, dtype=float), (n,)).copy()
+        self.low = as_finite_array("low", low, (n,), what=f"a number or {n} gravity factors", broadcast=True)
+        self.high = as_finite_array("high", high, (n,), what=f"a number or {n} gravity factors", broadcast=True)
         if not (np.all(np.isfinite(self.low)) and np.all(np.isfinite(self.high)) and np.all(self.low < self.high)
                 and np.all(self.low > 0)):
             raise ValueError(f"need 0 < low < high, finite, got low={self.low.tolist()} high={self.high.tolist()}")

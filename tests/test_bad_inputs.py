@@ -517,3 +517,31 @@ def test_ray_init_that_never_answers_is_bounded(tmp_path, monkeypatch, capsys) -
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and re.search(rf"--ray-address '{address}': no Ray cluster answered within 2 s", err[0]), err
     server.close()
+
+
+SEARCH_ENV_CASES = [
+    ({"n_links": 10**6}, r"n_links must be an integer in \[1, 64\], got 1000000"),
+    ({"session_length": 10**9}, r"session_length must be an integer in \[1, 100000\], got 1000000000"),
+    ({"low": "0.5"}, "low must be a number or 1 gravity factors, got '0.5'"),
+    ({"high": [True]}, r"high must be a number or 1 gravity factors, got \[True\]"),
+    ({"low": [0.5, 0.6]}, r"low must have shape \(1,\), got shape \(2,\)"),
+    ({"high": float("inf")}, r"high must be finite, got \[inf\]"),
+    ({"steps": 10**7}, r"steps must be an integer in \[1, 1000000\], got 10000000"),
+]
+
+
+@pytest.mark.parametrize("kwargs, message", SEARCH_ENV_CASES)
+def test_bad_search_env_options(kwargs: dict, message: str, tmp_path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ValueError, match=message):
+        gym.make("OscIdSearch-1dof", **kwargs)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_memory_an_experiment_may_ask_for_is_bounded() -> None:
+    """Recording readings for many long experiments is refused before anything is allocated."""
+    exp = Experiment(ChainParams.make(3), ExperimentConfig(steps=1_000_000))
+    with pytest.raises(ValueError, match=r"record=True for 200 experiments of 1000000 steps would hold 8.9 GiB"):
+        exp.run_batch(np.full((200, 5), 1.1), record=True)
+    with pytest.raises(ValueError, match=r"num_envs must be an integer in \[1, 65536\], got 100000000"):
+        gym.make_vec("OscId-1dof", num_envs=10**8)
