@@ -42,6 +42,9 @@ import numpy as np
 
 #: The motion floor, as a fraction of the amplitude scale the push sets (see the module docstring).
 MEASURABLE = 1e-3
+#: Run the whole trigger on every channel, skipping the clean-channel shortcut (for the test that
+#: the shortcut changes no bit).
+_FULL_TRIGGER = False
 
 
 def motion_bands(
@@ -85,33 +88,63 @@ class _Crossings:
         np.multiply(x[1:], x[:-1], out=prod[1:])
         raw = prod < 0.0
         raw &= mask
+        crossings, seen, t = self._last_crossing(x, raw, t_prev, dt)
         if self.strict:
-            self._strict(x, raw, t_prev, dt)
+            self.count += crossings
+            self.last_event = np.where(seen, np.maximum(self.last_event, t), self.last_event)
             return
-        before = np.concatenate([self.prev[None], x[:-1]], axis=0)
+        # A channel whose every valid sample, and the one carried in, lies outside the band is
+        # "clean": its confirmed side is its sign throughout, so each raw crossing is an event and
+        # the trigger reduces to the strict count, bit for bit. Only the other channels (round-off,
+        # noise, a slow crossing that lingers inside the band) run the whole trigger.
+        outside = np.abs(x) > self.band
+        # (A channel carried in at exactly 0 with no side yet, as every q at t = 0, starts clean too:
+        # its first exit only sets the side.)
+        start_clean = (np.abs(self.prev) > self.band) | ((self.prev == 0.0) & (self.side == 0.0))
+        inside_valid = outside if mask.all() else outside | ~mask  # an invalid sample never spoils a channel
+        clean = inside_valid.all(axis=0) & start_clean & (not _FULL_TRIGGER)
+        hit = clean & seen
+        self.count += np.where(clean, crossings, 0)
+        self.last_event = np.where(hit, np.maximum(self.last_event, t), self.last_event)
+        self.last_raw = np.where(hit, np.maximum(self.last_raw, t), self.last_raw)
+        has = mask.any(axis=0)  # (1, N): any valid sample in this chunk
+        last = x.shape[0] - 1 - np.argmax(mask[::-1], axis=0)  # (1, N) index of the last valid sample
+        x_last = np.take_along_axis(x, np.broadcast_to(last, x.shape[1:])[None], axis=0)[0]
+        self.side = np.where(clean & has, np.sign(x_last), self.side)
+        if not clean.all():
+            sel = ~clean
+            full_mask = np.broadcast_to(mask, x.shape)
+            self._trigger(x[:, sel], outside[:, sel] & full_mask[:, sel], raw[:, sel], t_prev[:, :, 0], dt, sel)
+
+    def _trigger(
+        self, x: np.ndarray, exits: np.ndarray, raw: np.ndarray, t_prev: np.ndarray, dt: float, sel: np.ndarray
+    ) -> None:
+        """The whole Schmitt trigger on the C channels `sel` selects: x, exits, raw (K, C); t_prev (K, 1)."""
+        before = np.concatenate([self.prev[sel][None], x[:-1]], axis=0)
         with np.errstate(invalid="ignore", divide="ignore"):
             t_raw = np.where(raw, t_prev + dt * (before / (before - x)), 0.0)
         # Crossing times grow with time, so a running maximum carries the
         # last raw crossing forward.
-        t_last = np.maximum(np.maximum.accumulate(t_raw, axis=0), self.last_raw)
+        t_last = np.maximum(np.maximum.accumulate(t_raw, axis=0), self.last_raw[sel])
         # The side confirmed at each sample is the sign at the last exit from
         # the band: encode (sample index, sign) in one integer and carry the
         # largest forward.
-        exits = (np.abs(x) > self.band) & mask
-        steps = np.arange(x.shape[0])[:, None, None]
+        steps = np.arange(x.shape[0])[:, None]
         code = np.maximum.accumulate(np.where(exits, 2 * steps + (x > 0.0), -1), axis=0)
-        side = np.where(code >= 0, np.where(code % 2 == 1, 1.0, -1.0), self.side)
-        side_before = np.concatenate([self.side[None], side[:-1]], axis=0)
+        side0 = self.side[sel]
+        side = np.where(code >= 0, np.where(code % 2 == 1, 1.0, -1.0), side0)
+        side_before = np.concatenate([side0[None], side[:-1]], axis=0)
         event = exits & (side_before != 0.0) & (side != side_before)
-        self.count += event.sum(axis=0)
-        self.last_event = np.maximum(self.last_event, np.where(event, t_last, 0.0).max(axis=0))
-        self.side = side[-1]
-        self.last_raw = t_last[-1]
+        self.count[sel] += event.sum(axis=0)
+        self.last_event[sel] = np.maximum(self.last_event[sel], np.where(event, t_last, 0.0).max(axis=0))
+        self.side[sel] = side[-1]
+        self.last_raw[sel] = t_last[-1]
 
-    def _strict(self, x: np.ndarray, raw: np.ndarray, t_prev: np.ndarray, dt: float) -> None:
-        """Band 0: every strict sign change is an event (what the trigger reduces to), computed
-        directly: only the last crossing of each channel needs its interpolated time."""
-        self.count += raw.sum(axis=0)
+    def _last_crossing(
+        self, x: np.ndarray, raw: np.ndarray, t_prev: np.ndarray, dt: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per channel (n, N): the number of raw crossings, whether there was one, and the
+        interpolated time of the last (only the last needs its time)."""
         k = x.shape[0]
         seen = raw.any(axis=0)
         last = k - 1 - np.argmax(raw[::-1], axis=0)  # (n, N) index of the last crossing
@@ -119,7 +152,7 @@ class _Crossings:
         before = np.where(last == 0, self.prev, np.take_along_axis(x, np.maximum(last - 1, 0)[None], axis=0)[0])
         with np.errstate(invalid="ignore", divide="ignore"):
             t = t_prev[:, 0, 0][last] + dt * (before / (before - after))
-        self.last_event = np.where(seen, np.maximum(self.last_event, t), self.last_event)
+        return raw.sum(axis=0), seen, t
 
     def carry(self, x_last: np.ndarray, has: np.ndarray) -> None:
         self.prev = np.where(has[None, :], x_last, self.prev)

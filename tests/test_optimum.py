@@ -67,3 +67,38 @@ def test_a_wiggle_inside_the_band_counts_no_event() -> None:
             assert periods[0, 0] == 0 and freq[0, 0] == 0.0
         else:
             assert abs(freq[0, 0] - 1.0) < 0.02, freq
+
+
+def test_the_clean_channel_shortcut_changes_no_bit(monkeypatch) -> None:
+    """Channels that never enter the band skip the trigger's state machine; on random signals (smooth,
+    noisy, drifting, with exact zeros, falls mid-chunk, scalar and per-experiment bands) the results
+    equal the whole trigger's to the bit."""
+    from osc_env import measure
+
+    rng = np.random.default_rng(0)
+    for trial in range(200):
+        n, N, K = int(rng.integers(1, 4)), int(rng.integers(1, 7)), int(rng.integers(1, 40))
+        chunks = int(rng.integers(1, 5))
+        steps = K * chunks
+        t = np.arange(1, steps + 1) * 0.05
+        q = 10.0 ** rng.uniform(-12, -1, (1, n, N)) * np.sin(rng.uniform(0.1, 5, (1, n, N)) * t[:, None, None])
+        if trial % 4 == 1:
+            q = q + rng.normal(0, 1e-4, q.shape)
+        elif trial % 4 == 2:
+            q = q + 1e-3 * t[:, None, None] * rng.choice([0, 1], (1, n, N))
+        elif trial % 4 == 3:
+            q[rng.random(q.shape) < 0.05] = 0.0
+        v = np.diff(q, axis=0, prepend=q[:1])
+        q0 = np.where(rng.random((n, N)) < 0.5, 0.0, rng.normal(0, 1e-3, (n, N)))
+        v0 = rng.normal(0, 1e-2, (n, N))
+        valid = np.arange(steps)[:, None] < rng.integers(0, steps + 2, N)[None, :]
+        band = rng.choice([1e-8, 1e-4, 3e-3]) * (rng.uniform(0.5, 2, (1, N)) if trial % 2 else 1.0)
+        out = []
+        for full in (False, True):
+            monkeypatch.setattr(measure, "_FULL_TRIGGER", full)
+            m = Meter(q0, v0, 0.05, band_q=band, band_v=3 * band)
+            for c in range(chunks):
+                m.update(q[c * K : (c + 1) * K], v[c * K : (c + 1) * K], c * K + 1, valid[c * K : (c + 1) * K])
+            out.append(m.results())
+        for a, b in zip(*out, strict=True):
+            np.testing.assert_array_equal(a, b, err_msg=f"trial {trial}")
