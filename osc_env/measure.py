@@ -146,7 +146,7 @@ class _Crossings:
         """Per channel (n, N): the number of raw crossings, whether there was one, and the
         interpolated time of the last (only the last needs its time)."""
         k = x.shape[0]
-        seen = raw.any(axis=0)
+        seen = np.asarray(raw.any(axis=0))
         last = k - 1 - np.argmax(raw[::-1], axis=0)  # (n, N) index of the last crossing
         after = np.take_along_axis(x, last[None], axis=0)[0]
         before = np.where(last == 0, self.prev, np.take_along_axis(x, np.maximum(last - 1, 0)[None], axis=0)[0])
