@@ -86,9 +86,8 @@ def run(command: str, cwd: Path, *, env: dict[str, str] | None = None, timeout: 
 def fresh_copy(tmp_path: Path) -> Path:
     """The working tree as a fresh clone would have it: no .venv, no results, no caches."""
     out = tmp_path / "clone"
-    ignore = shutil.ignore_patterns(
-        ".git", ".venv", "results", "__pycache__", ".pytest_cache", ".mypy_cache", ".ruff_cache", ".hypothesis", "*.egg-info"
-    )
+    caches = ("__pycache__", ".pytest_cache", ".mypy_cache", ".ruff_cache", ".hypothesis", "*.egg-info")
+    ignore = shutil.ignore_patterns(".git", ".venv", "results", *caches)
     shutil.copytree(ROOT, out, ignore=ignore)
     return out
 
