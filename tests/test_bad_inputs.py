@@ -56,7 +56,7 @@ ENV_CASES = [
     ({"angle_noise": "0.1"}, "angle_noise must be a finite number >= 0 rad, got '0.1'"),
     ({"torque_noise": None}, "torque_noise must be a finite number >= 0 N m, got None"),
     ({"fall_window": True}, r"fall_window must be in \(0, pi\] rad, got True"),
-    ({"fall_penalty": 1e308}, "fall_penalty must be a positive finite number <= 1e300, got 1e\+308"),
+    ({"fall_penalty": 1e308}, r"fall_penalty must be a positive finite number <= 1e300, got 1e\+308"),
     ({"hysteresis": [3.0]}, r"hysteresis must be a finite number >= 0 noise standard deviations, got \[3.0\]"),
     ({"randomize": True}, r"randomize must be a relative spread in \[0, 0.5\), got True"),
     ({"push": [0.01, True, 0]}, r"push must be 3 joint velocities \(rad/s\), got \[0.01, True, 0\]"),
@@ -545,3 +545,47 @@ def test_memory_an_experiment_may_ask_for_is_bounded() -> None:
         exp.run_batch(np.full((200, 5), 1.1), record=True)
     with pytest.raises(ValueError, match=r"num_envs must be an integer in \[1, 65536\], got 100000000"):
         gym.make_vec("OscId-1dof", num_envs=10**8)
+
+
+def _vector_reset(seed: object) -> None:
+    gym.make_vec("OscId-1dof", num_envs=2, steps=50).reset(seed=seed)
+
+
+def _unit_step(action: object) -> None:
+    env = gym.make("OscIdUnit-1dof", steps=50)
+    env.reset(seed=0)
+    env.step(action)
+
+
+def _frames_without_record() -> None:
+    from osc_env.plotting import save_animation
+
+    env = gym.make("OscId-1dof", render_mode="rgb_array", steps=50)
+    env.reset(seed=0)
+    env.step([1.1])
+    save_animation(env.unwrapped, "run.gif")
+
+
+#: The classes with their own entry points: rendering (1), the vector env's seeds (3), the
+#: learner's unit action (7), frames of one experiment (8).
+ENTRY_CASES = [
+    (lambda: gym.make("OscId-2dof", render_mode="human"), "unknown render_mode 'human': OscId has no on-screen viewer"),
+    (lambda: gym.make("OscId-2dof", render_mode="rgb_array_list"), "unknown render_mode 'rgb_array_list'"),
+    (lambda: _vector_reset([1, 2, 3]), r"seed list must have 2 entries \(one per sub-env\), got 3"),
+    (lambda: _vector_reset([1, -1]), "seeds must be non-negative integers or None, got -1"),
+    (lambda: _vector_reset([1, True]), "seeds must be non-negative integers or None, got True"),
+    (lambda: _vector_reset(2.5), "seed must be None, a non-negative integer or a list of 2, got 2.5"),
+    (lambda: _unit_step([1.5]), r"action must be finite and in \[-1, 1\], got \[1.5\]"),
+    (lambda: _unit_step(["0.1"]), r"action must be 1 numbers in \[-1, 1\], got \['0.1'\]"),
+    (lambda: _unit_step([np.nan]), r"action must be finite and in \[-1, 1\], got \[nan\]"),
+    (_frames_without_record, "no recorded experiment: make the env with record=True and call step first"),
+]
+
+
+@pytest.mark.parametrize("call, message", ENTRY_CASES)
+def test_bad_input_at_the_other_entry_points(call, message: str, tmp_path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ValueError, match=message) as caught:
+        call()
+    assert "\n" not in str(caught.value)
+    assert list(tmp_path.iterdir()) == []
