@@ -29,8 +29,11 @@ _REPR.maxother = 80
 
 def show(value: object) -> str:
     """`repr(value)`, shortened to one readable line (huge ints and long lists elided)."""
-    if isinstance(value, np.ndarray):
-        return np.array2string(value, threshold=12, max_line_width=10**6).replace("\n", "")
+    if isinstance(value, np.ndarray):  # shown as the list it holds, like the sequence a user passes
+        if value.size <= 12:
+            return show(value.tolist())
+        head = ", ".join(show(v) for v in value.ravel()[:6].tolist())
+        return f"an array of shape {value.shape}: [{head}, ...]"
     return " ".join(_REPR.repr(value).split())
 
 
