@@ -12,7 +12,9 @@ and 3-DOF 5000-step experiments:
   then the peak memory of an N = 1024 3-DOF batch without trajectories, in
   a fresh process: its peak RSS (imports included) and the peak of the
   allocations the run itself made (tracemalloc); and last `batched_3dof_exp_per_s` (best N) and
-  `ratio_batched_vs_ceiling` (3-DOF, at that N).
+  `ratio_batched_vs_ceiling` (3-DOF, at that N); then the serial arms'
+figures of `benchmarks/throughput_arms.py` (`batched_ur5e_exp_per_s`,
+`ratio_batched_vs_ceiling_ur5e`, ...).
 
 Each figure is the best of `--repeats` runs (the machine is shared; the best
 is the least disturbed). `--quick` uses N = 64 and 256, one repeat, and a
@@ -155,6 +157,11 @@ def main() -> None:
     print(f"peak_traced_alloc_mb_3dof_n1024: {traced:.1f}")
     print(f"batched_3dof_exp_per_s: {best_3dof[0]:.1f}")
     print(f"ratio_batched_vs_ceiling: {best_3dof[1]:.3f}")
+    sys.stdout.flush()
+
+    from throughput_arms import report as report_arms  # benchmarks/throughput_arms.py: the serial arms
+
+    report_arms((64,) if args.quick else (64, 256), repeats)
 
 
 if __name__ == "__main__":

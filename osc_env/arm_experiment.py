@@ -64,6 +64,22 @@ def _unsupported(config: ExperimentConfig) -> None:
         )
 
 
+def _unused_stages(model: mujoco.MjModel, config: ExperimentConfig, limits: bool) -> int:
+    """Disable flags for the pipeline stages this experiment never uses (results unchanged, steps cheaper).
+
+    No equality constraints, springs or sensors are read; without friction
+    and active joint limits there are no constraints at all, without damping
+    no damper.
+    """
+    d = mujoco.mjtDisableBit
+    flags = d.mjDSBL_EQUALITY | d.mjDSBL_SPRING | d.mjDSBL_SENSOR | d.mjDSBL_CLAMPCTRL
+    if config.frictionloss == 0 and not limits and model.neq == 0 and model.ntendon == 0:
+        flags |= d.mjDSBL_CONSTRAINT | d.mjDSBL_FRICTIONLOSS
+    if config.damping == 0:
+        flags |= d.mjDSBL_DAMPER
+    return int(flags)
+
+
 class ArmExperiment:
     """A serial arm, its upright pose, factors and experiment rules, built once.
 
@@ -101,6 +117,7 @@ class ArmExperiment:
         m.dof_frictionloss[:] = cfg.frictionloss
         m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_ACTUATION) | int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
         self.arm = ArmModel(m, pose=pose, start=start, joint_limits=joint_limits)
+        m.opt.disableflags |= _unused_stages(m, cfg, self.arm.limits_active)
         self.model = m
         self.n = self.arm.n
         self.factor_names = list(self.arm.factor_names)

@@ -1,0 +1,117 @@
+"""Experiments per second on the serial arms (UR5e, iiwa 14), against MuJoCo's open-loop ceiling.
+
+Prints, for each arm and N simulations of 5000 steps:
+
+  `batched_{arm}_n{N}_exp_per_s`: `ArmExperiment.run_batch` (standing factors);
+  `ceiling_{arm}_n{N}_exp_per_s`: the same model stepped open loop by one
+      `Batch.step(nstep=steps)` call (no compensation, no per-step Python;
+      gravity off so the arm drifts rather than falls);
+  `estimate_models_{arm}_n{N}_exp_per_s`: the other design, a second batch of
+      per-simulation estimate models (body masses and inertias expanded and
+      scaled) whose `forward` to the velocity stage gives each compensation;
+and last `batched_{arm}_exp_per_s` (best N) and `ratio_batched_vs_ceiling_{arm}`
+(at that N). `main()` runs it alone; `benchmarks/throughput.py` calls
+`report()` after its planar figures. Best of `repeats` runs each.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import sys
+import time
+from collections.abc import Callable
+
+import mujoco
+import numpy as np
+from mujoco.batch import Batch
+
+from osc_env.arm import load_arm_params, make_arm_model
+from osc_env.arm_experiment import ArmExperiment
+
+
+def _best(fn: Callable[[], object], repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def _experiment(name: str) -> ArmExperiment:
+    p = load_arm_params(name)
+    return ArmExperiment(make_arm_model(p), pose=p.get("upright_pose"), start=p.get("upright_start"))
+
+
+def _factors(n: int, count: int) -> np.ndarray:
+    """Standing factor vectors, each slightly different."""
+    return np.ones((count, n)) * (1.05 + 0.1 * np.linspace(0.0, 1.0, count))[:, None]
+
+
+def ceiling(exp: ArmExperiment, count: int) -> None:
+    """The same arm, open loop: one multi-step call, MuJoCo's fastest way through the horizon.
+
+    Gravity is switched off in this copy so that the uncompensated arm drifts
+    with the push instead of falling and blowing up (gravity costs nothing
+    measurable in the pipeline).
+    """
+    model = copy.deepcopy(exp.model)
+    model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_GRAVITY)
+    batch = Batch(model, nsim=count, nthread=0)
+    batch.bind("qpos")[:] = exp.arm.pose.qpos
+    batch.bind("qvel")[:] = exp.push
+    batch.step(nstep=exp.config.steps)
+
+
+def estimate_models(exp: ArmExperiment, factors: np.ndarray) -> None:
+    """The alternative compensation: per-simulation estimate models, one forward per step (no fall rule, no meter)."""
+    count, ids = len(factors), exp.arm.body_ids
+    plant = Batch(exp.model, nsim=count, nthread=0)
+    est = Batch(exp.model, nsim=count, nthread=0)
+    est.expand("body_mass")[:, ids] *= factors
+    est.expand("body_inertia")[:, ids] *= factors[:, :, None]
+    qpos, qvel, applied = plant.bind("qpos"), plant.bind("qvel"), plant.bind("qfrc_applied")
+    eq, ev, eb = est.bind("qpos"), est.bind("qvel"), est.bind("qfrc_bias")
+    qpos[:] = exp.arm.pose.qpos
+    qvel[:] = exp.push
+    vel = int(mujoco.mjtStage.mjSTAGE_VEL)
+    for _ in range(exp.config.steps):
+        eq[:] = qpos
+        ev[:] = qvel
+        est.forward(stage=vel)
+        applied[:] = eb
+        plant.step()
+
+
+def report(sizes: tuple[int, ...] = (64, 256), repeats: int = 1, arms: tuple[str, ...] = ("ur5e", "iiwa14")) -> None:
+    """Print the arm figures (see the module docstring)."""
+    for name in arms:
+        exp = _experiment(name)
+        exp.run_batch(_factors(exp.n, 2))  # compile the kernel outside the timings
+        best = (0.0, 0.0)
+        for count in sizes:
+            f = _factors(exp.n, count)
+            t_batch = _best(lambda: exp.run_batch(f), repeats)  # noqa: B023
+            t_ceil = _best(lambda: ceiling(exp, count), repeats)  # noqa: B023
+            t_est = _best(lambda: estimate_models(exp, f), repeats)  # noqa: B023
+            print(f"batched_{name}_n{count}_exp_per_s: {count / t_batch:.1f}")
+            print(f"ceiling_{name}_n{count}_exp_per_s: {count / t_ceil:.1f}")
+            print(f"estimate_models_{name}_n{count}_exp_per_s: {count / t_est:.1f}")
+            if count / t_batch > best[0]:
+                best = (count / t_batch, t_ceil / t_batch)
+            sys.stdout.flush()
+        print(f"batched_{name}_exp_per_s: {best[0]:.1f}")
+        print(f"ratio_batched_vs_ceiling_{name}: {best[1]:.3f}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--quick", action="store_true", help="N = 64 only")
+    parser.add_argument("--repeats", type=int, default=2, help="runs per figure, best taken (default 2)")
+    args = parser.parse_args()
+    report((64,) if args.quick else (64, 256), 1 if args.quick else args.repeats)
+
+
+if __name__ == "__main__":
+    main()
