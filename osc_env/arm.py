@@ -478,7 +478,9 @@ class ArmModel:
         Each step solves (H^T H + lambda I) dq = -H^T tau with H = sum_b G_b,
         the exact gravity Hessian (singular at upright along neutral joints,
         hence the damping lambda = 1e-9 of its largest entry squared), and halves
-        the step until the residual decreases. Raises ValueError if the
+        the step until the residual decreases; it stops at round-off (1e-15 of
+        the arm's gravity scale sum_b m_b g r_b) or when the residual no longer
+        falls. Raises ValueError if the
         residual does not reach 1e-12 of the arm's gravity scale, or if the
         equilibrium found is not upright (no unstable direction, or the moving
         bodies' mass centre below the first joint: the arm hangs).
@@ -486,20 +488,16 @@ class ArmModel:
         q = np.array(start, dtype=float)
         scale = self.gravity_scale()
         tau = self.gravity_torque(q)
-        for it in range(iterations):
-            res = float(np.max(np.abs(tau)))
-            if res <= 1e-12 * scale:
-                H = self.gravity_jacobians(q).sum(axis=0)
-                if np.linalg.eigvalsh(H).min() >= -1e-9 * scale or not self.stands_up(q):
-                    raise ValueError(
-                        f"the equilibrium found from {start.tolist()} at {q.tolist()} is not upright (gravity has no "
-                        "unstable direction there); give a start nearer the upright pose"
-                    )
-                return Pose(q, res, f"newton ({it} iterations)")
+        res = float(np.max(np.abs(tau)))
+        it = 0
+        # Iterate until the residual reaches round-off or stops falling.
+        for it in range(1, iterations + 1):  # noqa: B007
+            if res <= 1e-15 * scale:
+                break
             H = self.gravity_jacobians(q).sum(axis=0)
             lam = 1e-9 * float(np.max(np.abs(H))) ** 2 + 1e-300
             dq = -np.linalg.solve(H.T @ H + lam * np.eye(self.n), H.T @ tau)
-            step = 1.0
+            step, trial = 1.0, tau
             for _ in range(30):
                 trial = self.gravity_torque(q + step * dq)
                 if np.max(np.abs(trial)) < res:
@@ -507,12 +505,20 @@ class ArmModel:
                 step /= 2
             else:
                 break
-            q = q + step * dq
-            tau = self.gravity_torque(q)
-        raise ValueError(
-            f"no upright equilibrium found from {start.tolist()}: after Newton's method the gravity torque is still "
-            f"{float(np.max(np.abs(tau))):.3g} N m at {q.tolist()}; give the pose or a better start"
-        )
+            q, tau = q + step * dq, trial
+            res = float(np.max(np.abs(tau)))
+        if not res <= 1e-12 * scale:
+            raise ValueError(
+                f"no upright equilibrium found from {start.tolist()}: after Newton's method the gravity torque is "
+                f"still {res:.3g} N m at {q.tolist()}; give the pose or a better start"
+            )
+        H = self.gravity_jacobians(q).sum(axis=0)
+        if np.linalg.eigvalsh(H).min() >= -1e-9 * scale or not self.stands_up(q):
+            raise ValueError(
+                f"the equilibrium found from {start.tolist()} at {q.tolist()} is not upright (the arm hangs: no "
+                "unstable direction, or its mass centre below the first joint); give a start nearer the upright pose"
+            )
+        return Pose(q, res, f"newton ({it} iterations)")
 
     def stands_up(self, q: np.ndarray) -> bool:
         """Whether the moving bodies' mass centre is above the first joint's anchor at q."""
