@@ -59,7 +59,7 @@ def load_arm_params(name: str | Path) -> dict[str, Any]:
     for the Newton search).
     """
     if isinstance(name, str) and name in SHIPPED_ARMS:
-        text = resources.files("osc_env").joinpath("arms", f"{name}.json").read_text()
+        text = resources.files("osc_env").joinpath("arms").joinpath(f"{name}.json").read_text()
     else:
         path = Path(name)
         if not path.is_file():
@@ -74,7 +74,7 @@ def load_arm_params(name: str | Path) -> dict[str, Any]:
     return params
 
 
-def _vec(values: Sequence[float], n: int, what: str) -> str:
+def _vec(values: Sequence[float] | np.ndarray, n: int, what: str) -> str:
     arr = np.asarray(values, dtype=float)
     if arr.shape != (n,) or not np.all(np.isfinite(arr)):
         raise ValueError(f"{what} must be {n} finite numbers, got {values!r}")

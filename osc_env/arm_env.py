@@ -197,13 +197,13 @@ class OscIdArmEnv(gym.Env):
         self.factor_names = list(exp.factor_names)
         self.identifiable = exp.identifiable.copy()
         self.loaded = exp.arm.loaded.copy()
-        self.action_space = spaces.Box(FACTOR_LOW, FACTOR_HIGH, shape=(n,), dtype=np.float64)
+        self.action_space: spaces.Box = spaces.Box(FACTOR_LOW, FACTOR_HIGH, shape=(n,), dtype=np.float64)
         dt, steps = self.config.timestep, self.config.steps
         low = np.zeros(3 * n + 2, dtype=np.float32)
         high = np.concatenate([np.full(n, np.pi / dt), np.full(n, steps), np.full(n, 2 * np.pi), [1.0, 1.0]]).astype(
             np.float32
         )
-        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        self.observation_space: spaces.Box = spaces.Box(low, high, dtype=np.float32)
         self._renderer: mujoco.Renderer | None = None
         self._qpos = exp.arm.pose.qpos.copy()
         self.last_result: ExperimentResult | None = None

@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import copy
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import mujoco
@@ -250,18 +250,19 @@ class ArmExperiment:
         # crossings of q - q*, but not those of qdot and qddot.
         meter = cfg.meter(p_all.T.copy(), np.zeros((n, count)))
         v_prev = p_all.copy()
-        traj_q = traj_v = None
+        rows = steps + 1 if record else 0
+        traj_q = np.zeros((count, rows, n))
+        traj_v = np.zeros((count, rows, n))
         if record:
-            traj_q = np.zeros((count, steps + 1, n))
-            traj_v = np.zeros((count, steps + 1, n))
             traj_v[:, 0] = p_all
         threshold = self.height0 - self.fall_drop
         first = 1
         everyone = True
+        kernel: Callable[..., None] = compensate  # compiled: numba's dispatcher
         with quiet_mujoco() as warned:
             for k in range(1, steps + 1):
                 j = k - first
-                compensate(*fields, qvel, bias, weights, body_ids, gravity, alive, tau)
+                kernel(*fields, qvel, bias, weights, body_ids, gravity, alive, tau)
                 n_warned = len(warned)
                 if everyone:
                     applied[:] = tau
