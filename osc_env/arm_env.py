@@ -13,7 +13,8 @@ from gymnasium import spaces
 
 from osc_env.arm import load_arm_params, make_arm_model
 from osc_env.arm_experiment import FACTOR_HIGH, FACTOR_LOW, ArmExperiment
-from osc_env.experiment import ExperimentConfig, ExperimentResult
+from osc_env.config import ExperimentConfig
+from osc_env.result import ExperimentResult
 from osc_env.scoring import DEFAULT_FALL_PENALTY, check_fall_penalty, reward
 
 OPTIONS = (

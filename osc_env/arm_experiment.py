@@ -45,8 +45,10 @@ from mujoco.batch import Batch
 
 from osc_env.arm import ArmModel, compensate, load_mjcf
 from osc_env.checks import is_integer
-from osc_env.experiment import DEFAULT_PUSH, ExperimentConfig, ExperimentResult, make_result, quiet_mujoco
+from osc_env.config import DEFAULT_PUSH, ExperimentConfig
+from osc_env.result import ExperimentResult, make_result, quiet_mujoco
 from osc_env.robot import INTEGRATORS
+from osc_env.space import FactorSpace
 
 CHUNK = 256  # steps per measurement chunk
 #: A joint whose |q - q*| never exceeds this (rad) did not move measurably: frequency 0, no periods.
@@ -138,6 +140,13 @@ class ArmExperiment:
     @property
     def n_factors(self) -> int:
         return self.n
+
+    @property
+    def space(self) -> FactorSpace:
+        """The factors for search: the bodies, gravity mask = the identifiable ones, no Coriolis factors, no chain."""
+        return FactorSpace(
+            tuple(self.factor_names), tuple(bool(x) for x in self.identifiable), (False,) * self.n, chain=None
+        )
 
     def check_push(self, push: Sequence[float] | np.ndarray) -> np.ndarray:
         """A push as a finite (n,) array of joint velocities, or a ValueError."""

@@ -12,7 +12,7 @@ from gymnasium.utils.env_checker import check_env
 import osc_env  # noqa: F401  (registers the ids)
 from osc_env.arm import SHIPPED_ARMS, ArmModel, estimate_bias, load_arm_params, load_mjcf, make_arm_model
 from osc_env.arm_experiment import ArmExperiment
-from osc_env.experiment import ExperimentConfig
+from osc_env.config import ExperimentConfig
 
 
 def _experiment(name: str, **config: object) -> ArmExperiment:

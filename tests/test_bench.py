@@ -227,6 +227,7 @@ def test_module_entry_point_exit_code(tmp_path: Path) -> None:
 # -- the claim on the real envs ------------------------------------------------------------------
 
 
+@pytest.mark.slow  # 30-125 s: the benchmark's claim on the real envs
 def test_cmaes_and_grid_beat_random_on_every_env(tmp_path: Path) -> None:
     out = tmp_path / "bench.csv"
     argv = ["--strategies", "grid,cmaes,random", "--seeds", "3", "--budget", "100", "--workers", "2"]
@@ -257,14 +258,15 @@ def test_a_failing_strategy_is_recorded_not_fatal(tmp_path, capsys) -> None:
     """A strategy that raises becomes a row with its error; the other runs finish."""
     import csv
 
-    from search.base import STRATEGIES, Strategy, register
+    from search.base import Strategy
     from search.bench import main as bench
+    from search.registry import STRATEGIES, register
 
     if "always-fails" not in STRATEGIES:
 
         @register("always-fails")
         class AlwaysFails(Strategy):
-            def ask(self):
+            def _propose(self):
                 raise RuntimeError("solver said no")
 
     out = tmp_path / "f.csv"
