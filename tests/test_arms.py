@@ -299,3 +299,26 @@ def test_bad_actions_raise() -> None:
     for bad, match in (([1.0] * 6, "shape"), ([1.0] * 6 + [np.nan], "finite"), ([1.0] * 6 + [3.0], "outside")):
         with pytest.raises(ValueError, match=match):
             env.step(bad)
+
+
+def test_the_benchmark_runs_on_an_arm_and_skips_the_planar_baselines(tmp_path, capsys) -> None:  # noqa: ANN001
+    import csv
+
+    from search.bench.cli import main
+
+    out = tmp_path / "arm.csv"
+    argv = ["--strategies", "bisection", "random", "least-squares", "--envs", "OscId-ur5e", "--budget", "4"]
+    argv += ["--seeds", "2", "--env-option", "steps=300", "--workers", "1", "--quiet", "--out", str(out)]
+    assert main(argv) == 0
+    err = capsys.readouterr().err
+    assert err.count("least-squares does not apply to OscId-ur5e") == 1 and "planar chain" in err
+    with out.open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert sorted(r["strategy"] for r in rows) == ["bisection", "bisection", "random", "random"]
+    assert all(r["error"] == "" for r in rows)
+    assert len({r["box_low"] for r in rows}) == 2  # the box is drawn per seed
+    env = gym.make("OscId-ur5e", steps=300).unwrapped
+    for r in rows:
+        errs = [float(r[f"err_{name}"]) for name in env.factor_names]
+        seen = max(e for e, s in zip(errs, env.identifiable, strict=True) if s)
+        assert float(r["max_gravity_error"]) == seen  # scored on the identifiable bodies only

@@ -12,7 +12,7 @@ from typing import Any
 
 from osc_env.options import env_option
 from search.bench.backends import run_local, run_ray
-from search.bench.record import Key, RunRecord, RunSpec, header_for, links_in_header
+from search.bench.record import Key, RunRecord, RunSpec, chain_factor_names, factor_names_in_header, header_for
 from search.bench.report import plot, summarize
 from search.bench.store import (
     BenchError,
@@ -98,6 +98,7 @@ class _Plan:
     envs: list[str]
     specs: list[RunSpec]
     max_links: int
+    arm_factors: list[str]  # the serial arms' factor (body) names, in env order
     out: Path
 
 
@@ -121,10 +122,26 @@ def noise_options(level: float, options: dict[str, Any]) -> dict[str, float]:
     return {name: scale * level for name, scale in NOISE_SCALES.items()}
 
 
+def _applies(strategy: str, space: Any) -> str:
+    """Why `strategy` cannot search `space` (its constructor's ValueError, e.g. a planar-chain baseline on an arm),
+    or "" when it can."""
+    import numpy as np
+
+    from search.registry import make_strategy
+
+    low, high = np.full(space.dim, 0.8), np.full(space.dim, 1.6)
+    try:
+        make_strategy(strategy, space=space, low=low, high=high, budget=1, seed=0)
+    except ValueError as exc:
+        return str(exc)
+    return ""
+
+
 def _plan(args: argparse.Namespace) -> _Plan:
     import gymnasium as gym
 
     import osc_env
+    from osc_env.arm_env import OscIdArmEnv
     from osc_env.env import OscIdEnv
 
     osc_env.register_envs()
@@ -145,28 +162,41 @@ def _plan(args: argparse.Namespace) -> _Plan:
         raise BenchError(f"--workers must be >= 1, got {args.workers}")
     options = dict(args.env_option)
     options.update(noise_options(args.noise, options))
-    max_links = 1
+    max_links = 0
+    known_ids = ", ".join(sorted([*osc_env.ENV_IDS, *osc_env.ARM_ENV_IDS]))
+    arm_factors: list[str] = []
+    spaces: dict[str, Any] = {}
     for e in envs:
         if e not in gym.registry:
-            raise BenchError(f"unknown env {e!r}; registered OscId envs: {', '.join(sorted(osc_env.ENV_IDS))}")
+            raise BenchError(f"unknown env {e!r}; registered OscId envs: {known_ids}")
         try:
             env = gym.make(e, **options)
         except (ValueError, TypeError) as exc:
             raise BenchError(f"env {e!r} rejects --env-option {options}: {exc}") from exc
-        if not isinstance(env.unwrapped, OscIdEnv):
+        u = env.unwrapped
+        if isinstance(u, OscIdArmEnv):
+            arm_factors.extend(u.factor_names)
+        elif isinstance(u, OscIdEnv):
+            max_links = max(max_links, int(u.n_links))
+        else:
             env.close()
-            raise BenchError(f"env {e!r} is not a one-experiment OscId env; choose from {', '.join(osc_env.ENV_IDS)}")
-        max_links = max(max_links, int(env.unwrapped.n_links))
+            raise BenchError(f"env {e!r} is not a one-experiment OscId env; choose from {known_ids}")
+        spaces[e] = u.experiment.space
         env.close()
     out = Path(args.out)
     check_writable(out, DEFAULT_OUT)
+    applies = {(s, e): _applies(s, spaces[e]) for e in envs for s in dict.fromkeys(strategies)}
+    for (s, e), why in applies.items():
+        if why:
+            print(f"oscid bench: {s} does not apply to {e}, skipped: {why}", file=sys.stderr)
     specs = [
         RunSpec(s, e, seed, args.budget, options)
         for e in envs
         for s in dict.fromkeys(strategies)
+        if not applies[s, e]
         for seed in range(args.seeds)
     ]
-    return _Plan(list(dict.fromkeys(strategies)), list(dict.fromkeys(envs)), specs, max_links, out)
+    return _Plan(list(dict.fromkeys(strategies)), list(dict.fromkeys(envs)), specs, max_links, arm_factors, out)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -188,8 +218,10 @@ def _execute(args: argparse.Namespace, plan: _Plan) -> int:
     out = plan.out
     header, rows = load_records(out)
     traces = load_traces(sidecar_paths(out)["traces"])
-    max_links = max(plan.max_links, links_in_header(header) if header else 1)
-    header = header_for(max_links)
+    known = factor_names_in_header(header) if header else []
+    max_links = max(plan.max_links, sum(1 for c in known if c.startswith("f_g")))
+    chain = chain_factor_names(max_links) if max_links else []
+    header = header_for(chain + [c for c in [*known, *plan.arm_factors] if c not in chain])
     traces = {k: v for k, v in traces.items() if k in rows}
     # Start from a clean file: drops a torn line and widens the header if needed.
     write_canonical(out, header, rows, traces, envs=plan.envs, strategies=plan.strategies)

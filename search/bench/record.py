@@ -64,23 +64,27 @@ class RunSpec:
         return (self.strategy, self.env, str(self.seed), str(self.budget), self.options_json)
 
 
-def factor_columns(max_links: int) -> list[str]:
-    """The factor and error columns for chains of up to `max_links` links: gravity, Coriolis, then errors."""
+def chain_factor_names(max_links: int) -> list[str]:
+    """The factor names of planar chains of up to `max_links` links: gravity first, then Coriolis."""
     space = FactorSpace.for_chain(max_links)
     gravity = [c for c, g in zip(space.names, space.gravity, strict=True) if g]
-    others = [c for c, g in zip(space.names, space.gravity, strict=True) if not g]
-    ordered = gravity + others
+    return gravity + [c for c, g in zip(space.names, space.gravity, strict=True) if not g]
+
+
+def factor_columns(names: Sequence[str]) -> list[str]:
+    """The factor and error columns for these factor names (each once, in order): factors, then errors."""
+    ordered = list(dict.fromkeys(names))
     return ordered + [f"err_{c}" for c in ordered]
 
 
-def header_for(max_links: int) -> list[str]:
-    """The CSV header for chains of up to `max_links` links."""
-    return [*KEY_COLUMNS, *RUN_COLUMNS, *factor_columns(max_links), "wall_s"]
+def header_for(names: Sequence[str]) -> list[str]:
+    """The CSV header for runs whose factors are among `names` (a chain's `f_g*`, `f_c*`, an arm's bodies)."""
+    return [*KEY_COLUMNS, *RUN_COLUMNS, *factor_columns(names), "wall_s"]
 
 
-def links_in_header(header: Sequence[str]) -> int:
-    """The largest chain a header has columns for."""
-    return sum(1 for c in header if c.startswith("f_g"))
+def factor_names_in_header(header: Sequence[str]) -> list[str]:
+    """The factor names a header has columns for, in its order."""
+    return [c[len("err_") :] for c in header if c.startswith("err_")]
 
 
 def _float_text(x: float | None) -> str:
