@@ -5,7 +5,8 @@ Prints, for each arm and N simulations of 5000 steps:
   `batched_{arm}_n{N}_exp_per_s`: `ArmExperiment.run_batch` (standing factors);
   `ceiling_{arm}_n{N}_exp_per_s`: the same model stepped open loop by one
       `Batch.step(nstep=steps)` call (no compensation, no per-step Python;
-      gravity off so the arm drifts rather than falls);
+      gravity off so the arm drifts rather than falls), the faster of one
+      thread and all CPUs;
   `estimate_models_{arm}_n{N}_exp_per_s`: the other design, a second batch of
       per-simulation estimate models (body masses and inertias expanded and
       scaled) whose `forward` to the velocity stage gives each compensation;
@@ -49,7 +50,7 @@ def _factors(n: int, count: int) -> np.ndarray:
     return np.ones((count, n)) * (1.05 + 0.1 * np.linspace(0.0, 1.0, count))[:, None]
 
 
-def ceiling(exp: ArmExperiment, count: int) -> None:
+def ceiling(exp: ArmExperiment, count: int, nthread: int = 0) -> None:
     """The same arm, open loop: one multi-step call, MuJoCo's fastest way through the horizon.
 
     Gravity is switched off in this copy so that the uncompensated arm drifts
@@ -58,7 +59,7 @@ def ceiling(exp: ArmExperiment, count: int) -> None:
     """
     model = copy.deepcopy(exp.model)
     model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_GRAVITY)
-    batch = Batch(model, nsim=count, nthread=0)
+    batch = Batch(model, nsim=count, nthread=nthread)
     batch.bind("qpos")[:] = exp.arm.pose.qpos
     batch.bind("qvel")[:] = exp.push
     batch.step(nstep=exp.config.steps)
@@ -93,7 +94,8 @@ def report(sizes: tuple[int, ...] = (64, 256), repeats: int = 1, arms: tuple[str
         for count in sizes:
             f = _factors(exp.n, count)
             t_batch = _best(lambda: exp.run_batch(f), repeats)  # noqa: B023
-            t_ceil = _best(lambda: ceiling(exp, count), repeats)  # noqa: B023
+            # The ceiling on its faster thread count (one thread can win on a loaded machine).
+            t_ceil = min(_best(lambda: ceiling(exp, count, t), repeats) for t in (0, 1))  # noqa: B023
             t_est = _best(lambda: estimate_models(exp, f), repeats)  # noqa: B023
             print(f"batched_{name}_n{count}_exp_per_s: {count / t_batch:.1f}")
             print(f"ceiling_{name}_n{count}_exp_per_s: {count / t_ceil:.1f}")

@@ -54,6 +54,9 @@ CHUNK = 256  # steps per measurement chunk
 #: A joint whose |q - q*| never exceeds this (rad) did not move measurably: frequency 0, no periods.
 STILL = 1e-9
 FACTOR_LOW = 0.5
+#: Below this many simulations one thread beats all CPUs: the hand-off to the pool every step costs more than it
+#: saves (UR5e, 2 cores: N = 64 ran 49 exp/s on one thread, 32 on two; N = 256, 51 and 50).
+SINGLE_THREAD_BELOW = 256
 FACTOR_HIGH = 2.5
 
 
@@ -203,7 +206,7 @@ class ArmExperiment:
             pushes: (N, n) or (n,) initial joint velocities, None for the default.
             seeds: accepted for the common protocol; nothing here is random.
             record: keep `qpos` (q - q*) and `qvel` trajectories.
-            nthread: batch threads; None: one below 32 simulations, else all CPUs.
+            nthread: batch threads; None: one below `SINGLE_THREAD_BELOW` simulations, else all CPUs.
 
         Returns:
             N `ExperimentResult`s; per-joint arrays are (n,) and `qpos` holds
@@ -224,7 +227,7 @@ class ArmExperiment:
         if nthread is not None and not is_integer(nthread, 0):
             raise ValueError(f"nthread must be a non-negative integer or None, got {nthread!r}")
         if nthread is None:
-            nthread = 1 if count < 32 else 0
+            nthread = 1 if count < SINGLE_THREAD_BELOW else 0
         return self._run(f_all, p_all, record, int(nthread))
 
     def _run(self, f_all: np.ndarray, p_all: np.ndarray, record: bool, nthread: int) -> list[ExperimentResult]:
