@@ -201,7 +201,8 @@ def make_arm_model(
   <visual><global offwidth="1024" offheight="1024"/></visual>
   <worldbody>
     <light name="top" pos="0 -1 {2 * height!r}" dir="0 0.4 -1"/>
-    <camera name="side" pos="{0.9 * height!r} {-2.2 * height!r} {0.7 * height!r}" xyaxes="0.93 0.37 0 -0.1 0.26 0.96"/>
+    <camera name="side" pos="{0.8 * height!r} {-1.7 * height!r} {0.6 * height!r}" mode="targetbodycom"
+            target="{first[0]["name"]}"/>
     <geom name="floor" type="plane" size="{2 * height!r} {2 * height!r} 0.01" rgba="0.85 0.85 0.8 1"/>
     {chain}
   </worldbody>
