@@ -91,7 +91,10 @@ class ArmExperiment:
     Args:
         model: the true arm: an MJCF path, MJCF text or an `MjModel` (copied).
             The config's timestep, integrator, damping and friction replace the
-            model's (the oscillation experiment runs undamped by default).
+            model's (the oscillation experiment runs undamped by default); its
+            actuators, contacts, springs, equality constraints and sensors are
+            switched off (the compensation, applied as `qfrc_applied`, is the
+            only input).
         config: clock and fall rule (`ExperimentConfig`; noise, delay and
             torque limits are not supported here and raise ValueError).
         pose: the upright equilibrium (n,) if known; else the model's first
