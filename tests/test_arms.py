@@ -322,3 +322,11 @@ def test_the_benchmark_runs_on_an_arm_and_skips_the_planar_baselines(tmp_path, c
         errs = [float(r[f"err_{name}"]) for name in env.factor_names]
         seen = max(e for e, s in zip(errs, env.identifiable, strict=True) if s)
         assert float(r["max_gravity_error"]) == seen  # scored on the identifiable bodies only
+
+
+def test_the_pose_comes_from_a_keyframe_when_the_model_has_one() -> None:
+    params = load_arm_params("ur5e")
+    qpos = " ".join(repr(x) for x in params["upright_pose"])
+    xml = make_arm_model(params).replace("</mujoco>", f'<keyframe><key qpos="{qpos}"/></keyframe></mujoco>')
+    arm = ArmModel(load_mjcf(xml))
+    assert arm.pose.source == "keyframe" and np.array_equal(arm.pose.qpos, params["upright_pose"])
