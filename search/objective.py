@@ -15,6 +15,7 @@ import numpy as np
 
 from osc_env.experiment import Experiment, ExperimentResult
 from osc_env.scoring import DEFAULT_FALL_PENALTY, check_fall_penalty, objective
+from search.response.estimator import Kinematics
 
 
 class Objective:
@@ -64,6 +65,15 @@ class Objective:
         self.experiments = 0
         self.falls = 0
 
+    @property
+    def kinematics(self) -> Kinematics:
+        """What a searcher may know of the robot besides its readings: link lengths, timestep, gravity.
+
+        Never masses, inertias or the true parameters.
+        """
+        exp = self.experiment
+        return Kinematics(exp.params.lengths.copy(), float(exp.config.timestep), float(exp.lumped.g))
+
     def value(self, result: ExperimentResult) -> float:
         return objective(result, steps=self.experiment.config.steps, fall_penalty=self.fall_penalty)
 
@@ -73,10 +83,10 @@ class Objective:
         self._count([result])
         return self.value(result)
 
-    def run_batch(self, factors: np.ndarray) -> list[ExperimentResult]:
-        """Full results for a batch of factor vectors, (k, 2n - 1), counted."""
+    def run_batch(self, factors: np.ndarray, *, record: bool = False) -> list[ExperimentResult]:
+        """Full results for a batch of factor vectors, (k, 2n - 1), counted; `record` keeps the readings."""
         x = np.atleast_2d(factors)
-        results = self.experiment.run_batch(x, seeds=self._next_seeds(len(x)), nthread=self.nthread)
+        results = self.experiment.run_batch(x, seeds=self._next_seeds(len(x)), record=record, nthread=self.nthread)
         self._count(results)
         return results
 

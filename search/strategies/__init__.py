@@ -6,11 +6,13 @@
 | `bisection` | bisects each gravity factor's fall boundary, then scans Coriolis ones  |
 | `cmaes`     | CMA-ES from the `cma` package, bounds handled by `cma`                 |
 | `random`    | uniform random search in the box: the floor every strategy must beat  |
+| `response-fit` | fits the closed-loop equations to the recorded readings (METHOD 9) |
 """
 
 from search.strategies.bisection import Bisection
 from search.strategies.cmaes import CMAES
 from search.strategies.grid import Grid
 from search.strategies.random_search import RandomSearch
+from search.strategies.response_fit import ResponseFit
 
-__all__ = ["Bisection", "CMAES", "Grid", "RandomSearch"]
+__all__ = ["Bisection", "CMAES", "Grid", "RandomSearch", "ResponseFit"]

@@ -1,0 +1,283 @@
+"""Estimate the optimum factors from recorded readings of closed-loop experiments.
+
+The closed-loop equations (`search.response.regressor`) are linear and
+homogeneous in the unknowns; fixing the first diagonal inertia J_1 = 1 makes
+them an ordinary linear problem y = X theta + residual. Three estimators of
+it, all exact without noise:
+
+- `"naive"`: least squares on the raw per-step equations, accelerations from
+  differenced rate readings. Under noise the differenced rate noise (variance
+  2 sigma_v^2 / dt^2, about 2e-3 rad^2/s^4 at 1e-3 rad/s and 1/60 s) swamps
+  the accelerations (about 1e-2 rad/s^2) and, sitting in regressor columns
+  too, biases the fit (errors in variables).
+- `"filtered"`: least squares on the equations low-pass filtered in time (a
+  Hann FIR kernel, 'valid' part only, so every filtered row is a linear
+  combination of exact rows). The differenced rate noise has a spectrum
+  rising like omega^2 while the oscillation sits at a few rad/s, so the
+  filter removes nearly all of it; what is left still biases the inertia
+  columns a little.
+- `"iv"` (default): the filtered equations solved with instrumental
+  variables: the instruments are the same filtered rows built from the angle
+  readings alone (rates and accelerations from differenced angles), whose
+  noise is independent of the rate readings' noise that enters X and y, so
+  the estimate is consistent; the actuator noise is white and enters only as
+  the residual. The kernel's span is chosen per experiment from the angle
+  readings' spectrum (`band_limit`).
+
+The uncertainty is the sandwich covariance of the (IV or least-squares)
+estimate with a batch-means estimate of the residual correlation (blocks of
+several kernel spans, all joints together), carried to each factor by the
+delta method: f_g* = phi / psi, f_c* = kappa / kappa'. It models the noise
+from the residuals themselves; no noise level is given.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import oaconvolve
+
+from search.response.regressor import closed_loop_rows, n_unknowns, unknown_slices
+
+METHODS = ("naive", "filtered", "iv")
+
+
+@dataclass(frozen=True)
+class Recording:
+    """The readings of one experiment, as the sensors saw them, up to the fall.
+
+    Attributes:
+        factors: (2n - 1,) the action.
+        qpos: (T + 1, n) joint-angle readings from t = 0.
+        qvel: (T + 1, n) joint-rate readings.
+    """
+
+    factors: np.ndarray
+    qpos: np.ndarray
+    qvel: np.ndarray
+
+
+@dataclass(frozen=True)
+class Kinematics:
+    """What the estimator knows of the robot: no masses, no inertias.
+
+    Attributes:
+        lengths: (n,) link lengths (m).
+        timestep: seconds per step.
+        gravity: m/s^2.
+    """
+
+    lengths: np.ndarray
+    timestep: float
+    gravity: float
+
+    @property
+    def n(self) -> int:
+        return len(self.lengths)
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """The estimated optimum and its uncertainty.
+
+    Attributes:
+        factors: (2n - 1,) the estimated optimum [f_g1..f_gn, f_c2..f_cn].
+        std: (2n - 1,) one standard deviation per factor (inf where the data
+            cannot tell).
+        unknowns: (5n - 2,) the homogeneous unknowns scaled to J_1 = 1.
+        rows: equations used.
+    """
+
+    factors: np.ndarray
+    std: np.ndarray
+    unknowns: np.ndarray
+    rows: int
+
+
+def hann_kernel(length: int) -> np.ndarray:
+    """A Hann low-pass FIR kernel of odd `length` (>= 1) samples, summing to 1."""
+    length = max(1, int(length) | 1)
+    if length == 1:
+        return np.ones(1)
+    k = np.hanning(length + 2)[1:-1]
+    return k / k.sum()
+
+
+def band_limit(qpos: np.ndarray, timestep: float, *, fraction: float = 0.995) -> float:
+    """The frequency (rad/s) below which `fraction` of the absolute angles' power lies.
+
+    Args:
+        qpos: (T + 1, n) angle readings.
+        timestep: seconds per step.
+        fraction: share of the (mean-removed) power to enclose.
+    """
+    theta = np.cumsum(qpos, axis=1)
+    x = theta - theta.mean(axis=0)
+    power = (np.abs(np.fft.rfft(x, axis=0)) ** 2).sum(axis=1)
+    if len(power) < 2 or power.sum() <= 0:
+        return np.pi / timestep
+    cum = np.cumsum(power) / power.sum()
+    k = int(np.searchsorted(cum, fraction))
+    freq = 2 * np.pi * np.fft.rfftfreq(len(x), d=timestep)
+    return float(freq[min(max(k, 1), len(freq) - 1)])
+
+
+def kernel_length(qpos: np.ndarray, timestep: float, *, span: float = 1.0) -> int:
+    """Hann kernel length for one experiment: its first zero at 3x the band limit, times `span`.
+
+    The Hann kernel of L samples has its first spectral zero at 4 pi / (L dt);
+    putting it at three times `band_limit` keeps the oscillation in the
+    passband and removes the differenced-rate noise above it.
+    """
+    w = max(band_limit(qpos, timestep), 0.05)
+    length = int(round(span * 4 * np.pi / (3 * w * timestep)))
+    return int(np.clip(length, 1, max(1, (len(qpos) - 3) // 4))) | 1
+
+
+def _abs(x: np.ndarray) -> np.ndarray:
+    return np.cumsum(x, axis=1)
+
+
+def experiment_rows(
+    rec: Recording, kin: Kinematics, *, method: str, length: int
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Filtered regressor rows of one experiment: X (K, n, p) and the instruments Z (or None).
+
+    Uses steps k = 1 .. T - 1 (the angle-based accelerations need k - 1).
+    """
+    dt, g = kin.timestep, kin.gravity
+    q, v = np.asarray(rec.qpos, float), np.asarray(rec.qvel, float)
+    th, om = _abs(q), _abs(v)
+    k = slice(1, len(q) - 1)
+    alpha = (om[2:] - om[1:-1]) / dt
+    x = closed_loop_rows(kin.lengths, g, rec.factors, th[k], om[k], alpha, th[k], om[k])
+    kern = hann_kernel(1 if method == "naive" else length)
+    z = None
+    if method == "iv":
+        om_q = (th[1:-1] - th[:-2]) / dt  # true rate v_k = (q_k - q_{k-1}) / dt under semi-implicit Euler
+        alpha_q = (th[2:] - 2 * th[1:-1] + th[:-2]) / dt**2
+        z = closed_loop_rows(kin.lengths, g, rec.factors, th[k], om_q, alpha_q, th[k], om_q)
+    if len(kern) > 1:
+        x = oaconvolve(x, kern[:, None, None], mode="valid", axes=0)
+        if z is not None:
+            z = oaconvolve(z, kern[:, None, None], mode="valid", axes=0)
+    return x, z
+
+
+def check_recordings(records: Sequence[Recording], kin: Kinematics) -> None:
+    n = kin.n
+    if len(records) == 0:
+        raise ValueError("need at least one recorded experiment, got none")
+    for i, r in enumerate(records):
+        q, v = np.asarray(r.qpos), np.asarray(r.qvel)
+        if q.ndim != 2 or q.shape[1] != n or v.shape != q.shape:
+            raise ValueError(f"recording {i}: qpos and qvel must both be (T + 1, {n}), got {q.shape} and {v.shape}")
+        if np.asarray(r.factors).shape != (2 * n - 1,):
+            raise ValueError(f"recording {i}: factors must have shape ({2 * n - 1},), got {np.shape(r.factors)}")
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+            raise ValueError(f"recording {i}: readings must be finite")
+
+
+def fit(
+    records: Sequence[Recording],
+    kin: Kinematics,
+    *,
+    method: str = "iv",
+    span: float = 1.0,
+    min_steps: int = 20,
+) -> Estimate:
+    """Estimate the optimum factors from several recorded experiments, pooled.
+
+    Args:
+        records: the experiments (at least two distinct values of every
+            gravity factor are needed to tell truth from nominal).
+        kin: the known kinematics, timestep and gravity.
+        method: "iv" (default), "filtered" or "naive" (see the module).
+        span: multiplies every experiment's kernel length (1.0: first
+            spectral zero at 3x its band limit).
+        min_steps: experiments with fewer recorded steps are left out.
+
+    Returns:
+        The estimate; factors are NaN and std inf where the pooled data
+        cannot separate truth from nominal.
+    """
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; choose one of {list(METHODS)}")
+    check_recordings(records, kin)
+    n = kin.n
+    p = n_unknowns(n)
+    xs, zs, blocks = [], [], []
+    for r in records:
+        if len(r.qpos) < min_steps:
+            continue
+        length = kernel_length(r.qpos, kin.timestep, span=span)
+        x, z = experiment_rows(r, kin, method=method, length=length)
+        if len(x) == 0:
+            continue
+        xs.append(x)
+        zs.append(x if z is None else z)
+        blocks.append(max(4 * length, 20))
+    nan = np.full(2 * n - 1, np.nan)
+    if not xs:
+        return Estimate(nan, np.full(2 * n - 1, np.inf), np.full(p, np.nan), 0)
+    # J_1 = 1: its column moves to the left side.
+    keep = np.array([j for j in range(p) if j != 0])
+    a_mat = np.zeros((p - 1, p - 1))
+    b_vec = np.zeros(p - 1)
+    scale = None
+    for x, z in zip(xs, zs, strict=True):
+        xf, zf = x.reshape(-1, p), z.reshape(-1, p)
+        a_mat += zf[:, keep].T @ xf[:, keep]
+        b_vec += zf[:, keep].T @ (-xf[:, 0])
+    # Column scaling for conditioning.
+    scale = np.sqrt(np.abs(np.diag(a_mat)))
+    scale[scale == 0] = 1.0
+    a_s = a_mat / scale[:, None] / scale[None, :]
+    try:
+        cond = np.linalg.cond(a_s)
+        if not np.isfinite(cond) or cond > 1e14:
+            raise np.linalg.LinAlgError
+        sol = np.linalg.solve(a_s, b_vec / scale) / scale
+    except np.linalg.LinAlgError:
+        return Estimate(nan, np.full(2 * n - 1, np.inf), np.full(p, np.nan), sum(len(x) for x in xs) * n)
+    theta = np.concatenate([[1.0], sol])
+    # Sandwich covariance, batch means over time blocks (all joints of a block together).
+    meat = np.zeros((p - 1, p - 1))
+    for x, z, b in zip(xs, zs, blocks, strict=True):
+        resid = x @ theta  # (K, n)
+        u = (z[:, :, keep] * resid[:, :, None]).sum(axis=1)  # (K, p - 1)
+        nb = len(u) // b
+        if nb == 0:
+            sums = u.sum(axis=0, keepdims=True)
+        else:
+            sums = u[: nb * b].reshape(nb, b, -1).sum(axis=1)
+            if len(u) > nb * b:
+                sums = np.vstack([sums, u[nb * b :].sum(axis=0)])
+        meat += sums.T @ sums
+    a_inv = np.linalg.inv(a_mat / scale[:, None] / scale[None, :]) / scale[:, None] / scale[None, :]
+    cov_s = a_inv @ meat @ a_inv.T
+    cov = np.zeros((p, p))
+    cov[1:, 1:] = cov_s
+    return Estimate(*_ratios(theta, cov, n), theta, sum(len(x) for x in xs) * n)
+
+
+def _ratios(theta: np.ndarray, cov: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """f_g* = phi / psi and f_c* = kappa / kappa' with delta-method standard deviations."""
+    s = unknown_slices(n)
+    pairs = [(s["phi"].start + a, s["psi"].start + a) for a in range(n)]
+    pairs += [(s["kappa"].start + c, s["kappa_nominal"].start + c) for c in range(n - 1)]
+    f = np.empty(len(pairs))
+    sd = np.empty(len(pairs))
+    for i, (num, den) in enumerate(pairs):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            f[i] = theta[num] / theta[den]
+            grad = np.zeros(len(theta))
+            grad[num] = 1.0 / theta[den]
+            grad[den] = -theta[num] / theta[den] ** 2
+            var = grad @ cov @ grad
+        sd[i] = np.sqrt(var) if np.isfinite(var) and var >= 0 else np.inf
+        if not np.isfinite(f[i]):
+            f[i], sd[i] = np.nan, np.inf
+    return f, sd

@@ -1,0 +1,198 @@
+"""`response-fit`: identify every factor from the recorded responses (METHOD.md section 9)."""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+
+from search.base import Evaluation, SearchResult, Strategy, register
+from search.response.estimator import METHODS, Estimate, Kinematics, Recording, fit
+
+
+def _positive(name: str, value: Any) -> float:
+    if not (isinstance(value, (int, float)) and not isinstance(value, bool) and 0 < value < np.inf):
+        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+    return float(value)
+
+
+@register("response-fit")
+class ResponseFit(Strategy):
+    """Fit the closed-loop equations to the recorded readings of all experiments so far.
+
+    It sees the readings (joint angles and rates as the sensors saw them, up
+    to a fall) of its own experiments, and the kinematics (link lengths,
+    timestep, gravity) from the objective; never torques, masses or the true
+    parameters. It does not assume the optimum: the estimate is the action
+    times an unknown nominal, the truth unknown (`search.response`).
+
+    Design, one experiment at a time:
+
+    1. Gravity factors at the top of the box (where the arm surely stands),
+       Coriolis factors at the box centre.
+    2. Gravity factors `first_step` of the box width lower (still high): two
+       distinct values per factor are what separates truth from nominal.
+    3. Then each gravity factor at the running estimate plus a margin,
+       `margin + sigmas * std` (the margin shrinks as the uncertainty does),
+       never more than `max_step` of the way down from the last design at
+       once (straight up when the target rose above it). Closer to the cliff the arm oscillates more
+       slowly with a larger amplitude, so each experiment says more. A fall
+       doubles `margin` for the rest of the run. Coriolis factors are drawn
+       in the upper half of their box (larger compensation terms).
+
+    Every experiment is pooled into one fit (`search.response.fit`, instrumental
+    variables by default). After each experiment the estimate is recorded:
+    `best_at(k)` reports it (an estimate, not an experiment: its `value` is
+    NaN) and `uncertainty` its standard deviation per factor. It stops early
+    once every gravity factor's std is below `gtol` and every Coriolis
+    factor's below `ctol`.
+
+    Args:
+        method: estimator, one of `search.response.estimator.METHODS`.
+        margin: the smallest distance kept above the estimated cliff.
+        sigmas: standard deviations added to the margin.
+        first_step: step of the second experiment, as a fraction of the box.
+        max_step: most of the way from the last design to the target in one move.
+        gtol, ctol: early-stop tolerances on the gravity and Coriolis std.
+        kinematics: the known kinematics; None to take `objective.kinematics`
+            in `optimize`.
+        **kwargs: as for `Strategy`.
+    """
+
+    wants_records: ClassVar[bool] = True
+
+    def __init__(
+        self,
+        *,
+        method: str = "iv",
+        margin: float = 0.01,
+        sigmas: float = 4.0,
+        first_step: float = 0.15,
+        max_step: float = 0.7,
+        gtol: float = 1e-11,
+        ctol: float = 1e-8,
+        kinematics: Kinematics | None = None,
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(**kwargs)
+        if method not in METHODS:
+            raise ValueError(f"unknown method {method!r}; choose one of {list(METHODS)}")
+        self.method = method
+        self.margin = _positive("margin", margin)
+        self.sigmas = _positive("sigmas", sigmas)
+        self.first_step = _positive("first_step", first_step)
+        if self.first_step >= 1:
+            raise ValueError(f"first_step must be below 1 (a fraction of the box), got {first_step!r}")
+        self.max_step = _positive("max_step", max_step)
+        if self.max_step > 1:
+            raise ValueError(f"max_step must be at most 1, got {max_step!r}")
+        self.gtol = _positive("gtol", gtol)
+        self.ctol = _positive("ctol", ctol)
+        self.kinematics = kinematics
+        self.records: list[Recording] = []
+        self.estimates: list[Estimate | None] = []  # after each experiment
+        self._design = self.high.copy()
+
+    # -- the loop ---------------------------------------------------------------
+
+    def optimize(self, objective: Any, *, callback: Any = None) -> SearchResult:
+        """Ask, run with records, tell, until `stop()`; kinematics from `objective.kinematics`."""
+        if self.kinematics is None:
+            self.kinematics = objective.kinematics
+        while not self.stop():
+            x = np.atleast_2d(self.ask())[: self.remaining]
+            if len(x) == 0:
+                break
+            results = objective.run_batch(x, record=True)
+            values = np.array([objective.value(r) for r in results])
+            fell = np.array([r.fell for r in results], dtype=bool)
+            self.tell(x, values, fell, records=[(r.qpos, r.qvel) for r in results])
+            if callback is not None:
+                callback(self)
+        return self.result
+
+    def ask(self) -> np.ndarray:
+        n, k = self.n_links, len(self.history)
+        x = (self.low + self.high) / 2.0
+        if k == 0:
+            x[:n] = self.high[:n]
+        else:
+            x[n:] = self.rng.uniform(x[n:], self.high[n:])
+            prev = self.history[-1].factors[:n]
+            est = self.estimates[-1]
+            if k == 1 or est is None or not np.all(np.isfinite(est.factors[:n])):
+                x[:n] = prev - self.first_step * (self.high[:n] - self.low[:n])
+            else:
+                target = est.factors[:n] + self.margin + self.sigmas * est.std[:n]
+                # Down towards the target a step at a time; straight up when the target rose above.
+                x[:n] = np.where(target < prev, prev - self.max_step * (prev - target), target)
+            x[:n] = np.clip(x[:n], self.low[:n], self.high[:n])
+        self._design = x.copy()
+        return x[None, :]
+
+    def tell(
+        self,
+        factors: np.ndarray,
+        values: np.ndarray,
+        fell: np.ndarray,
+        *,
+        records: list[tuple[np.ndarray, np.ndarray]] | None = None,
+    ) -> None:
+        if records is None:
+            raise ValueError("response-fit needs the recorded readings of its experiments (records=...)")
+        if self.kinematics is None:
+            raise ValueError("response-fit needs the kinematics (link lengths, timestep, gravity)")
+        super().tell(factors, values, fell)
+        for x, (q, v), f in zip(np.atleast_2d(factors), records, np.atleast_1d(fell), strict=True):
+            if q is None or v is None:
+                raise ValueError("response-fit needs qpos and qvel readings; run the objective with record=True")
+            self.records.append(Recording(np.array(x, dtype=float), np.asarray(q), np.asarray(v)))
+            if f:
+                self.margin *= 2.0
+            self.estimates.append(self._fit())
+
+    def _fit(self) -> Estimate | None:
+        n = self.n_links
+        distinct = all(len({round(float(r.factors[a]), 12) for r in self.records}) >= 2 for a in range(n))
+        if not distinct:
+            return None
+        assert self.kinematics is not None
+        est = fit(self.records, self.kinematics, method=self.method)
+        return est if np.all(np.isfinite(est.factors[:n])) else None
+
+    def stop(self) -> bool:
+        if super().stop():
+            return True
+        est = self.estimates[-1] if self.estimates else None
+        if est is None or len(self.history) < 3:
+            return False
+        n = self.n_links
+        return bool(np.all(est.std[:n] < self.gtol) and np.all(est.std[n:] < self.ctol))
+
+    # -- what it reports ----------------------------------------------------------
+
+    def best_at(self, k: int) -> Evaluation | None:
+        """The estimate after the first `k` experiments (None before there is one)."""
+        for est in reversed(self.estimates[: max(k, 0)]):
+            if est is not None:
+                return Evaluation(self._clean(est.factors), float("nan"), False)
+        return None
+
+    def _clean(self, f: np.ndarray) -> np.ndarray:
+        """The estimate with unidentified (NaN) Coriolis factors at the box centre."""
+        centre = (self.low + self.high) / 2.0
+        return np.where(np.isfinite(f), f, centre)
+
+    @property
+    def uncertainty(self) -> np.ndarray:
+        """(2n - 1,) standard deviation of each factor of the current estimate (inf before one)."""
+        est = next((e for e in reversed(self.estimates) if e is not None), None)
+        return np.full(self.dim, np.inf) if est is None else est.std.copy()
+
+    @property
+    def result(self) -> SearchResult:
+        base = super().result
+        best = self.best_at(len(self.history))
+        if best is None:
+            return base
+        return SearchResult(best.factors, base.best_value, base.experiments, base.falls, base.history)
