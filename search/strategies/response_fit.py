@@ -179,9 +179,14 @@ class ResponseFit(Strategy):
         return None
 
     def _clean(self, f: np.ndarray) -> np.ndarray:
-        """The estimate with unidentified (NaN) Coriolis factors at the box centre."""
+        """The estimate as reported: clipped to the box, unidentified (NaN) Coriolis factors at its centre.
+
+        Under noise a Coriolis factor's ratio kappa / kappa' can leave the box
+        when kappa' (seen only through the small velocity-squared terms of
+        the compensation) is barely identified; its `uncertainty` says so.
+        """
         centre = (self.low + self.high) / 2.0
-        return np.where(np.isfinite(f), f, centre)
+        return np.clip(np.where(np.isfinite(f), f, centre), self.low, self.high)
 
     @property
     def uncertainty(self) -> np.ndarray:
