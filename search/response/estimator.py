@@ -180,6 +180,41 @@ def check_recordings(records: Sequence[Recording], kin: Kinematics) -> None:
             raise ValueError(f"recording {i}: readings must be finite")
 
 
+@dataclass(frozen=True)
+class Moments:
+    """One experiment's share of the fit: everything `solve` needs, computed once.
+
+    Attributes:
+        cross: (p, p) Z^T X over the experiment's filtered equations.
+        blocks: (B, p, p) Z^T X over consecutive time blocks (several kernel
+            spans, all joints), for the batch-means covariance: the block's
+            score at the unknowns theta is blocks[b, 1:] @ theta.
+        rows: equations used.
+    """
+
+    cross: np.ndarray
+    blocks: np.ndarray
+    rows: int
+
+
+def moments(rec: Recording, kin: Kinematics, *, method: str = "iv", span: float = 1.0) -> Moments | None:
+    """The `Moments` of one recorded experiment (None when it has too few steps to filter)."""
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; choose one of {list(METHODS)}")
+    check_recordings([rec], kin)
+    length = kernel_length(rec.qpos, kin.timestep, span=span)
+    x, z = experiment_rows(rec, kin, method=method, length=length)
+    if len(x) == 0:
+        return None
+    z = x if z is None else z
+    b = max(4 * length, 20)
+    edges = list(range(0, len(x), b)) + [len(x)]
+    if len(edges) > 2 and edges[-1] - edges[-2] < b // 2:  # a short tail joins the last block
+        edges.pop(-2)
+    blocks = np.stack([np.einsum("kip,kiq->pq", z[i:j], x[i:j]) for i, j in zip(edges[:-1], edges[1:], strict=True)])
+    return Moments(blocks.sum(axis=0), blocks, len(x) * kin.n)
+
+
 def fit(
     records: Sequence[Recording],
     kin: Kinematics,
@@ -206,61 +241,34 @@ def fit(
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {list(METHODS)}")
     check_recordings(records, kin)
-    n = kin.n
+    parts = [moments(r, kin, method=method, span=span) for r in records if len(r.qpos) >= min_steps]
+    return solve([m for m in parts if m is not None], kin.n)
+
+
+def solve(parts: Sequence[Moments], n: int) -> Estimate:
+    """The pooled estimate from experiments' `Moments` (J_1 = 1), with its sandwich uncertainty."""
     p = n_unknowns(n)
-    xs, zs, blocks = [], [], []
-    for r in records:
-        if len(r.qpos) < min_steps:
-            continue
-        length = kernel_length(r.qpos, kin.timestep, span=span)
-        x, z = experiment_rows(r, kin, method=method, length=length)
-        if len(x) == 0:
-            continue
-        xs.append(x)
-        zs.append(x if z is None else z)
-        blocks.append(max(4 * length, 20))
     nan = np.full(2 * n - 1, np.nan)
-    if not xs:
+    rows = sum(m.rows for m in parts)
+    if not parts:
         return Estimate(nan, np.full(2 * n - 1, np.inf), np.full(p, np.nan), 0)
+    cross = sum(m.cross for m in parts)
     # J_1 = 1: its column moves to the left side.
-    keep = np.array([j for j in range(p) if j != 0])
-    a_mat = np.zeros((p - 1, p - 1))
-    b_vec = np.zeros(p - 1)
-    scale = None
-    for x, z in zip(xs, zs, strict=True):
-        xf, zf = x.reshape(-1, p), z.reshape(-1, p)
-        a_mat += zf[:, keep].T @ xf[:, keep]
-        b_vec += zf[:, keep].T @ (-xf[:, 0])
-    # Column scaling for conditioning.
+    a_mat, b_vec = cross[1:, 1:], -cross[1:, 0]
     scale = np.sqrt(np.abs(np.diag(a_mat)))
     scale[scale == 0] = 1.0
     a_s = a_mat / scale[:, None] / scale[None, :]
-    try:
-        cond = np.linalg.cond(a_s)
-        if not np.isfinite(cond) or cond > 1e14:
-            raise np.linalg.LinAlgError
-        sol = np.linalg.solve(a_s, b_vec / scale) / scale
-    except np.linalg.LinAlgError:
-        return Estimate(nan, np.full(2 * n - 1, np.inf), np.full(p, np.nan), sum(len(x) for x in xs) * n)
-    theta = np.concatenate([[1.0], sol])
+    cond = np.linalg.cond(a_s)
+    if not np.isfinite(cond) or cond > 1e14:
+        return Estimate(nan, np.full(2 * n - 1, np.inf), np.full(p, np.nan), rows)
+    a_inv = np.linalg.inv(a_s) / scale[:, None] / scale[None, :]
+    theta = np.concatenate([[1.0], a_inv @ b_vec])
     # Sandwich covariance, batch means over time blocks (all joints of a block together).
-    meat = np.zeros((p - 1, p - 1))
-    for x, z, b in zip(xs, zs, blocks, strict=True):
-        resid = x @ theta  # (K, n)
-        u = (z[:, :, keep] * resid[:, :, None]).sum(axis=1)  # (K, p - 1)
-        nb = len(u) // b
-        if nb == 0:
-            sums = u.sum(axis=0, keepdims=True)
-        else:
-            sums = u[: nb * b].reshape(nb, b, -1).sum(axis=1)
-            if len(u) > nb * b:
-                sums = np.vstack([sums, u[nb * b :].sum(axis=0)])
-        meat += sums.T @ sums
-    a_inv = np.linalg.inv(a_mat / scale[:, None] / scale[None, :]) / scale[:, None] / scale[None, :]
-    cov_s = a_inv @ meat @ a_inv.T
+    scores = np.concatenate([m.blocks[:, 1:, :] @ theta for m in parts])  # (B, p - 1)
+    meat = scores.T @ scores
     cov = np.zeros((p, p))
-    cov[1:, 1:] = cov_s
-    return Estimate(*_ratios(theta, cov, n), theta, sum(len(x) for x in xs) * n)
+    cov[1:, 1:] = a_inv @ meat @ a_inv.T
+    return Estimate(*_ratios(theta, cov, n), theta, rows)
 
 
 def _ratios(theta: np.ndarray, cov: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:

@@ -7,7 +7,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from search.base import Evaluation, SearchResult, Strategy, register
-from search.response.estimator import METHODS, Estimate, Kinematics, Recording, fit
+from search.response.estimator import METHODS, Estimate, Kinematics, Moments, Recording, moments, solve
 
 
 def _positive(name: str, value: Any) -> float:
@@ -90,6 +90,7 @@ class ResponseFit(Strategy):
         self.ctol = _positive("ctol", ctol)
         self.kinematics = kinematics
         self.records: list[Recording] = []
+        self._moments: list[Moments | None] = []  # each record's share of the fit, computed once
         self.estimates: list[Estimate | None] = []  # after each experiment
         self._design = self.high.copy()
 
@@ -146,7 +147,9 @@ class ResponseFit(Strategy):
         for x, (q, v), f in zip(np.atleast_2d(factors), records, np.atleast_1d(fell), strict=True):
             if q is None or v is None:
                 raise ValueError("response-fit needs qpos and qvel readings; run the objective with record=True")
-            self.records.append(Recording(np.array(x, dtype=float), np.asarray(q), np.asarray(v)))
+            rec = Recording(np.array(x, dtype=float), np.asarray(q), np.asarray(v))
+            self.records.append(rec)
+            self._moments.append(moments(rec, self.kinematics, method=self.method) if len(q) >= 20 else None)
             if f:
                 self.margin *= 2.0
             self.estimates.append(self._fit())
@@ -156,8 +159,7 @@ class ResponseFit(Strategy):
         distinct = all(len({round(float(r.factors[a]), 12) for r in self.records}) >= 2 for a in range(n))
         if not distinct:
             return None
-        assert self.kinematics is not None
-        est = fit(self.records, self.kinematics, method=self.method)
+        est = solve([m for m in self._moments if m is not None], n)
         return est if np.all(np.isfinite(est.factors[:n])) else None
 
     def stop(self) -> bool:
