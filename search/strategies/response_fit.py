@@ -35,7 +35,8 @@ class ResponseFit(Strategy):
     3. Then each gravity factor at the running estimate plus a margin,
        `margin + sigmas * std` (the margin shrinks as the uncertainty does),
        never more than `max_step` of the way down from the last design at
-       once (straight up when the target rose above it). Closer to the cliff the arm oscillates more
+       once (straight up when the target rose above it), and never below
+       `margin` above the highest design that fell. Closer to the cliff the arm oscillates more
        slowly with a larger amplitude, so each experiment says more. A fall
        doubles `margin` for the rest of the run. Coriolis factors are drawn
        in the upper half of their box (larger compensation terms).
@@ -69,8 +70,8 @@ class ResponseFit(Strategy):
         sigmas: float = 4.0,
         first_step: float = 0.15,
         max_step: float = 0.7,
-        gtol: float = 1e-11,
-        ctol: float = 1e-8,
+        gtol: float = 1e-10,
+        ctol: float = 1e-7,
         kinematics: Kinematics | None = None,
         **kwargs: Any,
     ) -> None:
@@ -127,6 +128,11 @@ class ResponseFit(Strategy):
                 target = est.factors[:n] + self.margin + self.sigmas * est.std[:n]
                 # Down towards the target a step at a time; straight up when the target rose above.
                 x[:n] = np.where(target < prev, prev - self.max_step * (prev - target), target)
+                # Never back into a region that fell (under actuator noise a stiff-enough arm still
+                # random-walks out of the window): stay `margin` above the highest design that fell.
+                fell = [e.factors[:n] for e in self.history if e.fell]
+                if fell:
+                    x[:n] = np.maximum(x[:n], np.max(fell, axis=0) + self.margin)
             x[:n] = np.clip(x[:n], self.low[:n], self.high[:n])
         self._design = x.copy()
         return x[None, :]
