@@ -41,6 +41,8 @@ class SearchResult:
         experiments: experiments used.
         falls: experiments in which the arm fell.
         history: every experiment, in order.
+        uncertainty: (2n - 1,) one standard deviation per factor, from a
+            strategy that estimates one (`response-fit`), else None.
     """
 
     best_factors: np.ndarray
@@ -48,6 +50,7 @@ class SearchResult:
     experiments: int
     falls: int
     history: list[Evaluation] = field(default_factory=list)
+    uncertainty: np.ndarray | None = None
 
 
 class BatchObjective(Protocol):

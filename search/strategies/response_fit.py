@@ -204,8 +204,9 @@ class ResponseFit(Strategy):
 
     @property
     def result(self) -> SearchResult:
+        """The last estimate (`best_value` NaN: no experiment ran at it) with its `uncertainty`."""
         base = super().result
         best = self.best_at(len(self.history))
         if best is None:
             return base
-        return SearchResult(best.factors, base.best_value, base.experiments, base.falls, base.history)
+        return SearchResult(best.factors, float("nan"), base.experiments, base.falls, base.history, self.uncertainty)

@@ -238,4 +238,4 @@ class Secant(Strategy):
         best = self.best_at(len(self.history))
         if best is None:
             return base
-        return SearchResult(best.factors, base.best_value, base.experiments, base.falls, base.history)
+        return SearchResult(best.factors, float("nan"), base.experiments, base.falls, base.history)
