@@ -141,11 +141,15 @@ def _abs(x: np.ndarray) -> np.ndarray:
 
 
 def experiment_rows(
-    rec: Recording, kin: Kinematics, *, method: str, length: int
+    rec: Recording, kin: Kinematics, *, method: str, length: int, friction: bool = False
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """Filtered regressor rows of one experiment: X (K, n, p) and the instruments Z (or None).
 
     Uses steps k = 1 .. T - 1 (the angle-based accelerations need k - 1).
+    With `friction`, 2n columns are appended for unknown joint friction of
+    the plant, on joint i's row: viscous damping D_i times v_{k+1, i} (MuJoCo's
+    Euler integrates damping implicitly) and Coulomb friction F_i times
+    sign(v_{k+1, i}) (exact while the joint slides, not while it sticks).
     """
     dt, g = kin.timestep, kin.gravity
     q, v = np.asarray(rec.qpos, float), np.asarray(rec.qvel, float)
@@ -159,6 +163,14 @@ def experiment_rows(
         om_q = (th[1:-1] - th[:-2]) / dt  # true rate v_k = (q_k - q_{k-1}) / dt under semi-implicit Euler
         alpha_q = (th[2:] - 2 * th[1:-1] + th[:-2]) / dt**2
         z = closed_loop_rows(kin.lengths, g, rec.factors, th[k], om_q, alpha_q, th[k], om_q)
+    if friction:
+        n = kin.n
+        eye = np.eye(n)[None, :, :]
+        v_next = v[2:]
+        x = np.concatenate([x, eye * v_next[:, None, :], eye * np.sign(v_next)[:, None, :]], axis=2)
+        if z is not None:
+            vq_next = (q[2:] - q[1:-1]) / dt
+            z = np.concatenate([z, eye * vq_next[:, None, :], eye * np.sign(vq_next)[:, None, :]], axis=2)
     if len(kern) > 1:
         x = oaconvolve(x, kern[:, None, None], mode="valid", axes=0)
         if z is not None:
@@ -197,13 +209,15 @@ class Moments:
     rows: int
 
 
-def moments(rec: Recording, kin: Kinematics, *, method: str = "iv", span: float = 1.0) -> Moments | None:
+def moments(
+    rec: Recording, kin: Kinematics, *, method: str = "iv", span: float = 1.0, friction: bool = False
+) -> Moments | None:
     """The `Moments` of one recorded experiment (None when it has too few steps to filter)."""
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {list(METHODS)}")
     check_recordings([rec], kin)
     length = kernel_length(rec.qpos, kin.timestep, span=span)
-    x, z = experiment_rows(rec, kin, method=method, length=length)
+    x, z = experiment_rows(rec, kin, method=method, length=length, friction=friction)
     if len(x) == 0:
         return None
     z = x if z is None else z
@@ -222,6 +236,7 @@ def fit(
     method: str = "iv",
     span: float = 1.0,
     min_steps: int = 20,
+    friction: bool = False,
 ) -> Estimate:
     """Estimate the optimum factors from several recorded experiments, pooled.
 
@@ -233,6 +248,8 @@ def fit(
         span: multiplies every experiment's kernel length (1.0: first
             spectral zero at 3x its band limit).
         min_steps: experiments with fewer recorded steps are left out.
+        friction: also fit unknown viscous and Coulomb joint friction of the
+            plant (2n more unknowns, see `experiment_rows`).
 
     Returns:
         The estimate; factors are NaN and std inf where the pooled data
@@ -241,13 +258,13 @@ def fit(
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {list(METHODS)}")
     check_recordings(records, kin)
-    parts = [moments(r, kin, method=method, span=span) for r in records if len(r.qpos) >= min_steps]
+    parts = [moments(r, kin, method=method, span=span, friction=friction) for r in records if len(r.qpos) >= min_steps]
     return solve([m for m in parts if m is not None], kin.n)
 
 
 def solve(parts: Sequence[Moments], n: int) -> Estimate:
     """The pooled estimate from experiments' `Moments` (J_1 = 1), with its sandwich uncertainty."""
-    p = n_unknowns(n)
+    p = parts[0].cross.shape[0] if parts else n_unknowns(n)
     nan = np.full(2 * n - 1, np.nan)
     rows = sum(m.rows for m in parts)
     if not parts:

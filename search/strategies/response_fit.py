@@ -55,6 +55,8 @@ class ResponseFit(Strategy):
         first_step: step of the second experiment, as a fraction of the box.
         max_step: most of the way from the last design to the target in one move.
         gtol, ctol: early-stop tolerances on the gravity and Coriolis std.
+        friction: also fit unknown viscous and Coulomb joint friction of the
+            plant (`search.response.estimator.experiment_rows`).
         kinematics: the known kinematics; None to take `objective.kinematics`
             in `optimize`.
         **kwargs: as for `Strategy`.
@@ -72,6 +74,7 @@ class ResponseFit(Strategy):
         max_step: float = 0.7,
         gtol: float = 1e-10,
         ctol: float = 1e-7,
+        friction: bool = False,
         kinematics: Kinematics | None = None,
         **kwargs: Any,
     ) -> None:
@@ -89,6 +92,9 @@ class ResponseFit(Strategy):
             raise ValueError(f"max_step must be at most 1, got {max_step!r}")
         self.gtol = _positive("gtol", gtol)
         self.ctol = _positive("ctol", ctol)
+        if not isinstance(friction, bool):
+            raise ValueError(f"friction must be True or False, got {friction!r}")
+        self.friction = friction
         self.kinematics = kinematics
         self.records: list[Recording] = []
         self._moments: list[Moments | None] = []  # each record's share of the fit, computed once
@@ -155,7 +161,9 @@ class ResponseFit(Strategy):
                 raise ValueError("response-fit needs qpos and qvel readings; run the objective with record=True")
             rec = Recording(np.array(x, dtype=float), np.asarray(q), np.asarray(v))
             self.records.append(rec)
-            self._moments.append(moments(rec, self.kinematics, method=self.method) if len(q) >= 20 else None)
+            self._moments.append(
+                moments(rec, self.kinematics, method=self.method, friction=self.friction) if len(q) >= 20 else None
+            )
             if f:
                 self.margin *= 2.0
             self.estimates.append(self._fit())
