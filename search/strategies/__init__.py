@@ -7,6 +7,7 @@
 | `cmaes`     | CMA-ES from the `cma` package, bounds handled by `cma`                 |
 | `random`    | uniform random search in the box: the floor every strategy must beat  |
 | `response-fit` | fits the closed-loop equations to the recorded readings (METHOD 9) |
+| `response-fit-friction` | the same, also fitting unknown joint friction              |
 | `secant`    | secant root-finding on the squared per-joint frequency, from standing  |
 """
 
@@ -14,7 +15,7 @@ from search.strategies.bisection import Bisection
 from search.strategies.cmaes import CMAES
 from search.strategies.grid import Grid
 from search.strategies.random_search import RandomSearch
-from search.strategies.response_fit import ResponseFit
+from search.strategies.response_fit import ResponseFit, ResponseFitFriction
 from search.strategies.secant import Secant
 
-__all__ = ["Bisection", "CMAES", "Grid", "RandomSearch", "ResponseFit", "Secant"]
+__all__ = ["Bisection", "CMAES", "Grid", "RandomSearch", "ResponseFit", "ResponseFitFriction", "Secant"]

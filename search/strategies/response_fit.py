@@ -218,3 +218,11 @@ class ResponseFit(Strategy):
         if best is None:
             return base
         return SearchResult(best.factors, float("nan"), base.experiments, base.falls, base.history, self.uncertainty)
+
+
+@register("response-fit-friction")
+class ResponseFitFriction(ResponseFit):
+    """`response-fit` that also fits unknown viscous and Coulomb joint friction of the plant (`friction=True`)."""
+
+    def __init__(self, *, friction: bool = True, **kwargs: Any) -> None:
+        super().__init__(friction=friction, **kwargs)
