@@ -3,11 +3,15 @@
     python benchmarks/error_curves.py --out docs/response_vs_bisection.png \\
         noiseless=results/cmp0/bench.csv "noise 1e-4=results/cmp4/bench.csv"
 
-Each `LABEL=CSV` names a `search.bench` output (its `bench.traces.jsonl`
-sidecar is read); every strategy in it gets the median over seeds of the max
-gravity error of its estimate after each experiment (a run that stopped
-early keeps its last estimate; infinite before the first estimate, drawn as
-missing). The medians are printed too.
+Each `LABEL=CSV[,CSV...]` names `search.bench` outputs (their
+`bench.traces.jsonl` sidecars are read); every strategy run at one budget
+gets the median over seeds of the max gravity error of its estimate after
+each experiment (a run that stopped early keeps its last estimate; infinite
+before the first estimate, drawn as missing). A strategy run at several
+budgets gets instead the median over seeds of its final error at each budget
+("at budget k"), which is fair to strategies that plan for their budget
+(bisection keeps one experiment for its refine step). The medians are
+printed too.
 """
 
 from __future__ import annotations
@@ -21,17 +25,25 @@ from pathlib import Path
 import numpy as np
 
 
-def median_traces(csv_path: Path) -> tuple[str, dict[str, np.ndarray]]:
-    """(env, {strategy: (budget,) median trace}) of one benchmark output."""
-    rows = list(csv.DictReader(csv_path.open()))
+def median_traces(csv_paths: list[Path]) -> tuple[str, dict[str, np.ndarray]]:
+    """(env, {label: median error per experiment or per budget}) of benchmark outputs."""
+    rows = [r for path in csv_paths for r in csv.DictReader(path.open())]
     traces = {}
-    for line in csv_path.with_suffix(".traces.jsonl").open():
-        rec = json.loads(line)
-        traces[tuple(rec["key"])] = rec["trace"]
+    for path in csv_paths:
+        for line in path.with_suffix(".traces.jsonl").open():
+            rec = json.loads(line)
+            traces[tuple(rec["key"])] = rec["trace"]
     out: dict[str, np.ndarray] = {}
     for strategy in dict.fromkeys(r["strategy"] for r in rows):
         runs = [r for r in rows if r["strategy"] == strategy]
-        budget = int(runs[0]["budget"])
+        budgets = sorted({int(r["budget"]) for r in runs})
+        if len(budgets) > 1:
+            final = np.full(max(budgets), math.inf)
+            for b in budgets:
+                final[b - 1] = np.median([float(r["max_gravity_error"]) for r in runs if int(r["budget"]) == b])
+            out[f"{strategy} (at budget k)"] = final
+            continue
+        budget = budgets[0]
         m = np.full((len(runs), budget), math.inf)
         for i, r in enumerate(runs):
             t = traces[(r["strategy"], r["env"], r["seed"], r["budget"], r["env_options"])]
@@ -44,7 +56,7 @@ def median_traces(csv_path: Path) -> tuple[str, dict[str, np.ndarray]]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("runs", nargs="+", metavar="LABEL=CSV")
+    parser.add_argument("runs", nargs="+", metavar="LABEL=CSV[,CSV...]")
     parser.add_argument("--out", default="error_curves.png")
     args = parser.parse_args(argv)
     import matplotlib
@@ -55,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     fig, axes = plt.subplots(1, len(args.runs), figsize=(4.2 * len(args.runs), 3.4), squeeze=False)
     for ax, spec in zip(axes[0], args.runs, strict=True):
         label, _, path = spec.partition("=")
-        env, curves = median_traces(Path(path))
+        env, curves = median_traces([Path(p) for p in path.split(",")])
         for strategy, med in curves.items():
             k = np.arange(1, len(med) + 1)
             shown = np.where(np.isfinite(med), med, np.nan)
