@@ -14,17 +14,37 @@ chunk by chunk, which yields exactly the numbers the single path draws at once.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any, Protocol
 
+import mujoco
 import numpy as np
 from mujoco.batch import Batch
 
-from osc_env.checks import is_integer
-from osc_env.dynamics import check_factors, kernel_columns, n_factors, scaled_terms
-from osc_env.experiment import Experiment, ExperimentResult, check_seed, make_result, quiet_mujoco
+from osc_env.checks import check_int
+from osc_env.config import ExperimentConfig, check_seed
+from osc_env.dynamics import Lumped, check_factors, kernel_columns, n_factors, scaled_terms
+from osc_env.result import ExperimentResult, make_result, quiet_mujoco
 
 CHUNK = 256  # steps per measurement chunk: (CHUNK, n, N) buffers
 MIN_BATCH = 5  # smaller batches run one by one (same bits; Batch's per-step overhead costs more)
 SINGLE_THREAD_BELOW = 32  # thread hand-off per step outweighs the work below this many simulations
+
+
+class Plant(Protocol):
+    """What the batched engine needs of an `osc_env.experiment.Experiment`."""
+
+    n: int
+    config: ExperimentConfig
+    model: mujoco.MjModel
+    lumped: Lumped
+    push: np.ndarray
+
+    def check_push(self, push: Sequence[float] | np.ndarray) -> np.ndarray: ...
+
+    def run(
+        self, factors: Sequence[float] | np.ndarray, *, push: Sequence[float] | np.ndarray | None = ...,
+        seed: int | None = ..., record: bool = ...,
+    ) -> ExperimentResult: ...
 
 
 def check_batch_factors(factors: np.ndarray, n: int) -> np.ndarray:
@@ -48,7 +68,7 @@ def cumulative(rows: np.ndarray) -> np.ndarray:
     return out
 
 
-def _check_pushes(exp: Experiment, pushes: np.ndarray | None, count: int) -> np.ndarray:
+def _check_pushes(exp: Plant, pushes: np.ndarray | None, count: int) -> np.ndarray:
     if pushes is None:
         return np.tile(exp.push, (count, 1))
     p_arr = np.asarray(pushes, dtype=float)
@@ -66,7 +86,7 @@ class _Noise:
     torques; `seed` is what `np.random.default_rng` gets for simulation i.
     """
 
-    def __init__(self, seeds: list, shape: tuple[int, ...]) -> None:
+    def __init__(self, seeds: Sequence[Any], shape: tuple[int, ...]) -> None:
         self.rngs = [np.random.default_rng(s) for s in seeds]
         self.shape = shape
 
@@ -78,11 +98,11 @@ class _Noise:
 
 
 def run_batch(
-    exp: Experiment,
+    exp: Plant,
     factors: np.ndarray,
     *,
     pushes: np.ndarray | None = None,
-    seeds: Sequence[int] | np.ndarray | None = None,
+    seeds: Sequence[int | None] | np.ndarray | None = None,
     record: bool = False,
     nthread: int | None = None,
     min_batch: int = MIN_BATCH,
@@ -106,8 +126,7 @@ def run_batch(
         if len(seeds) != count:
             raise ValueError(f"seeds must have {count} entries (one per experiment), got {len(seeds)}")
         seed_list = [check_seed(int(s) if isinstance(s, np.integer) else s, cfg.noisy) for s in seeds]
-    if nthread is not None and not is_integer(nthread, 0):
-        raise ValueError(f"nthread must be a non-negative integer or None, got {nthread!r}")
+    check_int("nthread", nthread, low=0, optional=True)
     if count < min_batch:
         return [exp.run(f, push=p, seed=s, record=record) for f, p, s in zip(f_all, p_all, seed_list, strict=True)]
     if nthread is None:
@@ -138,7 +157,8 @@ def run_batch(
         q_t = q_t + sq * z0[0]
         v_t = v_t + sv * z0[1]
     meter = cfg.meter(q_t, v_t)
-    traj_q = traj_v = None
+    traj_q: np.ndarray | None = None
+    traj_v: np.ndarray | None = None
     if record:
         traj_q = np.zeros((count, steps + 1, n))
         traj_v = np.zeros((count, steps + 1, n))
@@ -209,7 +229,7 @@ def run_batch(
             if j == chunk - 1 or k == steps or len(alive) == 0:
                 width = j + 1
                 meter.update(buf_q[:width], buf_v[:width], first, valid[:width])
-                if record:  # trajectories are (sim, step, joint)
+                if traj_q is not None and traj_v is not None:  # recording: trajectories are (sim, step, joint)
                     ok = valid[:width].T[:, :, None]
                     traj_q[:, first : k + 1] = np.where(ok, buf_q[:width].transpose(2, 0, 1), 0.0)
                     traj_v[:, first : k + 1] = np.where(ok, buf_v[:width].transpose(2, 0, 1), 0.0)
@@ -223,7 +243,7 @@ def run_batch(
     for i in range(count):
         fs = int(fall_step[i]) or None
         last = steps if fs is None else fs - 1
-        tq = traj_q[i, : last + 1].copy() if record else None
-        tv = traj_v[i, : last + 1].copy() if record else None
+        tq = None if traj_q is None else traj_q[i, : last + 1].copy()
+        tv = None if traj_v is None else traj_v[i, : last + 1].copy()
         out.append(make_result(measured, i, f_all[i], p_all[i], fs, steps, tq, tv))
     return out

@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 
 from osc_env import ChainParams, Experiment, ExperimentConfig, Lumped
-from search.base import make_strategy
+from osc_env.space import FactorSpace
 from search.objective import Objective
+from search.registry import make_strategy
 from search.response.estimator import Kinematics, Recording, fit
 from search.response.regressor import closed_loop_rows, unknown_slices
 
@@ -136,7 +137,7 @@ def shifted_objective(n: int) -> tuple[Objective, np.ndarray, np.ndarray, np.nda
 @pytest.mark.parametrize("n", [1, 3])
 def test_response_fit_finds_a_shifted_optimum_without_falling(n: int) -> None:
     objective, optimum, low, high = shifted_objective(n)
-    strategy = make_strategy("response-fit", n_links=n, low=low, high=high, budget=10, seed=0)
+    strategy = make_strategy("response-fit", space=FactorSpace.for_chain(n), low=low, high=high, budget=10, seed=0)
     result = strategy.optimize(objective)
     err = np.abs(result.best_factors - optimum)
     assert result.falls == 0 and result.experiments <= 4
@@ -151,7 +152,7 @@ def test_response_fit_finds_a_shifted_optimum_without_falling(n: int) -> None:
 
 def test_secant_finds_a_shifted_one_link_cliff_from_standing_probes() -> None:
     objective, optimum, low, high = shifted_objective(1)
-    strategy = make_strategy("secant", n_links=1, low=low, high=high, budget=30, seed=0)
+    strategy = make_strategy("secant", space=FactorSpace.for_chain(1), low=low, high=high, budget=30, seed=0)
     result = strategy.optimize(objective)
     trace = [
         np.abs(strategy.best_at(k).factors[0] - optimum[0]) if strategy.best_at(k) else np.inf for k in range(1, 6)
@@ -162,17 +163,18 @@ def test_secant_finds_a_shifted_one_link_cliff_from_standing_probes() -> None:
 
 
 def test_strategies_refuse_missing_inputs() -> None:
-    rf = make_strategy("response-fit", n_links=1, low=[0.6], high=[1.8], budget=5)
+    rf = make_strategy("response-fit", space=FactorSpace.for_chain(1), low=[0.6], high=[1.8], budget=5)
     with pytest.raises(ValueError, match="records"):
         rf.tell(np.array([[1.5]]), np.array([1.0]), np.array([False]))
     with pytest.raises(ValueError, match="method"):
-        make_strategy("response-fit", n_links=1, low=[0.6], high=[1.8], budget=5, method="svd")
+        make_strategy("response-fit", space=FactorSpace.for_chain(1), low=[0.6], high=[1.8], budget=5, method="svd")
     with pytest.raises(ValueError, match="margin"):
-        make_strategy("response-fit", n_links=1, low=[0.6], high=[1.8], budget=5, margin=-1.0)
-    sec = make_strategy("secant", n_links=1, low=[0.6], high=[1.8], budget=5)
+        make_strategy("response-fit", space=FactorSpace.for_chain(1), low=[0.6], high=[1.8], budget=5, margin=-1.0)
+    sec = make_strategy("secant", space=FactorSpace.for_chain(1), low=[0.6], high=[1.8], budget=5)
     with pytest.raises(ValueError, match="frequencies"):
+        sec.ask()
         sec.tell(np.array([[1.5]]), np.array([1.0]), np.array([False]))
     with pytest.raises(ValueError, match="approach"):
-        make_strategy("secant", n_links=1, low=[0.6], high=[1.8], budget=5, approach=1.5)
+        make_strategy("secant", space=FactorSpace.for_chain(1), low=[0.6], high=[1.8], budget=5, approach=1.5)
     with pytest.raises(ValueError, match="qpos"):
         fit([Recording(np.ones(1), np.zeros((10, 2)), np.zeros((10, 2)))], Kinematics(np.ones(1), 0.01, 9.81))

@@ -269,7 +269,7 @@ def solve(parts: Sequence[Moments], n: int) -> Estimate:
     rows = sum(m.rows for m in parts)
     if not parts:
         return Estimate(nan, np.full(2 * n - 1, np.inf), np.full(p, np.nan), 0)
-    cross = sum(m.cross for m in parts)
+    cross = np.sum([m.cross for m in parts], axis=0)
     # J_1 = 1: its column moves to the left side.
     a_mat, b_vec = cross[1:, 1:], -cross[1:, 0]
     scale = np.sqrt(np.abs(np.diag(a_mat)))

@@ -1,4 +1,4 @@
-"""The built-in search strategies; importing this package registers them.
+"""The built-in search strategies, one module each, built by name through `search.registry`.
 
 | name        | what it does                                                          |
 |-------------|-----------------------------------------------------------------------|
@@ -9,13 +9,6 @@
 | `response-fit` | fits the closed-loop equations to the recorded readings (METHOD 9) |
 | `response-fit-friction` | the same, also fitting unknown joint friction              |
 | `secant`    | secant root-finding on the squared per-joint frequency, from standing  |
+
+Importing this package imports none of them (the registry names them lazily).
 """
-
-from search.strategies.bisection import Bisection
-from search.strategies.cmaes import CMAES
-from search.strategies.grid import Grid
-from search.strategies.random_search import RandomSearch
-from search.strategies.response_fit import ResponseFit, ResponseFitFriction
-from search.strategies.secant import Secant
-
-__all__ = ["Bisection", "CMAES", "Grid", "RandomSearch", "ResponseFit", "ResponseFitFriction", "Secant"]

@@ -6,7 +6,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from search.base import Evaluation, SearchResult, Strategy, register
+from search.base import Evaluation, Record, SearchResult, Strategy
 from search.response.estimator import METHODS, Estimate, Kinematics, Moments, Recording, moments, solve
 
 
@@ -16,7 +16,6 @@ def _positive(name: str, value: Any) -> float:
     return float(value)
 
 
-@register("response-fit")
 class ResponseFit(Strategy):
     """Fit the closed-loop equations to the recorded readings of all experiments so far.
 
@@ -79,6 +78,9 @@ class ResponseFit(Strategy):
         **kwargs: Any,
     ) -> None:
         super().__init__(**kwargs)
+        if self.space.chain is None:
+            raise ValueError("response-fit needs a planar chain (space.chain), got a general arm")
+        self.n_links = self.space.chain
         if method not in METHODS:
             raise ValueError(f"unknown method {method!r}; choose one of {list(METHODS)}")
         self.method = method
@@ -104,22 +106,12 @@ class ResponseFit(Strategy):
     # -- the loop ---------------------------------------------------------------
 
     def optimize(self, objective: Any, *, callback: Any = None) -> SearchResult:
-        """Ask, run with records, tell, until `stop()`; kinematics from `objective.kinematics`."""
+        """The base loop (readings come as `Record`s); the kinematics from `objective.kinematics` first."""
         if self.kinematics is None:
             self.kinematics = objective.kinematics
-        while not self.stop():
-            x = np.atleast_2d(self.ask())[: self.remaining]
-            if len(x) == 0:
-                break
-            results = objective.run_batch(x, record=True)
-            values = np.array([objective.value(r) for r in results])
-            fell = np.array([r.fell for r in results], dtype=bool)
-            self.tell(x, values, fell, records=[(r.qpos, r.qvel) for r in results])
-            if callback is not None:
-                callback(self)
-        return self.result
+        return super().optimize(objective, callback=callback)
 
-    def ask(self) -> np.ndarray:
+    def _propose(self) -> np.ndarray:
         n, k = self.n_links, len(self.history)
         x = (self.low + self.high) / 2.0
         if k == 0:
@@ -143,27 +135,22 @@ class ResponseFit(Strategy):
         self._design = x.copy()
         return x[None, :]
 
-    def tell(
-        self,
-        factors: np.ndarray,
-        values: np.ndarray,
-        fell: np.ndarray,
-        *,
-        records: list[tuple[np.ndarray, np.ndarray]] | None = None,
-    ) -> None:
+    def _update(self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray, records: list[Record] | None) -> None:
         if records is None:
             raise ValueError("response-fit needs the recorded readings of its experiments (records=...)")
         if self.kinematics is None:
             raise ValueError("response-fit needs the kinematics (link lengths, timestep, gravity)")
-        super().tell(factors, values, fell)
-        for x, (q, v), f in zip(np.atleast_2d(factors), records, np.atleast_1d(fell), strict=True):
-            if q is None or v is None:
+        for x, r, f in zip(np.atleast_2d(factors), records, np.atleast_1d(fell), strict=True):
+            if r.qpos is None or r.qvel is None:
                 raise ValueError("response-fit needs qpos and qvel readings; run the objective with record=True")
-            rec = Recording(np.array(x, dtype=float), np.asarray(q), np.asarray(v))
+            rec = Recording(np.array(x, dtype=float), np.asarray(r.qpos), np.asarray(r.qvel))
             self.records.append(rec)
-            self._moments.append(
-                moments(rec, self.kinematics, method=self.method, friction=self.friction) if len(q) >= 20 else None
+            part = (
+                moments(rec, self.kinematics, method=self.method, friction=self.friction)
+                if len(rec.qpos) >= 20
+                else None
             )
+            self._moments.append(part)
             if f:
                 self.margin *= 2.0
             self.estimates.append(self._fit())
@@ -210,17 +197,19 @@ class ResponseFit(Strategy):
         est = next((e for e in reversed(self.estimates) if e is not None), None)
         return np.full(self.dim, np.inf) if est is None else est.std.copy()
 
+    def _answer(self) -> Evaluation | None:
+        """The last estimate (`value` NaN: no experiment ran at it); before one, the base rule."""
+        best = self.best_at(len(self.history))
+        return super()._answer() if best is None else best
+
     @property
     def result(self) -> SearchResult:
-        """The last estimate (`best_value` NaN: no experiment ran at it) with its `uncertainty`."""
+        """The answer with its `uncertainty`."""
         base = super().result
-        best = self.best_at(len(self.history))
-        if best is None:
-            return base
-        return SearchResult(best.factors, float("nan"), base.experiments, base.falls, base.history, self.uncertainty)
+        base.uncertainty = self.uncertainty
+        return base
 
 
-@register("response-fit-friction")
 class ResponseFitFriction(ResponseFit):
     """`response-fit` that also fits unknown viscous and Coulomb joint friction of the plant (`friction=True`)."""
 

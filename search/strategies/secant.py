@@ -6,7 +6,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from search.base import Evaluation, SearchResult, Strategy, register
+from search.base import Evaluation, Record, SearchResult, Strategy
 
 
 def _positive(name: str, value: Any) -> float:
@@ -15,7 +15,6 @@ def _positive(name: str, value: Any) -> float:
     return float(value)
 
 
-@register("secant")
 class Secant(Strategy):
     """Find each gravity factor's cliff from standing experiments by the secant method.
 
@@ -78,6 +77,9 @@ class Secant(Strategy):
         **kwargs: Any,
     ) -> None:
         super().__init__(**kwargs)
+        if self.space.chain is None:
+            raise ValueError("secant needs a planar chain (space.chain), got a general arm")
+        self.n_links = self.space.chain
         self.first_step = _positive("first_step", first_step)
         if self.first_step >= 1:
             raise ValueError(f"first_step must be below 1 (a fraction of the box), got {first_step!r}")
@@ -97,13 +99,18 @@ class Secant(Strategy):
         self.done = np.zeros(n, dtype=bool)
         self._asked: list[int] = []  # factor each asked row probes (-1: the safe point)
         self._trace: list[np.ndarray | None] = []
+        self._measured: tuple[np.ndarray, np.ndarray] | None = None
 
     def optimize(self, objective: Any, *, callback: Any = None) -> SearchResult:
-        """Ask, run, tell the per-joint frequencies, until `stop()`."""
+        """Ask, run, tell the per-joint frequencies, until `stop()`.
+
+        Reads `objective.run_batch` results without trajectories (record off)
+        and uses only their `fell`, `frequency` and `below_one_period`.
+        """
         if self.timestep is None:
             self.timestep = objective.kinematics.timestep
         while not self.stop():
-            x = np.atleast_2d(self.ask())[: self.remaining]
+            x = self.ask()
             if len(x) == 0:
                 break
             results = objective.run_batch(x)
@@ -111,10 +118,26 @@ class Secant(Strategy):
             fell = np.array([r.fell for r in results], dtype=bool)
             freq = np.array([r.frequency for r in results])
             below = np.array([r.below_one_period for r in results])
-            self.tell(x, values, fell, frequency=freq, below_one_period=below)
+            self.tell_frequencies(x, values, fell, frequency=freq, below_one_period=below)
             if callback is not None:
                 callback(self)
         return self.result
+
+    def tell_frequencies(
+        self,
+        factors: np.ndarray,
+        values: np.ndarray,
+        fell: np.ndarray,
+        *,
+        frequency: np.ndarray,
+        below_one_period: np.ndarray,
+    ) -> None:
+        """`tell` with the per-joint frequencies (k, n) and below-one-period flags (k, n) of the batch."""
+        self._measured = (np.asarray(frequency, dtype=float), np.asarray(below_one_period, dtype=bool))
+        try:
+            self.tell(factors, values, fell)
+        finally:
+            self._measured = None
 
     def _omega2(self, freq: np.ndarray, below: np.ndarray) -> float | None:
         ok = (~np.asarray(below, dtype=bool)) & (np.asarray(freq) > 0)
@@ -147,7 +170,7 @@ class Secant(Strategy):
         standing = [f for f, _ in self.points[a]]
         return min(standing) if standing else None
 
-    def ask(self) -> np.ndarray:
+    def _propose(self) -> np.ndarray:
         n = self.n_links
         if not self.history:
             self._asked = [-1]
@@ -178,18 +201,10 @@ class Secant(Strategy):
         self._asked = asked
         return np.array(rows).reshape(-1, self.dim)[: self.remaining]
 
-    def tell(
-        self,
-        factors: np.ndarray,
-        values: np.ndarray,
-        fell: np.ndarray,
-        *,
-        frequency: np.ndarray | None = None,
-        below_one_period: np.ndarray | None = None,
-    ) -> None:
-        if frequency is None or below_one_period is None:
-            raise ValueError("secant needs the per-joint frequencies (frequency=, below_one_period=)")
-        super().tell(factors, values, fell)
+    def _update(self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray, records: list[Record] | None) -> None:
+        if self._measured is None:
+            raise ValueError("secant needs the per-joint frequencies: tell it with tell_frequencies(...)")
+        frequency, below_one_period = self._measured
         x = np.atleast_2d(factors)
         grown = np.array([len(p) for p in self.points])
         for row, a, fk, fr, bl in zip(x, self._asked, np.atleast_1d(fell), frequency, below_one_period, strict=False):
@@ -232,10 +247,7 @@ class Secant(Strategy):
         est = self._trace[k - 1] if 0 < k <= len(self._trace) else None
         return None if est is None else Evaluation(est.copy(), float("nan"), False)
 
-    @property
-    def result(self) -> SearchResult:
-        base = super().result
+    def _answer(self) -> Evaluation | None:
+        """The roots (`value` NaN: no experiment ran at them); before every factor has one, the base rule."""
         best = self.best_at(len(self.history))
-        if best is None:
-            return base
-        return SearchResult(best.factors, float("nan"), base.experiments, base.falls, base.history)
+        return super()._answer() if best is None else best
