@@ -178,3 +178,11 @@ def test_strategies_refuse_missing_inputs() -> None:
         make_strategy("secant", space=FactorSpace.for_chain(1), low=[0.6], high=[1.8], budget=5, approach=1.5)
     with pytest.raises(ValueError, match="qpos"):
         fit([Recording(np.ones(1), np.zeros((10, 2)), np.zeros((10, 2)))], Kinematics(np.ones(1), 0.01, 9.81))
+
+
+def test_response_fit_refuses_a_delayed_or_clamped_controller() -> None:
+    for option in ({"delay": 2}, {"torque_limit": 5.0}):
+        exp = Experiment(ChainParams.make(1), ExperimentConfig(steps=200, **option))
+        strategy = make_strategy("response-fit", space=FactorSpace.for_chain(1), low=[0.6], high=[1.8], budget=3)
+        with pytest.raises(ValueError, match="delay"):
+            strategy.optimize(Objective(exp))

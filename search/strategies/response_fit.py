@@ -106,7 +106,18 @@ class ResponseFit(Strategy):
     # -- the loop ---------------------------------------------------------------
 
     def optimize(self, objective: Any, *, callback: Any = None) -> SearchResult:
-        """The base loop (readings come as `Record`s); the kinematics from `objective.kinematics` first."""
+        """The base loop (readings come as `Record`s); the kinematics from `objective.kinematics` first.
+
+        Refuses a plant whose controller does not apply the compensation of
+        the current readings as computed (a control `delay` or a
+        `torque_limit`): the closed-loop equations would not hold.
+        """
+        cfg = getattr(getattr(objective, "experiment", None), "config", None)
+        if cfg is not None and (getattr(cfg, "delay", 0) or getattr(cfg, "torque_limit", None) is not None):
+            raise ValueError(
+                f"response-fit models the compensation of the current readings; got delay={cfg.delay!r}, "
+                f"torque_limit={cfg.torque_limit!r} (use delay=0 and no torque limit)"
+            )
         if self.kinematics is None:
             self.kinematics = objective.kinematics
         return super().optimize(objective, callback=callback)
