@@ -113,10 +113,12 @@ class ResponseFit(Strategy):
         `torque_limit`): the closed-loop equations would not hold.
         """
         cfg = getattr(getattr(objective, "experiment", None), "config", None)
-        if cfg is not None and (getattr(cfg, "delay", 0) or getattr(cfg, "torque_limit", None) is not None):
+        delay = int(getattr(cfg, "delay", 0))
+        limit = getattr(cfg, "torque_limit", None)
+        if delay or limit is not None:
             raise ValueError(
-                f"response-fit models the compensation of the current readings; got delay={cfg.delay!r}, "
-                f"torque_limit={cfg.torque_limit!r} (use delay=0 and no torque limit)"
+                f"response-fit models the compensation of the current readings; got delay={delay!r}, "
+                f"torque_limit={limit!r} (use delay=0 and no torque limit)"
             )
         if self.kinematics is None:
             self.kinematics = objective.kinematics
