@@ -26,7 +26,7 @@ from search.bench.store import (
 )
 from search.registry import STRATEGIES, load, names
 
-DEFAULT_STRATEGIES = ("grid", "bisection", "cmaes", "random", "least-squares")
+DEFAULT_STRATEGIES = ("grid", "bisection", "cmaes", "random", "response-fit", "secant", "least-squares")
 DEFAULT_ENVS = ("OscId-1dof", "OscId-2dof", "OscId-3dof")
 DEFAULT_SEEDS = 3
 DEFAULT_BUDGET = 100
