@@ -196,6 +196,8 @@ def _plan(args: argparse.Namespace) -> _Plan:
         if not applies[s, e]
         for seed in range(args.seeds)
     ]
+    if not specs:
+        raise BenchError(f"none of the strategies {strategies} applies to the envs {envs}")
     return _Plan(list(dict.fromkeys(strategies)), list(dict.fromkeys(envs)), specs, max_links, arm_factors, out)
 
 
