@@ -1,14 +1,15 @@
 """OscId: identify a robot arm's dynamics parameters by minimising its natural oscillation.
 
 Importing the package registers the environments `OscId-1dof`, `OscId-2dof`
-and `OscId-3dof` (Jamisola & Dadios, 2009) and the learn-to-search ids
-`OscIdSearch-*` with Gymnasium, by "module:Class" entry points: nothing heavy
-is imported. When Gymnasium is not loaded yet, the ids are registered the
-moment it is (a one-shot import hook), so `import osc_env` loads neither
-Gymnasium nor MuJoCo, and `import osc_env; gym.make("OscId-3dof")` works in
-either order. The package's names (`Experiment`, `ExperimentConfig`, ...) are
-imported on first access. The experiment runs without Gymnasium:
-see `osc_env.experiment.Experiment`.
+and `OscId-3dof` (Jamisola & Dadios, 2009), the serial arms `OscId-arm`
+(`model=` an MJCF path or text), `OscId-ur5e` and `OscId-iiwa14`, and the
+learn-to-search ids `OscIdSearch-*` with Gymnasium, by "module:Class" entry
+points: nothing heavy is imported. When Gymnasium is not loaded yet, the ids
+are registered the moment it is (a one-shot import hook), so `import osc_env`
+loads neither Gymnasium nor MuJoCo, and `import osc_env; gym.make("OscId-3dof")`
+works in either order. The package's names (`Experiment`, `ExperimentConfig`,
+...) are imported on first access. The experiments run without Gymnasium:
+see `osc_env.experiment.Experiment` and `osc_env.arm_experiment.ArmExperiment`.
 
 First of all it picks a headless OpenGL backend for MuJoCo when none is set
 and there is no display (`osc_env._gl`: EGL, else OSMesa), so rendering works
@@ -33,6 +34,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "__version__",
+    "ARM_ENV_IDS",
     "ENV_IDS",
     "SEARCH_ENV_IDS",
     "UNIT_ENV_IDS",
@@ -57,6 +59,8 @@ SEARCH_ENV_IDS: dict[str, int] = {"OscIdSearch-1dof": 1, "OscIdSearch-2dof": 2, 
 #: The OscId envs with a float32 action in [-1, 1] mapped onto the factor box, for learners with
 #: default settings (`osc_env.wrappers.UnitAction`), and their number of links.
 UNIT_ENV_IDS: dict[str, int] = {"OscIdUnit-1dof": 1, "OscIdUnit-2dof": 2, "OscIdUnit-3dof": 3}
+#: Serial-arm ids (`osc_env.arm_env.OscIdArmEnv`) and their shipped parameters; `OscId-arm` takes `model=`.
+ARM_ENV_IDS: dict[str, str] = {"OscId-ur5e": "ur5e", "OscId-iiwa14": "iiwa14"}
 
 #: Public names, imported from their modules on first access.
 _LAZY: dict[str, str] = {
@@ -99,6 +103,13 @@ def register_envs() -> None:
     for env_id, n in UNIT_ENV_IDS.items():
         if env_id not in registry:
             register(id=env_id, entry_point="osc_env.wrappers:make_unit_env", kwargs={"n_links": n})
+    if "OscId-arm" not in registry:
+        register(id="OscId-arm", entry_point="osc_env.arm_env:OscIdArmEnv", disable_env_checker=False)
+    for env_id, arm in ARM_ENV_IDS.items():
+        if env_id not in registry:
+            register(
+                id=env_id, entry_point="osc_env.arm_env:OscIdArmEnv", kwargs={"arm": arm}, disable_env_checker=False
+            )
 
 
 class _RegisteringLoader(importlib.abc.Loader):

@@ -34,7 +34,7 @@ from osc_env.space import FactorSpace
 
 @dataclass(frozen=True)
 class Evaluation:
-    """One experiment as a search saw it."""
+    """One experiment as a search saw it (value NaN: an estimate that no experiment ran at)."""
 
     factors: np.ndarray
     value: float
@@ -85,6 +85,8 @@ class SearchResult:
         experiments: experiments used.
         falls: experiments in which the arm fell.
         history: every experiment, in order.
+        uncertainty: (dim,) one standard deviation per factor, from a
+            strategy that estimates one (`response-fit`), else None.
     """
 
     best_factors: np.ndarray
@@ -92,6 +94,7 @@ class SearchResult:
     experiments: int
     falls: int
     history: list[Evaluation] = field(default_factory=list)
+    uncertainty: np.ndarray | None = None
 
 
 class BatchObjective(Protocol):

@@ -11,13 +11,16 @@ and `excite` (the excitation experiment of the identification baselines).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
 from osc_env.scoring import DEFAULT_FALL_PENALTY, check_fall_penalty, objective
 from osc_env.space import FactorSpace
 from search.base import Outcome, Record
+
+if TYPE_CHECKING:
+    from search.response.estimator import Kinematics
 
 
 class ExperimentConfigLike(Protocol):
@@ -121,6 +124,21 @@ class Objective:
         if self.space.chain is None:
             raise ValueError("this objective's experiment is not a planar chain (space.chain is None)")
         return self.space.chain
+
+    @property
+    def kinematics(self) -> Kinematics:
+        """What a searcher may know of the robot besides its readings: link lengths, timestep, gravity.
+
+        Never masses, inertias or the true parameters (`response-fit` needs
+        these to write the closed-loop equations; `secant` reads the
+        timestep). A ValueError for an experiment that is not a planar chain.
+        """
+        from search.response.estimator import Kinematics
+
+        exp = self.experiment
+        if self.space.chain is None:
+            raise ValueError("kinematics are defined for a planar chain only (space.chain is None)")
+        return Kinematics(np.array(exp.params.lengths, dtype=float), float(exp.config.timestep), float(exp.lumped.g))
 
     def value(self, result: ResultLike) -> float:
         """The objective value of one result."""

@@ -39,6 +39,12 @@ SLOW = {
     "python benchmarks/throughput.py",
     "python benchmarks/friction_boundary.py",
     "python benchmarks/random_actions.py",
+    "python benchmarks/arm_fall_rule.py",
+    "python benchmarks/response_estimators.py OscId-3dof --noise 1e-4 --budget 10",
+    "python -m search.bench --strategies bisection grid cmaes random --envs OscId-ur5e OscId-iiwa14"
+    " --budget 100 --seeds 3 --workers 2",
+    "oscid bench --strategies response-fit response-fit-friction secant --envs OscId-1dof OscId-3dof",
+    "oscid bench --strategies response-fit --envs OscId-1dof OscId-2dof OscId-3dof --seeds 3 --budget 10",
     "pip install -e .",
     'pip install -c constraints.txt -e ".[rl,ls]"',
     'pip install -c constraints.txt -e ".[all]"',
