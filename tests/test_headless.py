@@ -53,6 +53,11 @@ def test_plain_shell_passes_check_env_on_every_id_and_renders_a_scene() -> None:
         for env_id in sorted(osc_env.UNIT_ENV_IDS):
             check_env(gym.make(env_id, steps=300, render_mode="rgb_array"))
             print("checked", env_id)
+        for env_id in sorted(osc_env.ARM_ENV_IDS):  # OscId-arm itself needs a model= argument
+            arm = gym.make(env_id, steps=100, render_mode="rgb_array")
+            check_env(arm.unwrapped)
+            arm.reset(seed=0)
+            print("checked", env_id, "arm frame std", round(float(arm.render().std()), 1))
         env = gym.make("OscId-3dof", render_mode="rgb_array", width=240, height=240, steps=300)
         env.reset(seed=0)
         frame = env.render()
@@ -69,7 +74,9 @@ def test_plain_shell_passes_check_env_on_every_id_and_renders_a_scene() -> None:
     print("\n".join(lines))  # shown with -s: the backend and the frame's statistics
     assert lines[0] in ("backend egl", "backend osmesa"), lines
     checked = [line.split()[1] for line in lines if line.startswith("checked")]
-    assert sorted(checked) == sorted([*osc_env.ENV_IDS, *osc_env.SEARCH_ENV_IDS, *osc_env.UNIT_ENV_IDS])
+    every = [*osc_env.ENV_IDS, *osc_env.SEARCH_ENV_IDS, *osc_env.UNIT_ENV_IDS, *osc_env.ARM_ENV_IDS]
+    assert sorted(checked) == sorted(every)
+    assert all(float(line.split()[-1]) > 15 for line in lines if "arm frame std" in line), lines
     _, height, width, mean, std, colours = next(line for line in lines if line.startswith("frame")).split()
     assert (int(height), int(width)) == (240, 240)
     assert float(mean) > 40 and float(std) > 15 and int(colours) > 100, lines
