@@ -300,3 +300,17 @@ def test_a_failing_strategy_is_recorded_not_fatal(tmp_path, capsys) -> None:
     assert all(r["error"] == "" and float(r["max_gravity_error"]) < 1 for r in rows if r["strategy"] == "random")
     captured = capsys.readouterr()
     assert "2 (2 failed)" in captured.out and captured.err.count("run failed: always-fails") == 2
+
+
+def test_an_estimate_answer_is_not_reported_as_fallen() -> None:
+    """response-fit answers with an estimate no experiment ran at (value NaN): best_fell is 0, not 1."""
+    import math
+
+    from search.bench.record import RunSpec
+    from search.bench.run import run_one
+
+    record, _ = run_one(RunSpec("response-fit", "OscId-1dof", 0, 10))
+    assert math.isnan(record.best_value)
+    assert record.falls == 0
+    assert record.best_fell is False
+    assert record.max_gravity_error < 1e-9

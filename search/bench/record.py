@@ -108,7 +108,8 @@ class RunRecord:
         experiments: experiments used.
         falls: experiments that fell.
         best_value: the objective value of the answer (inf for a failed run).
-        best_fell: whether the answer's experiment fell (True for a failed run).
+        best_fell: whether the answer's experiment fell (True for a failed run; False for an
+            estimate that no experiment ran at, whose best_value is NaN).
         max_gravity_error: the headline metric of the answer (inf for a failed run).
         max_coriolis_error: the max Coriolis error, None without Coriolis factors.
         to_target: experiments until each of `TARGETS` was met, None if never.

@@ -38,6 +38,9 @@ def first_met(trace: Sequence[float], target: float) -> int | None:
 
 
 def _best_fell(result: SearchResult) -> bool:
+    """Whether the experiment the answer came from fell; False for an estimate no experiment ran at (value NaN)."""
+    if math.isnan(result.best_value):
+        return False
     for e in result.history:
         if np.array_equal(e.factors, result.best_factors) and e.value == result.best_value:
             return bool(e.fell)
