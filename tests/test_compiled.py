@@ -1,0 +1,196 @@
+"""The compiled engine against the MuJoCo engine (the reference): same periods, same falls, same frequencies.
+
+The compiled engine integrates the closed-form chain, so it differs from
+MuJoCo by round-off only. Agreement means: periods and below-one-period flags
+equal, fall steps equal, frequencies within 1e-9 relative, amplitudes within
+1e-9. A disagreement is allowed only where it is shown to be a knife edge: the
+MuJoCo engine itself changes its outcome when the factors move by 1e-9
+relative. Knife edges are counted and printed, never hidden; the default
+cases have none.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from osc_env import compiled
+from osc_env.experiment import Experiment, ExperimentConfig, ExperimentResult
+from osc_env.robot import ChainParams
+
+REL_FREQ = 1e-9
+ABS_AMP = 1e-9
+KNIFE = 1e-9  # relative factor change that decides a knife edge
+
+
+def random_robot(rng: np.random.Generator, n: int) -> ChainParams:
+    return ChainParams.make(
+        n,
+        lengths=rng.uniform(0.4, 1.6, n),
+        masses=rng.uniform(0.3, 3.0, n),
+        coms=rng.uniform(0.05, 1.0, n) * rng.uniform(0.4, 1.6, n),
+        inertias=rng.uniform(0.005, 0.5, n),
+    )
+
+
+def random_factors(rng: np.random.Generator, n: int, count: int) -> np.ndarray:
+    """Standing and falling mixes: gravity factors around the cliff at 1, Coriolis factors anywhere."""
+    return np.hstack([rng.uniform(0.9, 1.6, (count, n)), rng.uniform(0.3, 1.7, (count, n - 1))])
+
+
+ROUNDOFF_AMP = 1e-12  # a joint that never moves past this is measuring round-off (e.g. joint 2 at f = 1)
+
+
+def agree(a: ExperimentResult, b: ExperimentResult) -> str:
+    """'ok' for the agreement the issue asks for (a: compiled, b: MuJoCo), 'roundoff' when it holds except
+    on joints whose amplitude stays below ROUNDOFF_AMP in both engines (their crossings are round-off), else 'no'."""
+    if (a.fell, a.fall_step, a.steps_run) != (b.fell, b.fall_step, b.steps_run):
+        return "no"
+    if not np.all(np.abs(a.amplitude - b.amplitude) <= ABS_AMP):
+        return "no"
+    scale = np.maximum(np.abs(b.frequency), 1e-300)
+    same = (a.periods == b.periods) & (a.below_one_period == b.below_one_period)
+    same &= np.abs(a.frequency - b.frequency) <= REL_FREQ * scale
+    if same.all():
+        return "ok"
+    still = (a.amplitude < ROUNDOFF_AMP) & (b.amplitude < ROUNDOFF_AMP)
+    return "roundoff" if np.all(same | still) else "no"
+
+
+def knife_edge(exp: Experiment, f: np.ndarray, a: ExperimentResult, push: np.ndarray, seed: int | None) -> bool:
+    """Whether the MuJoCo engine's own fall outcome moves when the factors move by KNIFE relative."""
+    base = exp.run(f, push=push, seed=seed).fall_step
+    for scale in (1 - KNIFE, 1 + KNIFE):
+        if exp.run(f * scale, push=push, seed=seed).fall_step != base:
+            return True
+    return False
+
+
+def compare(exp: Experiment, f: np.ndarray, *, pushes=None, seeds=None) -> tuple[int, int, int]:
+    """Run both engines; returns (cases, knife edges, cases with a round-off-only joint).
+
+    Fails on any disagreement that is neither a knife edge nor confined to joints that never moved.
+    """
+    got = compiled.run_batch(exp, f, pushes=pushes, seeds=seeds)
+    ref = exp.run_batch(f, pushes=pushes, seeds=seeds)
+    knives = still = 0
+    for i, (a, b) in enumerate(zip(got, ref, strict=True)):
+        verdict = agree(a, b)
+        if verdict == "ok":
+            continue
+        if verdict == "roundoff":
+            still += 1
+            continue
+        seed = None if seeds is None else int(seeds[i])
+        assert knife_edge(exp, f[i], a, b.push, seed), (
+            f"case {i}: compiled {a.fall_step, a.periods, a.frequency} vs mujoco {b.fall_step, b.periods, b.frequency}"
+        )
+        knives += 1
+    return len(got), knives, still
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 5, 6])
+def test_agrees_on_random_robots_and_factors(n: int) -> None:
+    rng = np.random.default_rng(100 + n)
+    exp = Experiment(random_robot(rng, n), ExperimentConfig(steps=700))
+    f = random_factors(rng, n, 12)
+    f[0] = 1.0  # the optimum itself (the arm drifts; joints 2.. measure round-off), and one falling case
+    f[1, 0] = 0.95
+    cases, knives, still = compare(exp, f)
+    falls = sum(r.fell for r in exp.run_batch(f))
+    assert 0 < falls < cases  # both outcomes are exercised
+    assert knives == 0
+    assert still <= 1  # at most the optimum's round-off joints
+
+
+OPTIONS = {
+    "damping": dict(damping=0.05),
+    "torque_limit": dict(torque_limit=4.0),
+    "delay": dict(delay=3),
+    "window": dict(fall_window=0.3),
+    "implicitfast_damping": dict(integrator="implicitfast", damping=0.05),
+    "angle_noise": dict(angle_noise=1e-4),
+    "rate_noise": dict(rate_noise=1e-4),
+    "torque_noise": dict(torque_noise=1e-3),
+    "all_noise_no_band": dict(angle_noise=1e-4, rate_noise=1e-4, torque_noise=1e-3, hysteresis=0.0),
+    "everything": dict(damping=0.02, torque_limit=6.0, delay=2, angle_noise=5e-5, rate_noise=5e-5, torque_noise=1e-3),
+}
+
+
+@pytest.mark.parametrize("name", sorted(OPTIONS))
+def test_agrees_with_every_option(name: str) -> None:
+    rng = np.random.default_rng(7)
+    n = 3
+    cfg = ExperimentConfig(steps=600, **OPTIONS[name])
+    exp = Experiment(random_robot(rng, n), cfg)
+    f = random_factors(rng, n, 8)
+    seeds = np.arange(8) + 11 if cfg.noisy else None
+    pushes = rng.uniform(-0.05, 0.05, (8, n))
+    cases, knives, still = compare(exp, f, pushes=pushes, seeds=seeds)
+    assert (knives, still) == (0, 0)
+
+
+def test_trajectories_follow_mujoco() -> None:
+    """The recorded readings stay within round-off of the MuJoCo engine's over the whole horizon."""
+    exp = Experiment(ChainParams.make(3), ExperimentConfig(steps=400, damping=0.01, torque_limit=8.0))
+    f = np.array([[1.2, 1.1, 1.3, 0.7, 1.4], [1.05, 1.5, 1.2, 1.3, 0.6]])
+    pushes = np.array([[0.02, -0.01, 0.01], [0.01, 0.0, 0.0]])
+    for a, b in zip(compiled.run_batch(exp, f, pushes=pushes, record=True), exp.run_batch(f, pushes=pushes, record=True),
+                    strict=True):
+        assert a.qpos is not None and b.qpos is not None and a.qvel is not None and b.qvel is not None
+        assert a.qpos.shape == b.qpos.shape == (401, 3)
+        np.testing.assert_allclose(a.qpos, b.qpos, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(a.qvel, b.qvel, rtol=0, atol=1e-12)
+
+
+def test_single_equals_batch_row_to_the_bit() -> None:
+    """`run` (one thread) and a parallel batch compute every simulation the same way."""
+    rng = np.random.default_rng(3)
+    exp = Experiment(random_robot(rng, 3), ExperimentConfig(steps=500, angle_noise=1e-4, delay=1))
+    f = random_factors(rng, 3, 16)
+    seeds = np.arange(16)
+    batch = compiled.run_batch(exp, f, seeds=seeds, nthread=0)
+    for i in (0, 5, 15):
+        assert compiled.run(exp, f[i], seed=int(seeds[i])).same_measurement(batch[i])
+
+
+def test_refuses_what_it_does_not_reproduce() -> None:
+    with pytest.raises(ValueError, match="frictionloss"):
+        compiled.run(Experiment(ChainParams.make(2), ExperimentConfig(frictionloss=0.01)), [1.1, 1.1, 1.0])
+    for integrator in ("rk4", "implicit"):
+        with pytest.raises(ValueError, match="integrators"):
+            compiled.run(Experiment(ChainParams.make(2), ExperimentConfig(integrator=integrator)), [1.1, 1.1, 1.0])
+
+
+def test_bad_inputs_are_one_line_errors() -> None:
+    exp = Experiment(ChainParams.make(2), ExperimentConfig(steps=50))
+    with pytest.raises(ValueError, match="shape"):
+        compiled.run_batch(exp, np.ones((4, 2)))
+    with pytest.raises(ValueError, match="finite"):
+        compiled.run(exp, [1.0, np.nan, 1.0])
+    with pytest.raises(ValueError, match="nthread"):
+        compiled.run_batch(exp, np.ones((2, 3)), nthread=-1)
+    noisy = Experiment(ChainParams.make(2), ExperimentConfig(steps=50, angle_noise=1e-3))
+    with pytest.raises(ValueError, match="seed"):
+        compiled.run(noisy, [1.1, 1.1, 1.0])
+
+
+@pytest.mark.slow
+def test_large_sweep_knife_edges_counted() -> None:
+    """Many random robots, factors and options at the full horizon; prints the knife-edge count."""
+    rng = np.random.default_rng(2026)
+    total = knives = still = 0
+    configs = [{}, {"damping": 0.03}, {"torque_limit": 5.0, "delay": 1}, {"angle_noise": 1e-4, "torque_noise": 1e-3}]
+    for n in range(1, 7):
+        for opts in configs:
+            cfg = ExperimentConfig(**opts)
+            exp = Experiment(random_robot(rng, n), cfg)
+            count = 24
+            f = random_factors(rng, n, count)
+            seeds = np.arange(count) if cfg.noisy else None
+            c, k, s = compare(exp, f, seeds=seeds)
+            total += c
+            knives += k
+            still += s
+    print(f"compiled vs mujoco: {total} experiments, {knives} knife edges, {still} with round-off-only joints")
+    assert total == 6 * len(configs) * 24
