@@ -135,8 +135,11 @@ def test_trajectories_follow_mujoco() -> None:
     exp = Experiment(ChainParams.make(3), ExperimentConfig(steps=400, damping=0.01, torque_limit=8.0))
     f = np.array([[1.2, 1.1, 1.3, 0.7, 1.4], [1.05, 1.5, 1.2, 1.3, 0.6]])
     pushes = np.array([[0.02, -0.01, 0.01], [0.01, 0.0, 0.0]])
-    for a, b in zip(compiled.run_batch(exp, f, pushes=pushes, record=True), exp.run_batch(f, pushes=pushes, record=True),
-                    strict=True):
+    for a, b in zip(
+        compiled.run_batch(exp, f, pushes=pushes, record=True),
+        exp.run_batch(f, pushes=pushes, record=True),
+        strict=True,
+    ):
         assert a.qpos is not None and b.qpos is not None and a.qvel is not None and b.qvel is not None
         assert a.qpos.shape == b.qpos.shape == (401, 3)
         np.testing.assert_allclose(a.qpos, b.qpos, rtol=0, atol=1e-12)
