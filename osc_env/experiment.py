@@ -25,7 +25,7 @@ import numpy as np
 from osc_env.checks import is_integer
 from osc_env.dynamics import Lumped, check_factors, n_factors, scalar_compensator, scaled_terms
 from osc_env.measure import Meter
-from osc_env.robot import INTEGRATORS, ChainParams, load_model
+from osc_env.robot import INTEGRATORS, ChainParams, load_model, unused_stages
 
 DEFAULT_PUSH = 0.01  # rad/s on joint 1, the push METHOD.md section 6 found resolves every cliff
 
@@ -125,6 +125,10 @@ class ExperimentConfig:
             band_q=self.hysteresis * self.angle_noise,
             band_v=self.hysteresis * self.rate_noise,
         )
+
+    def stage_options(self) -> dict[str, float | None]:
+        """The options `robot.unused_stages` reads."""
+        return {"damping": self.damping, "frictionloss": self.frictionloss, "torque_limit": self.torque_limit}
 
     def model_options(self) -> dict[str, float | str | None]:
         """The options of `make_model` this config sets."""
@@ -230,6 +234,7 @@ class Experiment:
         self.config = config or ExperimentConfig()
         self.n = params.n
         self.model = load_model(params, **self.config.model_options())
+        self.model.opt.disableflags |= unused_stages(**self.config.stage_options())
         self.lumped = Lumped.of(params, g=-float(self.model.opt.gravity[2]))
         if push is None:
             push = np.zeros(self.n)
