@@ -1,41 +1,48 @@
-"""Experiments per second: naive loop, `env.step`, the batched engine, and MuJoCo's ceiling.
+"""Experiments per second of both engines, and MuJoCo's true open-loop ceiling.
 
-Prints one `name: value` line per figure, all measured in this run, for 1-, 2-
-and 3-DOF 5000-step experiments:
+Prints one `name: value` line per figure, all measured in this run (5000-step
+experiments unless said otherwise; standing factors, so nothing is skipped):
 
-  (a) `naive_*`: a plain per-step Python loop of mj_step plus a numpy
-      compensation written the obvious way (the reference);
-  (b) `env_step_*`: the project's single `env.step`;
-  (c) `batched_*_n{N}`: `Experiment.run_batch` at N = 64, 256, 1024;
-  (d) `ceiling_*_n{N}`: `mujoco.batch.Batch` stepping the same model with zero
-      control, one `step()` call per step like (c): the most (c) could reach;
-  then the peak memory of an N = 1024 3-DOF batch without trajectories, in
-  a fresh process: its peak RSS (imports included) and the peak of the
-  allocations the run itself made (tracemalloc); and last `batched_3dof_exp_per_s` (best N) and
-  `ratio_batched_vs_ceiling` (3-DOF, at that N).
+  (a) the first call's cost of the compiled engine, in fresh processes:
+      `compiled_compile_s` (an empty numba cache: compilation) and
+      `compiled_cache_load_s` (the same cache again: what every later process
+      pays), each the whole first `run_batch` of N = 1 and N = 64;
+  (b) 3-DOF at N = 1, 64, 1024: `compiled_3dof_n{N}_exp_per_s` and
+      `mujoco_3dof_n{N}_exp_per_s` (N = 1 is `Experiment.run`, the path of
+      bisection and `env.step`), then `compiled_3dof_exp_per_s` and
+      `ratio_compiled_vs_mujoco_3dof` at N = 1024;
+  (c) MuJoCo's open-loop ceiling: `mujoco.batch.Batch` stepping the same model
+      with zero control in one `step(nstep=steps)` call (no per-step Python),
+      `ceiling_3dof_n1024_exp_per_s`, and `ratio_mujoco_vs_ceiling_3dof`: the
+      closed-loop engine's share of it;
+  (d) cost versus N (compiled, 3-DOF), versus n_links (1, 2, 3, 6; both
+      engines) and versus steps (compiled, N = 64), as microseconds per
+      simulated step;
+  (e) memory per simulation (3-DOF, N = 1024, no trajectories) of both
+      engines: the peak of the allocations the run made (tracemalloc) / N,
+      in a fresh process.
 
 Each figure is the best of `--repeats` runs (the machine is shared; the best
-is the least disturbed). `--quick` uses N = 64 and 256, one repeat, and a
-500-step memory run (memory does not grow with the horizon), to finish in
-under 45 s.
+is the least disturbed). `--quick` takes one repeat and smaller sweeps (under
+a minute on 2 cores).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
+import tempfile
 import time
+from collections.abc import Callable
 
-import gymnasium as gym
-import mujoco
 import numpy as np
 from mujoco.batch import Batch
 
-import osc_env
-from osc_env.dynamics import scaled_terms
-from osc_env.experiment import Experiment
+from osc_env import compiled
+from osc_env.experiment import Experiment, ExperimentConfig
 from osc_env.robot import ChainParams
 
 
@@ -46,36 +53,7 @@ def factors_for(n: int, count: int) -> np.ndarray:
     return f
 
 
-def naive_experiment(exp: Experiment, factors: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The reference: per step, numpy compensation from the matrix form, mj_step, record, measure at the end."""
-    m = exp.model
-    d = mujoco.MjData(m)
-    d.qvel[:] = exp.push
-    gphi, coupling = scaled_terms(exp.lumped, factors)
-    gphi, coupling = np.array(gphi), np.array(coupling)
-    steps, window = exp.config.steps, exp.config.fall_window
-    qs = np.zeros((steps + 1, exp.n))
-    vs = np.zeros((steps + 1, exp.n))
-    vs[0] = exp.push
-    last = steps
-    for k in range(1, steps + 1):
-        theta = np.cumsum(d.qpos)
-        w = np.cumsum(d.qvel)
-        q_abs = (coupling * np.sin(theta[:, None] - theta[None, :])) @ (w * w) - gphi * np.sin(theta)
-        d.ctrl[:] = np.cumsum(q_abs[::-1])[::-1]
-        mujoco.mj_step(m, d)
-        if np.any(np.abs(np.cumsum(d.qpos)) > window):
-            last = k - 1
-            break
-        qs[k], vs[k] = d.qpos, d.qvel
-    meter = exp.config.meter(qs[0, :, None], vs[0, :, None])
-    valid = np.zeros((steps, 1), dtype=bool)
-    valid[:last] = True
-    meter.update(qs[1:, :, None], vs[1:, :, None], 1, valid)
-    return meter.results()
-
-
-def best_time(fn, repeats: int) -> float:
+def best_time(fn: Callable[[], object], repeats: int) -> float:
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -84,77 +62,125 @@ def best_time(fn, repeats: int) -> float:
     return min(times)
 
 
+def mujoco_engine(exp: Experiment, f: np.ndarray) -> None:
+    if len(f) == 1:
+        exp.run(f[0])
+    else:
+        exp.run_batch(f)
+
+
 def ceiling(exp: Experiment, count: int) -> None:
+    """Zero control, all steps in one `Batch.step(nstep=...)` call: MuJoCo's open-loop limit."""
     batch = Batch(exp.model, nsim=count, nthread=0)
-    ctrl, qvel = batch.bind("ctrl"), batch.bind("qvel")
-    batch.reset()
-    qvel[:] = exp.push
-    for _ in range(exp.config.steps):
-        ctrl[:] = 0.0
-        batch.step()
+    batch.bind("qvel")[:] = exp.push
+    batch.step(nstep=exp.config.steps)
 
 
-MEMORY_CHILD = """
-import json, resource, sys, tracemalloc
-import numpy as np
-from osc_env.experiment import Experiment, ExperimentConfig
+FIRST_CALL_CHILD = """
+import time, numpy as np
+t0 = time.perf_counter()
+from osc_env import compiled
+from osc_env.experiment import Experiment
 from osc_env.robot import ChainParams
-count, steps = int(sys.argv[1]), int(sys.argv[2])
-exp = Experiment(ChainParams.make(3), ExperimentConfig(steps=steps))
-f = np.ones((count, 5)); f[:, :3] = 1.1
-tracemalloc.start()
-exp.run_batch(f)
-traced = tracemalloc.get_traced_memory()[1]
-print(json.dumps([resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, traced]))
+exp = Experiment(ChainParams.make(3))
+f = np.ones((64, 5)); f[:, :3] = 1.1
+compiled.run_batch(exp, f[:1])
+compiled.run_batch(exp, f)
+print(time.perf_counter() - t0)
 """
 
 
-def peak_memory_mb(count: int, steps: int) -> tuple[float, float]:
-    """(peak RSS of a fresh process that ran the batch, peak of the allocations the run traced), MB."""
-    out = subprocess.run(
-        [sys.executable, "-c", MEMORY_CHILD, str(count), str(steps)], check=True, capture_output=True, text=True
+def first_call_s() -> tuple[float, float]:
+    """(compile, cache load) seconds of a fresh process's first calls, with a fresh numba cache."""
+    out = []
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        for _ in range(2):
+            res = subprocess.run(
+                [sys.executable, "-c", FIRST_CALL_CHILD], check=True, capture_output=True, text=True, env=env
+            )
+            out.append(float(res.stdout.strip().splitlines()[-1]))
+    return out[0], out[1]
+
+
+MEMORY_CHILD = """
+import json, sys, tracemalloc
+import numpy as np
+from osc_env import compiled
+from osc_env.experiment import Experiment, ExperimentConfig
+from osc_env.robot import ChainParams
+engine, count, steps = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+exp = Experiment(ChainParams.make(3), ExperimentConfig(steps=steps))
+f = np.ones((count, 5)); f[:, :3] = 1.1
+compiled.run_batch(exp, f[:8])  # load the kernels before tracing
+tracemalloc.start()
+if engine == "compiled":
+    compiled.run_batch(exp, f)
+else:
+    exp.run_batch(f)
+print(json.dumps(tracemalloc.get_traced_memory()[1]))
+"""
+
+
+def memory_per_sim_kb(engine: str, count: int, steps: int) -> float:
+    res = subprocess.run(
+        [sys.executable, "-c", MEMORY_CHILD, engine, str(count), str(steps)], check=True, capture_output=True, text=True
     )
-    rss_kib, traced = json.loads(out.stdout.strip().splitlines()[-1])  # ru_maxrss is in KiB on Linux
-    return rss_kib / 1024.0, traced / 2**20
+    return json.loads(res.stdout.strip().splitlines()[-1]) / count / 1024
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--quick", action="store_true", help="N = 64, 256 only, one repeat (under 45 s)")
-    parser.add_argument("--repeats", type=int, default=2, help="runs per figure, best taken (default 2)")
+    parser.add_argument("--quick", action="store_true", help="one repeat, smaller sweeps (under a minute)")
+    parser.add_argument("--repeats", type=int, default=3, help="runs per figure, best taken (default 3)")
     args = parser.parse_args()
-    sizes = (64, 256) if args.quick else (64, 256, 1024)
     repeats = 1 if args.quick else args.repeats
 
-    best_3dof = (0.0, 0.0)  # (exp/s, ratio)
-    for env_id, n in sorted(osc_env.ENV_IDS.items()):
-        exp = Experiment(ChainParams.make(n))
-        one = factors_for(n, 1)[0]
-        t_naive = best_time(lambda: naive_experiment(exp, one), repeats)  # noqa: B023
-        env = gym.make(env_id)
-        env.reset(seed=0)
-        t_env = best_time(lambda: env.step(one), repeats)  # noqa: B023
-        print(f"naive_{n}dof_exp_per_s: {1 / t_naive:.2f}")
-        print(f"env_step_{n}dof_exp_per_s: {1 / t_env:.2f}")
-        print(f"ratio_env_step_vs_naive_{n}dof: {t_naive / t_env:.2f}")
-        for count in sizes:
-            f = factors_for(n, count)
-            t_batch = best_time(lambda: exp.run_batch(f), repeats)  # noqa: B023
-            t_ceil = best_time(lambda: ceiling(exp, count), repeats)  # noqa: B023
-            rate, ratio = count / t_batch, t_ceil / t_batch
-            print(f"batched_{n}dof_n{count}_exp_per_s: {rate:.1f}")
-            print(f"ceiling_{n}dof_n{count}_exp_per_s: {count / t_ceil:.1f}")
-            print(f"ratio_batched_vs_ceiling_{n}dof_n{count}: {ratio:.3f}")
-            if n == 3 and rate > best_3dof[0]:
-                best_3dof = (rate, ratio)
+    compile_s, load_s = first_call_s()
+    print(f"compiled_compile_s: {compile_s:.2f}")
+    print(f"compiled_cache_load_s: {load_s:.2f}")
+
+    exp3 = Experiment(ChainParams.make(3))
+    compiled.run_batch(exp3, factors_for(3, 8))  # warm: kernels loaded, threads started
+    rates: dict[tuple[str, int], float] = {}
+    for count in (1, 64, 1024):
+        f = factors_for(3, count)
+        t_c = best_time(lambda: compiled.run_batch(exp3, f), max(repeats, 3 if count == 1 else 1))  # noqa: B023
+        t_m = best_time(lambda: mujoco_engine(exp3, f), repeats)  # noqa: B023
+        rates["compiled", count], rates["mujoco", count] = count / t_c, count / t_m
+        print(f"compiled_3dof_n{count}_exp_per_s: {count / t_c:.1f}")
+        print(f"mujoco_3dof_n{count}_exp_per_s: {count / t_m:.1f}")
+        print(f"ratio_compiled_vs_mujoco_3dof_n{count}: {t_m / t_c:.2f}")
         sys.stdout.flush()
+    t_ceil = best_time(lambda: ceiling(exp3, 1024), repeats)
+    print(f"ceiling_3dof_n1024_exp_per_s: {1024 / t_ceil:.1f}")
+    print(f"ratio_mujoco_vs_ceiling_3dof: {rates['mujoco', 1024] * t_ceil / 1024:.3f}")
+    print(f"ratio_compiled_vs_ceiling_3dof: {rates['compiled', 1024] * t_ceil / 1024:.2f}")
+
+    steps = exp3.config.steps
+    for count in (1, 8, 64, 256, 1024) if not args.quick else (8, 256):
+        f = factors_for(3, count)
+        t = best_time(lambda: compiled.run_batch(exp3, f), repeats)  # noqa: B023
+        print(f"compiled_3dof_n{count}_us_per_sim_step: {1e6 * t / (count * steps):.4f}")
+    for n in (1, 2, 3, 6):
+        exp = Experiment(ChainParams.make(n))
+        f_c, f_m = factors_for(n, 1024), factors_for(n, 64 if args.quick else 256)
+        t_c = best_time(lambda: compiled.run_batch(exp, f_c), repeats)  # noqa: B023
+        t_m = best_time(lambda: exp.run_batch(f_m), repeats)  # noqa: B023
+        print(f"links_compiled_{n}dof_n1024_exp_per_s: {1024 / t_c:.1f}")
+        print(f"links_mujoco_{n}dof_n{len(f_m)}_exp_per_s: {len(f_m) / t_m:.1f}")
+        sys.stdout.flush()
+    for steps_k in (500, 5000, 20000) if not args.quick else (500, 20000):
+        exp = Experiment(ChainParams.make(3), ExperimentConfig(steps=steps_k))
+        f = factors_for(3, 64)
+        t = best_time(lambda: compiled.run_batch(exp, f), repeats)  # noqa: B023
+        print(f"compiled_3dof_n64_steps{steps_k}_us_per_sim_step: {1e6 * t / (64 * steps_k):.4f}")
 
     mem_steps = 500 if args.quick else 5000
-    rss, traced = peak_memory_mb(1024, mem_steps)
-    print(f"peak_rss_mb_3dof_n1024: {rss:.1f}")
-    print(f"peak_traced_alloc_mb_3dof_n1024: {traced:.1f}")
-    print(f"batched_3dof_exp_per_s: {best_3dof[0]:.1f}")
-    print(f"ratio_batched_vs_ceiling: {best_3dof[1]:.3f}")
+    for engine in ("compiled", "mujoco"):
+        print(f"{engine}_memory_kb_per_sim_3dof_n1024: {memory_per_sim_kb(engine, 1024, mem_steps):.2f}")
+    print(f"compiled_3dof_exp_per_s: {rates['compiled', 1024]:.1f}")
+    print(f"ratio_compiled_vs_mujoco_3dof: {rates['compiled', 1024] / rates['mujoco', 1024]:.2f}")
 
 
 if __name__ == "__main__":
