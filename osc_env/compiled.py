@@ -42,8 +42,11 @@ from collections.abc import Sequence
 import numba
 import numpy as np
 
+from osc_env.batch import Plant, check_batch_factors, check_pushes
 from osc_env.checks import is_integer
-from osc_env.experiment import Experiment, ExperimentConfig, ExperimentResult, check_seed, make_result
+from osc_env.config import ExperimentConfig, check_seed
+from osc_env.dynamics import check_factors, scaled_terms
+from osc_env.result import ExperimentResult, make_result
 
 CHUNK = 256  # steps per noise draw and per measurement chunk, as in osc_env.batch
 MAX_VAL = 1e10  # MuJoCo's mjMAXVAL: beyond it a value is "bad" and MuJoCo warns
@@ -472,7 +475,7 @@ def _draw(rngs: list, rows: int, shape: tuple[int, ...], alive: np.ndarray) -> n
 
 
 def run_batch(
-    exp: Experiment,
+    exp: Plant,
     factors: np.ndarray,
     *,
     pushes: np.ndarray | None = None,
@@ -496,13 +499,11 @@ def run_batch(
         N results, equal to `Experiment.run_batch`'s up to the closed form's
         round-off (see the module docstring).
     """
-    from osc_env.batch import _check_pushes, check_batch_factors
-
     cfg, n = exp.config, exp.n
     check_config(cfg)
     f_all = check_batch_factors(factors, n)
     count = f_all.shape[0]
-    p_all = _check_pushes(exp, pushes, count)
+    p_all = check_pushes(exp, pushes, count)
     if seeds is None:
         seed_list = [check_seed(None, cfg.noisy)] * count
     else:
@@ -511,8 +512,6 @@ def run_batch(
         seed_list = [check_seed(int(s) if isinstance(s, np.integer) else s, cfg.noisy) for s in seeds]
     if nthread is not None and not is_integer(nthread, 0):
         raise ValueError(f"nthread must be a non-negative integer or None, got {nthread!r}")
-
-    from osc_env.dynamics import scaled_terms
 
     steps = cfg.steps
     chunk = min(CHUNK, steps)
@@ -632,7 +631,7 @@ def run_batch(
 
 
 def run(
-    exp: Experiment,
+    exp: Plant,
     factors: Sequence[float] | np.ndarray,
     *,
     push: Sequence[float] | np.ndarray | None = None,
@@ -640,8 +639,6 @@ def run(
     record: bool = False,
 ) -> ExperimentResult:
     """One experiment on the compiled engine (one thread); the interface of `Experiment.run`."""
-    from osc_env.dynamics import check_factors
-
     f = check_factors(factors, exp.n)
     p = exp.push if push is None else exp.check_push(push)
     seeds = None if seed is None else [seed]
