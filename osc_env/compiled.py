@@ -44,28 +44,13 @@ import numpy as np
 
 from osc_env.batch import Plant, check_batch_factors, check_pushes
 from osc_env.checks import is_integer
-from osc_env.config import ExperimentConfig, check_seed
+from osc_env.config import check_compiled, check_seed
 from osc_env.dynamics import check_factors, scaled_terms
 from osc_env.result import ExperimentResult, make_result
 
 CHUNK = 256  # steps per noise draw and per measurement chunk, as in osc_env.batch
 MAX_VAL = 1e10  # MuJoCo's mjMAXVAL: beyond it a value is "bad" and MuJoCo warns
 PARALLEL_FROM = 8  # fewer simulations run on one thread (thread start-up outweighs the work)
-INTEGRATORS = ("euler", "implicitfast")
-
-
-def check_config(config: ExperimentConfig) -> None:
-    """Refuse, with one ValueError, an option the compiled engine does not reproduce exactly."""
-    if config.integrator not in INTEGRATORS:
-        raise ValueError(
-            f"the compiled engine reproduces integrators {list(INTEGRATORS)} only, got {config.integrator!r}; "
-            "use engine='mujoco'"
-        )
-    if config.frictionloss > 0:
-        raise ValueError(
-            f"the compiled engine does not reproduce frictionloss (MuJoCo's constraint solver), got "
-            f"{config.frictionloss!r}; use engine='mujoco'"
-        )
 
 
 @numba.njit(cache=True, inline="always")
@@ -487,7 +472,7 @@ def run_batch(
 
     Args:
         exp: the experiment (its robot, config and default push); its config
-            must pass `check_config`.
+            must pass `config.check_compiled`.
         factors: (N, 2n - 1) one factor vector per experiment.
         pushes: (N, n), (n,) or None (the default push).
         seeds: (N,) noise seeds (required when noise is on).
@@ -500,7 +485,7 @@ def run_batch(
         round-off (see the module docstring).
     """
     cfg, n = exp.config, exp.n
-    check_config(cfg)
+    check_compiled(cfg)
     f_all = check_batch_factors(factors, n)
     count = f_all.shape[0]
     p_all = check_pushes(exp, pushes, count)

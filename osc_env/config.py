@@ -16,6 +16,9 @@ from osc_env.measure import Meter
 from osc_env.robot import INTEGRATORS
 
 ENGINES = ("mujoco", "compiled")  # what steps the plant: MuJoCo (the reference) or `osc_env.compiled`
+#: The integrators whose step the compiled engine reproduces: euler, and implicitfast, which for these
+#: chains is the same step (its velocity derivative is the joint damping alone).
+COMPILED_INTEGRATORS = ("euler", "implicitfast")
 DEFAULT_PUSH = 0.01  # rad/s on joint 1, the push METHOD.md section 6 found resolves every cliff
 
 
@@ -87,9 +90,7 @@ class ExperimentConfig:
         if not isinstance(self.engine, str) or self.engine not in ENGINES:
             raise ValueError(f"unknown engine {self.engine!r}; choose one of {list(ENGINES)}")
         if self.engine == "compiled":
-            from osc_env.compiled import check_config  # numba loads only when asked for
-
-            check_config(self)
+            check_compiled(self)
 
     @property
     def sensor_noisy(self) -> bool:
@@ -123,6 +124,20 @@ class ExperimentConfig:
             "frictionloss": self.frictionloss,
             "torque_limit": self.torque_limit,
         }
+
+
+def check_compiled(config: ExperimentConfig) -> None:
+    """Refuse, with one ValueError, an option the compiled engine (`osc_env.compiled`) does not reproduce exactly."""
+    if config.integrator not in COMPILED_INTEGRATORS:
+        raise ValueError(
+            f"the compiled engine reproduces integrators {list(COMPILED_INTEGRATORS)} only, got "
+            f"{config.integrator!r}; use engine='mujoco'"
+        )
+    if config.frictionloss > 0:
+        raise ValueError(
+            "the compiled engine does not reproduce frictionloss (MuJoCo's constraint solver), got "
+            f"{config.frictionloss!r}; use engine='mujoco'"
+        )
 
 
 def check_seed(seed: object, noisy: bool) -> int | None:

@@ -143,7 +143,7 @@ class OscIdEnv(gym.Env):
     | torque_noise  | 0.0             | std of noise on every applied torque (N m), seeded    |
     | delay         | 0               | control delay (steps)                                 |
     | hysteresis    | 3.0             | crossing band of the measurement, in noise standard deviations |
-    | engine        | "mujoco"        | "mujoco" (the reference) or "compiled" (`osc_env.compiled`, same equations, faster) |
+    | engine        | "mujoco"        | "mujoco" (the reference) or "compiled" (`osc_env.compiled`, faster) |
     | randomize     | 0.0             | r: each reset draws masses, lengths, coms within +-r of nominal |
     | record        | False           | put the readings `qpos`, `qvel` ((T+1, n), up to the fall) in `step`'s info |
     | render_mode   | None            | "rgb_array" for MuJoCo frames                         |

@@ -197,3 +197,67 @@ def test_large_sweep_knife_edges_counted() -> None:
             still += s
     print(f"compiled vs mujoco: {total} experiments, {knives} knife edges, {still} with round-off-only joints")
     assert total == 6 * len(configs) * 24
+
+
+# -- the engine option, from the config up to the benchmark ---------------------------------------------------
+
+
+def test_engine_option_reaches_experiment_env_vector_env_and_objective() -> None:
+    import gymnasium as gym
+
+    import osc_env
+    from search.objective import Objective
+
+    osc_env.register_envs()
+    cfg = ExperimentConfig(steps=600, engine="compiled")
+    exp = Experiment(ChainParams.make(2), cfg)
+    ref = Experiment(ChainParams.make(2), ExperimentConfig(steps=600))
+    f = np.array([[1.2, 1.1, 0.8], [0.96, 1.3, 1.0], [1.4, 1.05, 1.2]])
+    assert exp.run(f[0]).same_measurement(compiled.run(ref, f[0]))
+    for a, b in zip(exp.run_batch(f), compiled.run_batch(ref, f), strict=True):
+        assert a.same_measurement(b)
+    env = gym.make("OscId-2dof", steps=600, engine="compiled")
+    env.reset(seed=0)
+    _, reward, *_, info = env.step(f[0])
+    env_ref = gym.make("OscId-2dof", steps=600)
+    env_ref.reset(seed=0)
+    _, reward_ref, *_, info_ref = env_ref.step(f[0])
+    assert np.array_equal(info["periods"], info_ref["periods"]) and info["fall_step"] == info_ref["fall_step"]
+    assert abs(reward - reward_ref) <= 1e-9 * abs(reward_ref)
+    envs = gym.make_vec("OscId-2dof", num_envs=3, steps=600, engine="compiled")
+    envs.reset(seed=0)
+    _, rewards, *_, infos = envs.step(f)
+    assert [bool(x) for x in infos["fell"]] == [r.fell for r in ref.run_batch(f)]
+    obj = Objective("OscId-2dof", env_kwargs={"steps": 600, "engine": "compiled"})
+    assert obj.experiment.config.engine == "compiled"
+    out = obj.evaluate_batch(f)
+    assert np.array_equal(out.fell, [r.fell for r in ref.run_batch(f)])
+    assert obj.experiments == 3
+
+
+def test_engine_option_refuses_what_compiled_does_not_cover() -> None:
+    import gymnasium as gym
+
+    import osc_env
+
+    osc_env.register_envs()
+    with pytest.raises(ValueError, match="unknown engine"):
+        ExperimentConfig(engine="jax")
+    with pytest.raises(ValueError, match="frictionloss"):
+        gym.make("OscId-1dof", engine="compiled", frictionloss=0.01)
+    with pytest.raises(ValueError, match="integrators"):
+        ExperimentConfig(engine="compiled", integrator="rk4")
+
+
+def test_bench_engine_is_recorded_in_env_options(tmp_path) -> None:
+    import csv
+    import json
+
+    from search.bench import main as bench
+
+    out = tmp_path / "compiled.csv"
+    args = ["--envs", "OscId-1dof", "--strategies", "random", "--seeds", "1", "--budget", "3", "--quiet", "--no-plots"]
+    assert bench([*args, "--engine", "compiled", "--out", str(out), "--env-option", "steps=300"]) == 0
+    (row,) = list(csv.DictReader(out.open()))
+    assert json.loads(row["env_options"]) == {"engine": "compiled", "steps": 300}
+    assert bench([*args, "--engine", "compiled", "--env-option", "engine=mujoco", "--out", str(out)]) == 2
