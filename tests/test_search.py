@@ -259,3 +259,20 @@ def test_objective_counts_for_the_real_env() -> None:
     strategy = make_strategy("bisection", space=chain(1), low=low, high=high, budget=25, seed=0)
     res = strategy.optimize(objective)
     assert objective.experiments == res.experiments and objective.falls == res.falls > 0
+
+
+def test_grid_stops_when_its_steps_reach_floating_point_resolution() -> None:
+    """At a large budget the line steps halve below the point's resolution; the grid then stops instead of
+    looping over empty lines (it hung at budget 10^4 before)."""
+
+    class Cliff:
+        """A cliff at 1.3 in the first factor (optimum not at 1.0), the rest flat."""
+
+        def evaluate_batch(self, x: np.ndarray, *, record: bool = False) -> Outcome:
+            fell = x[:, 0] < 1.3
+            return Outcome(np.where(fell, 100.0, x[:, 0] - 1.3), fell, None)
+
+    grid = make_strategy("grid", space=chain(2), low=np.full(3, 0.7), high=np.full(3, 2.1), budget=100_000, seed=0)
+    result = grid.optimize(Cliff())
+    assert 0 < result.experiments < 100_000
+    assert abs(result.best_factors[0] - 1.3) < 1e-12

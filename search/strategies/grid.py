@@ -124,12 +124,15 @@ class Grid(Strategy):
         if self.point is None:
             self._line = None
             return self.centre[None, :].copy()
-        x = self.lines.nodes(self.point)
-        while len(x) == 0:  # every node of the line outside the box: next line
-            self.lines.advance()
+        # A line with no new node (all outside the box) passes to the next. A whole round of empty lines
+        # means every step is below the point's floating-point resolution: the grid is exhausted.
+        for _ in range(len(self.lines.coords)):
             x = self.lines.nodes(self.point)
-        self._line = self.lines.coord
-        return x[: self.remaining]
+            if len(x):
+                self._line = self.lines.coord
+                return x[: self.remaining]
+            self.lines.advance()
+        return np.empty((0, self.dim))
 
     def _update(self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray, records: list[Record] | None) -> None:
         x, v, f = factors, values, fell
