@@ -59,7 +59,7 @@ def _bad(x: float) -> bool:
 
 
 @numba.njit(cache=True)
-def _simulate(
+def _simulate(  # type: ignore[no-untyped-def]  # numba kernel: scalars and arrays, typed by numba
     i,
     first,
     rows,
@@ -283,7 +283,7 @@ def _simulate(
 
 
 @numba.njit(cache=True)
-def _advance_serial(
+def _advance_serial(  # type: ignore[no-untyped-def]  # numba kernel
     first,
     rows,
     steps,
@@ -366,7 +366,7 @@ def _advance_serial(
 
 
 @numba.njit(cache=True, parallel=True)
-def _advance_parallel(
+def _advance_parallel(  # type: ignore[no-untyped-def]  # numba kernel
     first,
     rows,
     steps,
@@ -464,7 +464,7 @@ def run_batch(
     factors: np.ndarray,
     *,
     pushes: np.ndarray | None = None,
-    seeds: Sequence[int] | np.ndarray | None = None,
+    seeds: Sequence[int | None] | np.ndarray | None = None,
     record: bool = False,
     nthread: int | None = None,
 ) -> list[ExperimentResult]:
@@ -513,7 +513,7 @@ def run_batch(
     sq, sv = cfg.angle_noise, cfg.rate_noise
     alive = np.ones(count, dtype=bool)
     sensor = [np.random.default_rng(s) for s in seed_list] if cfg.sensor_noisy else None
-    torque = [np.random.default_rng([s, 1]) for s in seed_list] if cfg.torque_noise > 0 else None
+    torque = [np.random.default_rng([int(s or 0), 1]) for s in seed_list] if cfg.torque_noise > 0 else None
     qr, vr = q.copy(), v.copy()
     if sensor is not None:  # reading 0
         z0 = _draw(sensor, 1, (2, n), alive)[:, 0]
@@ -545,7 +545,7 @@ def run_batch(
     advance = _advance_parallel if parallel else _advance_serial
     previous = numba.get_num_threads()
     if parallel and nthread:
-        numba.set_num_threads(min(int(nthread), numba.config.NUMBA_NUM_THREADS))
+        numba.set_num_threads(min(int(nthread), numba.config.NUMBA_NUM_THREADS))  # type: ignore[attr-defined]
     try:
         # Without noise the whole horizon is one call; with noise, one call per drawn chunk.
         span = chunk if (sensor is not None or torque is not None) else steps

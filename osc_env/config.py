@@ -111,10 +111,6 @@ class ExperimentConfig:
             band_v=self.hysteresis * self.rate_noise,
         )
 
-    def stage_options(self) -> dict[str, float | None]:
-        """The options `robot.unused_stages` reads."""
-        return {"damping": self.damping, "frictionloss": self.frictionloss, "torque_limit": self.torque_limit}
-
     def model_options(self) -> dict[str, float | str | None]:
         """The options of `make_model` this config sets."""
         return {

@@ -31,7 +31,6 @@ from osc_env.space import FactorSpace
 __all__ = ["DEFAULT_PUSH", "Experiment", "ExperimentConfig", "ExperimentResult", "check_seed", "quiet_mujoco"]
 
 
-
 class Experiment:
     """The plant, its closed-form model and the experiment rules, built once.
 
@@ -53,7 +52,10 @@ class Experiment:
         self.config = config or ExperimentConfig()
         self.n = params.n
         self.model = load_model(params, **self.config.model_options())
-        self.model.opt.disableflags |= unused_stages(**self.config.stage_options())
+        c = self.config
+        self.model.opt.disableflags |= unused_stages(
+            damping=c.damping, frictionloss=c.frictionloss, torque_limit=c.torque_limit
+        )
         self.lumped = Lumped.of(params, g=-float(self.model.opt.gravity[2]))
         if push is None:
             push = np.zeros(self.n)

@@ -24,7 +24,9 @@ def test_mj_step_is_bit_identical_without_unused_stages(name: str) -> None:
     params = ChainParams.make(3, masses=[1.0, 0.7, 1.3], coms=[0.4, 0.6, 0.3])
     plain = load_model(params, **cfg.model_options())
     fast = load_model(params, **cfg.model_options())
-    fast.opt.disableflags |= unused_stages(**cfg.stage_options())
+    fast.opt.disableflags |= unused_stages(
+        damping=cfg.damping, frictionloss=cfg.frictionloss, torque_limit=cfg.torque_limit
+    )
     assert fast.opt.disableflags != plain.opt.disableflags
     rng = np.random.default_rng(5)
     d_plain, d_fast = mujoco.MjData(plain), mujoco.MjData(fast)
