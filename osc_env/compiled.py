@@ -113,9 +113,12 @@ def _simulate(  # type: ignore[no-untyped-def]  # numba kernel: scalars and arra
     dm = np.empty((n, n))
     f = np.empty(n)
     x_ = np.empty(n)
+    dg_ = np.empty(n)
+    dinv = np.empty(n)
     st = np.empty(n)
     ct = np.empty(n)
     wt = np.empty(n)
+    to_flush = chunk - (first - 1) % chunk  # steps until the next measurement-chunk boundary
     for j in range(rows):
         k = first + j
         # 1. Compensation from the readings: `kernel_columns`' operations in its order.
@@ -183,7 +186,7 @@ def _simulate(  # type: ignore[no-untyped-def]  # numba kernel: scalars and arra
             bias += qa[a]
             f[a] = (-damping * v[i, a] - bias) + tau[a]
         # 3. qacc = M^-1 f (MuJoCo warns on it) and, with damping, the implicit (M + h damping I)^-1 f.
-        #    Cholesky written out here: a helper taking arrays costs reference counting every step.
+        #    LDL^T written out here: a helper taking arrays costs reference counting every step.
         for rep in range(2 if damping > 0.0 else 1):
             implicit = damping > 0.0 and rep == 1
             for a in range(n):
@@ -192,27 +195,28 @@ def _simulate(  # type: ignore[no-untyped-def]  # numba kernel: scalars and arra
                     mm[a, b] = dm[a, b]
                 if implicit:
                     mm[a, a] += h * damping
+            # LDL^T: L below the diagonal of mm, 1 / D in dinv; one division per column, no square root.
             for col in range(n):
                 acc = mm[col, col]
                 for kk in range(col):
-                    acc -= mm[col, kk] * mm[col, kk]
-                dg = math.sqrt(acc)
-                mm[col, col] = dg
+                    acc -= mm[col, kk] * mm[col, kk] * dg_[kk]
+                dg_[col] = acc
+                dinv[col] = 1.0 / acc
                 for r in range(col + 1, n):
                     acc = mm[r, col]
                     for kk in range(col):
-                        acc -= mm[r, kk] * mm[col, kk]
-                    mm[r, col] = acc / dg
+                        acc -= mm[r, kk] * mm[col, kk] * dg_[kk]
+                    mm[r, col] = acc * dinv[col]
             for r in range(n):
                 acc = x_[r]
                 for kk in range(r):
                     acc -= mm[r, kk] * x_[kk]
-                x_[r] = acc / mm[r, r]
+                x_[r] = acc
             for r in range(n - 1, -1, -1):
-                acc = x_[r]
+                acc = x_[r] * dinv[r]
                 for kk in range(r + 1, n):
                     acc -= mm[kk, r] * x_[kk]
-                x_[r] = acc / mm[r, r]
+                x_[r] = acc
             if rep == 0:
                 for a in range(n):
                     bad = bad or _bad(x_[a])
@@ -273,7 +277,9 @@ def _simulate(  # type: ignore[no-untyped-def]  # numba kernel: scalars and arra
             if record:
                 traj_q[i, k, a] = xq
                 traj_v[i, k, a] = xv
-        if k % chunk == 0 or k == steps:
+        to_flush -= 1
+        if to_flush == 0 or k == steps:
+            to_flush = chunk
             for g in range(2):  # the end of a measurement chunk: its last crossing joins the maximum
                 for a in range(n):
                     if chunk_seen[i, g, a]:
