@@ -21,6 +21,8 @@ experiments unless said otherwise; standing factors, so nothing is skipped):
   (e) memory per simulation (3-DOF, N = 1024, no trajectories) of both
       engines: the peak of the allocations the run made (tracemalloc) / N,
       in a fresh process.
+  (f) the serial arms' figures of `benchmarks/throughput_arms.py`
+      (`batched_ur5e_exp_per_s`, `ratio_batched_vs_ceiling_ur5e`, ...).
 
 Each figure is the best of `--repeats` runs (the machine is shared; the best
 is the least disturbed). `--quick` takes one repeat and smaller sweeps (under
@@ -181,6 +183,11 @@ def main() -> None:
         print(f"{engine}_memory_kb_per_sim_3dof_n1024: {memory_per_sim_kb(engine, 1024, mem_steps):.2f}")
     print(f"compiled_3dof_exp_per_s: {rates['compiled', 1024]:.1f}")
     print(f"ratio_compiled_vs_mujoco_3dof: {rates['compiled', 1024] / rates['mujoco', 1024]:.2f}")
+    sys.stdout.flush()
+
+    from throughput_arms import report as report_arms  # benchmarks/throughput_arms.py: the serial arms
+
+    report_arms((64,) if args.quick else (64, 256), repeats)
 
 
 if __name__ == "__main__":

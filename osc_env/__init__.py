@@ -1,14 +1,15 @@
 """OscId: identify a robot arm's dynamics parameters by minimising its natural oscillation.
 
 Importing the package registers the environments `OscId-1dof`, `OscId-2dof`
-and `OscId-3dof` (Jamisola & Dadios, 2009) and the learn-to-search ids
-`OscIdSearch-*` with Gymnasium, by "module:Class" entry points: nothing heavy
-is imported. When Gymnasium is not loaded yet, the ids are registered the
-moment it is (a one-shot import hook), so `import osc_env` loads neither
-Gymnasium nor MuJoCo, and `import osc_env; gym.make("OscId-3dof")` works in
-either order. The package's names (`Experiment`, `ExperimentConfig`, ...) are
-imported on first access. The experiment runs without Gymnasium:
-see `osc_env.experiment.Experiment`.
+and `OscId-3dof` (Jamisola & Dadios, 2009), the serial arms `OscId-arm`
+(`model=` an MJCF path or text), `OscId-ur5e` and `OscId-iiwa14`, and the
+learn-to-search ids `OscIdSearch-*` with Gymnasium, by "module:Class" entry
+points: nothing heavy is imported. When Gymnasium is not loaded yet, the ids
+are registered the moment it is (a one-shot import hook), so `import osc_env`
+loads neither Gymnasium nor MuJoCo, and `import osc_env; gym.make("OscId-3dof")`
+works in either order. The package's names (`Experiment`, `ExperimentConfig`,
+...) are imported on first access. The experiments run without Gymnasium:
+see `osc_env.experiment.Experiment` and `osc_env.arm_experiment.ArmExperiment`.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from types import ModuleType
 from typing import Any
 
 __all__ = [
+    "ARM_ENV_IDS",
     "ENV_IDS",
     "SEARCH_ENV_IDS",
     "ChainParams",
@@ -41,6 +43,9 @@ ENV_IDS: dict[str, int] = {"OscId-1dof": 1, "OscId-2dof": 2, "OscId-3dof": 3}
 #: Learn-to-search ids (an episode is a session of K experiments, see
 #: `osc_env.search_env.OscIdSearchEnv`) and their number of links.
 SEARCH_ENV_IDS: dict[str, int] = {"OscIdSearch-1dof": 1, "OscIdSearch-2dof": 2, "OscIdSearch-3dof": 3}
+
+#: Serial-arm ids (`osc_env.arm_env.OscIdArmEnv`) and their shipped parameters; `OscId-arm` takes `model=`.
+ARM_ENV_IDS: dict[str, str] = {"OscId-ur5e": "ur5e", "OscId-iiwa14": "iiwa14"}
 
 #: Public names, imported from their modules on first access.
 _LAZY: dict[str, str] = {
@@ -80,6 +85,13 @@ def register_envs() -> None:
     for env_id, n in SEARCH_ENV_IDS.items():
         if env_id not in registry:
             register(id=env_id, entry_point="osc_env.search_env:OscIdSearchEnv", kwargs={"n_links": n})
+    if "OscId-arm" not in registry:
+        register(id="OscId-arm", entry_point="osc_env.arm_env:OscIdArmEnv", disable_env_checker=False)
+    for env_id, arm in ARM_ENV_IDS.items():
+        if env_id not in registry:
+            register(
+                id=env_id, entry_point="osc_env.arm_env:OscIdArmEnv", kwargs={"arm": arm}, disable_env_checker=False
+            )
 
 
 class _RegisteringLoader(importlib.abc.Loader):

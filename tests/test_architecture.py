@@ -30,6 +30,8 @@ PHYSICS = (
     "osc_env.experiment",
     "osc_env.excitation",
     "osc_env.scoring",
+    "osc_env.arm",
+    "osc_env.arm_experiment",
 )
 #: The command line: the one module of osc_env that sits on top of search.
 CLI = ("osc_env.cli",)

@@ -61,7 +61,8 @@ def test_every_registered_search_keeps_the_contract(name: str) -> None:
     assert result.best_factors.shape == (1,)
     for k in range(len(result.history) + 1):
         b = searcher.best_at(k)
-        assert b is None or b in result.history
+        # An experiment of the history, or an estimate no experiment ran at (value NaN, response-fit and secant).
+        assert b is None or b in result.history or (math.isnan(b.value) and not b.fell)
 
 
 @pytest.mark.parametrize("name", names())
