@@ -10,10 +10,17 @@ loads neither Gymnasium nor MuJoCo, and `import osc_env; gym.make("OscId-3dof")`
 works in either order. The package's names (`Experiment`, `ExperimentConfig`,
 ...) are imported on first access. The experiments run without Gymnasium:
 see `osc_env.experiment.Experiment` and `osc_env.arm_experiment.ArmExperiment`.
+
+First of all it picks a headless OpenGL backend for MuJoCo when none is set
+and there is no display (`osc_env._gl`: EGL, else OSMesa), so rendering works
+in a plain shell.
 """
 
 from __future__ import annotations
 
+import osc_env._gl  # noqa: F401  first: a headless OpenGL backend before anything imports mujoco
+
+# isort: split
 import importlib
 import importlib.abc
 import importlib.machinery
@@ -22,10 +29,15 @@ import sys
 from types import ModuleType
 from typing import Any
 
+#: The package version, the one source of it (pyproject.toml reads it from here).
+__version__ = "0.1.0"
+
 __all__ = [
+    "__version__",
     "ARM_ENV_IDS",
     "ENV_IDS",
     "SEARCH_ENV_IDS",
+    "UNIT_ENV_IDS",
     "ChainParams",
     "Experiment",
     "ExperimentConfig",
@@ -44,6 +56,9 @@ ENV_IDS: dict[str, int] = {"OscId-1dof": 1, "OscId-2dof": 2, "OscId-3dof": 3}
 #: `osc_env.search_env.OscIdSearchEnv`) and their number of links.
 SEARCH_ENV_IDS: dict[str, int] = {"OscIdSearch-1dof": 1, "OscIdSearch-2dof": 2, "OscIdSearch-3dof": 3}
 
+#: The OscId envs with a float32 action in [-1, 1] mapped onto the factor box, for learners with
+#: default settings (`osc_env.wrappers.UnitAction`), and their number of links.
+UNIT_ENV_IDS: dict[str, int] = {"OscIdUnit-1dof": 1, "OscIdUnit-2dof": 2, "OscIdUnit-3dof": 3}
 #: Serial-arm ids (`osc_env.arm_env.OscIdArmEnv`) and their shipped parameters; `OscId-arm` takes `model=`.
 ARM_ENV_IDS: dict[str, str] = {"OscId-ur5e": "ur5e", "OscId-iiwa14": "iiwa14"}
 
@@ -85,6 +100,9 @@ def register_envs() -> None:
     for env_id, n in SEARCH_ENV_IDS.items():
         if env_id not in registry:
             register(id=env_id, entry_point="osc_env.search_env:OscIdSearchEnv", kwargs={"n_links": n})
+    for env_id, n in UNIT_ENV_IDS.items():
+        if env_id not in registry:
+            register(id=env_id, entry_point="osc_env.wrappers:make_unit_env", kwargs={"n_links": n})
     if "OscId-arm" not in registry:
         register(id="OscId-arm", entry_point="osc_env.arm_env:OscIdArmEnv", disable_env_checker=False)
     for env_id, arm in ARM_ENV_IDS.items():

@@ -263,7 +263,9 @@ class ArmExperiment:
         # apart, like q and qdot): a constant torque on a loaded joint shifts
         # the centre of its oscillation away from q*, which would miscount
         # crossings of q - q*, but not those of qdot and qddot.
-        meter = cfg.meter(p_all.T.copy(), np.zeros((n, count)))
+        # No motion floor here (push 0): it is scaled for q and qdot, and these channels are qdot and
+        # its step differences (osc_env.measure); the noise band alone applies, as before.
+        meter = cfg.meter(p_all.T.copy(), np.zeros((n, count)), np.zeros((n, count)))
         v_prev = p_all.copy()
         rows = steps + 1 if record else 0
         traj_q = np.zeros((count, rows, n))

@@ -20,12 +20,13 @@ import mujoco
 import numpy as np
 from mujoco.batch import Batch
 
-from osc_env.checks import check_int
+from osc_env.checks import as_real_array, check_int
 from osc_env.config import ExperimentConfig, check_seed
 from osc_env.dynamics import Lumped, check_factors, kernel_columns, n_factors, scaled_terms
 from osc_env.result import ExperimentResult, make_result, quiet_mujoco
 
 CHUNK = 256  # steps per measurement chunk: (CHUNK, n, N) buffers
+MAX_RECORD_BYTES = 4 * 2**30  # the readings `record=True` may keep for one batch (angles and rates)
 MIN_BATCH = 5  # smaller batches run one by one (same bits; Batch's per-step overhead costs more)
 SINGLE_THREAD_BELOW = 32  # thread hand-off per step outweighs the work below this many simulations
 
@@ -42,14 +43,18 @@ class Plant(Protocol):
     def check_push(self, push: Sequence[float] | np.ndarray) -> np.ndarray: ...
 
     def run(
-        self, factors: Sequence[float] | np.ndarray, *, push: Sequence[float] | np.ndarray | None = ...,
-        seed: int | None = ..., record: bool = ...,
+        self,
+        factors: Sequence[float] | np.ndarray,
+        *,
+        push: Sequence[float] | np.ndarray | None = ...,
+        seed: int | None = ...,
+        record: bool = ...,
     ) -> ExperimentResult: ...
 
 
 def check_batch_factors(factors: np.ndarray, n: int) -> np.ndarray:
     """A batch of factor vectors as a finite (N, 2n - 1) array, or a ValueError."""
-    f = np.asarray(factors, dtype=float)
+    f = as_real_array("factors", factors, what=f"an (N, {n_factors(n)}) array of numbers")
     if f.ndim != 2 or f.shape[0] < 1:
         raise ValueError(f"factors must have shape (N, {n_factors(n)}) with N >= 1, got shape {f.shape}")
     for row in f:
@@ -71,7 +76,7 @@ def cumulative(rows: np.ndarray) -> np.ndarray:
 def check_pushes(exp: Plant, pushes: np.ndarray | None, count: int) -> np.ndarray:
     if pushes is None:
         return np.tile(exp.push, (count, 1))
-    p_arr = np.asarray(pushes, dtype=float)
+    p_arr = as_real_array("pushes", pushes, what=f"an (N, {exp.n}) array of joint velocities")
     if p_arr.ndim == 1:
         p_arr = np.tile(exp.check_push(p_arr), (count, 1))
     if p_arr.shape != (count, exp.n):
@@ -127,6 +132,12 @@ def run_batch(
             raise ValueError(f"seeds must have {count} entries (one per experiment), got {len(seeds)}")
         seed_list = [check_seed(int(s) if isinstance(s, np.integer) else s, cfg.noisy) for s in seeds]
     check_int("nthread", nthread, low=0, optional=True)
+    if record and count * (cfg.steps + 1) * n * 16 > MAX_RECORD_BYTES:
+        gib = count * (cfg.steps + 1) * n * 16 / 2**30
+        raise ValueError(
+            f"record=True for {count} experiments of {cfg.steps} steps would hold {gib:.1f} GiB of readings "
+            f"(at most {MAX_RECORD_BYTES / 2**30:g} GiB); record fewer experiments or steps"
+        )
     if count < min_batch:
         return [exp.run(f, push=p, seed=s, record=record) for f, p, s in zip(f_all, p_all, seed_list, strict=True)]
     if nthread is None:
@@ -156,7 +167,7 @@ def run_batch(
         z0 = noise.draw(1, alive)[0]
         q_t = q_t + sq * z0[0]
         v_t = v_t + sv * z0[1]
-    meter = cfg.meter(q_t, v_t)
+    meter = cfg.meter(q_t, v_t, p_all.T)
     traj_q: np.ndarray | None = None
     traj_v: np.ndarray | None = None
     if record:

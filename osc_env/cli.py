@@ -11,18 +11,9 @@ import sys
 
 import numpy as np
 
-from osc_env.options import env_option
+from osc_env.options import CliError, Parser, env_option, int_at_least
 
-
-class CliError(Exception):
-    """A bad flag or value: printed as one line, exit code 2."""
-
-
-class Parser(argparse.ArgumentParser):
-    """An argument parser whose errors are one `CliError` line, not usage text."""
-
-    def error(self, message: str) -> None:  # type: ignore[override]
-        raise CliError(message)
+__all__ = ["CliError", "Parser", "build_parser", "main", "parse_factor_vector", "sweep"]
 
 
 def parse_factor_vector(text: str, n_factors: int) -> np.ndarray:
@@ -59,7 +50,11 @@ def sweep(args: argparse.Namespace) -> int:
             env.check_action(row)
         except ValueError as exc:
             raise CliError(str(exc)) from exc
-    results = env.experiment.run_batch(factors)
+    # One reset, seeded: with `randomize` it draws the one true robot every row runs on; then each
+    # row's noise seed is drawn as consecutive `env.step` calls would draw it.
+    env.reset(seed=args.seed)
+    seeds = [env.noise_seed() for _ in factors] if env.config.noisy else None
+    results = env.experiment.run_batch(factors, seeds=seeds)
     n = env.n_links
     header = (
         [f"{name:>9}" for name in env.factor_names]
@@ -83,13 +78,22 @@ def sweep(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from osc_env import __version__
+
     parser = Parser(prog="oscid", description=__doc__)
+    parser.add_argument("--version", action="version", version=f"oscid {__version__}", help="print the version")
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("sweep", help="run the experiment for a list of factor vectors and print one row each")
     p.add_argument("factors", nargs="+", help="factor vectors: '1.1' for every factor, or '1.1,1.05,...' (2n - 1)")
     p.add_argument("--env", default="OscId-1dof", help="env id (default OscId-1dof)")
     p.add_argument(
         "--env-option", action="append", type=env_option, metavar="KEY=VALUE", help="env option (JSON), repeatable"
+    )
+    p.add_argument(
+        "--seed",
+        type=int_at_least(0),
+        default=0,
+        help="seed of the env's reset (the robot drawn with randomize) and of the rows' noise (default 0)",
     )
     p.set_defaults(func=sweep)
     sub.add_parser("bench", help="the search benchmark (see `oscid bench --help`)", add_help=False)

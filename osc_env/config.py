@@ -11,15 +11,22 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from osc_env.checks import check_int, check_real
-from osc_env.measure import Meter
+from osc_env.checks import check_int, check_real, show
+from osc_env.measure import Meter, motion_bands
 from osc_env.robot import INTEGRATORS
 
 ENGINES = ("mujoco", "compiled")  # what steps the plant: MuJoCo (the reference) or `osc_env.compiled`
 #: The integrators whose step the compiled engine reproduces: euler, and implicitfast, which for these
 #: chains is the same step (its velocity derivative is the joint damping alone).
 COMPILED_INTEGRATORS = ("euler", "implicitfast")
-DEFAULT_PUSH = 0.01  # rad/s on joint 1, the push METHOD.md section 6 found resolves every cliff
+#: Bounds on what an experiment may ask for: its readings grow with `steps` (one experiment keeps
+#: (steps + 1) x n angles and rates), and a batch holds `delay` x n x N pending torques.
+MAX_STEPS = 1_000_000
+MAX_DELAY = 1000
+#: Noise seeds are integers below 2**128 (what a SeedSequence takes in at full entropy).
+MAX_SEED = 2**128 - 1
+
+DEFAULT_PUSH = 0.01  # rad/s on joint 1, the push docs/method.md section 6 found resolves every cliff
 
 
 @dataclass(frozen=True)
@@ -31,7 +38,7 @@ class ExperimentConfig:
         steps: steps per experiment (default 5000, the paper's horizon, ~83 s).
         integrator: 'euler' (semi-implicit, default), 'rk4', 'implicit',
             'implicitfast'. RK4 with a held torque injects energy
-            (METHOD.md section 8).
+            (docs/method.md section 8).
         fall_window: the arm has fallen when any absolute link angle leaves
             [-fall_window, fall_window] (rad, default pi / 2, at most pi).
             The rule reads the true state, not the noisy sensors.
@@ -50,8 +57,10 @@ class ExperimentConfig:
             from the readings k - delay steps earlier (zero before that, the
             compensation of the arm held upright at rest).
         hysteresis: the measurement counts a zero crossing of a reading only
-            once it has left a band of this many noise standard deviations
-            (`osc_env.measure`); no band without noise.
+            once it has left a band of this many noise standard deviations,
+            or the motion floor (1e-3 of the amplitude scale the push sets),
+            whichever is larger (`osc_env.measure`): a joint that never
+            leaves the band has frequency 0.
         engine: 'mujoco' (default, the reference: MuJoCo steps the plant) or
             'compiled' (`osc_env.compiled`: the same equations in numba, an
             order of magnitude faster; it refuses frictionloss and the rk4 and
@@ -74,7 +83,7 @@ class ExperimentConfig:
 
     def __post_init__(self) -> None:
         check_real("timestep", self.timestep, low=0.0, low_open=True, unit=" s")
-        check_int("steps", self.steps, low=1)
+        check_int("steps", self.steps, low=1, high=MAX_STEPS)
         if not isinstance(self.integrator, str) or self.integrator not in INTEGRATORS:
             raise ValueError(f"unknown integrator {self.integrator!r}; choose one of {sorted(INTEGRATORS)}")
         check_real("fall_window", self.fall_window, low=0.0, low_open=True, high=math.pi, constraint="in (0, pi] rad")
@@ -85,10 +94,10 @@ class ExperimentConfig:
         check_real("angle_noise", self.angle_noise, low=0.0, unit=" rad")
         check_real("rate_noise", self.rate_noise, low=0.0, unit=" rad/s")
         check_real("torque_noise", self.torque_noise, low=0.0, unit=" N m")
-        check_int("delay", self.delay, low=0, unit=" steps")
+        check_int("delay", self.delay, low=0, high=min(MAX_DELAY, int(self.steps) - 1), unit=" steps")
         check_real("hysteresis", self.hysteresis, low=0.0, unit=" noise standard deviations")
         if not isinstance(self.engine, str) or self.engine not in ENGINES:
-            raise ValueError(f"unknown engine {self.engine!r}; choose one of {list(ENGINES)}")
+            raise ValueError(f"unknown engine {show(self.engine)}; choose one of {list(ENGINES)}")
         if self.engine == "compiled":
             check_compiled(self)
 
@@ -101,15 +110,19 @@ class ExperimentConfig:
         """Any noise on: each experiment then needs a seed."""
         return self.sensor_noisy or self.torque_noise > 0
 
-    def meter(self, q0: np.ndarray, qdot0: np.ndarray) -> Meter:
-        """A `Meter` for readings starting at (q0, qdot0), (n, N) each, with this config's bands."""
-        return Meter(
-            q0,
-            qdot0,
+    def meter(self, q0: np.ndarray, qdot0: np.ndarray, push: np.ndarray) -> Meter:
+        """A `Meter` for readings starting at (q0, qdot0), (n, N) each, with this config's bands.
+
+        `push` is the (n, N) true push, which sets the motion floor (`osc_env.measure.motion_bands`).
+        """
+        band_q, band_v = motion_bands(
+            push,
             self.timestep,
-            band_q=self.hysteresis * self.angle_noise,
-            band_v=self.hysteresis * self.rate_noise,
+            angle_noise=self.angle_noise,
+            rate_noise=self.rate_noise,
+            hysteresis=self.hysteresis,
         )
+        return Meter(q0, qdot0, self.timestep, band_q=band_q, band_v=band_v)
 
     def model_options(self) -> dict[str, float | str | None]:
         """The options of `make_model` this config sets."""
@@ -142,4 +155,4 @@ def check_seed(seed: object, noisy: bool) -> int | None:
         if noisy:
             raise ValueError("noise is on (angle_noise, rate_noise or torque_noise > 0): give a seed for the noise")
         return None
-    return check_int("seed", seed, low=0)
+    return check_int("seed", seed, low=0, high=MAX_SEED)

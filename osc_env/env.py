@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import atexit
+import weakref
 from collections.abc import Sequence
 from typing import Any
 
@@ -10,7 +12,8 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from osc_env.checks import check_real
+from osc_env import _gl
+from osc_env.checks import as_real_array, check_int, check_real, show
 from osc_env.config import ExperimentConfig
 from osc_env.dynamics import factor_names, n_factors
 from osc_env.experiment import Experiment
@@ -30,6 +33,17 @@ PAPER_NAMES: dict[int, list[str]] = {
     3: ["f_m1", "f_m2", "f_m3", "f_m5", "f_m4"],
 }
 
+#: Renderers alive, closed at exit while the GL libraries are still loaded (OSMesa's teardown
+#: otherwise prints a ctypes traceback from `Renderer.__del__`).
+_RENDERERS: weakref.WeakSet[mujoco.Renderer] = weakref.WeakSet()
+
+
+@atexit.register
+def _close_renderers() -> None:
+    for renderer in list(_RENDERERS):
+        renderer.close()
+
+
 class OscIdEnv(gym.Env):
     """Identify a chain's mass factors by minimising its natural oscillation.
 
@@ -44,7 +58,7 @@ class OscIdEnv(gym.Env):
     oscillate about upright (larger error, higher frequency); a gravity
     factor below the truth makes it fall. With factors relative to the true
     robot, the optimum is every factor = 1.0: the lowest frequency that does
-    not fall. Implements Jamisola & Dadios (2009), see METHOD.md.
+    not fall. Implements Jamisola & Dadios (2009), see docs/method.md.
 
     ## Action Space
 
@@ -105,7 +119,8 @@ class OscIdEnv(gym.Env):
     ## Info
 
     From `step`: `periods`, `frequency`, `below_one_period`, `amplitude` (each
-    (n,)), `fell`, `fall_step` (int or None), `steps_run`, `factors`,
+    (n,)), `fell`, `fall_step` (the 1-based step of the fall, 0 when it stood: an int
+    either way, so that vector envs can batch it), `steps_run`, `factors`,
     `factor_error` (f - 1 per factor), `max_gravity_error` (max abs(f_g - 1)),
     `linear_frequency` (linear-theory modal frequencies for the action,
     rad/s, 0 for unstable modes), `true_params`; with `record=True` also
@@ -141,12 +156,12 @@ class OscIdEnv(gym.Env):
     | angle_noise   | 0.0             | std of joint-angle reading noise (rad), seeded        |
     | rate_noise    | 0.0             | std of joint-rate reading noise (rad/s), seeded       |
     | torque_noise  | 0.0             | std of noise on every applied torque (N m), seeded    |
-    | delay         | 0               | control delay (steps)                                 |
-    | hysteresis    | 3.0             | crossing band of the measurement, in noise standard deviations |
+    | delay         | 0               | control delay (steps, < steps, <= 1000); see docs/method.md section 6 |
+    | hysteresis    | 3.0             | crossing band in noise std (at least the motion floor, `osc_env.measure`) |
     | engine        | "mujoco"        | "mujoco" (the reference) or "compiled" (`osc_env.compiled`, faster) |
     | randomize     | 0.0             | r: each reset draws masses, lengths, coms within +-r of nominal |
     | record        | False           | put the readings `qpos`, `qvel` ((T+1, n), up to the fall) in `step`'s info |
-    | render_mode   | None            | "rgb_array" for MuJoCo frames                         |
+    | render_mode   | None            | "rgb_array" for MuJoCo frames ("human" is refused)    |
     | width, height | 480, 480        | frame size                                            |
 
     ## Version History
@@ -156,7 +171,14 @@ class OscIdEnv(gym.Env):
       delay, randomised robots).
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 60}
+    # A property, not a class attribute: `gym.make` then passes render_mode="human" to __init__,
+    # which refuses it in one line, instead of wrapping the env in HumanRendering (a pygame window
+    # that fails on first render without a display).
+    @property
+    def metadata(self) -> dict[str, Any]:  # type: ignore[override]
+        config = self.__dict__.get("config")
+        fps = 60 if config is None else max(1, round(1 / config.timestep))
+        return {"render_modes": ["rgb_array"], "render_fps": fps}
 
     def __init__(
         self,
@@ -218,12 +240,16 @@ class OscIdEnv(gym.Env):
             raise ValueError("give either push or tip_impulse, not both")
         self._renderer: mujoco.Renderer | None = None
         self._build(self.nominal)
+        if render_mode == "human":
+            raise ValueError(
+                "unknown render_mode 'human': OscId has no on-screen viewer; choose None or 'rgb_array' "
+                "(frames of one experiment: record=True and osc_env.plotting.save_animation)"
+            )
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"unknown render_mode {render_mode!r}; choose None or 'rgb_array'")
+            raise ValueError(f"unknown render_mode {show(render_mode)}; choose None or 'rgb_array'")
         self.render_mode = render_mode
-        self.width, self.height = int(width), int(height)
-        if not (1 <= self.width <= 1024 and 1 <= self.height <= 1024):
-            raise ValueError(f"width and height must be in [1, 1024] pixels, got {self.width} x {self.height}")
+        self.width = check_int("width", width, low=1, high=1024, unit=" pixels")
+        self.height = check_int("height", height, low=1, high=1024, unit=" pixels")
 
         n = self.nominal.n
         self.n_links = n
@@ -289,23 +315,22 @@ class OscIdEnv(gym.Env):
         mujoco.mj_resetData(self.experiment.model, self.experiment.data)
         return np.zeros(self.observation_space.shape, dtype=np.float32), {"true_params": self.params.as_dict()}
 
-    def noise_seed(self) -> int | None:
-        """A seed for the next experiment's sensor noise, from `self.np_random`."""
-        return int(self.np_random.integers(2**63 - 1)) if self.config.noisy else None
+    def noise_seed(self, rng: np.random.Generator | None = None) -> int | None:
+        """A seed for the next experiment's noise, from `rng` (default `self.np_random`); None without noise."""
+        if not self.config.noisy:
+            return None
+        return int((self.np_random if rng is None else rng).integers(2**63 - 1))
 
     def check_action(self, action: Any) -> np.ndarray:
         """The action as a (2n - 1,) float64 array inside the box, or a ValueError."""
-        try:
-            a = np.asarray(action, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"action must be {self.action_space.shape[0]} mass factors, got {action!r}") from exc
+        a = as_real_array("action", action, what=f"{self.action_space.shape[0]} mass factors")
         if a.shape != self.action_space.shape:
             raise ValueError(
                 f"action must have shape {self.action_space.shape} ({', '.join(self.factor_names)}), "
                 f"got shape {a.shape}"
             )
         if not np.all(np.isfinite(a)):
-            raise ValueError(f"action must be finite, got {a.tolist()}")
+            raise ValueError(f"action must be finite, got {show(action)}")
         outside = (a < FACTOR_LOW) | (a > FACTOR_HIGH)
         if outside.any():
             bad = {self.factor_names[i]: float(a[i]) for i in np.flatnonzero(outside)}
@@ -338,7 +363,7 @@ class OscIdEnv(gym.Env):
             "below_one_period": result.below_one_period,
             "amplitude": result.amplitude,
             "fell": bool(result.fell),
-            "fall_step": result.fall_step,
+            "fall_step": 0 if result.fall_step is None else int(result.fall_step),
             "steps_run": int(result.steps_run),
             "factors": result.factors,
             "factor_error": err,
@@ -361,7 +386,11 @@ class OscIdEnv(gym.Env):
         """A (height, width, 3) uint8 frame of the arm at joint angles `qpos`."""
         exp = self.experiment
         if self._renderer is None:
-            self._renderer = mujoco.Renderer(exp.model, height=self.height, width=self.width)
+            try:
+                self._renderer = mujoco.Renderer(exp.model, height=self.height, width=self.width)
+            except Exception as exc:  # FatalError, RuntimeError or ImportError from the GL backend
+                raise RuntimeError(_gl.render_error(exc)) from exc
+            _RENDERERS.add(self._renderer)
         data = mujoco.MjData(exp.model)
         data.qpos[:] = qpos
         mujoco.mj_forward(exp.model, data)
@@ -372,3 +401,9 @@ class OscIdEnv(gym.Env):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickle without the renderer (an OpenGL context); the copy opens its own on first render."""
+        state = self.__dict__.copy()
+        state["_renderer"] = None
+        return state

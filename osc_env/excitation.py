@@ -1,4 +1,4 @@
-"""The excitation experiment of the identification baselines (METHOD.md section 7), on the MuJoCo plant.
+"""The excitation experiment of the identification baselines (docs/method.md section 7), on the MuJoCo plant.
 
 A tracked trajectory about upright (the method's own configuration): each
 absolute link angle follows a sum of three sinusoids,

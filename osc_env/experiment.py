@@ -1,4 +1,4 @@
-"""One natural-oscillation experiment on the MuJoCo plant (METHOD.md section 4).
+"""One natural-oscillation experiment on the MuJoCo plant (docs/method.md section 4).
 
 1. Reset upright at rest; 2. push (an initial joint-velocity vector);
 3. every step send the compensation computed from the current state
@@ -186,7 +186,7 @@ class Experiment:
     ) -> ExperimentResult:
         steps = self.config.steps
         last = steps if fall_step is None else fall_step - 1  # last sample measured
-        meter = self.config.meter(qs[0, :, None], vs[0, :, None])
+        meter = self.config.meter(qs[0, :, None], vs[0, :, None], p[:, None])
         valid = np.zeros((steps, 1), dtype=bool)
         valid[:last] = True
         meter.update(qs[1:, :, None], vs[1:, :, None], 1, valid)

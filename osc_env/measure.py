@@ -12,8 +12,24 @@ number of sign changes of q.
 Noisy readings chatter around zero, so a crossing counts only once the signal
 has left a band of half-width h on the other side (a Schmitt trigger): the
 event is the last raw zero crossing before the exit. With h = 0 this is
-exactly "every sign change". The engines set h to a multiple of the sensor
-noise (`ExperimentConfig.hysteresis`), zero without noise.
+exactly "every sign change". The engines set h per experiment from the
+noise and from the push (`motion_bands`): the larger of
+
+- the noise band: `ExperimentConfig.hysteresis` times the reading noise
+  standard deviation (zero without noise), and
+- the motion floor: `MEASURABLE` (1e-3) of the amplitude scale the push
+  sets. A push p (rad/s) gives a joint oscillating at omega an amplitude of
+  about |p| / omega, and omega cannot exceed the clock's Nyquist rate
+  pi / dt, so no oscillation the push excites is smaller than
+  |p|inf dt / pi (2.7e-5 rad for the default push and clock). The floor is
+  1e-3 of that for q (5.3e-8 rad by default) and 1e-3 |p|inf for qdot
+  (1e-5 rad/s).
+
+A joint that never leaves the band has not moved measurably: it counts no
+events and its frequency is 0. Without the floor, at exactly f = 1.0 the 2-
+and 3-DOF arms' outer joints (which stay at rest up to round-off while joint 1
+drifts) read as a ~4e-12 rad wobble at 4 to 29 rad/s, which scored the
+optimum worse than f = 1.01.
 
 `Meter` accumulates over chunks of samples so a batch of many long
 experiments never has to hold whole trajectories; one experiment is one
@@ -24,13 +40,41 @@ from __future__ import annotations
 
 import numpy as np
 
+#: The motion floor, as a fraction of the amplitude scale the push sets (see the module docstring).
+MEASURABLE = 1e-3
+#: Run the whole trigger on every channel, skipping the clean-channel shortcut (for the test that
+#: the shortcut changes no bit).
+_FULL_TRIGGER = False
+
+
+def motion_bands(
+    push: np.ndarray, timestep: float, *, angle_noise: float, rate_noise: float, hysteresis: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The crossing bands of N experiments: the noise band or the motion floor, whichever is larger.
+
+    Args:
+        push: (n, N) initial joint velocities (rad/s), the true ones (not the readings).
+        timestep: seconds per step.
+        angle_noise, rate_noise: reading-noise standard deviations (rad, rad/s).
+        hysteresis: the noise band in noise standard deviations.
+
+    Returns:
+        band_q, band_v: (1, N) half-widths for q (rad) and qdot (rad/s).
+    """
+    scale = np.max(np.abs(np.asarray(push, dtype=float)), axis=0, keepdims=True)  # (1, N) |p|inf
+    band_q = np.maximum(hysteresis * angle_noise, MEASURABLE * scale * timestep / np.pi)
+    band_v = np.maximum(hysteresis * rate_noise, MEASURABLE * scale)
+    return band_q, band_v
+
 
 class _Crossings:
     """Schmitt-trigger zero crossings of one signal, for (n, N) channels (joint, simulation)."""
 
-    def __init__(self, start: np.ndarray, band: float) -> None:
-        self.band = float(band)
+    def __init__(self, start: np.ndarray, band: float | np.ndarray) -> None:
         self.prev = np.array(start, dtype=float)
+        # A scalar or an array that broadcasts against (n, N); all zero: every sign change counts.
+        self.band = np.asarray(band, dtype=float)
+        self.strict = not np.any(self.band)
         # Confirmed side (+1 / -1), 0 until the signal first leaves the band.
         self.side = np.where(np.abs(self.prev) > self.band, np.sign(self.prev), 0.0)
         self.last_raw = np.zeros(self.prev.shape)  # time of the last raw zero crossing
@@ -44,41 +88,71 @@ class _Crossings:
         np.multiply(x[1:], x[:-1], out=prod[1:])
         raw = prod < 0.0
         raw &= mask
-        if self.band == 0.0:
-            self._strict(x, raw, t_prev, dt)
+        crossings, seen, t = self._last_crossing(x, raw, t_prev, dt)
+        if self.strict:
+            self.count += crossings
+            self.last_event = np.where(seen, np.maximum(self.last_event, t), self.last_event)
             return
-        before = np.concatenate([self.prev[None], x[:-1]], axis=0)
+        # A channel whose every valid sample, and the one carried in, lies outside the band is
+        # "clean": its confirmed side is its sign throughout, so each raw crossing is an event and
+        # the trigger reduces to the strict count, bit for bit. Only the other channels (round-off,
+        # noise, a slow crossing that lingers inside the band) run the whole trigger.
+        outside = np.abs(x) > self.band
+        # (A channel carried in at exactly 0 with no side yet, as every q at t = 0, starts clean too:
+        # its first exit only sets the side.)
+        start_clean = (np.abs(self.prev) > self.band) | ((self.prev == 0.0) & (self.side == 0.0))
+        inside_valid = outside if mask.all() else outside | ~mask  # an invalid sample never spoils a channel
+        clean = inside_valid.all(axis=0) & start_clean & (not _FULL_TRIGGER)
+        hit = clean & seen
+        self.count += np.where(clean, crossings, 0)
+        self.last_event = np.where(hit, np.maximum(self.last_event, t), self.last_event)
+        self.last_raw = np.where(hit, np.maximum(self.last_raw, t), self.last_raw)
+        has = mask.any(axis=0)  # (1, N): any valid sample in this chunk
+        last = x.shape[0] - 1 - np.argmax(mask[::-1], axis=0)  # (1, N) index of the last valid sample
+        x_last = np.take_along_axis(x, np.broadcast_to(last, x.shape[1:])[None], axis=0)[0]
+        self.side = np.where(clean & has, np.sign(x_last), self.side)
+        if not clean.all():
+            sel = ~clean
+            full_mask = np.broadcast_to(mask, x.shape)
+            self._trigger(x[:, sel], outside[:, sel] & full_mask[:, sel], raw[:, sel], t_prev[:, :, 0], dt, sel)
+
+    def _trigger(
+        self, x: np.ndarray, exits: np.ndarray, raw: np.ndarray, t_prev: np.ndarray, dt: float, sel: np.ndarray
+    ) -> None:
+        """The whole Schmitt trigger on the C channels `sel` selects: x, exits, raw (K, C); t_prev (K, 1)."""
+        before = np.concatenate([self.prev[sel][None], x[:-1]], axis=0)
         with np.errstate(invalid="ignore", divide="ignore"):
             t_raw = np.where(raw, t_prev + dt * (before / (before - x)), 0.0)
         # Crossing times grow with time, so a running maximum carries the
         # last raw crossing forward.
-        t_last = np.maximum(np.maximum.accumulate(t_raw, axis=0), self.last_raw)
+        t_last = np.maximum(np.maximum.accumulate(t_raw, axis=0), self.last_raw[sel])
         # The side confirmed at each sample is the sign at the last exit from
         # the band: encode (sample index, sign) in one integer and carry the
         # largest forward.
-        exits = (np.abs(x) > self.band) & mask
-        steps = np.arange(x.shape[0])[:, None, None]
+        steps = np.arange(x.shape[0])[:, None]
         code = np.maximum.accumulate(np.where(exits, 2 * steps + (x > 0.0), -1), axis=0)
-        side = np.where(code >= 0, np.where(code % 2 == 1, 1.0, -1.0), self.side)
-        side_before = np.concatenate([self.side[None], side[:-1]], axis=0)
+        side0 = self.side[sel]
+        side = np.where(code >= 0, np.where(code % 2 == 1, 1.0, -1.0), side0)
+        side_before = np.concatenate([side0[None], side[:-1]], axis=0)
         event = exits & (side_before != 0.0) & (side != side_before)
-        self.count += event.sum(axis=0)
-        self.last_event = np.maximum(self.last_event, np.where(event, t_last, 0.0).max(axis=0))
-        self.side = side[-1]
-        self.last_raw = t_last[-1]
+        self.count[sel] += event.sum(axis=0)
+        self.last_event[sel] = np.maximum(self.last_event[sel], np.where(event, t_last, 0.0).max(axis=0))
+        self.side[sel] = side[-1]
+        self.last_raw[sel] = t_last[-1]
 
-    def _strict(self, x: np.ndarray, raw: np.ndarray, t_prev: np.ndarray, dt: float) -> None:
-        """Band 0: every strict sign change is an event (what the trigger reduces to), computed
-        directly: only the last crossing of each channel needs its interpolated time."""
-        self.count += raw.sum(axis=0)
+    def _last_crossing(
+        self, x: np.ndarray, raw: np.ndarray, t_prev: np.ndarray, dt: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per channel (n, N): the number of raw crossings, whether there was one, and the
+        interpolated time of the last (only the last needs its time)."""
         k = x.shape[0]
-        seen = raw.any(axis=0)
+        seen = np.asarray(raw.any(axis=0))
         last = k - 1 - np.argmax(raw[::-1], axis=0)  # (n, N) index of the last crossing
         after = np.take_along_axis(x, last[None], axis=0)[0]
         before = np.where(last == 0, self.prev, np.take_along_axis(x, np.maximum(last - 1, 0)[None], axis=0)[0])
         with np.errstate(invalid="ignore", divide="ignore"):
             t = t_prev[:, 0, 0][last] + dt * (before / (before - after))
-        self.last_event = np.where(seen, np.maximum(self.last_event, t), self.last_event)
+        return raw.sum(axis=0), seen, t
 
     def carry(self, x_last: np.ndarray, has: np.ndarray) -> None:
         self.prev = np.where(has[None, :], x_last, self.prev)
@@ -94,12 +168,20 @@ class Meter:
         q0: (n, N) joint-angle readings at t = 0.
         qdot0: (n, N) joint-rate readings at t = 0 (the push).
         timestep: seconds between samples.
-        band_q: Schmitt band half-width for q (rad); 0 counts every sign change.
+        band_q: Schmitt band half-width for q (rad), a scalar or an array that
+            broadcasts against (n, N) (e.g. (1, N), one per experiment); 0
+            counts every sign change.
         band_v: the same for qdot (rad/s).
     """
 
     def __init__(
-        self, q0: np.ndarray, qdot0: np.ndarray, timestep: float, *, band_q: float = 0.0, band_v: float = 0.0
+        self,
+        q0: np.ndarray,
+        qdot0: np.ndarray,
+        timestep: float,
+        *,
+        band_q: float | np.ndarray = 0.0,
+        band_v: float | np.ndarray = 0.0,
     ) -> None:
         self.dt = float(timestep)
         self.q = _Crossings(q0, band_q)

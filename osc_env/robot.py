@@ -1,6 +1,6 @@
 """The plant: a planar n-link chain standing upright in the vertical x-z plane.
 
-`ChainParams` holds the link parameters (METHOD.md section 2) and checks them;
+`ChainParams` holds the link parameters (docs/method.md section 2) and checks them;
 `make_model` is the one pure function that turns them into MJCF. Hinges turn
 about +y, so a joint rotated by +q tips its link toward +x and a link's
 direction is (sin theta, cos theta) in (x, z). q = 0 is upright.
@@ -14,9 +14,11 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from osc_env.checks import check_int, check_real
+from osc_env.checks import as_real_array, check_int, check_real, show
 
 GRAVITY = 9.81
+#: The most links a chain may have (the generated compensator grows with n^2; 32 links build in ~3 s).
+MAX_LINKS = 64
 
 #: MuJoCo integrators by the names users pass.
 INTEGRATORS: dict[str, int] = {
@@ -31,16 +33,13 @@ def _as_positive_vector(
     name: str, value: float | Sequence[float] | np.ndarray, n: int, *, allow_zero: bool
 ) -> np.ndarray:
     """Broadcast a scalar or length-n sequence to a finite (n,) float array."""
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a number or a sequence of {n} numbers, got {value!r}") from exc
+    arr = as_real_array(name, value, what=f"a number or a sequence of {n} numbers")
     if arr.ndim == 0:
         arr = np.full(n, float(arr))
     if arr.shape != (n,):
-        raise ValueError(f"{name} must have {n} entries (one per link), got shape {arr.shape}: {value!r}")
+        raise ValueError(f"{name} must have {n} entries (one per link), got shape {arr.shape}: {show(value)}")
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {arr.tolist()}")
+        raise ValueError(f"{name} must be finite, got {show(arr.tolist())}")
     bad = arr < 0 if allow_zero else arr <= 0
     if np.any(bad):
         kind = "non-negative" if allow_zero else "positive"
@@ -83,13 +82,20 @@ class ChainParams:
         Defaults: l = 1 m, m = 1 kg, slender rod (c = l / 2, I = m l^2 / 12),
         the rod values computed from the given lengths and masses.
         """
-        n = check_int("n_links", n_links, low=1)
+        n = check_int("n_links", n_links, low=1, high=MAX_LINKS)
         l_arr = _as_positive_vector("lengths", 1.0 if lengths is None else lengths, n, allow_zero=False)
         m_arr = _as_positive_vector("masses", 1.0 if masses is None else masses, n, allow_zero=False)
         c_arr = _as_positive_vector("coms", l_arr / 2 if coms is None else coms, n, allow_zero=True)
         i_arr = _as_positive_vector(
             "inertias", m_arr * l_arr**2 / 12 if inertias is None else inertias, n, allow_zero=False
         )
+        # phi_n = m_n c_n is the last link's whole gravity parameter (no mass beyond it): with its centre
+        # of mass on its joint, f_g[n] and f_c[n] scale zero and the action cannot identify anything there.
+        if not c_arr[-1] > 1e-9 * l_arr[-1]:
+            raise ValueError(
+                f"coms: the last link's centre of mass must lie off its joint (c_{n} > 0), got {show(c_arr.tolist())}:"
+                f" with c_{n} = 0 the factors f_g{n}" + (f" and f_c{n}" if n > 1 else "") + " have no effect"
+            )
         return cls(l_arr, m_arr, c_arr, i_arr)
 
     def as_dict(self) -> dict[str, list[float]]:
@@ -115,7 +121,8 @@ def make_model(
     Every body has an explicit `<inertial>` and geoms carry no mass
     (`inertiafromgeom="false"`, no collisions), so the drawing never changes
     the dynamics. Motors are direct-torque actuators (gear 1), unlimited
-    unless `torque_limit` (N m) clamps them. Joints get viscous `damping`
+    unless `torque_limit` (N m) clamps them. The world holds a floor, a
+    sky box and a light for the frames: massless, without contacts. Joints get viscous `damping`
     (N m s / rad) and Coulomb `frictionloss` (N m), zero by default. MuJoCo's
     automatic reset on a diverging state is disabled, so a blow-up shows as a
     non-finite state (a fall) and never as a silent restart.
@@ -152,9 +159,21 @@ def make_model(
   <option timestep="{timestep!r}" integrator="{mj_name[integrator]}" gravity="0 0 {-GRAVITY!r}">
     <flag contact="disable" autoreset="disable"/>
   </option>
-  <visual><global offwidth="1024" offheight="1024"/></visual>
+  <visual>
+    <global offwidth="1024" offheight="1024"/>
+    <headlight ambient="0.3 0.3 0.3" diffuse="0.5 0.5 0.5" specular="0.1 0.1 0.1"/>
+  </visual>
+  <asset>
+    <texture name="sky" type="skybox" builtin="gradient" rgb1="0.55 0.7 0.85" rgb2="0.08 0.1 0.15"
+             width="256" height="256"/>
+    <texture name="checker" type="2d" builtin="checker" rgb1="0.22 0.25 0.28" rgb2="0.32 0.35 0.38"
+             mark="edge" markrgb="0.45 0.48 0.5" width="256" height="256"/>
+    <material name="floor" texture="checker" texrepeat="6 6" reflectance="0.05"/>
+  </asset>
   <worldbody>
-    <light name="top" pos="0 -2 {2 * total!r}" dir="0 0.5 -1"/>
+    <light name="top" pos="0 -2 {2 * total!r}" dir="0 0.5 -1" diffuse="0.7 0.7 0.7"/>
+    <geom name="floor" type="plane" size="{2 * total!r} {2 * total!r} 0.05" pos="0 0 {-2 * radius!r}"
+          material="floor" contype="0" conaffinity="0"/>
     <camera name="side" pos="0 {-1.9 * total!r} {0.3 * total!r}" xyaxes="1 0 0 0 0 1"/>
     <geom name="base" type="box" size="{2 * radius!r} {2 * radius!r} {radius!r}" pos="0 0 {-radius!r}"
           rgba="0.3 0.3 0.3 1"/>

@@ -38,7 +38,10 @@ class Measured(Protocol):
 
 def check_fall_penalty(value: object) -> float:
     """The fall penalty P as a positive finite float, or a ValueError."""
-    return check_real("fall_penalty", value, low=0.0, low_open=True, constraint="a positive finite number")
+    # At most 1e300, so that -P (2 - s / S) stays finite (a larger P would make the fall reward -inf).
+    return check_real(
+        "fall_penalty", value, low=0.0, low_open=True, high=1e300, constraint="a positive finite number <= 1e300"
+    )
 
 
 def reward(result: Measured, *, steps: int, fall_penalty: float = DEFAULT_FALL_PENALTY) -> float:
@@ -46,7 +49,7 @@ def reward(result: Measured, *, steps: int, fall_penalty: float = DEFAULT_FALL_P
     if result.fell:
         assert result.fall_step is not None
         return -fall_penalty * (2.0 - result.fall_step / steps)
-    return -float(np.mean(result.frequency))
+    return 0.0 - float(np.mean(result.frequency))  # 0.0 - x: an arm that never moved scores 0.0, not -0.0
 
 
 def objective(result: Measured, *, steps: int, fall_penalty: float = DEFAULT_FALL_PENALTY) -> float:

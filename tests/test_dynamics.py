@@ -69,7 +69,7 @@ def test_factors_scale_the_documented_terms() -> None:
 
 
 def test_one_link_linear_theory_matches_method() -> None:
-    """METHOD.md section 5: f = 1.10 gives omega = 1.213 rad/s for the default rod."""
+    """docs/method.md section 5: f = 1.10 gives omega = 1.213 rad/s for the default rod."""
     lumped = Lumped.of(ChainParams.make(1))
     omega = lumped.linear_frequencies([1.10])[0]
     assert omega == pytest.approx(np.sqrt(0.10 * 3 * 9.81 / 2), rel=1e-12)
@@ -115,7 +115,7 @@ def test_bad_chain_parameters(kwargs: dict, match: str) -> None:
 
 @pytest.mark.parametrize("n", [0, -1, 2.5, True])
 def test_bad_link_count(n: object) -> None:
-    with pytest.raises(ValueError, match="n_links must be an integer >= 1"):
+    with pytest.raises(ValueError, match=r"n_links must be an integer in \[1, 64\]"):
         ChainParams.make(n)  # type: ignore[arg-type]
 
 

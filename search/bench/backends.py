@@ -31,6 +31,35 @@ def run_local(todo: list[RunSpec], workers: int, on_done: OnDone) -> None:
                 on_done(*fut.result())
 
 
+#: Seconds `ray.init` may take to join a cluster before the benchmark gives up.
+RAY_INIT_TIMEOUT_S = 60.0
+
+
+def _init_within(ray: Any, timeout: float, **kwargs: Any) -> None:
+    """`ray.init(**kwargs)` in a daemon thread, bounded: Ray waits minutes for an address that answers
+    TCP but is not a cluster. A timeout or a failure is a `BenchError` (one line, exit code 2)."""
+    import threading
+
+    from search.bench.store import BenchError
+
+    failure: list[BaseException] = []
+
+    def target() -> None:
+        try:
+            ray.init(**kwargs)
+        except BaseException as exc:  # noqa: BLE001  (reported below, in the main thread)
+            failure.append(exc)
+
+    thread = threading.Thread(target=target, daemon=True)
+    thread.start()
+    thread.join(timeout)
+    if thread.is_alive():
+        raise BenchError(f"--ray-address {kwargs.get('address')!r}: no Ray cluster answered within {timeout:g} s")
+    if failure:
+        message = " ".join(str(failure[0]).split())[:300]
+        raise BenchError(f"--ray-address {kwargs.get('address')!r}: ray.init failed: {message}")
+
+
 def _ray_task(spec: RunSpec) -> tuple[RunRecord, dict[str, Any]]:
     return run_one(spec, nthread=1)
 
@@ -47,7 +76,9 @@ def run_ray(todo: list[RunSpec], workers: int, address: str | None, on_done: OnD
             import search
 
             modules = [str(Path(osc_env.__file__).parent), str(Path(search.__file__).parent)]
-            ray.init(address=address, runtime_env={"py_modules": modules}, log_to_driver=False)
+            _init_within(
+                ray, RAY_INIT_TIMEOUT_S, address=address, runtime_env={"py_modules": modules}, log_to_driver=False
+            )
         else:
             # Local workers import the project from the same tree as the driver.
             path = os.environ.get("PYTHONPATH")

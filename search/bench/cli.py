@@ -8,7 +8,7 @@ import os
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 from osc_env.config import ENGINES
 from osc_env.options import env_option
@@ -17,11 +17,15 @@ from search.bench.record import Key, RunRecord, RunSpec, chain_factor_names, fac
 from search.bench.report import plot, summarize
 from search.bench.store import (
     BenchError,
+    OutLock,
     ResultsWriter,
-    check_writable,
+    atomic_path,
+    atomic_write,
+    check_out,
     load_records,
     load_traces,
     order,
+    os_error,
     sidecar_paths,
     write_canonical,
 )
@@ -39,11 +43,22 @@ class _Parser(argparse.ArgumentParser):
         raise BenchError(message)
 
 
-def _names(values: list[str] | None) -> list[str] | None:
+#: Upper bounds on the sizes a flag can ask for (memory and time grow with them).
+MAX_SEEDS = 1000
+MAX_BUDGET = 100_000
+MAX_WORKERS = 1024
+#: Seconds for a TCP connect to `--ray-address` (then `ray.init` gets `backends.RAY_INIT_TIMEOUT_S`).
+RAY_CONNECT_TIMEOUT_S = 5.0
+
+
+def _names(flag: str, values: list[str] | None, default: tuple[str, ...]) -> list[str]:
+    """Names given space or comma separated, duplicates dropped in order; the default when the flag is absent."""
     if values is None:
-        return None
+        return list(default)
     out = [v.strip() for item in values for v in item.split(",") if v.strip()]
-    return out
+    if not out:
+        raise BenchError(f"{flag} is empty; give at least one name (default: {','.join(default)})")
+    return list(dict.fromkeys(out))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -153,8 +168,8 @@ def _plan(args: argparse.Namespace) -> _Plan:
     from osc_env.env import OscIdEnv
 
     osc_env.register_envs()
-    strategies = _names(args.strategies) or list(DEFAULT_STRATEGIES)
-    envs = _names(args.envs) or list(DEFAULT_ENVS)
+    strategies = _names("--strategies", args.strategies, DEFAULT_STRATEGIES)
+    envs = _names("--envs", args.envs, DEFAULT_ENVS)
     for s in strategies:
         if s not in STRATEGIES:
             raise BenchError(f"unknown strategy {s!r}; choose from {', '.join(sorted(names()))}")
@@ -162,12 +177,14 @@ def _plan(args: argparse.Namespace) -> _Plan:
             load(s)
         except ImportError as exc:
             raise BenchError(f"strategy {s!r} needs an optional extra that is not installed: {exc}") from exc
-    if args.seeds < 1:
-        raise BenchError(f"--seeds must be >= 1, got {args.seeds}")
-    if args.budget < 1:
-        raise BenchError(f"--budget must be >= 1, got {args.budget}")
-    if args.workers is not None and args.workers < 1:
-        raise BenchError(f"--workers must be >= 1, got {args.workers}")
+    if not 1 <= args.seeds <= MAX_SEEDS:
+        raise BenchError(f"--seeds must be in [1, {MAX_SEEDS}], got {args.seeds}")
+    if not 1 <= args.budget <= MAX_BUDGET:
+        raise BenchError(f"--budget must be in [1, {MAX_BUDGET}] experiments, got {args.budget}")
+    if args.workers is not None and not 1 <= args.workers <= MAX_WORKERS:
+        raise BenchError(f"--workers must be in [1, {MAX_WORKERS}], got {args.workers}")
+    if args.ray_address is not None and args.backend != "ray":
+        raise BenchError("--ray-address needs --backend ray")
     options = dict(args.env_option)
     options.update(noise_options(args.noise, options))
     if args.engine != "mujoco":
@@ -196,21 +213,21 @@ def _plan(args: argparse.Namespace) -> _Plan:
         spaces[e] = u.experiment.space
         env.close()
     out = Path(args.out)
-    check_writable(out, DEFAULT_OUT)
-    applies = {(s, e): _applies(s, spaces[e]) for e in envs for s in dict.fromkeys(strategies)}
+    check_out(out, DEFAULT_OUT)
+    applies = {(s, e): _applies(s, spaces[e]) for e in envs for s in strategies}
     for (s, e), why in applies.items():
         if why:
             print(f"oscid bench: {s} does not apply to {e}, skipped: {why}", file=sys.stderr)
     specs = [
         RunSpec(s, e, seed, args.budget, options)
         for e in envs
-        for s in dict.fromkeys(strategies)
+        for s in strategies
         if not applies[s, e]
         for seed in range(args.seeds)
     ]
     if not specs:
         raise BenchError(f"none of the strategies {strategies} applies to the envs {envs}")
-    return _Plan(list(dict.fromkeys(strategies)), list(dict.fromkeys(envs)), specs, max_links, arm_factors, out)
+    return _Plan(strategies, envs, specs, max_links, arm_factors, out)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -218,7 +235,14 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
         plan = _plan(args)
-        return _execute(args, plan)
+        if args.backend == "ray":
+            _check_ray(args.ray_address)
+        plan.out.parent.mkdir(parents=True, exist_ok=True)
+        with OutLock(plan.out):
+            return _execute(args, plan)
+    except OSError as exc:  # a full disk, a name too long, a directory in the way: nothing half-written
+        print(f"oscid bench: error: {os_error(exc, '--out')}", file=sys.stderr)
+        return 2
     except BenchError as exc:
         print(f"oscid bench: error: {exc}", file=sys.stderr)
         return 2
@@ -279,19 +303,18 @@ def _report(
     out = plan.out
     paths = sidecar_paths(out)
     table = summarize(mine, envs=plan.envs, strategies=plan.strategies)
-    paths["md"].write_text(
+    text = (
         f"# Benchmark: {', '.join(plan.strategies)} on {', '.join(plan.envs)}\n\n"
         f"{len(mine)} runs, seeds 0..{args.seeds - 1}, results in `{out.name}`.\n\n{table}"
     )
+
+    def markdown(fh: IO[str]) -> None:
+        fh.write(text)
+
+    atomic_write(paths["md"], markdown)
     if not args.no_plots:
-        plot(
-            mine,
-            traces,
-            envs=plan.envs,
-            strategies=plan.strategies,
-            error_png=paths["error_png"],
-            ecdf_png=paths["ecdf_png"],
-        )
+        with atomic_path(paths["error_png"]) as error_png, atomic_path(paths["ecdf_png"]) as ecdf_png:
+            plot(mine, traces, envs=plan.envs, strategies=plan.strategies, error_png=error_png, ecdf_png=ecdf_png)
     if not args.quiet:
         print(table)
         print(
@@ -302,6 +325,29 @@ def _report(
         if r.failed:
             s = r.spec
             print(f"oscid bench: run failed: {s.strategy} {s.env} seed {s.seed}: {r.error}", file=sys.stderr)
+
+
+def _check_ray(address: str | None) -> None:
+    """Fail within a bounded time when `--ray-address` cannot be reached (Ray itself waits minutes)."""
+    try:
+        import ray  # noqa: F401
+    except ImportError as exc:
+        raise BenchError("--backend ray needs the optional extra: pip install 'oscid[ray]'") from exc
+    if address is None or address in ("auto", "local"):
+        return
+    import socket
+
+    hostport = address.split("://", 1)[-1]
+    host, _, port = hostport.rpartition(":")
+    if not host or not port.isdigit():
+        raise BenchError(f"--ray-address must be HOST:PORT or ray://HOST:PORT, got {address!r}")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=RAY_CONNECT_TIMEOUT_S):
+            pass
+    except OSError as exc:
+        raise BenchError(
+            f"--ray-address {address!r} cannot be reached within {RAY_CONNECT_TIMEOUT_S:g} s: {exc.strerror or exc}"
+        ) from exc
 
 
 if __name__ == "__main__":

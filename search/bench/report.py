@@ -73,7 +73,7 @@ def summarize(records: Iterable[RunRecord], *, envs: Sequence[str], strategies: 
         "To 1e-k: runs (seeds) whose best-so-far standing factors reached that error, the median "
         "experiments they needed, and COCO's expected running time (experiments spent by all runs "
         "until success or budget, over successes). Coriolis factors are weakly identifiable "
-        "(METHOD.md section 5): their error is reported, not targeted. A failed run (the strategy "
+        "(docs/method.md section 5): their error is reported, not targeted. A failed run (the strategy "
         "raised, its message in the CSV's error column) counts as error inf."
     )
     return "\n\n".join(parts) + "\n\n" + note + "\n"
@@ -110,7 +110,10 @@ def plot(
             x = np.arange(1, length + 1)
             with np.errstate(all="ignore"), _quiet_nan():
                 q1, med, q3 = np.nanpercentile(m, [25, 50, 75], axis=0)
-            ax.plot(x, med, color=colours[s], label=s)
+            # Markers on short traces: a run of one or two experiments (least squares) is a point, which
+            # a line alone would not draw.
+            marker = {"marker": "o", "markersize": 4} if length <= 20 else {}
+            ax.plot(x, med, color=colours[s], label=s, **marker)
             ax.fill_between(x, q1, q3, color=colours[s], alpha=0.2)
         for target in TARGETS:
             ax.axhline(target, color="grey", lw=0.6, ls=":")

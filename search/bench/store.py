@@ -5,17 +5,36 @@ a killed benchmark loses nothing and a rerun with the same `--out` skips the
 finished runs; at the end the CSV and its `.traces.jsonl` are rewritten
 atomically in a fixed order, so the same seeds give the same file whatever
 the backend (wall time aside).
+
+The results file is sacred (`check_out`, `OutLock`, `atomic_write`):
+
+- `--out` must be a `.csv` path, so it is never one of its own sidecars
+  (`.traces.jsonl`, `.md`, `_error.png`, `_ecdf.png`, `.lock`); it and its
+  sidecars must each be absent or a regular file (never a symbolic link, a
+  directory, a FIFO or a device, which are neither replaced nor read);
+- an existing CSV must be a benchmark results file whose every complete row
+  parses (a torn last line, from a killed run, is dropped); a malformed value
+  is one error line naming the line and column, and the file is left as it is;
+- one benchmark at a time per `--out`: the first holds an `fcntl` lock on
+  `<out>.lock` for its whole run, a second one is refused (exit code 2);
+- every file is replaced atomically (a temporary file in the same folder,
+  fsynced, then `os.replace`), and a row appended as a run finishes is
+  truncated away again if the write fails, so a full disk, a name too long or
+  a directory in the way is one error line with nothing half-written.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import errno
 import io
 import json
 import os
-from collections.abc import Sequence
+import stat
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 from search.bench.record import KEY_COLUMNS, Key, RunRecord
 
@@ -32,7 +51,65 @@ def sidecar_paths(out: Path) -> dict[str, Path]:
         "md": out.with_name(f"{stem}.md"),
         "error_png": out.with_name(f"{stem}_error.png"),
         "ecdf_png": out.with_name(f"{stem}_ecdf.png"),
+        "lock": out.with_name(f"{out.name}.lock"),
     }
+
+
+def os_error(exc: OSError, what: str = "") -> BenchError:
+    """A filesystem error as one line: the path and the system's words (e.g. "No space left on device")."""
+    where = exc.filename if exc.filename is not None else what
+    words = exc.strerror or errno.errorcode.get(exc.errno or 0, "") or str(exc)
+    return BenchError(f"cannot write {str(where)!r}: {words}")
+
+
+def _check_path(path: Path, role: str) -> None:
+    """`path` is absent or a regular file that is not a symbolic link; else a BenchError."""
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        return
+    except NotADirectoryError as exc:
+        raise BenchError(f"{role} {str(path)!r}: a file is in the way of its folder") from exc
+    except OSError as exc:
+        raise BenchError(f"{role} {str(path)!r}: {exc.strerror or exc}") from exc
+    if stat.S_ISLNK(st.st_mode):
+        raise BenchError(f"{role} {str(path)!r} is a symbolic link; give the file's own path")
+    if stat.S_ISDIR(st.st_mode):
+        raise BenchError(f"{role} {str(path)!r} is a directory; it must be a file the benchmark writes")
+    if not stat.S_ISREG(st.st_mode):
+        raise BenchError(f"{role} {str(path)!r} is not a regular file (a FIFO, socket or device); refusing to touch it")
+
+
+def check_out(out: Path, default: str) -> None:
+    """Refuse an `--out` the benchmark must not read or replace, before anything is written.
+
+    Raises:
+        BenchError: not a `.csv` path; it or a sidecar is a link, a directory or a
+            special file; a file is in the way of its folder; the folder is not
+            writable; an existing CSV is foreign or malformed.
+    """
+    try:
+        is_dir = stat.S_ISDIR(os.lstat(out).st_mode)
+    except (FileNotFoundError, NotADirectoryError):
+        is_dir = False
+    except OSError as exc:  # a name too long, a loop of links, ...
+        raise BenchError(f"--out {str(out)!r}: {exc.strerror or exc}") from exc
+    if is_dir:
+        raise BenchError(f"--out {str(out)!r} is a directory; give a file path such as {default}")
+    if out.suffix != ".csv":
+        raise BenchError(f"--out {str(out)!r} must end in .csv (its reports are written beside it), e.g. {default}")
+    folder = out.parent
+    for parent in (folder, *folder.parents):
+        if parent.exists() or parent.is_symlink():
+            if not parent.is_dir():
+                raise BenchError(f"--out {str(out)!r}: {str(parent)!r} is in the way of its folder (not a directory)")
+            if not os.access(parent, os.W_OK | os.X_OK):
+                raise BenchError(f"--out {str(out)!r}: folder {str(parent)!r} is not writable")
+            break
+    _check_path(out, "--out")
+    for name, path in sidecar_paths(out).items():
+        _check_path(path, f"--out's {name} file")
+    load_records(out)
 
 
 def load_records(out: Path) -> tuple[list[str] | None, dict[Key, RunRecord]]:
@@ -41,36 +118,82 @@ def load_records(out: Path) -> tuple[list[str] | None, dict[Key, RunRecord]]:
     Raises:
         BenchError: the file is not a benchmark results file.
     """
+    _check_path(out, "--out")
     if not out.exists():
         return None, {}
     try:
         text = out.read_text(encoding="utf-8")
     except UnicodeDecodeError as exc:
         raise BenchError(f"--out {str(out)!r} exists and is not a benchmark results file (not UTF-8 text)") from exc
+    except OSError as exc:
+        raise BenchError(f"--out {str(out)!r} cannot be read: {exc.strerror or exc}") from exc
     if text and not text.endswith("\n"):
-        text = text[: text.rfind("\n") + 1]
+        text = text[: text.rfind("\n") + 1]  # a torn last line: the run it began was not finished
     reader = csv.DictReader(io.StringIO(text))
-    header = list(reader.fieldnames or [])
+    try:
+        header = list(reader.fieldnames or [])
+    except csv.Error as exc:
+        raise BenchError(f"--out {str(out)!r} exists and is not a benchmark results file ({exc})") from exc
     if header and (header[: len(KEY_COLUMNS)] != list(KEY_COLUMNS) or header[-1] != "wall_s"):
         raise BenchError(f"--out {str(out)!r} exists and is not a benchmark results file (header {header[:5]}...)")
     records: dict[Key, RunRecord] = {}
-    for row in reader:
-        if any(row.get(c) is None for c in header) or None in row:
-            continue
-        try:
-            record = RunRecord.from_row(row)
-        except (ValueError, KeyError):
-            continue  # a damaged row: the run counts as not done
-        records[record.key] = record
+    try:
+        for row in reader:
+            line = reader.line_num
+            if None in row or any(row.get(c) is None for c in header):
+                raise BenchError(
+                    f"--out {str(out)!r} line {line}: {len(header)} columns expected; fix or remove the row"
+                )
+            try:
+                record = RunRecord.from_row(row)
+            except (ValueError, KeyError, TypeError, RecursionError) as exc:
+                column = _bad_column(row)
+                raise BenchError(
+                    f"--out {str(out)!r} line {line}: malformed value"
+                    + (f" in column {column!r}: {row[column]!r}" if column else f": {exc}")
+                    + "; fix or remove the row (the file was left as it is)"
+                ) from exc
+            records[record.key] = record
+    except csv.Error as exc:
+        raise BenchError(f"--out {str(out)!r} line {reader.line_num}: {exc}; fix or remove the row") from exc
     return header or None, records
+
+
+def _bad_column(row: dict[str, str]) -> str | None:
+    """The first column whose value alone fails to parse, to name it in the error."""
+    probes: dict[str, Callable[[str], Any]] = {
+        "seed": int,
+        "budget": int,
+        "experiments": int,
+        "falls": int,
+        "best_fell": int,
+        "best_value": float,
+        "max_gravity_error": float,
+        "wall_s": float,
+        "box_low": lambda t: [float(v) for v in json.loads(t)],
+        "box_high": lambda t: [float(v) for v in json.loads(t)],
+        "env_options": json.loads,
+    }
+    for column, parse in probes.items():
+        if column in row:
+            try:
+                parse(row[column])
+            except (ValueError, TypeError, RecursionError):
+                return column
+    return None
 
 
 def load_traces(path: Path) -> dict[Key, list[float]]:
     """The error traces in a `.traces.jsonl`, by run key; torn lines are skipped."""
     traces: dict[Key, list[float]] = {}
+    _check_path(path, "--out's traces file")
     if not path.exists():
         return traces
-    for line in path.read_text().splitlines():
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise BenchError(f"--out's traces file {str(path)!r} cannot be read: {exc}") from exc
+    for line in text.splitlines():
         try:
             rec = json.loads(line)
             key = tuple(str(k) for k in rec["key"])
@@ -117,19 +240,43 @@ def write_canonical(
     env_rank = {e: i for i, e in enumerate(envs)}
     strategy_rank = {s: i for i, s in enumerate(strategies)}
     keys = sorted(records, key=lambda k: order(k, env_rank, strategy_rank))
-    tmp = out.with_name(out.name + ".tmp")
-    with tmp.open("w", newline="") as fh:
+
+    def csv_text(fh: IO[str]) -> None:
         csv.DictWriter(fh, fieldnames=header, lineterminator="\n").writeheader()
         for k in keys:
             fh.write(_row_text(header, records[k].to_row()))
-    os.replace(tmp, out)
-    tpath = sidecar_paths(out)["traces"]
-    ttmp = tpath.with_name(tpath.name + ".tmp")
-    with ttmp.open("w") as fh:
+
+    def traces_text(fh: IO[str]) -> None:
         for k in keys:
             if k in traces:
                 fh.write(json.dumps({"key": list(k), "trace": traces[k]}) + "\n")
-    os.replace(ttmp, tpath)
+
+    atomic_write(out, csv_text)
+    atomic_write(sidecar_paths(out)["traces"], traces_text)
+
+
+@contextlib.contextmanager
+def atomic_path(path: Path) -> Iterator[Path]:
+    """A temporary path beside `path` (same suffix, so writers that infer the format from it work)
+    that replaces `path` when the block succeeds and is removed when it fails."""
+    tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
+    try:
+        yield tmp
+        fd = os.open(tmp, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        os.replace(tmp, path)
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+
+
+def atomic_write(path: Path, write: Callable[[IO[str]], None]) -> None:
+    """Write a text file all or nothing: `write(fh)` into a temporary file, then `os.replace`."""
+    with atomic_path(path) as tmp, tmp.open("x", newline="", encoding="utf-8") as fh:
+        write(fh)
 
 
 class ResultsWriter:
@@ -140,26 +287,61 @@ class ResultsWriter:
         self.traces_path = sidecar_paths(out)["traces"]
 
     def write(self, record: RunRecord, trace: dict[str, Any]) -> None:
-        with self.traces_path.open("a") as fh:
-            fh.write(json.dumps(trace) + "\n")
-            fh.flush()
-            os.fsync(fh.fileno())
-        with self.out.open("a", newline="") as fh:
-            fh.write(_row_text(self.header, record.to_row()))
-            fh.flush()
-            os.fsync(fh.fileno())
+        _append(self.traces_path, json.dumps(trace) + "\n")
+        _append(self.out, _row_text(self.header, record.to_row()))
 
 
-def check_writable(out: Path, default: str) -> None:
-    """Refuse a directory, a foreign or corrupted file, or an unwritable place before anything is written."""
-    if out.exists() and out.is_dir():
-        raise BenchError(f"--out {str(out)!r} is a directory; give a file path such as {default}")
-    load_records(out)
+def _append(path: Path, text: str) -> None:
+    """Append `text` and fsync; on failure (a full disk) cut the file back to where it was."""
+    data = text.encode("utf-8")
+    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o644)
     try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        with out.open("a"):
-            pass
-        with sidecar_paths(out)["traces"].open("a"):
-            pass
-    except OSError as exc:
-        raise BenchError(f"--out {str(out)!r} is not writable: {exc.strerror or exc}") from exc
+        size = os.fstat(fd).st_size
+        try:
+            view = memoryview(data)
+            while view:
+                view = view[os.write(fd, view) :]
+            os.fsync(fd)
+        except OSError:
+            os.ftruncate(fd, size)
+            raise
+    finally:
+        os.close(fd)
+
+
+class OutLock:
+    """An exclusive `fcntl` lock on `<out>.lock` for one benchmark's whole run.
+
+    Raises:
+        BenchError: another benchmark holds the lock (on entry).
+    """
+
+    def __init__(self, out: Path) -> None:
+        self.path = sidecar_paths(out)["lock"]
+        self.out = out
+        self.fd: int | None = None
+
+    def __enter__(self) -> OutLock:
+        try:
+            import fcntl
+        except ImportError:  # no fcntl (Windows): no lock
+            return self
+        try:
+            self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o644)
+        except OSError as exc:
+            raise os_error(exc, str(self.path)) from exc
+        try:
+            fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError as exc:
+            os.close(self.fd)
+            self.fd = None
+            raise BenchError(
+                f"--out {str(self.out)!r} is in use by another oscid bench (it holds {self.path.name}); "
+                "wait for it to finish or give another --out"
+            ) from exc
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.fd is not None:
+            os.close(self.fd)  # closing releases the lock; the lock file stays (removing it would race)
+            self.fd = None
