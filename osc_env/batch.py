@@ -84,6 +84,16 @@ def check_pushes(exp: Plant, pushes: np.ndarray | None, count: int) -> np.ndarra
     return np.array([exp.check_push(row) for row in p_arr])
 
 
+def check_record(record: bool, count: int, steps: int, n: int) -> None:
+    """Refuse `record=True` when the readings of `count` experiments would exceed `MAX_RECORD_BYTES`."""
+    if record and count * (steps + 1) * n * 16 > MAX_RECORD_BYTES:
+        gib = count * (steps + 1) * n * 16 / 2**30
+        raise ValueError(
+            f"record=True for {count} experiments of {steps} steps would hold {gib:.1f} GiB of readings "
+            f"(at most {MAX_RECORD_BYTES / 2**30:g} GiB); record fewer experiments or steps"
+        )
+
+
 class _Noise:
     """Per-simulation noise streams, drawn a chunk at a time with simulations last.
 
@@ -132,12 +142,7 @@ def run_batch(
             raise ValueError(f"seeds must have {count} entries (one per experiment), got {len(seeds)}")
         seed_list = [check_seed(int(s) if isinstance(s, np.integer) else s, cfg.noisy) for s in seeds]
     check_int("nthread", nthread, low=0, optional=True)
-    if record and count * (cfg.steps + 1) * n * 16 > MAX_RECORD_BYTES:
-        gib = count * (cfg.steps + 1) * n * 16 / 2**30
-        raise ValueError(
-            f"record=True for {count} experiments of {cfg.steps} steps would hold {gib:.1f} GiB of readings "
-            f"(at most {MAX_RECORD_BYTES / 2**30:g} GiB); record fewer experiments or steps"
-        )
+    check_record(record, count, cfg.steps, n)
     if count < min_batch:
         return [exp.run(f, push=p, seed=s, record=record) for f, p, s in zip(f_all, p_all, seed_list, strict=True)]
     if nthread is None:

@@ -1,6 +1,6 @@
 """The compiled engine: N experiments of one planar chain in numba, on the MuJoCo engine's equations.
 
-The plant is the chain itself in closed form (METHOD.md section 3): with
+The plant is the chain itself in closed form (docs/method.md section 3): with
 absolute angles theta and D_ab = H_ab cos(theta_a - theta_b), D_aa = J_a, the
 mass matrix is M = T^T D T (T lower-triangular ones; these models have no
 armature) and the bias is the closed-form `qfrc_bias`. One step is MuJoCo's
@@ -19,7 +19,9 @@ clamped ctrl or the explicit qacc M^-1 f) mark a fall at that step, as in the
 MuJoCo engine; so do the fall rule's absolute angles outside the window and a
 non-finite rate. The measurement is `osc_env.measure.Meter` computed inline,
 sample by sample (the same floating-point operations and the same 256-step
-chunk boundaries as `osc_env.batch`), and the noise comes from the same seeded
+chunk boundaries as `osc_env.batch`), with the same per-experiment bands
+(`ExperimentConfig.bands`: the noise band or the motion floor the push sets,
+whichever is larger), and the noise comes from the same seeded
 streams, drawn in numpy chunk by chunk, so results agree with
 `Experiment.run_batch` up to the round-off of the closed form (frequencies
 within about 1e-14 relative; a fall decided by round-off is a knife edge).
@@ -42,8 +44,8 @@ from collections.abc import Sequence
 import numba
 import numpy as np
 
-from osc_env.batch import Plant, check_batch_factors, check_pushes
-from osc_env.checks import is_integer
+from osc_env.batch import MIN_BATCH, Plant, check_batch_factors, check_pushes, check_record
+from osc_env.checks import check_int
 from osc_env.config import check_compiled, check_seed
 from osc_env.dynamics import check_factors, scaled_terms
 from osc_env.result import ExperimentResult, make_result
@@ -93,6 +95,8 @@ def _simulate(  # type: ignore[no-untyped-def]  # numba kernel: scalars and arra
     chunk_seen,
     band_q,
     band_v,
+    strict_q,
+    strict_v,
     amp,
     record,
     traj_q,
@@ -250,9 +254,10 @@ def _simulate(  # type: ignore[no-untyped-def]  # numba kernel: scalars and arra
             for g in range(2):  # `measure._Crossings.update`, one valid sample at a time
                 x = xq if g == 0 else xv
                 prev = qr[i, a] if g == 0 else vr[i, a]
-                band = band_q if g == 0 else band_v
+                band = band_q[i] if g == 0 else band_v[i]
                 raw = prev * x < 0.0
-                if band == 0.0:  # `_Crossings._strict`: every sign change; the chunk's last one counts
+                strict = strict_q[i] if g == 0 else strict_v[i]
+                if strict:  # `_Crossings.strict`: every sign change; the chunk's last one counts
                     if raw:
                         cnt[i, g, a] += 1
                         chunk_t[i, g, a] = tp + dt * (prev / (prev - x))
@@ -322,6 +327,8 @@ def _advance_serial(  # type: ignore[no-untyped-def]  # numba kernel
     chunk_seen,
     band_q,
     band_v,
+    strict_q,
+    strict_v,
     amp,
     record,
     traj_q,
@@ -364,6 +371,8 @@ def _advance_serial(  # type: ignore[no-untyped-def]  # numba kernel
                 chunk_seen,
                 band_q,
                 band_v,
+                strict_q,
+                strict_v,
                 amp,
                 record,
                 traj_q,
@@ -405,6 +414,8 @@ def _advance_parallel(  # type: ignore[no-untyped-def]  # numba kernel
     chunk_seen,
     band_q,
     band_v,
+    strict_q,
+    strict_v,
     amp,
     record,
     traj_q,
@@ -447,6 +458,8 @@ def _advance_parallel(  # type: ignore[no-untyped-def]  # numba kernel
                 chunk_seen,
                 band_q,
                 band_v,
+                strict_q,
+                strict_v,
                 amp,
                 record,
                 traj_q,
@@ -501,8 +514,8 @@ def run_batch(
         if len(seeds) != count:
             raise ValueError(f"seeds must have {count} entries (one per experiment), got {len(seeds)}")
         seed_list = [check_seed(int(s) if isinstance(s, np.integer) else s, cfg.noisy) for s in seeds]
-    if nthread is not None and not is_integer(nthread, 0):
-        raise ValueError(f"nthread must be a non-negative integer or None, got {nthread!r}")
+    check_int("nthread", nthread, low=0, optional=True)
+    check_record(record, count, cfg.steps, n)
 
     steps = cfg.steps
     chunk = min(CHUNK, steps)
@@ -525,10 +538,21 @@ def run_batch(
         z0 = _draw(sensor, 1, (2, n), alive)[:, 0]
         qr = qr + sq * z0[:, 0]
         vr = vr + sv * z0[:, 1]
-    band_q, band_v = cfg.hysteresis * sq, cfg.hysteresis * sv
+    # The measurement's bands, per experiment: the noise band or the motion floor the push sets
+    # (`ExperimentConfig.bands`, what `cfg.meter` gives the MuJoCo engine's `Meter`).
+    bq, bv = cfg.bands(p_all.T)
+    band_q, band_v = np.ascontiguousarray(bq[0]), np.ascontiguousarray(bv[0])  # (N,)
+    # A `Meter` counts every sign change (its strict path) when all of its bands are zero. The MuJoCo
+    # engine measures a batch of `MIN_BATCH` or more in one Meter and a smaller one experiment by
+    # experiment (`Experiment.run`, a Meter each), so the same rule decides here.
+    if count < MIN_BATCH:
+        strict_q, strict_v = band_q == 0.0, band_v == 0.0
+    else:
+        strict_q = np.full(count, not band_q.any())
+        strict_v = np.full(count, not band_v.any())
     # Meter state per (sim, signal q/v, joint), as `measure._Crossings` starts it.
     start = np.stack([qr, vr], axis=1)
-    bands = np.array([band_q, band_v])[None, :, None]
+    bands = np.stack([band_q, band_v], axis=1)[:, :, None]
     side = np.where(np.abs(start) > bands, np.sign(start), 0.0)
     cnt = np.zeros((count, 2, n), dtype=np.int64)
     last_raw = np.zeros((count, 2, n))
@@ -596,6 +620,8 @@ def run_batch(
                 chunk_seen,
                 band_q,
                 band_v,
+                strict_q,
+                strict_v,
                 amp,
                 record,
                 traj_q,

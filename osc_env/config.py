@@ -115,14 +115,22 @@ class ExperimentConfig:
 
         `push` is the (n, N) true push, which sets the motion floor (`osc_env.measure.motion_bands`).
         """
-        band_q, band_v = motion_bands(
+        band_q, band_v = self.bands(push)
+        return Meter(q0, qdot0, self.timestep, band_q=band_q, band_v=band_v)
+
+    def bands(self, push: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The crossing bands of experiments with the (n, N) true pushes `push`: (1, N) for q and for qdot.
+
+        The noise band or the motion floor, whichever is larger (`osc_env.measure.motion_bands`); both
+        engines measure with these.
+        """
+        return motion_bands(
             push,
             self.timestep,
             angle_noise=self.angle_noise,
             rate_noise=self.rate_noise,
             hysteresis=self.hysteresis,
         )
-        return Meter(q0, qdot0, self.timestep, band_q=band_q, band_v=band_v)
 
     def model_options(self) -> dict[str, float | str | None]:
         """The options of `make_model` this config sets."""

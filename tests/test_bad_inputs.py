@@ -126,8 +126,9 @@ def test_bad_actions(action: object, message: str) -> None:
     assert "\n" not in str(caught.value) and len(str(caught.value)) < 400
 
 
-def test_bad_experiment_calls() -> None:
-    exp = Experiment(ChainParams.make(2), ExperimentConfig(steps=50))
+@pytest.mark.parametrize("engine", ["mujoco", "compiled"])
+def test_bad_experiment_calls(engine: str) -> None:
+    exp = Experiment(ChainParams.make(2), ExperimentConfig(steps=50, engine=engine))
     cases = [
         (lambda: exp.run([1.1, 1.1]), r"factors must have shape \(3,\)"),
         (lambda: exp.run([1.1, 1.1, 1.0], push=[np.nan, 0.0]), r"push must be finite, got \[nan, 0.0\]"),
@@ -538,9 +539,10 @@ def test_bad_search_env_options(kwargs: dict, message: str, tmp_path, monkeypatc
     assert list(tmp_path.iterdir()) == []
 
 
-def test_memory_an_experiment_may_ask_for_is_bounded() -> None:
+@pytest.mark.parametrize("engine", ["mujoco", "compiled"])
+def test_memory_an_experiment_may_ask_for_is_bounded(engine: str) -> None:
     """Recording readings for many long experiments is refused before anything is allocated."""
-    exp = Experiment(ChainParams.make(3), ExperimentConfig(steps=1_000_000))
+    exp = Experiment(ChainParams.make(3), ExperimentConfig(steps=1_000_000, engine=engine))
     with pytest.raises(ValueError, match=r"record=True for 200 experiments of 1000000 steps would hold 8.9 GiB"):
         exp.run_batch(np.full((200, 5), 1.1), record=True)
     with pytest.raises(ValueError, match=r"num_envs must be an integer in \[1, 65536\], got 100000000"):

@@ -100,7 +100,7 @@ def test_agrees_on_random_robots_and_factors(n: int) -> None:
     falls = sum(r.fell for r in exp.run_batch(f))
     assert 0 < falls < cases  # both outcomes are exercised
     assert knives == 0
-    assert still <= 1  # at most the optimum's round-off joints
+    assert still == 0  # the motion floor: the optimum's round-off joints measure nothing in either engine
 
 
 OPTIONS = {
@@ -128,6 +128,27 @@ def test_agrees_with_every_option(name: str) -> None:
     pushes = rng.uniform(-0.05, 0.05, (8, n))
     cases, knives, still = compare(exp, f, pushes=pushes, seeds=seeds)
     assert (knives, still) == (0, 0)
+
+
+@pytest.mark.parametrize("count", [3, 8])  # below and above `batch.MIN_BATCH`: experiment by experiment, one Meter
+@pytest.mark.parametrize("noise", [0.0, 1e-4])
+def test_agrees_with_per_experiment_bands(count: int, noise: float) -> None:
+    """The crossing bands differ per experiment (`ExperimentConfig.bands`: the motion floor scales with each push;
+    zero pushes and hysteresis 0 give zero bands, strict counting where the whole Meter has none)."""
+    rng = np.random.default_rng(23)
+    n = 3
+    cfg = ExperimentConfig(steps=600, angle_noise=noise, rate_noise=noise, hysteresis=0.0 if noise else 3.0)
+    exp = Experiment(random_robot(rng, n), cfg)
+    f = random_factors(rng, n, count)
+    f[0] = 1.0  # the optimum: the outer joints' round-off stays inside the floor in both engines
+    pushes = rng.uniform(-1, 1, (count, n)) * 10.0 ** rng.uniform(-6, -1, (count, 1))
+    pushes[1] = 0.0  # no push: a zero band (the arm rests, or only noise moves the readings)
+    seeds = np.arange(count) + 5 if cfg.noisy else None
+    band_q, band_v = cfg.bands(pushes.T)
+    assert band_q[0, 1] == band_v[0, 1] == 0.0 and np.all(band_q[0, 2:] > 0) and np.all(band_v[0, 2:] > 0)
+    assert len(np.unique(band_q)) >= count - 1  # the floor differs per experiment
+    cases, knives, still = compare(exp, f, pushes=pushes, seeds=seeds)
+    assert (cases, knives, still) == (count, 0, 0)
 
 
 def test_trajectories_follow_mujoco() -> None:
@@ -227,7 +248,7 @@ def test_engine_option_reaches_experiment_env_vector_env_and_objective() -> None
     envs = gym.make_vec("OscId-2dof", num_envs=3, steps=600, engine="compiled")
     envs.reset(seed=0)
     _, rewards, *_, infos = envs.step(f)
-    assert [bool(x) for x in infos["fell"]] == [r.fell for r in ref.run_batch(f)]
+    assert [bool(x) for x in infos["final_info"]["fell"]] == [r.fell for r in ref.run_batch(f)]  # one step ends each
     obj = Objective("OscId-2dof", env_kwargs={"steps": 600, "engine": "compiled"})
     assert obj.experiment.config.engine == "compiled"
     out = obj.evaluate_batch(f)

@@ -14,9 +14,10 @@ def factors(n: int, level: float) -> np.ndarray:
     return f
 
 
+@pytest.mark.parametrize("engine", ["mujoco", "compiled"])
 @pytest.mark.parametrize("env_id", sorted(osc_env.ENV_IDS))
-def test_reward_at_one_is_at_least_the_reward_just_above(env_id: str) -> None:
-    env = gym.make(env_id).unwrapped
+def test_reward_at_one_is_at_least_the_reward_just_above(env_id: str, engine: str) -> None:
+    env = gym.make(env_id, engine=engine).unwrapped
     n = env.n_links
     rewards = {}
     for level in (1.0, 1.001, 1.01):
