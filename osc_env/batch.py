@@ -73,7 +73,7 @@ def cumulative(rows: np.ndarray) -> np.ndarray:
     return out
 
 
-def _check_pushes(exp: Plant, pushes: np.ndarray | None, count: int) -> np.ndarray:
+def check_pushes(exp: Plant, pushes: np.ndarray | None, count: int) -> np.ndarray:
     if pushes is None:
         return np.tile(exp.push, (count, 1))
     p_arr = as_real_array("pushes", pushes, what=f"an (N, {exp.n}) array of joint velocities")
@@ -82,6 +82,16 @@ def _check_pushes(exp: Plant, pushes: np.ndarray | None, count: int) -> np.ndarr
     if p_arr.shape != (count, exp.n):
         raise ValueError(f"pushes must have shape ({count}, {exp.n}) or ({exp.n},), got shape {p_arr.shape}")
     return np.array([exp.check_push(row) for row in p_arr])
+
+
+def check_record(record: bool, count: int, steps: int, n: int) -> None:
+    """Refuse `record=True` when the readings of `count` experiments would exceed `MAX_RECORD_BYTES`."""
+    if record and count * (steps + 1) * n * 16 > MAX_RECORD_BYTES:
+        gib = count * (steps + 1) * n * 16 / 2**30
+        raise ValueError(
+            f"record=True for {count} experiments of {steps} steps would hold {gib:.1f} GiB of readings "
+            f"(at most {MAX_RECORD_BYTES / 2**30:g} GiB); record fewer experiments or steps"
+        )
 
 
 class _Noise:
@@ -124,7 +134,7 @@ def run_batch(
     n, cfg = exp.n, exp.config
     f_all = check_batch_factors(factors, n)
     count = f_all.shape[0]
-    p_all = _check_pushes(exp, pushes, count)
+    p_all = check_pushes(exp, pushes, count)
     if seeds is None:
         seed_list = [check_seed(None, cfg.noisy)] * count
     else:
@@ -132,12 +142,7 @@ def run_batch(
             raise ValueError(f"seeds must have {count} entries (one per experiment), got {len(seeds)}")
         seed_list = [check_seed(int(s) if isinstance(s, np.integer) else s, cfg.noisy) for s in seeds]
     check_int("nthread", nthread, low=0, optional=True)
-    if record and count * (cfg.steps + 1) * n * 16 > MAX_RECORD_BYTES:
-        gib = count * (cfg.steps + 1) * n * 16 / 2**30
-        raise ValueError(
-            f"record=True for {count} experiments of {cfg.steps} steps would hold {gib:.1f} GiB of readings "
-            f"(at most {MAX_RECORD_BYTES / 2**30:g} GiB); record fewer experiments or steps"
-        )
+    check_record(record, count, cfg.steps, n)
     if count < min_batch:
         return [exp.run(f, push=p, seed=s, record=record) for f, p, s in zip(f_all, p_all, seed_list, strict=True)]
     if nthread is None:

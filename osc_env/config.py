@@ -11,10 +11,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from osc_env.checks import check_int, check_real
+from osc_env.checks import check_int, check_real, show
 from osc_env.measure import Meter, motion_bands
 from osc_env.robot import INTEGRATORS
 
+ENGINES = ("mujoco", "compiled")  # what steps the plant: MuJoCo (the reference) or `osc_env.compiled`
+#: The integrators whose step the compiled engine reproduces: euler, and implicitfast, which for these
+#: chains is the same step (its velocity derivative is the joint damping alone).
+COMPILED_INTEGRATORS = ("euler", "implicitfast")
 #: Bounds on what an experiment may ask for: its readings grow with `steps` (one experiment keeps
 #: (steps + 1) x n angles and rates), and a batch holds `delay` x n x N pending torques.
 MAX_STEPS = 1_000_000
@@ -57,6 +61,10 @@ class ExperimentConfig:
             or the motion floor (1e-3 of the amplitude scale the push sets),
             whichever is larger (`osc_env.measure`): a joint that never
             leaves the band has frequency 0.
+        engine: 'mujoco' (default, the reference: MuJoCo steps the plant) or
+            'compiled' (`osc_env.compiled`: the same equations in numba, an
+            order of magnitude faster; it refuses frictionloss and the rk4 and
+            implicit integrators).
     """
 
     timestep: float = 1 / 60
@@ -71,6 +79,7 @@ class ExperimentConfig:
     torque_noise: float = 0.0
     delay: int = 0
     hysteresis: float = 3.0
+    engine: str = "mujoco"
 
     def __post_init__(self) -> None:
         check_real("timestep", self.timestep, low=0.0, low_open=True, unit=" s")
@@ -87,6 +96,10 @@ class ExperimentConfig:
         check_real("torque_noise", self.torque_noise, low=0.0, unit=" N m")
         check_int("delay", self.delay, low=0, high=min(MAX_DELAY, int(self.steps) - 1), unit=" steps")
         check_real("hysteresis", self.hysteresis, low=0.0, unit=" noise standard deviations")
+        if not isinstance(self.engine, str) or self.engine not in ENGINES:
+            raise ValueError(f"unknown engine {show(self.engine)}; choose one of {list(ENGINES)}")
+        if self.engine == "compiled":
+            check_compiled(self)
 
     @property
     def sensor_noisy(self) -> bool:
@@ -102,14 +115,22 @@ class ExperimentConfig:
 
         `push` is the (n, N) true push, which sets the motion floor (`osc_env.measure.motion_bands`).
         """
-        band_q, band_v = motion_bands(
+        band_q, band_v = self.bands(push)
+        return Meter(q0, qdot0, self.timestep, band_q=band_q, band_v=band_v)
+
+    def bands(self, push: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The crossing bands of experiments with the (n, N) true pushes `push`: (1, N) for q and for qdot.
+
+        The noise band or the motion floor, whichever is larger (`osc_env.measure.motion_bands`); both
+        engines measure with these.
+        """
+        return motion_bands(
             push,
             self.timestep,
             angle_noise=self.angle_noise,
             rate_noise=self.rate_noise,
             hysteresis=self.hysteresis,
         )
-        return Meter(q0, qdot0, self.timestep, band_q=band_q, band_v=band_v)
 
     def model_options(self) -> dict[str, float | str | None]:
         """The options of `make_model` this config sets."""
@@ -120,6 +141,20 @@ class ExperimentConfig:
             "frictionloss": self.frictionloss,
             "torque_limit": self.torque_limit,
         }
+
+
+def check_compiled(config: ExperimentConfig) -> None:
+    """Refuse, with one ValueError, an option the compiled engine (`osc_env.compiled`) does not reproduce exactly."""
+    if config.integrator not in COMPILED_INTEGRATORS:
+        raise ValueError(
+            f"the compiled engine reproduces integrators {list(COMPILED_INTEGRATORS)} only, got "
+            f"{config.integrator!r}; use engine='mujoco'"
+        )
+    if config.frictionloss > 0:
+        raise ValueError(
+            "the compiled engine does not reproduce frictionloss (MuJoCo's constraint solver), got "
+            f"{config.frictionloss!r}; use engine='mujoco'"
+        )
 
 
 def check_seed(seed: object, noisy: bool) -> int | None:

@@ -158,6 +158,7 @@ class OscIdEnv(gym.Env):
     | torque_noise  | 0.0             | std of noise on every applied torque (N m), seeded    |
     | delay         | 0               | control delay (steps, < steps, <= 1000); see docs/method.md section 6 |
     | hysteresis    | 3.0             | crossing band in noise std (at least the motion floor, `osc_env.measure`) |
+    | engine        | "mujoco"        | "mujoco" (the reference) or "compiled" (`osc_env.compiled`, faster) |
     | randomize     | 0.0             | r: each reset draws masses, lengths, coms within +-r of nominal |
     | record        | False           | put the readings `qpos`, `qvel` ((T+1, n), up to the fall) in `step`'s info |
     | render_mode   | None            | "rgb_array" for MuJoCo frames ("human" is refused)    |
@@ -202,6 +203,7 @@ class OscIdEnv(gym.Env):
         torque_noise: float = _CFG.torque_noise,
         delay: int = _CFG.delay,
         hysteresis: float = _CFG.hysteresis,
+        engine: str = _CFG.engine,
         randomize: float = 0.0,
         record: bool = False,
         render_mode: str | None = None,
@@ -223,6 +225,7 @@ class OscIdEnv(gym.Env):
             torque_noise=torque_noise,
             delay=delay,
             hysteresis=hysteresis,
+            engine=engine,
         )
         self.fall_penalty = check_fall_penalty(fall_penalty)
         self.randomize = check_real(

@@ -25,11 +25,10 @@ from osc_env.checks import as_finite_array
 from osc_env.config import DEFAULT_PUSH, ExperimentConfig, check_seed
 from osc_env.dynamics import Lumped, check_factors, n_factors, scalar_compensator, scaled_terms
 from osc_env.result import ExperimentResult, make_result, quiet_mujoco
-from osc_env.robot import ChainParams, load_model
+from osc_env.robot import ChainParams, load_model, unused_stages
 from osc_env.space import FactorSpace
 
 __all__ = ["DEFAULT_PUSH", "Experiment", "ExperimentConfig", "ExperimentResult", "check_seed", "quiet_mujoco"]
-
 
 
 class Experiment:
@@ -53,6 +52,10 @@ class Experiment:
         self.config = config or ExperimentConfig()
         self.n = params.n
         self.model = load_model(params, **self.config.model_options())
+        c = self.config
+        self.model.opt.disableflags |= unused_stages(
+            damping=c.damping, frictionloss=c.frictionloss, torque_limit=c.torque_limit
+        )
         self.lumped = Lumped.of(params, g=-float(self.model.opt.gravity[2]))
         if push is None:
             push = np.zeros(self.n)
@@ -108,6 +111,10 @@ class Experiment:
             seed: seed of the sensor and actuator noise (required when noise is on).
             record: keep the `qpos` and `qvel` readings in the result.
         """
+        if self.config.engine == "compiled":
+            from osc_env import compiled
+
+            return compiled.run(self, factors, push=push, seed=seed, record=record)
         f = check_factors(factors, self.n)
         p = self.push if push is None else self.check_push(push)
         cfg, n, m, d = self.config, self.n, self.model, self.data
@@ -207,6 +214,12 @@ class Experiment:
             nthread: threads for the batch; None for all CPUs.
 
         Returns:
-            N results, equal to the bit to `run` on the same inputs.
+            N results, equal to the bit to `run` on the same inputs. With
+            `config.engine == "compiled"` the batch runs on `osc_env.compiled`
+            (nthread: numba threads; None for all from 8 experiments up).
         """
+        if self.config.engine == "compiled":
+            from osc_env import compiled
+
+            return compiled.run_batch(self, factors, pushes=pushes, seeds=seeds, record=record, nthread=nthread)
         return run_batch(self, factors, pushes=pushes, seeds=seeds, record=record, nthread=nthread)

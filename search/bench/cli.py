@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
+from osc_env.config import ENGINES
 from osc_env.options import env_option
 from search.bench.backends import run_local, run_ray
 from search.bench.record import Key, RunRecord, RunSpec, chain_factor_names, factor_names_in_header, header_for
@@ -102,6 +103,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="L",
         help="noise level: angle_noise L rad, rate_noise 10 L rad/s, torque_noise 100 L N m (default 0)",
     )
+    p.add_argument(
+        "--engine",
+        choices=ENGINES,
+        default="mujoco",
+        help="what steps the plant: mujoco (the reference) or compiled (osc_env.compiled, the same equations, "
+        "faster); recorded in env_options when not mujoco (default: %(default)s)",
+    )
     p.add_argument("--no-plots", action="store_true", help="skip the matplotlib figures")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no table on stdout")
     return p
@@ -179,6 +187,10 @@ def _plan(args: argparse.Namespace) -> _Plan:
         raise BenchError("--ray-address needs --backend ray")
     options = dict(args.env_option)
     options.update(noise_options(args.noise, options))
+    if args.engine != "mujoco":
+        if "engine" in options:
+            raise BenchError("--engine sets engine; do not also give it as --env-option")
+        options["engine"] = args.engine
     max_links = 0
     known_ids = ", ".join(sorted([*osc_env.ENV_IDS, *osc_env.ARM_ENV_IDS]))
     arm_factors: list[str] = []
