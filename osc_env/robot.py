@@ -165,9 +165,9 @@ def make_model(
   </visual>
   <asset>
     <texture name="sky" type="skybox" builtin="gradient" rgb1="0.55 0.7 0.85" rgb2="0.08 0.1 0.15"
-             width="256" height="256"/>
+             width="64" height="64"/>
     <texture name="checker" type="2d" builtin="checker" rgb1="0.22 0.25 0.28" rgb2="0.32 0.35 0.38"
-             mark="edge" markrgb="0.45 0.48 0.5" width="256" height="256"/>
+             mark="edge" markrgb="0.45 0.48 0.5" width="64" height="64"/>
     <material name="floor" texture="checker" texrepeat="6 6" reflectance="0.05"/>
   </asset>
   <worldbody>
