@@ -102,6 +102,8 @@ def test_same_seeds_same_file_in_process(reference: Path, tmp_path: Path) -> Non
     assert sidecar_paths(out)["traces"].read_text() == sidecar_paths(reference)["traces"].read_text()
 
 
+# slow: starts a local Ray cluster (7-12 s); the ray backend's bounded start is tested by default in test_bad_inputs
+@pytest.mark.slow
 def test_same_seeds_same_file_with_ray(reference: Path, tmp_path: Path) -> None:
     pytest.importorskip("ray")
     out = tmp_path / "bench.csv"

@@ -51,6 +51,8 @@ def test_non_convergence_is_an_error() -> None:
         identify_sysid(data, Lumped.of(truth), lengths=truth.lengths, max_iters=1, nthread=1)
 
 
+# slow: a full mujoco.sysid fit to a spurious minimum (10-35 s)
+@pytest.mark.slow
 def test_spurious_local_minimum_is_an_error() -> None:
     """Measured: with 1 s segments this fit stops with a centre of mass and an inertia on their bounds."""
     truth = ChainParams.make(2, masses=[1.2, 0.8], coms=[0.45, 0.55])
