@@ -1,6 +1,6 @@
 """Any serial arm of hinge joints: MJCF from published parameters, per-body factors, the upright pose.
 
-METHOD.md section 10. A moving body b gets one mass factor f_b that scales
+docs/method.md section 10. A moving body b gets one mass factor f_b that scales
 its mass, first moment and rotational inertia together (its COM stays). The
 joint-space bias (MuJoCo's `qfrc_bias`, gravity plus Coriolis/centrifugal)
 is linear in those inertial parameters, body by body:

@@ -53,7 +53,7 @@ class OscIdArmEnv(gym.Env):
     gains, zero desired acceleration), the arm gets a small push and runs
     for `steps` steps. Factors above the truth make gravity a spring about
     q* and the arm oscillates; factors too low make it fall. With factors
-    relative to the true arm, the optimum is every factor = 1.0. METHOD.md
+    relative to the true arm, the optimum is every factor = 1.0. docs/method.md
     section 10; the physics is `osc_env.arm_experiment.ArmExperiment`.
 
     Linearised at q* the closed loop is M qddot = sum_b (f_b - 1) G_b (q - q*),

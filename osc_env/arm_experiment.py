@@ -1,4 +1,4 @@
-"""One natural-oscillation experiment on a serial arm (METHOD.md sections 4 and 10), batched.
+"""One natural-oscillation experiment on a serial arm (docs/method.md sections 4 and 10), batched.
 
 1. Reset at the upright pose q*, at rest; 2. push (initial joint velocities,
    default 0.01 rad/s on the first joint that gravity loads);

@@ -1,4 +1,4 @@
-"""Serial arms (METHOD.md section 10) against independent answers: Pinocchio, MuJoCo's own bias, linear theory."""
+"""Serial arms (docs/method.md section 10) against independent answers: Pinocchio, MuJoCo's own bias, linear theory."""
 
 import copy
 import math

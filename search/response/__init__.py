@@ -1,4 +1,4 @@
-"""Identification from the whole recorded response (METHOD.md section 9).
+"""Identification from the whole recorded response (docs/method.md section 9).
 
 `regressor` writes the closed loop's per-step equations, linear and
 homogeneous in the unknown truth and nominal; `estimator` fits them to the

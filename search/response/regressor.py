@@ -1,4 +1,4 @@
-"""The closed loop's equations, linear and homogeneous in the unknowns (METHOD.md section 9).
+"""The closed loop's equations, linear and homogeneous in the unknowns (docs/method.md section 9).
 
 MuJoCo's semi-implicit Euler obeys, at every step k and without linearising,
 

@@ -1,4 +1,4 @@
-"""`response-fit`: identify every factor from the recorded responses (METHOD.md section 9)."""
+"""`response-fit`: identify every factor from the recorded responses (docs/method.md section 9)."""
 
 from __future__ import annotations
 

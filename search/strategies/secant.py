@@ -22,7 +22,7 @@ class Secant(Strategy):
     the arm fell and the per-joint oscillation frequency from zero crossings
     (`ExperimentResult.frequency`, `below_one_period`). No trajectories.
 
-    In small-amplitude theory (METHOD.md section 5) the closed loop's squared
+    In small-amplitude theory (docs/method.md section 5) the closed loop's squared
     frequencies are the eigenvalues of A^-1 K(f); as one gravity factor f_a
     approaches its cliff t_a with the others held above theirs, the lowest one
     vanishes linearly, omega^2 ~ c (f_a - t_a). The lowest per-joint
