@@ -55,8 +55,10 @@ CHUNK = 256  # steps per measurement chunk
 STILL = 1e-9
 FACTOR_LOW = 0.5
 #: Below this many simulations one thread beats all CPUs: the hand-off to the pool every step costs more than it
-#: saves (UR5e, 2 cores: N = 64 ran 49 exp/s on one thread, 32 on two; N = 256, 51 and 50).
-SINGLE_THREAD_BELOW = 256
+#: saves. Measured on a quiet 2-core machine (UR5e, 5000 steps): N = 64 ran 43.9 exp/s on one thread and 64.5 on
+#: two, N = 256 33.4 and 52.3; under a load of 5-10 the order reverses (N = 64: 49 and 32), so the threshold
+#: follows the quiet figures, as the planar engine's does.
+SINGLE_THREAD_BELOW = 32
 FACTOR_HIGH = 2.5
 
 
