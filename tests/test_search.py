@@ -245,7 +245,8 @@ def test_bisection_one_dof_within_25_experiments(seed: int) -> None:
     assert int(row["experiments_to_1e-3"]) <= 25
 
 
-@pytest.mark.parametrize("seed", range(3))
+# Seed 0 in the default run; seeds 1 and 2 (5 s each) under -m slow, to keep the default suite under 3 minutes.
+@pytest.mark.parametrize("seed", [0, pytest.param(1, marks=pytest.mark.slow), pytest.param(2, marks=pytest.mark.slow)])
 def test_bisection_three_dof_within_100_experiments(seed: int) -> None:
     row = run_one(RunSpec("bisection", "OscId-3dof", seed, 100))[0].to_row()
     assert float(row["max_gravity_error"]) <= 2e-3
