@@ -42,6 +42,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 from mujoco.batch import Batch
+from numba import njit
 
 from osc_env.arm import ArmModel, compensate, load_mjcf
 from osc_env.checks import is_integer
@@ -85,6 +86,81 @@ def _unused_stages(model: mujoco.MjModel, config: ExperimentConfig, limits: bool
     if config.damping == 0:
         flags |= d.mjDSBL_DAMPER
     return int(flags)
+
+
+@njit(cache=True)
+def _gather_heights(
+    xipos: np.ndarray, body_ids: np.ndarray, alive: np.ndarray, z: np.ndarray
+) -> None:  # pragma: no cover (compiled)
+    """z[r, b] = xipos[alive[r], body_ids[b], 2]: xipos (N, nbody, 3), alive (na,) -> the first na rows of z (N, n)."""
+    for r in range(alive.shape[0]):
+        for b in range(body_ids.shape[0]):
+            z[r, b] = xipos[alive[r], body_ids[b], 2]
+
+
+@njit(cache=True)
+def _bookkeep(
+    k: int,
+    j: int,
+    qpos: np.ndarray,
+    qvel: np.ndarray,
+    q_star: np.ndarray,
+    height: np.ndarray,
+    threshold: float,
+    warned: np.ndarray,
+    alive: np.ndarray,
+    v_prev: np.ndarray,
+    buf_v: np.ndarray,
+    buf_a: np.ndarray,
+    valid: np.ndarray,
+    amplitude: np.ndarray,
+    fall_step: np.ndarray,
+    record: bool,
+    traj_q: np.ndarray,
+    traj_v: np.ndarray,
+) -> int:  # pragma: no cover (compiled)
+    """One step's bookkeeping for the live simulations `alive` (na,); returns how many still stand.
+
+    The fall rule (height (na,) below `threshold`, a non-finite rate, or
+    `warned` (na,) by MuJoCo), the chunk buffers' row `j` (buf_v, buf_a
+    (chunk, n, N), valid (chunk, N)), the running amplitude (N, n), the
+    trajectories' row `k` (N, steps + 1, n) if `record`, the previous rates
+    v_prev (N, n) and `fall_step` (N,); `alive` is compacted in place (order
+    kept). The same operations, element by element, as numpy's
+    `qpos - q_star`, `v - v_prev`, `np.maximum` (NaN propagates) and
+    `np.where` (fallen rows 0). The finiteness test sums each row left to
+    right, numpy's order for n < 8; for longer chains a sum could overflow in
+    one order and not the other only for rates near 1e307, far above MuJoCo's
+    1e10 warning level, whose simulations are flagged down through `warned`.
+    """
+    n = q_star.shape[0]
+    kept = 0
+    for r in range(alive.shape[0]):
+        i = alive[r]
+        s = 0.0
+        for c in range(n):
+            s += qvel[i, c]
+        down = not (height[r] >= threshold) or not np.isfinite(s) or warned[r]
+        valid[j, i] = not down
+        for c in range(n):
+            v = qvel[i, c]
+            q = qpos[i, c] - q_star[c]
+            buf_v[j, c, i] = v
+            buf_a[j, c, i] = v - v_prev[i, c] if k > 1 else 0.0
+            a = 0.0 if down else abs(q)
+            old = amplitude[i, c]
+            amplitude[i, c] = old if (old >= a or old != old) else a
+            if record:
+                traj_q[i, k, c] = 0.0 if down else q
+                traj_v[i, k, c] = 0.0 if down else v
+            if not down:
+                v_prev[i, c] = v
+        if down:
+            fall_step[i] = k
+        else:
+            alive[kept] = i
+            kept += 1
+    return kept
 
 
 class ArmExperiment:
@@ -260,7 +336,8 @@ class ArmExperiment:
         amplitude = np.zeros((count, n))
         valid = np.zeros((chunk, count), dtype=bool)
         fall_step = np.zeros(count, dtype=np.int64)
-        alive = np.arange(count)
+        live = np.arange(count)  # the standing simulations are live[:na], compacted in place by _bookkeep
+        na = count
         # The meter reads the rates and their step differences (a quarter period
         # apart, like q and qdot): a constant torque on a loaded joint shifts
         # the centre of its oscillation away from q*, which would miscount
@@ -268,61 +345,47 @@ class ArmExperiment:
         # No motion floor here (push 0): it is scaled for q and qdot, and these channels are qdot and
         # its step differences (osc_env.measure); the noise band alone applies, as before.
         meter = cfg.meter(p_all.T.copy(), np.zeros((n, count)), np.zeros((n, count)))
-        v_prev = p_all.copy()
+        v_prev = p_all.copy()  # (count, n): each simulation's rates at its last standing step
         rows = steps + 1 if record else 0
         traj_q = np.zeros((count, rows, n))
         traj_v = np.zeros((count, rows, n))
         if record:
             traj_v[:, 0] = p_all
         threshold = self.height0 - self.fall_drop
+        masses = self.masses
+        z_buf = np.zeros((count, n))
+        height = np.zeros(count)
+        no_warning = np.zeros(count, dtype=bool)
         first = 1
-        everyone = True
         kernel: Callable[..., None] = compensate  # compiled: numba's dispatcher
         with quiet_mujoco() as warned:
             for k in range(1, steps + 1):
                 j = k - first
+                alive = live[:na]
                 kernel(*fields, qvel, bias, weights, body_ids, gravity, alive, tau)
                 n_warned = len(warned)
-                if everyone:
+                if na == count:
                     applied[:] = tau
                     batch.step(stage=vel)
-                    q_t, v_t, z = qpos - q_star, np.array(qvel), xipos[:, body_ids, 2]
                 else:
                     applied[alive] = tau[alive]
                     batch.step(ids=alive, stage=vel)
-                    q_t, v_t, z = qpos[alive] - q_star, qvel[alive], xipos[alive][:, body_ids, 2]
-                height = z @ self.masses
-                down = ~(height >= threshold) | ~np.isfinite(v_t.sum(axis=1))
-                if len(warned) > n_warned:
-                    down |= batch.warning[alive, :, 1].any(axis=1)
+                _gather_heights(xipos, body_ids, alive, z_buf)
+                np.matmul(z_buf[:na], masses, out=height[:na])  # BLAS, as `z @ masses` always was: the same bits
+                flagged = batch.warning[alive, :, 1].any(axis=1) if len(warned) > n_warned else no_warning
                 # t = 0 is the acceleration's zero crossing (the arm starts at its
                 # equilibrium), as q = 0 is for the planar meter: the first step's
-                # change of rate is round-off or the push's second-order terms.
-                dv = v_t - v_prev if k > 1 else np.zeros_like(v_t)
-                if everyone:
-                    buf_v[j] = v_t.T
-                    buf_a[j] = dv.T
-                    valid[j] = ~down
-                    np.maximum(amplitude, np.where(down[:, None], 0.0, np.abs(q_t)), out=amplitude)
-                else:
-                    buf_v[j][:, alive] = v_t.T
-                    buf_a[j][:, alive] = dv.T
-                    valid[j, alive] = ~down
-                    amplitude[alive] = np.maximum(amplitude[alive], np.where(down[:, None], 0.0, np.abs(q_t)))
-                if record:
-                    traj_q[alive, k] = np.where(down[:, None], 0.0, q_t)
-                    traj_v[alive, k] = np.where(down[:, None], 0.0, v_t)
-                v_prev = v_t[~down]
-                if down.any():
-                    fall_step[alive[down]] = k
-                    alive = alive[~down]
-                    everyone = False
-                if j == chunk - 1 or k == steps or len(alive) == 0:
+                # change of rate is round-off or the push's second-order terms (_bookkeep writes 0 at k = 1).
+                na = _bookkeep(
+                    k, j, qpos, qvel, q_star, height, threshold, flagged, alive, v_prev,
+                    buf_v, buf_a, valid, amplitude, fall_step, record, traj_q, traj_v,
+                )  # fmt: skip
+                if j == chunk - 1 or k == steps or na == 0:
                     width = j + 1
                     meter.update(buf_v[:width], buf_a[:width], first, valid[:width])
                     valid[:] = False
                     first = k + 1
-                if len(alive) == 0:
+                if na == 0:
                     break
 
         periods, freq, below, _ = meter.results()
