@@ -112,6 +112,9 @@ def test_same_seeds_same_file_with_ray(reference: Path, tmp_path: Path) -> None:
     assert sidecar_paths(out)["traces"].read_text() == sidecar_paths(reference)["traces"].read_text()
 
 
+# slow: kills a running benchmark process and reruns it (about 7 s); resuming is tested by default in
+# test_rerun_skips_finished_runs_and_mends_a_torn_line.
+@pytest.mark.slow
 def test_killed_benchmark_resumes_without_repeating_or_losing_runs(reference: Path, tmp_path: Path) -> None:
     out = tmp_path / "bench.csv"
     args = [sys.executable, "-m", "search.bench", *SMALL, "--workers", "2", "--out", str(out)]

@@ -108,7 +108,8 @@ def test_every_readme_command_has_a_test() -> None:
     assert len(python_blocks()) == 2
 
 
-@pytest.mark.parametrize("index", range(2))
+# Block 1 renders and writes a 60-frame GIF (about 10 s): under -m slow, to keep the default suite under 3 minutes.
+@pytest.mark.parametrize("index", [0, pytest.param(1, marks=pytest.mark.slow)])
 def test_python_block_runs_as_written(index: int, tmp_path: Path) -> None:
     code = python_blocks()[index]
     proc = subprocess.run(

@@ -25,7 +25,8 @@ def test_spec_has_named_sensors() -> None:
     assert [model.sensor(i).name for i in range(model.nsensor)] == ["q1", "q2", "v1", "v2"]
 
 
-@pytest.mark.parametrize("n", [1, 2])
+# n = 2 (4-12 s of mujoco.sysid) under -m slow, to keep the default suite under 3 minutes.
+@pytest.mark.parametrize("n", [1, pytest.param(2, marks=pytest.mark.slow)])
 def test_noiseless_recovers_lumped_factors(n: int) -> None:
     truth = ChainParams.make(n, masses=[1.2, 0.8][:n], coms=[0.45, 0.55][:n])
     data = run_excitation(truth, config=ExcitationConfig(steps=600, derivatives="simulator"))
