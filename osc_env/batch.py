@@ -112,6 +112,35 @@ class _Noise:
         return np.moveaxis(out, 0, -1)
 
 
+def check_batch_inputs(
+    exp: Plant,
+    factors: np.ndarray,
+    pushes: np.ndarray | None,
+    seeds: Sequence[int | None] | np.ndarray | None,
+    nthread: int | None,
+    record: bool,
+) -> tuple[np.ndarray, np.ndarray, list[int | None]]:
+    """The checked inputs of a batch of N experiments, shared by both engines.
+
+    Returns:
+        factors (N, 2n - 1), pushes (N, n) and one noise seed (or None) per
+        experiment; a ValueError names any bad value.
+    """
+    cfg = exp.config
+    f_all = check_batch_factors(factors, exp.n)
+    count = f_all.shape[0]
+    p_all = check_pushes(exp, pushes, count)
+    if seeds is None:
+        seed_list = [check_seed(None, cfg.noisy)] * count
+    else:
+        if len(seeds) != count:
+            raise ValueError(f"seeds must have {count} entries (one per experiment), got {len(seeds)}")
+        seed_list = [check_seed(int(s) if isinstance(s, np.integer) else s, cfg.noisy) for s in seeds]
+    check_int("nthread", nthread, low=0, optional=True)
+    check_record(record, count, cfg.steps, exp.n)
+    return f_all, p_all, seed_list
+
+
 def run_batch(
     exp: Plant,
     factors: np.ndarray,
@@ -132,17 +161,8 @@ def run_batch(
     CPUs above.
     """
     n, cfg = exp.n, exp.config
-    f_all = check_batch_factors(factors, n)
+    f_all, p_all, seed_list = check_batch_inputs(exp, factors, pushes, seeds, nthread, record)
     count = f_all.shape[0]
-    p_all = check_pushes(exp, pushes, count)
-    if seeds is None:
-        seed_list = [check_seed(None, cfg.noisy)] * count
-    else:
-        if len(seeds) != count:
-            raise ValueError(f"seeds must have {count} entries (one per experiment), got {len(seeds)}")
-        seed_list = [check_seed(int(s) if isinstance(s, np.integer) else s, cfg.noisy) for s in seeds]
-    check_int("nthread", nthread, low=0, optional=True)
-    check_record(record, count, cfg.steps, n)
     if count < min_batch:
         return [exp.run(f, push=p, seed=s, record=record) for f, p, s in zip(f_all, p_all, seed_list, strict=True)]
     if nthread is None:

@@ -44,9 +44,8 @@ from collections.abc import Sequence
 import numba
 import numpy as np
 
-from osc_env.batch import MIN_BATCH, Plant, check_batch_factors, check_pushes, check_record
-from osc_env.checks import check_int
-from osc_env.config import check_compiled, check_seed
+from osc_env.batch import MIN_BATCH, Plant, check_batch_inputs
+from osc_env.config import check_compiled
 from osc_env.dynamics import check_factors, scaled_terms
 from osc_env.result import ExperimentResult, make_result
 
@@ -505,17 +504,8 @@ def run_batch(
     """
     cfg, n = exp.config, exp.n
     check_compiled(cfg)
-    f_all = check_batch_factors(factors, n)
+    f_all, p_all, seed_list = check_batch_inputs(exp, factors, pushes, seeds, nthread, record)
     count = f_all.shape[0]
-    p_all = check_pushes(exp, pushes, count)
-    if seeds is None:
-        seed_list = [check_seed(None, cfg.noisy)] * count
-    else:
-        if len(seeds) != count:
-            raise ValueError(f"seeds must have {count} entries (one per experiment), got {len(seeds)}")
-        seed_list = [check_seed(int(s) if isinstance(s, np.integer) else s, cfg.noisy) for s in seeds]
-    check_int("nthread", nthread, low=0, optional=True)
-    check_record(record, count, cfg.steps, n)
 
     steps = cfg.steps
     chunk = min(CHUNK, steps)
