@@ -47,7 +47,7 @@ from numba import njit
 from osc_env.arm import ArmModel, compensate, load_mjcf
 from osc_env.checks import is_integer
 from osc_env.config import DEFAULT_PUSH, ExperimentConfig
-from osc_env.result import ExperimentResult, make_result, quiet_mujoco
+from osc_env.result import ExperimentResult, make_results, quiet_mujoco
 from osc_env.robot import INTEGRATORS
 from osc_env.space import FactorSpace
 
@@ -393,11 +393,5 @@ class ArmExperiment:
         # Round-off wobble is not an oscillation, nor is the drift of a neutral joint.
         unseen = (amp <= STILL) | ~self.arm.loaded
         measured = (np.where(unseen, 0.0, periods), np.where(unseen, 0.0, freq), below | unseen, amp)
-        out = []
-        for i in range(count):
-            fs = int(fall_step[i]) or None
-            last = steps if fs is None else fs - 1
-            tq = traj_q[i, : last + 1].copy() if record else None
-            tv = traj_v[i, : last + 1].copy() if record else None
-            out.append(make_result(measured, i, f_all[i], p_all[i], fs, steps, tq, tv))
-        return out
+        traj = (traj_q, traj_v) if record else (None, None)
+        return make_results(measured, f_all, p_all, fall_step, steps, *traj)

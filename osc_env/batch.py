@@ -23,7 +23,7 @@ from mujoco.batch import Batch
 from osc_env.checks import as_real_array, check_int
 from osc_env.config import ExperimentConfig, check_seed
 from osc_env.dynamics import Lumped, check_factors, kernel_columns, n_factors, scaled_terms
-from osc_env.result import ExperimentResult, make_result, quiet_mujoco
+from osc_env.result import ExperimentResult, make_results, quiet_mujoco
 
 CHUNK = 256  # steps per measurement chunk: (CHUNK, n, N) buffers
 MAX_RECORD_BYTES = 4 * 2**30  # the readings `record=True` may keep for one batch (angles and rates)
@@ -274,12 +274,4 @@ def run_batch(
             if len(alive) == 0:
                 break
 
-    measured = meter.results()
-    out = []
-    for i in range(count):
-        fs = int(fall_step[i]) or None
-        last = steps if fs is None else fs - 1
-        tq = None if traj_q is None else traj_q[i, : last + 1].copy()
-        tv = None if traj_v is None else traj_v[i, : last + 1].copy()
-        out.append(make_result(measured, i, f_all[i], p_all[i], fs, steps, tq, tv))
-    return out
+    return make_results(meter.results(), f_all, p_all, fall_step, steps, traj_q, traj_v)

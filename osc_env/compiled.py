@@ -47,7 +47,7 @@ import numpy as np
 from osc_env.batch import MIN_BATCH, Plant, check_batch_inputs
 from osc_env.config import check_compiled
 from osc_env.dynamics import check_factors, scaled_terms
-from osc_env.result import ExperimentResult, make_result
+from osc_env.result import ExperimentResult, make_results
 
 CHUNK = 256  # steps per noise draw and per measurement chunk, as in osc_env.batch
 MAX_VAL = 1e10  # MuJoCo's mjMAXVAL: beyond it a value is "bad" and MuJoCo warns
@@ -627,14 +627,8 @@ def run_batch(
     with np.errstate(invalid="ignore", divide="ignore"):
         freq = np.where(events > 0, np.pi * events / (2.0 * last), 0.0)
     measured = (cnt[:, 0] / 2.0, freq, cnt[:, 0] < 2, amp)
-    out = []
-    for i in range(count):
-        fs = int(fall_step[i]) or None
-        last_i = steps if fs is None else fs - 1
-        tq = traj_q[i, : last_i + 1].copy() if record else None
-        tv = traj_v[i, : last_i + 1].copy() if record else None
-        out.append(make_result(measured, i, f_all[i], p_all[i], fs, steps, tq, tv))
-    return out
+    traj = (traj_q, traj_v) if record else (None, None)
+    return make_results(measured, f_all, p_all, fall_step, steps, *traj)
 
 
 def run(

@@ -96,3 +96,27 @@ def make_result(
         qpos=qpos,
         qvel=qvel,
     )
+
+
+def make_results(
+    measured: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    factors: np.ndarray,
+    pushes: np.ndarray,
+    fall_step: np.ndarray,
+    steps: int,
+    traj_q: np.ndarray | None,
+    traj_v: np.ndarray | None,
+) -> list[ExperimentResult]:
+    """The N records of a batch: `measured` from its meter, `fall_step` (N,) with 0 for "stood".
+
+    `traj_q` and `traj_v` are (N, steps + 1, n) readings, or None when not
+    recorded; each record keeps its rows up to the fall.
+    """
+    out = []
+    for i in range(len(factors)):
+        fs = int(fall_step[i]) or None
+        last = steps if fs is None else fs - 1
+        tq = None if traj_q is None else traj_q[i, : last + 1].copy()
+        tv = None if traj_v is None else traj_v[i, : last + 1].copy()
+        out.append(make_result(measured, i, factors[i], pushes[i], fs, steps, tq, tv))
+    return out
