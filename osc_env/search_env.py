@@ -24,6 +24,25 @@ _CFG = ExperimentConfig()
 MAX_SESSION = 100_000
 
 
+def result_entries(result: ExperimentResult, steps: int) -> np.ndarray:
+    """(2n + 3,) what the observation says of one experiment, unclipped.
+
+    [fell, fraction of the horizon run, scaled mean frequency (0 if it fell),
+    scaled per-joint frequencies (n), scaled per-joint amplitudes (n)]: the
+    observation's indices n + 1 .. n + 3 and 3n + 8 .. 5n + 7. One source for
+    the env and for whoever simulates sessions outside it (the learned
+    searcher's training, `baselines/searcher_train.py`).
+    """
+    freq = np.asarray(result.frequency, dtype=float)
+    head = [
+        float(result.fell),
+        result.steps_run / steps if result.fell else 1.0,
+        0.0 if result.fell else math.tanh(float(np.mean(freq)) / 4.0),
+    ]
+    amp = np.asarray(result.amplitude, dtype=float) / (math.pi / 2)
+    return np.concatenate([head, np.tanh(freq / 4.0), amp])
+
+
 class OscIdSearchEnv(gym.Env):
     """A session of K natural-oscillation experiments on one unknown robot.
 
@@ -59,8 +78,9 @@ class OscIdSearchEnv(gym.Env):
 
     ## Observation Space
 
-    `Box(-1, 1, (3n + 8,), float32)`. Factors are mapped to [-1, 1] over the
-    action box; frequencies (rad/s) through `tanh(omega / 4)`. The best
+    `Box(-1, 1, (5n + 8,), float32)`. Factors are mapped to [-1, 1] over the
+    action box; frequencies (rad/s) through `tanh(omega / 4)`; amplitudes
+    (rad) divided by the fall window (pi / 2, what a fall reaches). The best
     standing and the closest fall together are the session's bracket (for
     1-DOF exactly bisection's [lo, hi]).
 
@@ -77,6 +97,8 @@ class OscIdSearchEnv(gym.Env):
     | 2n + 6 .. 3n + 5 | closest fall so far (scaled): the fallen one that ran longest; 0 if none |
     | 3n + 6       | its fraction of the horizon run                            |
     | 3n + 7       | whether any experiment has fallen yet (0 or 1)             |
+    | 3n + 8 .. 4n + 7 | last per-joint frequencies (scaled), 0 where no event was seen |
+    | 4n + 8 .. 5n + 7 | last per-joint peak amplitudes (scaled, clipped to 1)   |
 
     At reset, before any experiment, everything but index 0 is zero.
 
@@ -126,10 +148,13 @@ class OscIdSearchEnv(gym.Env):
     | timestep       | 1/60    | seconds per step                                 |
     | fall_cost      | 0.5     | reward lost per fall                             |
     | error_floor    | 1e-4    | precision below which the potential saturates    |
+    | engine         | "mujoco"| "mujoco" or "compiled" (`osc_env.compiled`, faster, same results to round-off) |
 
     ## Version History
 
-    * v0: initial release (`OscIdSearch-1dof`, `-2dof`, `-3dof`).
+    * v0: initial release (`OscIdSearch-1dof`, `-2dof`, `-3dof`); the per-joint
+      frequencies and amplitudes (indices 3n + 8 on) and `engine` were added
+      for the learned searcher (`baselines/searcher.py`).
     """
 
     metadata = {"render_modes": []}
@@ -146,6 +171,7 @@ class OscIdSearchEnv(gym.Env):
         timestep: float = _CFG.timestep,
         fall_cost: float = 0.5,
         error_floor: float = 1e-4,
+        engine: str = _CFG.engine,
     ) -> None:
         self.n_links = n = check_int("n_links", n_links, low=1, high=MAX_LINKS)
         k = session_length
@@ -161,11 +187,11 @@ class OscIdSearchEnv(gym.Env):
                                     constraint="a non-negative finite number")
         self.error_floor = check_real("error_floor", error_floor, low=0.0, low_open=True,
                                       constraint="a positive finite number")
-        self.config = ExperimentConfig(timestep=timestep, steps=steps)
+        self.config = ExperimentConfig(timestep=timestep, steps=steps, engine=engine)
         self.nominal = ChainParams.make(n)
         self.nominal_lumped = Lumped.of(self.nominal)
         self.action_space = spaces.Box(self.low, self.high, shape=(n,), dtype=np.float64)
-        self.observation_space = spaces.Box(-1.0, 1.0, shape=(3 * n + 8,), dtype=np.float32)
+        self.observation_space = spaces.Box(-1.0, 1.0, shape=(5 * n + 8,), dtype=np.float32)
         self.experiment: Experiment | None = None
         self.params: ChainParams | None = None
         self.optimum = np.ones(n)
@@ -276,14 +302,14 @@ class OscIdSearchEnv(gym.Env):
 
     def _observe(self) -> np.ndarray:
         n = self.n_links
-        obs = np.zeros(3 * n + 8, dtype=np.float64)
+        obs = np.zeros(5 * n + 8, dtype=np.float64)
         obs[0] = self.k / self.session_length
         if self.last is not None:
             f, r = self.last
             obs[1 : n + 1] = self._scale(f)
-            obs[n + 1] = float(r.fell)
-            obs[n + 2] = r.steps_run / self.config.steps if r.fell else 1.0
-            obs[n + 3] = 0.0 if r.fell else self._freq(float(np.mean(r.frequency)))
+            entries = result_entries(r, self.config.steps)
+            obs[n + 1 : n + 4] = entries[:3]
+            obs[3 * n + 8 : 5 * n + 8] = entries[3:]
         if self.best is not None:
             obs[n + 4 : 2 * n + 4] = self._scale(self.best[0])
             obs[2 * n + 4] = self._freq(self.best[1])
