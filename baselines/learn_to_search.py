@@ -35,8 +35,8 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 import osc_env  # noqa: F401  (registers the ids)
-from osc_env.search_env import OscIdSearchEnv
-from osc_env.space import FactorSpace
+from osc_env.core.space import FactorSpace
+from osc_env.envs.search import OscIdSearchEnv
 from search.base import Outcome, run_search
 
 EVAL_SEED_BASE = 1_000_000
@@ -60,7 +60,7 @@ class SessionObjective:
     `evaluate_batch(X)` takes (k, 2n - 1) factor vectors whose first n
     entries are gravity factors on the nominal model (the rest ignored: the
     env holds Coriolis factors at the nominal couplings) and returns the
-    objective values (`osc_env.scoring.objective`) and falls.
+    objective values (`osc_env.core.scoring.objective`) and falls.
     """
 
     def __init__(self, env: OscIdSearchEnv) -> None:
@@ -182,7 +182,7 @@ PROG = "python -m baselines.learn_to_search"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from osc_env.options import Parser, finite_at_least, int_at_least
+    from oscid.options import Parser, finite_at_least, int_at_least
 
     parser = Parser(prog=PROG, description="PPO on OscIdSearch sessions vs bisection on unseen robots")
     parser.add_argument("--env", default="OscIdSearch-1dof", help="learn-to-search env id (default OscIdSearch-1dof)")
@@ -209,7 +209,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _main(argv: list[str] | None) -> int:
-    from osc_env.options import CliError
+    from oscid.options import CliError
 
     args = build_parser().parse_args(argv)
     if args.env not in osc_env.SEARCH_ENV_IDS:
@@ -234,7 +234,7 @@ def _main(argv: list[str] | None) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Command line: train PPO on sessions and compare it with bisection (exit 2 on bad input)."""
-    from osc_env.options import run_cli
+    from oscid.options import run_cli
 
     return run_cli(PROG, _main, argv)
 

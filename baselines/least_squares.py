@@ -6,7 +6,7 @@ parameters, and a cvxpy solve, plain and physically consistent.
 
 ## The excitation experiment
 
-`osc_env.excitation` (shared with `baselines.sysid`): computed-torque
+`osc_env.chain.excitation` (shared with `baselines.sysid`): computed-torque
 tracking of a sum of sines about upright, recorded with seeded sensor noise.
 With noise on, every column of the regressor and the torque are passed
 through the same zero-phase low-pass (4th-order Butterworth, forward and
@@ -61,8 +61,8 @@ from typing import Any
 
 import numpy as np
 
-from osc_env.dynamics import Lumped, n_factors
-from osc_env.excitation import ExcitationConfig, ExcitationData
+from osc_env.chain.dynamics import Lumped, n_factors
+from osc_env.chain.excitation import ExcitationConfig, ExcitationData
 from search.base import Evaluation, Identifier, SearchResult
 
 

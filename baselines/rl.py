@@ -40,9 +40,9 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
-from osc_env.checks import check_int
-from osc_env.scoring import max_gravity_error
-from osc_env.space import FactorSpace
+from osc_env.core.checks import check_int
+from osc_env.core.scoring import max_gravity_error
+from osc_env.core.space import FactorSpace
 from search.base import Evaluation, Identifier, SearchResult
 from search.objective import Objective
 
@@ -443,7 +443,7 @@ PROG = "python -m baselines.rl"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from osc_env.options import Parser, int_at_least
+    from oscid.options import Parser, int_at_least
 
     parser = Parser(prog=PROG, description=__doc__.splitlines()[0])
     parser.add_argument("--algo", choices=sorted(ALGOS), required=True, help="the stable-baselines3 algorithm")
@@ -466,7 +466,7 @@ def build_parser() -> argparse.ArgumentParser:
 def _main(argv: list[str] | None) -> int:
     import gymnasium as gym
 
-    from osc_env.options import CliError
+    from oscid.options import CliError
 
     args = build_parser().parse_args(argv)
     import osc_env
@@ -495,7 +495,7 @@ def _main(argv: list[str] | None) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Command line: train one algorithm on one env and print what it identified (exit 2 on bad input)."""
-    from osc_env.options import run_cli
+    from oscid.options import run_cli
 
     return run_cli(PROG, _main, argv)
 

@@ -52,10 +52,10 @@ import mujoco
 import numpy as np
 
 from baselines.least_squares import ExcitationStrategy, to_factors
-from osc_env.checks import check_int, check_real
-from osc_env.dynamics import Lumped
-from osc_env.excitation import ExcitationData
-from osc_env.robot import ChainParams, make_model
+from osc_env.chain.dynamics import Lumped
+from osc_env.chain.excitation import ExcitationData
+from osc_env.chain.robot import ChainParams, make_model
+from osc_env.core.checks import check_int, check_real
 
 #: Ends of `mujoco.minimize.least_squares` accepted as converged. "insufficient
 #: reduction" is no step lowering the cost any more: with noisy data the usual

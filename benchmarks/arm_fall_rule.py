@@ -18,9 +18,9 @@ import math
 import mujoco
 import numpy as np
 
-from osc_env.arm import load_arm_params, make_arm_model
-from osc_env.arm_experiment import ArmExperiment
-from osc_env.config import ExperimentConfig
+from osc_env.arm.build import load_arm_params, make_arm_model
+from osc_env.arm.experiment import ArmExperiment
+from osc_env.plant.config import ExperimentConfig
 
 LEVELS = (0.05, 0.2, 0.33, 0.5, 1.0)
 

@@ -38,7 +38,7 @@ LEVELS: dict[str, tuple[float, float, float]] = {
 
 
 def run_one(method: str, env_id: str, level: str, seed: int, budget: int) -> dict[str, Any]:
-    from osc_env.scoring import max_coriolis_error, max_gravity_error
+    from osc_env.core.scoring import max_coriolis_error, max_gravity_error
     from search.base import run_search
     from search.bench.box import draw_box
     from search.objective import Objective

@@ -26,8 +26,8 @@ import math
 
 import numpy as np
 
-from osc_env.experiment import DEFAULT_PUSH, Experiment, ExperimentConfig
-from osc_env.robot import ChainParams
+from osc_env.chain.experiment import DEFAULT_PUSH, Experiment, ExperimentConfig
+from osc_env.chain.robot import ChainParams
 
 
 def measured_boundary(exp: Experiment, lo: float, hi: float, *, points: int = 64, levels: int = 4) -> float:

@@ -43,9 +43,9 @@ from collections.abc import Callable
 import numpy as np
 from mujoco.batch import Batch
 
-from osc_env import compiled
-from osc_env.experiment import Experiment, ExperimentConfig
-from osc_env.robot import ChainParams
+from osc_env.chain import compiled
+from osc_env.chain.experiment import Experiment, ExperimentConfig
+from osc_env.chain.robot import ChainParams
 
 
 def factors_for(n: int, count: int) -> np.ndarray:
@@ -81,9 +81,9 @@ def ceiling(exp: Experiment, count: int) -> None:
 FIRST_CALL_CHILD = """
 import time, numpy as np
 t0 = time.perf_counter()
-from osc_env import compiled
-from osc_env.experiment import Experiment
-from osc_env.robot import ChainParams
+from osc_env.chain import compiled
+from osc_env.chain.experiment import Experiment
+from osc_env.chain.robot import ChainParams
 exp = Experiment(ChainParams.make(3))
 f = np.ones((64, 5)); f[:, :3] = 1.1
 compiled.run_batch(exp, f[:1])
@@ -108,9 +108,9 @@ def first_call_s() -> tuple[float, float]:
 MEMORY_CHILD = """
 import json, sys, tracemalloc
 import numpy as np
-from osc_env import compiled
-from osc_env.experiment import Experiment, ExperimentConfig
-from osc_env.robot import ChainParams
+from osc_env.chain import compiled
+from osc_env.chain.experiment import Experiment, ExperimentConfig
+from osc_env.chain.robot import ChainParams
 engine, count, steps = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
 exp = Experiment(ChainParams.make(3), ExperimentConfig(steps=steps))
 f = np.ones((count, 5)); f[:, :3] = 1.1

@@ -27,8 +27,8 @@ import mujoco
 import numpy as np
 from mujoco.batch import Batch
 
-from osc_env.arm import load_arm_params, make_arm_model
-from osc_env.arm_experiment import ArmExperiment
+from osc_env.arm.build import load_arm_params, make_arm_model
+from osc_env.arm.experiment import ArmExperiment
 
 
 def _best(fn: Callable[[], object], repeats: int) -> float:

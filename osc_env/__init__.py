@@ -9,16 +9,16 @@ are registered the moment it is (a one-shot import hook), so `import osc_env`
 loads neither Gymnasium nor MuJoCo, and `import osc_env; gym.make("OscId-3dof")`
 works in either order. The package's names (`Experiment`, `ExperimentConfig`,
 ...) are imported on first access. The experiments run without Gymnasium:
-see `osc_env.experiment.Experiment` and `osc_env.arm_experiment.ArmExperiment`.
+see `osc_env.chain.experiment.Experiment` and `osc_env.arm.experiment.ArmExperiment`.
 
 First of all it picks a headless OpenGL backend for MuJoCo when none is set
-and there is no display (`osc_env._gl`: EGL, else OSMesa), so rendering works
+and there is no display (`osc_env.core.gl`: EGL, else OSMesa), so rendering works
 in a plain shell.
 """
 
 from __future__ import annotations
 
-import osc_env._gl  # noqa: F401  first: a headless OpenGL backend before anything imports mujoco
+import osc_env.core.gl  # noqa: F401  first: a headless OpenGL backend before anything imports mujoco
 
 # isort: split
 import importlib
@@ -53,26 +53,26 @@ __all__ = [
 ENV_IDS: dict[str, int] = {"OscId-1dof": 1, "OscId-2dof": 2, "OscId-3dof": 3}
 
 #: Learn-to-search ids (an episode is a session of K experiments, see
-#: `osc_env.search_env.OscIdSearchEnv`) and their number of links.
+#: `osc_env.envs.search.OscIdSearchEnv`) and their number of links.
 SEARCH_ENV_IDS: dict[str, int] = {"OscIdSearch-1dof": 1, "OscIdSearch-2dof": 2, "OscIdSearch-3dof": 3}
 
 #: The OscId envs with a float32 action in [-1, 1] mapped onto the factor box, for learners with
-#: default settings (`osc_env.wrappers.UnitAction`), and their number of links.
+#: default settings (`osc_env.envs.wrappers.UnitAction`), and their number of links.
 UNIT_ENV_IDS: dict[str, int] = {"OscIdUnit-1dof": 1, "OscIdUnit-2dof": 2, "OscIdUnit-3dof": 3}
-#: Serial-arm ids (`osc_env.arm_env.OscIdArmEnv`) and their shipped parameters; `OscId-arm` takes `model=`.
+#: Serial-arm ids (`osc_env.envs.arm.OscIdArmEnv`) and their shipped parameters; `OscId-arm` takes `model=`.
 ARM_ENV_IDS: dict[str, str] = {"OscId-ur5e": "ur5e", "OscId-iiwa14": "iiwa14"}
 
 #: Public names, imported from their modules on first access.
 _LAZY: dict[str, str] = {
-    "ChainParams": "osc_env.robot",
-    "make_model": "osc_env.robot",
-    "Experiment": "osc_env.experiment",
-    "ExperimentConfig": "osc_env.config",
-    "ExperimentResult": "osc_env.result",
-    "FactorSpace": "osc_env.space",
-    "Lumped": "osc_env.dynamics",
-    "factor_names": "osc_env.dynamics",
-    "n_factors": "osc_env.dynamics",
+    "ChainParams": "osc_env.chain.robot",
+    "make_model": "osc_env.chain.robot",
+    "Experiment": "osc_env.chain.experiment",
+    "ExperimentConfig": "osc_env.plant.config",
+    "ExperimentResult": "osc_env.plant.result",
+    "FactorSpace": "osc_env.core.space",
+    "Lumped": "osc_env.chain.dynamics",
+    "factor_names": "osc_env.chain.dynamics",
+    "n_factors": "osc_env.chain.dynamics",
 }
 
 
@@ -92,23 +92,23 @@ def register_envs() -> None:
         if env_id not in registry:
             register(
                 id=env_id,
-                entry_point="osc_env.env:OscIdEnv",
-                vector_entry_point="osc_env.vector_env:make_vector",
+                entry_point="osc_env.envs.chain:OscIdEnv",
+                vector_entry_point="osc_env.envs.vector:make_vector",
                 kwargs={"n_links": n},
                 disable_env_checker=False,
             )
     for env_id, n in SEARCH_ENV_IDS.items():
         if env_id not in registry:
-            register(id=env_id, entry_point="osc_env.search_env:OscIdSearchEnv", kwargs={"n_links": n})
+            register(id=env_id, entry_point="osc_env.envs.search:OscIdSearchEnv", kwargs={"n_links": n})
     for env_id, n in UNIT_ENV_IDS.items():
         if env_id not in registry:
-            register(id=env_id, entry_point="osc_env.wrappers:make_unit_env", kwargs={"n_links": n})
+            register(id=env_id, entry_point="osc_env.envs.wrappers:make_unit_env", kwargs={"n_links": n})
     if "OscId-arm" not in registry:
-        register(id="OscId-arm", entry_point="osc_env.arm_env:OscIdArmEnv", disable_env_checker=False)
+        register(id="OscId-arm", entry_point="osc_env.envs.arm:OscIdArmEnv", disable_env_checker=False)
     for env_id, arm in ARM_ENV_IDS.items():
         if env_id not in registry:
             register(
-                id=env_id, entry_point="osc_env.arm_env:OscIdArmEnv", kwargs={"arm": arm}, disable_env_checker=False
+                id=env_id, entry_point="osc_env.envs.arm:OscIdArmEnv", kwargs={"arm": arm}, disable_env_checker=False
             )
 
 

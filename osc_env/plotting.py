@@ -7,11 +7,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from osc_env.checks import is_integer
-from osc_env.experiment import ExperimentResult
+from osc_env.chain.experiment import ExperimentResult
+from osc_env.core.checks import is_integer
 
 if TYPE_CHECKING:
-    from osc_env.env import OscIdEnv
+    from osc_env.envs.chain import OscIdEnv
 
 
 def plot_joint_angles(result: ExperimentResult, path: str | Path, *, timestep: float, title: str | None = None) -> Path:

@@ -6,5 +6,5 @@ cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 source scripts/env.sh
 .venv/bin/python -m ruff check .
-.venv/bin/python -m mypy osc_env search
+.venv/bin/python -m mypy
 exec .venv/bin/python -m pytest "$@"

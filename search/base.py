@@ -28,8 +28,8 @@ from typing import Any, ClassVar, Protocol
 
 import numpy as np
 
-from osc_env.checks import check_int
-from osc_env.space import FactorSpace
+from osc_env.core.checks import check_int
+from osc_env.core.space import FactorSpace
 
 
 @dataclass(frozen=True)
@@ -119,7 +119,7 @@ class Searcher:
 
     def __init__(self, *, space: FactorSpace, low: np.ndarray, high: np.ndarray, budget: int, seed: int = 0) -> None:
         if not isinstance(space, FactorSpace):
-            raise ValueError(f"space must be an osc_env.space.FactorSpace, got {space!r}")
+            raise ValueError(f"space must be an osc_env.core.space.FactorSpace, got {space!r}")
         self.space = space
         self.dim = space.dim
         self.low = np.asarray(low, dtype=float)

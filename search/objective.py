@@ -1,6 +1,6 @@
 """The objective adapter: an env id (or an experiment) as f(factors) -> value, with all experiment accounting.
 
-The value is `osc_env.scoring.objective` (the env's negative reward: the mean
+The value is `osc_env.core.scoring.objective` (the env's negative reward: the mean
 measured frequency when the arm stands, a graded penalty above 100 when it
 falls), so every strategy minimises exactly what an RL agent maximises. Every
 experiment any search runs goes through here and is counted: `evaluate_batch`
@@ -15,8 +15,8 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
-from osc_env.scoring import DEFAULT_FALL_PENALTY, check_fall_penalty, objective
-from osc_env.space import FactorSpace
+from osc_env.core.scoring import DEFAULT_FALL_PENALTY, check_fall_penalty, objective
+from osc_env.core.space import FactorSpace
 from search.base import Outcome, Record
 
 if TYPE_CHECKING:
@@ -24,7 +24,7 @@ if TYPE_CHECKING:
 
 
 class ExperimentConfigLike(Protocol):
-    """The options the objective reads (`osc_env.config.ExperimentConfig`)."""
+    """The options the objective reads (`osc_env.plant.config.ExperimentConfig`)."""
 
     @property
     def steps(self) -> int: ...
@@ -35,7 +35,7 @@ class ExperimentConfigLike(Protocol):
 
 
 class ResultLike(Protocol):
-    """What the objective reads of one result (`osc_env.result.ExperimentResult`)."""
+    """What the objective reads of one result (`osc_env.plant.result.ExperimentResult`)."""
 
     factors: np.ndarray
     fell: bool
@@ -46,7 +46,7 @@ class ResultLike(Protocol):
 
 
 class ExperimentLike(Protocol):
-    """The experiment protocol the objective runs on (`osc_env.experiment.Experiment` follows it).
+    """The experiment protocol the objective runs on (`osc_env.chain.experiment.Experiment` follows it).
 
     A second experiment class (another arm, another engine) needs only these.
     """
@@ -69,7 +69,7 @@ class Objective:
 
     Args:
         target: a registered env id (e.g. "OscId-3dof") or an experiment
-            (`osc_env.experiment.Experiment` or anything following `ExperimentLike`).
+            (`osc_env.chain.experiment.Experiment` or anything following `ExperimentLike`).
         env_kwargs: options for the env (as for `gym.make`) when `target` is
             an id.
         fall_penalty: P of the graded fall penalty; taken from the env's
@@ -174,13 +174,13 @@ class Objective:
         return Outcome(values, fell, records)
 
     def excite(self, config: Any, rng: np.random.Generator) -> Any:
-        """Run the excitation experiment (`osc_env.excitation.run_excitation`) on this plant, counted as one.
+        """Run the excitation experiment (`osc_env.chain.excitation.run_excitation`) on this plant, counted as one.
 
         Args:
-            config: an `osc_env.excitation.ExcitationConfig`.
+            config: an `osc_env.chain.excitation.ExcitationConfig`.
             rng: the generator of the trajectory and the recorded noise.
         """
-        from osc_env.excitation import run_excitation
+        from osc_env.chain.excitation import run_excitation
 
         data = run_excitation(self.experiment.params, config=config, model=self.experiment.model, rng=rng)
         self.experiments += 1

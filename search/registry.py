@@ -101,7 +101,7 @@ def register(name: str) -> Callable[[S], S]:
 def make_strategy(name: str, **kwargs: Any) -> Searcher:
     """The strategy (or identifier) registered as `name`, built with `kwargs`.
 
-    The standard keywords are `space` (an `osc_env.space.FactorSpace`),
+    The standard keywords are `space` (an `osc_env.core.space.FactorSpace`),
     `low`, `high`, `budget` and `seed`; the rest are the class's own options.
     """
     cls = load(name)

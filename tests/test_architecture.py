@@ -15,26 +15,28 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-PACKAGES = ("osc_env", "search", "baselines")
+PACKAGES = ("osc_env", "oscid", "search", "baselines")
 
-#: The physics layer: robot, dynamics, experiment engines, measurement.
-PHYSICS = (
-    "osc_env.checks",
-    "osc_env.space",
-    "osc_env.robot",
-    "osc_env.dynamics",
-    "osc_env.measure",
-    "osc_env.config",
-    "osc_env.result",
-    "osc_env.batch",
-    "osc_env.experiment",
-    "osc_env.excitation",
-    "osc_env.scoring",
-    "osc_env.arm",
-    "osc_env.arm_experiment",
+#: The layers, bottom up, as folder prefixes: a module may import its own layer and the ones below it.
+LAYERS = (
+    ("core", ("osc_env.core", "oscid.options")),
+    ("physics", ("osc_env.plant", "osc_env.chain", "osc_env.arm")),
+    ("envs", ("osc_env.envs", "osc_env.plotting", "osc_env")),
+    ("search", ("search",)),
+    ("baselines", ("baselines",)),
+    ("command line", ("oscid",)),
 )
-#: The command line: the one module of osc_env that sits on top of search.
-CLI = ("osc_env.cli",)
+
+
+def layer_of(name: str) -> int:
+    """The index in LAYERS of the most specific prefix that holds `name`."""
+    best, depth = -1, -1
+    for k, (_, prefixes) in enumerate(LAYERS):
+        for p in prefixes:
+            if (name == p or name.startswith(p + ".")) and p.count(".") > depth:
+                best, depth = k, p.count(".")
+    assert best >= 0, name
+    return best
 
 
 def module_name(path: Path) -> str:
@@ -126,8 +128,8 @@ def find_cycle(g: dict[str, set[str]]) -> list[str] | None:
 
 def test_the_graph_sees_every_package() -> None:
     g = graph()
-    assert {"osc_env.experiment", "osc_env.batch", "search.base", "search.registry", "search.bench.cli"} <= set(g)
-    assert "osc_env.batch" in g["osc_env.experiment"]  # the checker does find edges
+    assert {"osc_env.chain.experiment", "osc_env.chain.batch", "search.base", "search.bench.cli", "oscid.cli"} <= set(g)
+    assert "osc_env.chain.batch" in g["osc_env.chain.experiment"]  # the checker does find edges
 
 
 def test_no_import_cycles() -> None:
@@ -138,23 +140,43 @@ def test_the_checker_finds_a_cycle() -> None:
     assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
 
 
-@pytest.mark.parametrize("name", PHYSICS)
-def test_physics_never_imports_gymnasium_search_or_baselines(name: str) -> None:
-    assert "gymnasium" not in external_imports(name), name
-    assert not {t for t in graph()[name] if t.startswith(("search", "baselines", "osc_env.env"))}, name
-
-
-def test_osc_env_never_imports_search_or_baselines() -> None:
+def test_imports_run_one_way() -> None:
+    """Every import goes to the importer's own layer or one below it (core, physics, envs, search, baselines, cli)."""
     g = graph()
-    bad = {m: sorted(t for t in ts if t.startswith(("search", "baselines"))) for m, ts in g.items()
-           if m.startswith("osc_env") and m not in CLI}
+    up = {(m, t) for m, ts in g.items() for t in ts if layer_of(t) > layer_of(m)}
+    assert not up, sorted(up)
+
+
+def test_the_layer_checker_sees_an_upward_import() -> None:
+    assert layer_of("osc_env.chain.batch") < layer_of("search.base") < layer_of("oscid.cli")
+    assert layer_of("oscid.options") < layer_of("osc_env.chain.batch")
+    assert layer_of("osc_env.envs.chain") > layer_of("osc_env.arm.model")
+
+
+def test_physics_never_imports_gymnasium() -> None:
+    physics = [m for m in graph() if layer_of(m) <= 1]
+    assert len(physics) > 15
+    assert not [m for m in physics if "gymnasium" in external_imports(m)]
+
+
+def test_osc_env_never_imports_search_baselines_or_the_cli() -> None:
+    """An `ast` walk of every module of osc_env, at any level (functions included): no exemption."""
+    g = graph()
+    bad = {
+        m: sorted(t for t in ts if t.startswith(("search", "baselines", "oscid")))
+        for m, ts in g.items()
+        if m.startswith("osc_env")
+    }
     assert not {m: ts for m, ts in bad.items() if ts}
 
 
 def test_search_never_imports_baselines_or_the_cli() -> None:
     g = graph()
-    bad = {m: sorted(t for t in ts if t.startswith("baselines") or t in CLI) for m, ts in g.items()
-           if m.startswith("search")}
+    bad = {
+        m: sorted(t for t in ts if t.startswith("baselines") or (t.startswith("oscid") and t != "oscid.options"))
+        for m, ts in g.items()
+        if m.startswith("search")
+    }
     assert not {m: ts for m, ts in bad.items() if ts}
 
 
@@ -168,7 +190,7 @@ print(",".join(heavy))
 
 @pytest.mark.parametrize(
     "module",
-    ["search.base", "search.registry", "search.strategies.random_search", "osc_env", "osc_env.scoring"],
+    ["search.base", "search.registry", "search.strategies.random_search", "osc_env", "osc_env.core.scoring"],
 )
 def test_the_search_interface_is_light(module: str) -> None:
     """Importing it in a fresh interpreter loads neither MuJoCo nor Gymnasium (nor any strategy's extra)."""

@@ -10,9 +10,11 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import osc_env  # noqa: F401  (registers the ids)
-from osc_env.arm import SHIPPED_ARMS, ArmModel, estimate_bias, load_arm_params, load_mjcf, make_arm_model
-from osc_env.arm_experiment import ArmExperiment
-from osc_env.config import ExperimentConfig
+from osc_env.arm.build import SHIPPED_ARMS, load_arm_params, load_mjcf, make_arm_model
+from osc_env.arm.experiment import ArmExperiment
+from osc_env.arm.kernels import estimate_bias
+from osc_env.arm.model import ArmModel
+from osc_env.plant.config import ExperimentConfig
 
 
 def _experiment(name: str, **config: object) -> ArmExperiment:
@@ -202,7 +204,7 @@ def test_what_the_issue_must_show(name: str, arms: dict) -> None:
         if not seen[b]:
             assert np.array_equal(alone[b].frequency, one.frequency)
     assert (~seen).any()
-    from osc_env.scoring import reward
+    from osc_env.core.scoring import reward
 
     steps = exp.config.steps
     assert reward(one, steps=steps) >= reward(up, steps=steps)

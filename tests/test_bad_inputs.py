@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 import osc_env  # noqa: F401
-from osc_env.cli import main as oscid
-from osc_env.experiment import Experiment, ExperimentConfig
-from osc_env.robot import ChainParams
+from osc_env.chain.experiment import Experiment, ExperimentConfig
+from osc_env.chain.robot import ChainParams
+from oscid.cli import main as oscid
 
 ENV_CASES = [
     ({"masses": [1.0, -1.0, 1.0]}, r"masses must be positive, got \[1.0, -1.0, 1.0\]"),
@@ -289,7 +289,7 @@ def test_every_flag_of_every_command_line_has_help_text() -> None:
     import argparse
 
     from baselines import learn_to_search, rl
-    from osc_env.cli import build_parser
+    from oscid.cli import build_parser
 
     parsers = [rl.build_parser(), learn_to_search.build_parser(), build_parser()]
     for p in list(parsers):
@@ -316,7 +316,7 @@ def test_version() -> None:
     with pytest.raises(SystemExit) as done:
         oscid(["--version"])
     assert done.value.code == 0
-    proc = subprocess.run([sys.executable, "-m", "osc_env.cli", "--version"], capture_output=True, text=True)
+    proc = subprocess.run([sys.executable, "-m", "oscid.cli", "--version"], capture_output=True, text=True)
     assert proc.returncode == 0 and proc.stdout.strip() == f"oscid {osc_env.__version__}"
 
 

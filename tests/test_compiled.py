@@ -14,9 +14,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from osc_env import compiled
-from osc_env.experiment import Experiment, ExperimentConfig, ExperimentResult
-from osc_env.robot import ChainParams
+from osc_env.chain import compiled
+from osc_env.chain.experiment import Experiment, ExperimentConfig, ExperimentResult
+from osc_env.chain.robot import ChainParams
 
 REL_FREQ = 1e-9
 ABS_AMP = 1e-9

@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 
 import osc_env
-from osc_env.config import ExperimentConfig
-from osc_env.env import OscIdEnv
-from osc_env.experiment import Experiment
-from osc_env.robot import ChainParams
-from osc_env.scoring import max_coriolis_error, max_gravity_error
-from osc_env.space import FactorSpace
+from osc_env.chain.experiment import Experiment
+from osc_env.chain.robot import ChainParams
+from osc_env.core.scoring import max_coriolis_error, max_gravity_error
+from osc_env.core.space import FactorSpace
+from osc_env.envs.chain import OscIdEnv
+from osc_env.plant.config import ExperimentConfig
 from search.base import Identifier, Outcome, Strategy, run_search
 from search.bench.record import RunRecord, RunSpec
 from search.bench.run import run_one

@@ -4,8 +4,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from osc_env.dynamics import Lumped, compensation, factor_names, n_factors
-from osc_env.robot import ChainParams, load_model
+from osc_env.chain.dynamics import Lumped, compensation, factor_names, n_factors
+from osc_env.chain.robot import ChainParams, load_model
 
 
 def random_chain(rng: np.random.Generator, n: int) -> ChainParams:
@@ -122,8 +122,8 @@ def test_bad_link_count(n: object) -> None:
 @pytest.mark.parametrize("n", range(1, 7))
 def test_scalar_hot_path_equals_batched_kernel_to_the_bit(n: int) -> None:
     """The generated single-experiment compensator mirrors kernel_columns operation for operation."""
-    from osc_env.batch import cumulative
-    from osc_env.dynamics import kernel_columns, scalar_compensator, scaled_terms
+    from osc_env.chain.batch import cumulative
+    from osc_env.chain.dynamics import kernel_columns, scalar_compensator, scaled_terms
 
     rng = np.random.default_rng(50 + n)
     lumped = Lumped.of(random_chain(rng, n))

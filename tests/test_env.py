@@ -9,7 +9,7 @@ from gymnasium.utils.env_checker import check_env
 from gymnasium.wrappers import RescaleAction
 
 import osc_env
-from osc_env.env import OscIdEnv
+from osc_env.envs.chain import OscIdEnv
 from osc_env.plotting import plot_joint_angles
 
 ENV_IDS = sorted(osc_env.ENV_IDS)

@@ -6,9 +6,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from osc_env.batch import run_batch
-from osc_env.experiment import Experiment, ExperimentConfig
-from osc_env.robot import ChainParams
+from osc_env.chain.batch import run_batch
+from osc_env.chain.experiment import Experiment, ExperimentConfig
+from osc_env.chain.robot import ChainParams
 
 MODAL_CASES = [
     (1, [1.10]),

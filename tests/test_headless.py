@@ -1,7 +1,7 @@
 """Headless by default: a plain shell (no MUJOCO_GL, no display) checks, renders and pickles every env.
 
 Each check runs in a fresh interpreter, because MuJoCo picks its OpenGL
-backend once, when it is first imported (`osc_env._gl`).
+backend once, when it is first imported (`osc_env.core.gl`).
 """
 
 import os
@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 import osc_env
-from osc_env import _gl
+from osc_env.core import gl as _gl
 
 ROOT = Path(__file__).resolve().parents[1]
 PLAIN = {

@@ -15,11 +15,11 @@ from baselines.least_squares import (  # noqa: E402
     to_factors,
     unpack,
 )
-from osc_env.dynamics import Lumped  # noqa: E402
-from osc_env.excitation import ExcitationConfig, run_excitation  # noqa: E402
-from osc_env.experiment import Experiment, ExperimentConfig  # noqa: E402
-from osc_env.robot import ChainParams, load_model  # noqa: E402
-from osc_env.space import FactorSpace  # noqa: E402
+from osc_env.chain.dynamics import Lumped  # noqa: E402
+from osc_env.chain.excitation import ExcitationConfig, run_excitation  # noqa: E402
+from osc_env.chain.experiment import Experiment, ExperimentConfig  # noqa: E402
+from osc_env.chain.robot import ChainParams, load_model  # noqa: E402
+from osc_env.core.space import FactorSpace  # noqa: E402
 from search.base import Identifier  # noqa: E402
 from search.objective import Objective  # noqa: E402
 from search.registry import make_strategy  # noqa: E402

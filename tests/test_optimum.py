@@ -1,11 +1,11 @@
-"""The optimum scores best: at exactly f = 1.0 no joint moves measurably (osc_env.measure's motion floor)."""
+"""The optimum scores best: at exactly f = 1.0 no joint moves measurably (osc_env.plant.measure's motion floor)."""
 
 import gymnasium as gym
 import numpy as np
 import pytest
 
 import osc_env
-from osc_env.measure import MEASURABLE, Meter, motion_bands
+from osc_env.plant.measure import MEASURABLE, Meter, motion_bands
 
 
 def factors(n: int, level: float) -> np.ndarray:
@@ -74,7 +74,7 @@ def test_the_clean_channel_shortcut_changes_no_bit(monkeypatch) -> None:
     """Channels that never enter the band skip the trigger's state machine; on random signals (smooth,
     noisy, drifting, with exact zeros, falls mid-chunk, scalar and per-experiment bands) the results
     equal the whole trigger's to the bit."""
-    from osc_env import measure
+    from osc_env.plant import measure
 
     rng = np.random.default_rng(0)
     for trial in range(200):

@@ -5,10 +5,10 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from osc_env.dynamics import Lumped, compensation, n_factors
-from osc_env.env import FACTOR_HIGH, FACTOR_LOW, OscIdEnv
-from osc_env.experiment import Experiment, ExperimentConfig
-from osc_env.robot import ChainParams, load_model
+from osc_env.chain.dynamics import Lumped, compensation, n_factors
+from osc_env.chain.experiment import Experiment, ExperimentConfig
+from osc_env.chain.robot import ChainParams, load_model
+from osc_env.envs.chain import FACTOR_HIGH, FACTOR_LOW, OscIdEnv
 
 positive = st.floats(0.05, 5.0, allow_nan=False)
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from osc_env import ChainParams, Experiment, ExperimentConfig, Lumped
-from osc_env.space import FactorSpace
+from osc_env.core.space import FactorSpace
 from search.objective import Objective
 from search.registry import make_strategy
 from search.response.estimator import Kinematics, Recording, fit

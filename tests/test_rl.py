@@ -14,7 +14,7 @@ from baselines.rl import (  # noqa: E402
     to_factors,
     train,
 )
-from osc_env.space import FactorSpace  # noqa: E402
+from osc_env.core.space import FactorSpace  # noqa: E402
 from search.objective import Objective  # noqa: E402
 from search.registry import make_strategy  # noqa: E402
 

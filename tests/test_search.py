@@ -3,7 +3,7 @@
 The synthetic problems (`Cliff`) are about the strategies, not the physics:
 each gravity factor has a fall cliff at a known boundary b (deliberately not
 1.0), the objective is a frequency-like sqrt(f - b) above it and a graded
-penalty below, as `osc_env.scoring` builds it. The must-show thresholds run
+penalty below, as `osc_env.core.scoring` builds it. The must-show thresholds run
 on the real 5000-step envs.
 """
 
@@ -14,7 +14,7 @@ import os
 import numpy as np
 import pytest
 
-from osc_env.space import FactorSpace
+from osc_env.core.space import FactorSpace
 from search.base import Outcome, Strategy
 from search.bench import RunSpec, box_is_fair, draw_box, error_trace, run_one
 from search.objective import Objective

@@ -6,7 +6,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import osc_env  # noqa: F401
-from osc_env.search_env import OscIdSearchEnv
+from osc_env.envs.search import OscIdSearchEnv
 
 IDS = ["OscIdSearch-1dof", "OscIdSearch-2dof", "OscIdSearch-3dof"]
 FAST = {"steps": 300, "session_length": 4}

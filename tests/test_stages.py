@@ -6,8 +6,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from osc_env.experiment import Experiment, ExperimentConfig
-from osc_env.robot import ChainParams, load_model, unused_stages
+from osc_env.chain.experiment import Experiment, ExperimentConfig
+from osc_env.chain.robot import ChainParams, load_model, unused_stages
 
 CONFIGS = {
     "default": {},

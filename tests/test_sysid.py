@@ -9,11 +9,11 @@ if not hasattr(sysid, "optimize"):
     pytest.skip("mujoco[sysid] extra not installed", allow_module_level=True)
 
 from baselines.sysid import MujocoSysidStrategy, identify_sysid, sysid_spec  # noqa: E402
-from osc_env.dynamics import Lumped  # noqa: E402
-from osc_env.excitation import ExcitationConfig, run_excitation  # noqa: E402
-from osc_env.experiment import Experiment, ExperimentConfig  # noqa: E402
-from osc_env.robot import ChainParams  # noqa: E402
-from osc_env.space import FactorSpace  # noqa: E402
+from osc_env.chain.dynamics import Lumped  # noqa: E402
+from osc_env.chain.excitation import ExcitationConfig, run_excitation  # noqa: E402
+from osc_env.chain.experiment import Experiment, ExperimentConfig  # noqa: E402
+from osc_env.chain.robot import ChainParams  # noqa: E402
+from osc_env.core.space import FactorSpace  # noqa: E402
 from search.objective import Objective  # noqa: E402
 from search.registry import make_strategy  # noqa: E402
 

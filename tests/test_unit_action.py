@@ -8,7 +8,7 @@ import pytest
 import torch
 
 import osc_env
-from osc_env.wrappers import UnitAction
+from osc_env.envs.wrappers import UnitAction
 
 
 @pytest.mark.parametrize("env_id", sorted(osc_env.UNIT_ENV_IDS))

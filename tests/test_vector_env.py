@@ -7,7 +7,7 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.wrappers.vector import RecordEpisodeStatistics
 
 import osc_env
-from osc_env.vector_env import OscIdVectorEnv
+from osc_env.envs.vector import OscIdVectorEnv
 
 ENV_IDS = sorted(osc_env.ENV_IDS)
 

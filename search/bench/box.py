@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from osc_env.checks import check_int
+from osc_env.core.checks import check_int
 
 #: Where the per-seed box comes from: low in LOW_RANGE, high in HIGH_RANGE, per factor.
 LOW_RANGE = (0.6, 0.9)

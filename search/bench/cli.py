@@ -10,8 +10,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
-from osc_env.config import ENGINES
-from osc_env.options import env_option
+from osc_env.plant.config import ENGINES
+from oscid.options import env_option
 from search.bench.backends import run_local, run_ray
 from search.bench.record import Key, RunRecord, RunSpec, chain_factor_names, factor_names_in_header, header_for
 from search.bench.report import plot, summarize
@@ -107,7 +107,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--engine",
         choices=ENGINES,
         default="mujoco",
-        help="what steps the plant: mujoco (the reference) or compiled (osc_env.compiled, the same equations, "
+        help="what steps the plant: mujoco (the reference) or compiled (osc_env.chain.compiled, the same equations, "
         "faster); recorded in env_options when not mujoco (default: %(default)s)",
     )
     p.add_argument("--no-plots", action="store_true", help="skip the matplotlib figures")
@@ -164,8 +164,8 @@ def _plan(args: argparse.Namespace) -> _Plan:
     import gymnasium as gym
 
     import osc_env
-    from osc_env.arm_env import OscIdArmEnv
-    from osc_env.env import OscIdEnv
+    from osc_env.envs.arm import OscIdArmEnv
+    from osc_env.envs.chain import OscIdEnv
 
     osc_env.register_envs()
     strategies = _names("--strategies", args.strategies, DEFAULT_STRATEGIES)

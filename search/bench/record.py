@@ -13,7 +13,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from osc_env.space import FactorSpace
+from osc_env.core.space import FactorSpace
 
 TARGETS = (1e-2, 1e-3)
 

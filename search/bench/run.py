@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from osc_env.scoring import max_coriolis_error, max_gravity_error
+from osc_env.core.scoring import max_coriolis_error, max_gravity_error
 from search.base import Searcher, SearchResult, run_search
 from search.bench.box import draw_box
 from search.bench.record import TARGETS, RunRecord, RunSpec

@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from osc_env.checks import check_int, check_real
+from osc_env.core.checks import check_int, check_real
 from search.base import Record, Strategy
 
 

@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from osc_env.checks import is_integer
+from osc_env.core.checks import is_integer
 from search.base import Record, Strategy
 
 

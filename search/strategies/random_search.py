@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from osc_env.checks import check_int
+from osc_env.core.checks import check_int
 from search.base import Strategy
 
 

@@ -11,7 +11,7 @@ import sys
 
 import numpy as np
 
-from osc_env.options import CliError, Parser, env_option, int_at_least
+from oscid.options import CliError, Parser, env_option, int_at_least
 
 __all__ = ["CliError", "Parser", "build_parser", "main", "parse_factor_vector", "sweep"]
 
@@ -36,7 +36,7 @@ def sweep(args: argparse.Namespace) -> int:
 
     if args.env not in gym.registry or not args.env.startswith("OscId"):
         raise CliError(f"unknown env {args.env!r}; choose one of {sorted(osc_env.ENV_IDS)}")
-    from osc_env.env import OscIdEnv
+    from osc_env.envs.chain import OscIdEnv
 
     try:
         env = gym.make(args.env, **dict(args.env_option or [])).unwrapped

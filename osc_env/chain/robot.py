@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from osc_env.checks import as_real_array, check_int, check_real, show
+from osc_env.core.checks import as_real_array, check_int, check_real, show
 
 GRAVITY = 9.81
 #: The most links a chain may have (the generated compensator grows with n^2; 32 links build in ~3 s).

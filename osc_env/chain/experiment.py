@@ -7,7 +7,7 @@
 
 `Experiment` runs without gymnasium: `run` for one factor vector (a plain
 MjData loop on Python floats, the fastest path for one), `run_batch` for many
-on `mujoco.batch.Batch` (see `osc_env.batch`). Both return `ExperimentResult`
+on `mujoco.batch.Batch` (see `osc_env.chain.batch`). Both return `ExperimentResult`
 records that agree to the bit for the same inputs.
 """
 
@@ -20,13 +20,13 @@ from collections.abc import Sequence
 import mujoco
 import numpy as np
 
-from osc_env.batch import run_batch
-from osc_env.checks import as_finite_array
-from osc_env.config import DEFAULT_PUSH, ExperimentConfig, check_seed
-from osc_env.dynamics import Lumped, check_factors, n_factors, scalar_compensator, scaled_terms
-from osc_env.result import ExperimentResult, make_result, quiet_mujoco
-from osc_env.robot import ChainParams, load_model, unused_stages
-from osc_env.space import FactorSpace
+from osc_env.chain.batch import run_batch
+from osc_env.chain.dynamics import Lumped, check_factors, n_factors, scalar_compensator, scaled_terms
+from osc_env.chain.robot import ChainParams, load_model, unused_stages
+from osc_env.core.checks import as_finite_array
+from osc_env.core.space import FactorSpace
+from osc_env.plant.config import DEFAULT_PUSH, ExperimentConfig, check_seed
+from osc_env.plant.result import ExperimentResult, make_result, quiet_mujoco
 
 __all__ = ["DEFAULT_PUSH", "Experiment", "ExperimentConfig", "ExperimentResult", "check_seed", "quiet_mujoco"]
 
@@ -112,7 +112,7 @@ class Experiment:
             record: keep the `qpos` and `qvel` readings in the result.
         """
         if self.config.engine == "compiled":
-            from osc_env import compiled
+            from osc_env.chain import compiled
 
             return compiled.run(self, factors, push=push, seed=seed, record=record)
         f = check_factors(factors, self.n)
@@ -215,11 +215,11 @@ class Experiment:
 
         Returns:
             N results, equal to the bit to `run` on the same inputs. With
-            `config.engine == "compiled"` the batch runs on `osc_env.compiled`
+            `config.engine == "compiled"` the batch runs on `osc_env.chain.compiled`
             (nthread: numba threads; None for all from 8 experiments up).
         """
         if self.config.engine == "compiled":
-            from osc_env import compiled
+            from osc_env.chain import compiled
 
             return compiled.run_batch(self, factors, pushes=pushes, seeds=seeds, record=record, nthread=nthread)
         return run_batch(self, factors, pushes=pushes, seeds=seeds, record=record, nthread=nthread)

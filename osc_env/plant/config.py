@@ -1,7 +1,7 @@
 """The experiment's options: clock, fall rule and realism, with their defaults in one place.
 
 `ExperimentConfig`'s field defaults are the defaults of every option the env
-exposes (`osc_env.env.OscIdEnv` takes them from here).
+exposes (`osc_env.envs.chain.OscIdEnv` takes them from here).
 """
 
 from __future__ import annotations
@@ -11,11 +11,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from osc_env.checks import check_int, check_real, show
-from osc_env.measure import Meter, motion_bands
-from osc_env.robot import INTEGRATORS
+from osc_env.chain.robot import INTEGRATORS
+from osc_env.core.checks import check_int, check_real, show
+from osc_env.plant.measure import Meter, motion_bands
 
-ENGINES = ("mujoco", "compiled")  # what steps the plant: MuJoCo (the reference) or `osc_env.compiled`
+ENGINES = ("mujoco", "compiled")  # what steps the plant: MuJoCo (the reference) or `osc_env.chain.compiled`
 #: The integrators whose step the compiled engine reproduces: euler, and implicitfast, which for these
 #: chains is the same step (its velocity derivative is the joint damping alone).
 COMPILED_INTEGRATORS = ("euler", "implicitfast")
@@ -59,10 +59,10 @@ class ExperimentConfig:
         hysteresis: the measurement counts a zero crossing of a reading only
             once it has left a band of this many noise standard deviations,
             or the motion floor (1e-3 of the amplitude scale the push sets),
-            whichever is larger (`osc_env.measure`): a joint that never
+            whichever is larger (`osc_env.plant.measure`): a joint that never
             leaves the band has frequency 0.
         engine: 'mujoco' (default, the reference: MuJoCo steps the plant) or
-            'compiled' (`osc_env.compiled`: the same equations in numba, an
+            'compiled' (`osc_env.chain.compiled`: the same equations in numba, an
             order of magnitude faster; it refuses frictionloss and the rk4 and
             implicit integrators).
     """
@@ -113,7 +113,7 @@ class ExperimentConfig:
     def meter(self, q0: np.ndarray, qdot0: np.ndarray, push: np.ndarray) -> Meter:
         """A `Meter` for readings starting at (q0, qdot0), (n, N) each, with this config's bands.
 
-        `push` is the (n, N) true push, which sets the motion floor (`osc_env.measure.motion_bands`).
+        `push` is the (n, N) true push, which sets the motion floor (`osc_env.plant.measure.motion_bands`).
         """
         band_q, band_v = self.bands(push)
         return Meter(q0, qdot0, self.timestep, band_q=band_q, band_v=band_v)
@@ -121,7 +121,7 @@ class ExperimentConfig:
     def bands(self, push: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The crossing bands of experiments with the (n, N) true pushes `push`: (1, N) for q and for qdot.
 
-        The noise band or the motion floor, whichever is larger (`osc_env.measure.motion_bands`); both
+        The noise band or the motion floor, whichever is larger (`osc_env.plant.measure.motion_bands`); both
         engines measure with these.
         """
         return motion_bands(
@@ -144,7 +144,7 @@ class ExperimentConfig:
 
 
 def check_compiled(config: ExperimentConfig) -> None:
-    """Refuse, with one ValueError, an option the compiled engine (`osc_env.compiled`) does not reproduce exactly."""
+    """Refuse, in one ValueError, an option the compiled engine (`osc_env.chain.compiled`) does not reproduce."""
     if config.integrator not in COMPILED_INTEGRATORS:
         raise ValueError(
             f"the compiled engine reproduces integrators {list(COMPILED_INTEGRATORS)} only, got "

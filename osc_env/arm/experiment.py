@@ -3,10 +3,10 @@
 1. Reset at the upright pose q*, at rest; 2. push (initial joint velocities,
    default 0.01 rad/s on the first joint that gravity loads);
 3. every step apply the estimate model's bias (gravity and
-   Coriolis/centrifugal, `osc_env.arm.compensate`) computed from the current
+   Coriolis/centrifugal, `osc_env.arm.kernels.compensate`) computed from the current
    state, zero-order hold, as `qfrc_applied`, and step the plant;
 4. stop at a fall (below); 5. measure each joint's q - q* with
-   `osc_env.measure.Meter`, as the planar experiment does.
+   `osc_env.plant.measure.Meter`, as the planar experiment does.
 
 Every experiment runs on `mujoco.batch.Batch` (persistent, stepping to the
 velocity stage so that the kinematics `compensate` reads come with the step);
@@ -44,12 +44,14 @@ import numpy as np
 from mujoco.batch import Batch
 from numba import njit
 
-from osc_env.arm import ArmModel, compensate, load_mjcf
-from osc_env.checks import is_integer
-from osc_env.config import DEFAULT_PUSH, ExperimentConfig
-from osc_env.result import ExperimentResult, make_results, quiet_mujoco
-from osc_env.robot import INTEGRATORS
-from osc_env.space import FactorSpace
+from osc_env.arm.build import load_mjcf
+from osc_env.arm.kernels import compensate
+from osc_env.arm.model import ArmModel
+from osc_env.chain.robot import INTEGRATORS
+from osc_env.core.checks import is_integer
+from osc_env.core.space import FactorSpace
+from osc_env.plant.config import DEFAULT_PUSH, ExperimentConfig
+from osc_env.plant.result import ExperimentResult, make_results, quiet_mujoco
 
 CHUNK = 256  # steps per measurement chunk
 #: A joint whose |q - q*| never exceeds this (rad) did not move measurably: frequency 0, no periods.
@@ -180,7 +182,7 @@ class ArmExperiment:
         start: (n,) start of the pose search (default zeros).
         push: (n,) default initial joint velocities; None for 0.01 rad/s on
             the pivot (the first joint gravity loads at the pose).
-        joint_limits: "refuse" or "disable", see `osc_env.arm.ArmModel`.
+        joint_limits: "refuse" or "disable", see `osc_env.arm.model.ArmModel`.
     """
 
     def __init__(
@@ -343,7 +345,7 @@ class ArmExperiment:
         # the centre of its oscillation away from q*, which would miscount
         # crossings of q - q*, but not those of qdot and qddot.
         # No motion floor here (push 0): it is scaled for q and qdot, and these channels are qdot and
-        # its step differences (osc_env.measure); the noise band alone applies, as before.
+        # its step differences (osc_env.plant.measure); the noise band alone applies, as before.
         meter = cfg.meter(p_all.T.copy(), np.zeros((n, count)), np.zeros((n, count)))
         v_prev = p_all.copy()  # (count, n): each simulation's rates at its last standing step
         rows = steps + 1 if record else 0

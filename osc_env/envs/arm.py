@@ -11,11 +11,11 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from osc_env.arm import load_arm_params, make_arm_model
-from osc_env.arm_experiment import FACTOR_HIGH, FACTOR_LOW, ArmExperiment
-from osc_env.config import ExperimentConfig
-from osc_env.result import ExperimentResult
-from osc_env.scoring import DEFAULT_FALL_PENALTY, check_fall_penalty, reward
+from osc_env.arm.build import load_arm_params, make_arm_model
+from osc_env.arm.experiment import FACTOR_HIGH, FACTOR_LOW, ArmExperiment
+from osc_env.core.scoring import DEFAULT_FALL_PENALTY, check_fall_penalty, reward
+from osc_env.plant.config import ExperimentConfig
+from osc_env.plant.result import ExperimentResult
 
 OPTIONS = (
     "model",
@@ -54,7 +54,7 @@ class OscIdArmEnv(gym.Env):
     for `steps` steps. Factors above the truth make gravity a spring about
     q* and the arm oscillates; factors too low make it fall. With factors
     relative to the true arm, the optimum is every factor = 1.0. docs/method.md
-    section 10; the physics is `osc_env.arm_experiment.ArmExperiment`.
+    section 10; the physics is `osc_env.arm.experiment.ArmExperiment`.
 
     Linearised at q* the closed loop is M qddot = sum_b (f_b - 1) G_b (q - q*),
     G_b the gravity-torque Jacobian of body b alone. The standing region is
@@ -105,7 +105,7 @@ class OscIdArmEnv(gym.Env):
     The arm has fallen once its moving bodies have lost the potential energy
     of tipping as a whole about the pivot by more than `fall_window`
     (default 90 degrees), or the state stops being finite; see
-    `osc_env.arm_experiment`.
+    `osc_env.arm.experiment`.
 
     ## Info
 

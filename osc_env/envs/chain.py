@@ -12,14 +12,14 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from osc_env import _gl
-from osc_env.checks import as_real_array, check_int, check_real, show
-from osc_env.config import ExperimentConfig
-from osc_env.dynamics import factor_names, n_factors
-from osc_env.experiment import Experiment
-from osc_env.result import ExperimentResult
-from osc_env.robot import ChainParams
-from osc_env.scoring import DEFAULT_FALL_PENALTY, check_fall_penalty, max_gravity_error, reward
+from osc_env.chain.dynamics import factor_names, n_factors
+from osc_env.chain.experiment import Experiment
+from osc_env.chain.robot import ChainParams
+from osc_env.core import gl as _gl
+from osc_env.core.checks import as_real_array, check_int, check_real, show
+from osc_env.core.scoring import DEFAULT_FALL_PENALTY, check_fall_penalty, max_gravity_error, reward
+from osc_env.plant.config import ExperimentConfig
+from osc_env.plant.result import ExperimentResult
 
 _CFG = ExperimentConfig()  # the one place of the experiment options' defaults
 
@@ -157,8 +157,8 @@ class OscIdEnv(gym.Env):
     | rate_noise    | 0.0             | std of joint-rate reading noise (rad/s), seeded       |
     | torque_noise  | 0.0             | std of noise on every applied torque (N m), seeded    |
     | delay         | 0               | control delay (steps, < steps, <= 1000); see docs/method.md section 6 |
-    | hysteresis    | 3.0             | crossing band in noise std (at least the motion floor, `osc_env.measure`) |
-    | engine        | "mujoco"        | "mujoco" (the reference) or "compiled" (`osc_env.compiled`, faster) |
+    | hysteresis    | 3.0             | crossing band in noise std (at least the motion floor, `plant.measure`) |
+    | engine        | "mujoco"        | "mujoco" (the reference) or "compiled" (`osc_env.chain.compiled`, faster) |
     | randomize     | 0.0             | r: each reset draws masses, lengths, coms within +-r of nominal |
     | record        | False           | put the readings `qpos`, `qvel` ((T+1, n), up to the fall) in `step`'s info |
     | render_mode   | None            | "rgb_array" for MuJoCo frames ("human" is refused)    |

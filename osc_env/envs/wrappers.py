@@ -21,7 +21,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from osc_env.checks import as_real_array, show
+from osc_env.core.checks import as_real_array, show
 
 
 class UnitAction(gym.ActionWrapper):
@@ -64,6 +64,6 @@ class UnitAction(gym.ActionWrapper):
 
 def make_unit_env(**kwargs: Any) -> UnitAction:
     """Entry point of the `OscIdUnit-*` ids: `UnitAction(OscIdEnv(**kwargs))`."""
-    from osc_env.env import OscIdEnv
+    from osc_env.envs.chain import OscIdEnv
 
     return UnitAction(OscIdEnv(**kwargs))

@@ -19,14 +19,14 @@ from typing import Protocol
 
 import numpy as np
 
-from osc_env.checks import check_real
-from osc_env.space import FactorSpace
+from osc_env.core.checks import check_real
+from osc_env.core.space import FactorSpace
 
 DEFAULT_FALL_PENALTY = 100.0
 
 
 class Measured(Protocol):
-    """What scoring reads of an experiment's result (`osc_env.experiment.ExperimentResult`)."""
+    """What scoring reads of an experiment's result (`osc_env.chain.experiment.ExperimentResult`)."""
 
     @property
     def fell(self) -> bool: ...

@@ -26,8 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from osc_env.checks import as_real_array
-from osc_env.robot import GRAVITY, ChainParams
+from osc_env.chain.robot import GRAVITY, ChainParams
+from osc_env.core.checks import as_real_array
 
 
 def n_factors(n: int) -> int:
@@ -184,7 +184,7 @@ def scalar_compensator(n: int) -> Callable[[list[float], list[list[float]]], Cal
     `scaled_terms` for one factor vector and returns `torque(q, v)`: relative
     joint angles and rates (n floats each) to the n joint torques. The code is
     generated once per n, straight-line, and performs the floating-point
-    operations of `kernel_columns` (and `osc_env.batch.cumulative`) in the
+    operations of `kernel_columns` (and `osc_env.chain.batch.cumulative`) in the
     same order, so one experiment and a batch agree to the bit.
     """
     idx = range(n)

@@ -17,9 +17,9 @@ semi-implicit Euler (`mj_step` with integrator Euler) in MuJoCo's order:
 MuJoCo's warnings (a value that is NaN or beyond 1e10 in qpos, qvel, the
 clamped ctrl or the explicit qacc M^-1 f) mark a fall at that step, as in the
 MuJoCo engine; so do the fall rule's absolute angles outside the window and a
-non-finite rate. The measurement is `osc_env.measure.Meter` computed inline,
+non-finite rate. The measurement is `osc_env.plant.measure.Meter` computed inline,
 sample by sample (the same floating-point operations and the same 256-step
-chunk boundaries as `osc_env.batch`), with the same per-experiment bands
+chunk boundaries as `osc_env.chain.batch`), with the same per-experiment bands
 (`ExperimentConfig.bands`: the noise band or the motion floor the push sets,
 whichever is larger), and the noise comes from the same seeded
 streams, drawn in numpy chunk by chunk, so results agree with
@@ -44,12 +44,12 @@ from collections.abc import Sequence
 import numba
 import numpy as np
 
-from osc_env.batch import MIN_BATCH, Plant, check_batch_inputs
-from osc_env.config import check_compiled
-from osc_env.dynamics import check_factors, scaled_terms
-from osc_env.result import ExperimentResult, make_results
+from osc_env.chain.batch import MIN_BATCH, Plant, check_batch_inputs
+from osc_env.chain.dynamics import check_factors, scaled_terms
+from osc_env.plant.config import check_compiled
+from osc_env.plant.result import ExperimentResult, make_results
 
-CHUNK = 256  # steps per noise draw and per measurement chunk, as in osc_env.batch
+CHUNK = 256  # steps per noise draw and per measurement chunk, as in osc_env.chain.batch
 MAX_VAL = 1e10  # MuJoCo's mjMAXVAL: beyond it a value is "bad" and MuJoCo warns
 PARALLEL_FROM = 8  # fewer simulations run on one thread (thread start-up outweighs the work)
 
@@ -469,7 +469,7 @@ def _advance_parallel(  # type: ignore[no-untyped-def]  # numba kernel
 def _draw(rngs: list, rows: int, shape: tuple[int, ...], alive: np.ndarray) -> np.ndarray:
     """(N, rows, *shape) standard normals: simulation i's next draws from its own stream (live ones only).
 
-    The same numbers `osc_env.batch._Noise.draw` takes from the same streams.
+    The same numbers `osc_env.chain.batch._Noise.draw` takes from the same streams.
     """
     out = np.zeros((len(rngs), rows, *shape))
     for i in np.flatnonzero(alive):

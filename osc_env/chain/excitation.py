@@ -51,8 +51,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from osc_env.checks import check_int, check_real
-from osc_env.robot import ChainParams, load_model
+from osc_env.chain.robot import ChainParams, load_model
+from osc_env.core.checks import check_int, check_real
 
 DERIVATIVES = ("simulator", "differences", "auto")
 

@@ -32,8 +32,8 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from osc_env.checks import as_real_array, check_int, is_integer
-from osc_env.env import OscIdEnv
+from osc_env.core.checks import as_real_array, check_int, is_integer
+from osc_env.envs.chain import OscIdEnv
 
 #: The most sub-envs (each holds an observation and an action row, and one simulation of the batch).
 MAX_ENVS = 65536

@@ -24,7 +24,7 @@ class FactorSpace:
     Attributes:
         names: factor names in action order, e.g. ("f_g1", "f_g2", "f_c2").
         gravity: True for factors that each have their own fall cliff at the
-            optimum (scored by `osc_env.scoring.max_gravity_error`).
+            optimum (scored by `osc_env.core.scoring.max_gravity_error`).
         coriolis: True for factors reported as the max Coriolis error, not scored.
         chain: n of a planar n-link chain; None for a general serial arm.
     """
@@ -63,7 +63,7 @@ class FactorSpace:
     @classmethod
     def for_chain(cls, n: int) -> FactorSpace:
         """The 2n - 1 factors of a planar n-link chain: `[f_g1 .. f_gn, f_c2 .. f_cn]`."""
-        from osc_env.checks import check_int
+        from osc_env.core.checks import check_int
 
         n = check_int("n_links", n, low=1)
         names = tuple(f"f_g{k}" for k in range(1, n + 1)) + tuple(f"f_c{k}" for k in range(2, n + 1))

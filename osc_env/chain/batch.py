@@ -20,10 +20,10 @@ import mujoco
 import numpy as np
 from mujoco.batch import Batch
 
-from osc_env.checks import as_real_array, check_int
-from osc_env.config import ExperimentConfig, check_seed
-from osc_env.dynamics import Lumped, check_factors, kernel_columns, n_factors, scaled_terms
-from osc_env.result import ExperimentResult, make_results, quiet_mujoco
+from osc_env.chain.dynamics import Lumped, check_factors, kernel_columns, n_factors, scaled_terms
+from osc_env.core.checks import as_real_array, check_int
+from osc_env.plant.config import ExperimentConfig, check_seed
+from osc_env.plant.result import ExperimentResult, make_results, quiet_mujoco
 
 CHUNK = 256  # steps per measurement chunk: (CHUNK, n, N) buffers
 MAX_RECORD_BYTES = 4 * 2**30  # the readings `record=True` may keep for one batch (angles and rates)
@@ -32,7 +32,7 @@ SINGLE_THREAD_BELOW = 32  # thread hand-off per step outweighs the work below th
 
 
 class Plant(Protocol):
-    """What the batched engine needs of an `osc_env.experiment.Experiment`."""
+    """What the batched engine needs of an `osc_env.chain.experiment.Experiment`."""
 
     n: int
     config: ExperimentConfig

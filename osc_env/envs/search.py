@@ -10,12 +10,12 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from osc_env.checks import as_finite_array, check_int, check_real
-from osc_env.config import ExperimentConfig
-from osc_env.dynamics import Lumped, n_factors
-from osc_env.experiment import Experiment
-from osc_env.result import ExperimentResult
-from osc_env.robot import MAX_LINKS, ChainParams
+from osc_env.chain.dynamics import Lumped, n_factors
+from osc_env.chain.experiment import Experiment
+from osc_env.chain.robot import MAX_LINKS, ChainParams
+from osc_env.core.checks import as_finite_array, check_int, check_real
+from osc_env.plant.config import ExperimentConfig
+from osc_env.plant.result import ExperimentResult
 
 _CFG = ExperimentConfig()
 
