@@ -23,23 +23,25 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium.wrappers import RescaleAction
-from stable_baselines3 import PPO
-from stable_baselines3.common.vec_env import DummyVecEnv
 
 import osc_env  # noqa: F401  (registers the ids)
-from osc_env.core.space import FactorSpace
+from baselines.session_eval import SessionObjective, SessionScore, run_bisection
 from osc_env.envs.search import OscIdSearchEnv
-from search.base import Outcome, run_search
 
-EVAL_SEED_BASE = 1_000_000
+if TYPE_CHECKING:
+    from stable_baselines3 import PPO
+
+__all__ = ["SessionObjective", "SessionScore", "compare", "main", "run_bisection", "run_policy", "train"]
+
+from baselines.session_eval import EVAL_SEED_BASE
 
 #: PPO settings for K-step sessions (small nets; 2 cores).
 PPO_DEFAULTS: dict[str, Any] = {
@@ -52,64 +54,6 @@ PPO_DEFAULTS: dict[str, Any] = {
     "ent_coef": 0.0,
     "policy_kwargs": {"net_arch": [64, 64], "log_std_init": -1.0},
 }
-
-
-class SessionObjective:
-    """The env's current robot as a strategy objective, in the env's nominal coordinates.
-
-    `evaluate_batch(X)` takes (k, 2n - 1) factor vectors whose first n
-    entries are gravity factors on the nominal model (the rest ignored: the
-    env holds Coriolis factors at the nominal couplings) and returns the
-    objective values (`osc_env.core.scoring.objective`) and falls.
-    """
-
-    def __init__(self, env: OscIdSearchEnv) -> None:
-        if env.experiment is None:
-            raise RuntimeError("reset the env before wrapping its robot")
-        from search.objective import Objective
-
-        self.env = env
-        self.inner = Objective(env.experiment)
-        self.n_links = env.n_links
-        self.experiment = env.experiment
-
-    @property
-    def experiments(self) -> int:
-        return self.inner.experiments
-
-    @property
-    def falls(self) -> int:
-        return self.inner.falls
-
-    def evaluate_batch(self, factors: np.ndarray, *, record: bool = False) -> Outcome:
-        x = np.atleast_2d(np.asarray(factors, dtype=float))
-        full = np.stack([self.env.full_factors(row[: self.n_links]) for row in x])
-        return self.inner.evaluate_batch(full, record=record)
-
-
-@dataclass(frozen=True)
-class SessionScore:
-    """One session on one robot."""
-
-    error: float
-    falls: int
-    experiments: int
-
-
-def run_bisection(env: OscIdSearchEnv, seed: int) -> SessionScore:
-    """Bisection with the env's budget on the robot drawn by `env.reset(seed=seed)`."""
-    from search.registry import make_strategy
-
-    env.reset(seed=seed)
-    n = env.n_links
-    objective = SessionObjective(env)
-    low = np.concatenate([env.low, np.full(n - 1, 0.5)])
-    high = np.concatenate([env.high, np.full(n - 1, 2.5)])
-    strategy = make_strategy("bisection", space=FactorSpace.for_chain(n), low=low, high=high,
-                             budget=env.session_length, seed=seed, coriolis="hold")
-    result = run_search(strategy, objective)
-    err = float(np.max(np.abs(env.true_factors(result.best_factors[:n]) - 1.0)))
-    return SessionScore(err, result.falls, result.experiments)
 
 
 def run_policy(env: gym.Env, model: PPO, seed: int) -> SessionScore:
@@ -141,6 +85,9 @@ def train(
     hyperparams: dict[str, Any] | None = None,
 ) -> PPO:
     """Train PPO on `env_id` sessions for about `experiments` experiments (= env steps)."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
     kwargs = env_kwargs or {}
     vec = DummyVecEnv([lambda: make_env(env_id, kwargs) for _ in range(n_envs)])
     vec.seed(seed)
@@ -165,15 +112,27 @@ def compare(env_id: str, model: PPO, *, robots: int, env_kwargs: dict[str, Any] 
         seed = EVAL_SEED_BASE + i
         p = run_policy(policy_env, model, seed)
         b = run_bisection(bisect_env, seed)
-        rows.append({"seed": seed, "ppo_error": p.error, "ppo_falls": p.falls,
-                     "bisection_error": b.error, "bisection_falls": b.falls, "bisection_experiments": b.experiments})
+        rows.append(
+            {
+                "seed": seed,
+                "ppo_error": p.error,
+                "ppo_falls": p.falls,
+                "bisection_error": b.error,
+                "bisection_falls": b.falls,
+                "bisection_experiments": b.experiments,
+            }
+        )
 
     def summary(key: str) -> dict[str, float]:
         err = np.array([r[f"{key}_error"] for r in rows])
         falls = np.array([r[f"{key}_falls"] for r in rows])
-        return {"median_error": float(np.median(err)), "mean_log10_error": float(np.mean(np.log10(err + 1e-12))),
-                "max_error": float(err.max()), "within_1e-2": float(np.mean(err <= 1e-2)),
-                "mean_falls": float(falls.mean())}
+        return {
+            "median_error": float(np.median(err)),
+            "mean_log10_error": float(np.mean(np.log10(err + 1e-12))),
+            "max_error": float(err.max()),
+            "within_1e-2": float(np.mean(err <= 1e-2)),
+            "mean_falls": float(falls.mean()),
+        }
 
     return {"ppo": summary("ppo"), "bisection": summary("bisection"), "rows": rows}
 
@@ -211,6 +170,14 @@ def build_parser() -> argparse.ArgumentParser:
 def _main(argv: list[str] | None) -> int:
     from oscid.options import CliError
 
+    if argv and argv[0] == "evaluate":
+        from baselines.session_eval import evaluate_main
+
+        return evaluate_main(argv[1:])
+    if argv and argv[0] == "curves":
+        from baselines.session_eval import curves_main
+
+        return curves_main(argv[1:])
     args = build_parser().parse_args(argv)
     if args.env not in osc_env.SEARCH_ENV_IDS:
         raise CliError(f"--env must be one of {sorted(osc_env.SEARCH_ENV_IDS)}, got {args.env!r}")
@@ -219,12 +186,26 @@ def _main(argv: list[str] | None) -> int:
     env_kwargs = {"session_length": args.session_length, "steps": args.steps, "fall_cost": args.fall_cost}
     gym.make(args.env, **env_kwargs)  # bad options fail here, in one line, before any training
     start = time.time()
-    model = train(args.env, experiments=args.train_experiments, seed=args.seed, n_envs=args.n_envs,
-                  env_kwargs=env_kwargs, save_path=args.save, verbose=args.verbose)
+    model = train(
+        args.env,
+        experiments=args.train_experiments,
+        seed=args.seed,
+        n_envs=args.n_envs,
+        env_kwargs=env_kwargs,
+        save_path=args.save,
+        verbose=args.verbose,
+    )
     trained = time.time() - start
     out = compare(args.env, model, robots=args.eval_robots, env_kwargs=env_kwargs)
-    out.update({"env": args.env, "env_kwargs": env_kwargs, "train_experiments": args.train_experiments,
-                "train_seconds": round(trained, 1), "seed": args.seed})
+    out.update(
+        {
+            "env": args.env,
+            "env_kwargs": env_kwargs,
+            "train_experiments": args.train_experiments,
+            "train_seconds": round(trained, 1),
+            "seed": args.seed,
+        }
+    )
     text = json.dumps({k: v for k, v in out.items() if k != "rows"}, indent=2)
     print(text)
     if args.save is not None:
@@ -233,10 +214,16 @@ def _main(argv: list[str] | None) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Command line: train PPO on sessions and compare it with bisection (exit 2 on bad input)."""
+    """Command line (exit 2 on bad input).
+
+    `evaluate ...`: the shipped learned searcher against bisection, secant
+    and response-fit on unseen robots (`baselines.session_eval`); `curves
+    --out F.png [--json R.json ...]`: the shipped searchers' training curves;
+    otherwise train PPO on sessions and compare it with bisection.
+    """
     from oscid.options import run_cli
 
-    return run_cli(PROG, _main, argv)
+    return run_cli(PROG, _main, sys.argv[1:] if argv is None else argv)
 
 
 if __name__ == "__main__":

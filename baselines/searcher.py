@@ -134,8 +134,10 @@ class QuantileNet:
         self.n = int(meta["n_links"])
         self.quantiles = [float(x) for x in meta["quantiles"]]
         if self.weights[0].shape[0] != feature_size(self.n):
-            raise ValueError(f"searcher expects {self.weights[0].shape[0]} features, this code makes "
-                             f"{feature_size(self.n)} for {self.n} links")
+            raise ValueError(
+                f"searcher expects {self.weights[0].shape[0]} features, this code makes "
+                f"{feature_size(self.n)} for {self.n} links"
+            )
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """(B, n, Q) log10 distances for features x of shape (B, feature_size(n))."""
@@ -149,8 +151,9 @@ class QuantileNet:
 
     def save(self, path: str | Path) -> None:
         """Write the `.npz` file (weights and JSON meta, no pickle)."""
-        arrays = {f"w{i}": w.astype(np.float32) for i, w in enumerate(self.weights)}
-        np.savez_compressed(path, meta=np.array(json.dumps(self.meta, sort_keys=True)), **arrays)
+        arrays: dict[str, Any] = {f"w{i}": w.astype(np.float32) for i, w in enumerate(self.weights)}
+        arrays["meta"] = np.array(json.dumps(self.meta, sort_keys=True))
+        np.savez_compressed(path, **arrays)
 
     @classmethod
     def load(cls, path: str | Path) -> QuantileNet:

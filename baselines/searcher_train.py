@@ -38,7 +38,7 @@ import numpy as np
 
 import osc_env
 from baselines.searcher import History, QuantileNet, distance_target, feature_size, propose
-from osc_env.search_env import OscIdSearchEnv, result_entries
+from osc_env.envs.search import OscIdSearchEnv, result_entries
 
 PROG = "python -m baselines.searcher_train"
 
@@ -49,6 +49,7 @@ class Settings:
 
     env_id: str = "OscIdSearch-1dof"
     session_length: int = 12
+    steps: int = 5000
     experiments: int = 200_000
     seed: int = 0
     rounds: int = 8
@@ -72,6 +73,7 @@ class SessionBatch:
         n = env.n_links
         for _ in range(robots):
             env.reset()
+            assert env.experiment is not None
             # full_factors(f) = [f / optimum, coriolis ratios] = this vector times [f, 1 ... 1]
             self.plants.append((env.experiment, env.optimum.copy(), env.full_factors(np.ones(n))))
         n, k = env.n_links, env.session_length
@@ -110,22 +112,21 @@ class SessionBatch:
 
 def make_train_env(settings: Settings, stream: int) -> OscIdSearchEnv:
     """The search env on the compiled engine, its robots drawn from the generator `[seed, stream]`."""
-    env: OscIdSearchEnv = gym.make(
-        settings.env_id, session_length=settings.session_length, engine="compiled"
-    ).unwrapped  # type: ignore[assignment]
-    env.reset(seed=0)  # builds the env's state; the robot stream is replaced next
+    kwargs: dict[str, Any] = {"session_length": settings.session_length, "steps": settings.steps, "engine": "compiled"}
+    env: OscIdSearchEnv = gym.make(settings.env_id, **kwargs).unwrapped  # type: ignore[assignment]
     env.np_random = np.random.default_rng([settings.seed, stream])
     return env
 
 
-def _fit(model: Any, data: tuple[np.ndarray, np.ndarray], settings: Settings, gen: Any) -> float:
+def _fit(
+    model: Any, opt: Any, quantiles: list[float], data: tuple[np.ndarray, np.ndarray], settings: Settings, gen: Any
+) -> float:
     """Some epochs of Adam on the pinball loss of all quantiles; returns the last epoch's mean loss."""
     import torch
 
     x = torch.as_tensor(data[0], dtype=torch.float32)
     y = torch.as_tensor((data[1] + 3.0) / 3.0, dtype=torch.float32)
-    q = torch.as_tensor(model.quantiles, dtype=torch.float32)
-    opt = model.optimizer
+    q = torch.as_tensor(quantiles, dtype=torch.float32)
     total = 0.0
     for _ in range(settings.epochs):
         perm = torch.randperm(len(x), generator=gen)
@@ -166,11 +167,17 @@ def train(settings: Settings, *, progress: bool = True) -> QuantileNet:
     for a, b in zip(sizes[:-1], sizes[1:], strict=True):
         layers += [torch.nn.Linear(a, b), torch.nn.ReLU()]
     model = torch.nn.Sequential(*layers, torch.nn.Linear(sizes[-1], n * 2))
-    model.quantiles = [settings.step_quantile, 0.5]
-    model.optimizer = torch.optim.Adam(model.parameters(), lr=settings.lr)
-    meta: dict[str, Any] = {"env_id": settings.env_id, "n_links": n, "session_length": k,
-                            "quantiles": model.quantiles, "step_quantile": settings.step_quantile,
-                            "settings": settings.__dict__, "curve": []}
+    quantiles = [settings.step_quantile, 0.5]
+    opt = torch.optim.Adam(model.parameters(), lr=settings.lr)
+    meta: dict[str, Any] = {
+        "env_id": settings.env_id,
+        "n_links": n,
+        "session_length": k,
+        "quantiles": quantiles,
+        "step_quantile": settings.step_quantile,
+        "settings": settings.__dict__,
+        "curve": [],
+    }
     rng = np.random.default_rng([settings.seed, 3])
     train_env, val_env = make_train_env(settings, 1), make_train_env(settings, 2)
     val = SessionBatch(val_env, settings.validation_robots, 1)
@@ -183,8 +190,10 @@ def train(settings: Settings, *, progress: bool = True) -> QuantileNet:
     for rnd in range(settings.rounds):
         collected = 0
         while collected < per_round:
-            robots = max(1, min(settings.robots_per_batch,
-                                math.ceil((per_round - collected) / (k * settings.sessions_per_robot))))
+            robots = max(
+                1,
+                min(settings.robots_per_batch, math.ceil((per_round - collected) / (k * settings.sessions_per_robot))),
+            )
             batch = SessionBatch(train_env, robots, settings.sessions_per_robot)
             x, t, _, _ = batch.run(net, rng, *((settings.boldness, settings.jitter) if net is not None else (0.0, 0.0)))
             xs.append(x)
@@ -193,15 +202,22 @@ def train(settings: Settings, *, progress: bool = True) -> QuantileNet:
             collected += step
             bar.update(step)
         done += collected
-        loss = _fit(model, (np.concatenate(xs), np.concatenate(ts)), settings, gen)
+        loss = _fit(model, opt, quantiles, (np.concatenate(xs), np.concatenate(ts)), settings, gen)
         net = _export(model, settings, meta)
         val.histories = [History(n, val_env.low, val_env.high, k) for _ in val.histories]
         _, _, err, falls = val.run(net, rng, 0.0, 0.0)
-        point = {"round": rnd, "experiments": done, "loss": round(loss, 5),
-                 "median_error": float(np.median(err)), "falls_per_session": float(np.mean(falls)),
-                 "seconds": round(time.time() - start, 1)}
+        point = {
+            "round": rnd,
+            "experiments": done,
+            "loss": round(loss, 5),
+            "median_error": float(np.median(err)),
+            "falls_per_session": float(np.mean(falls)),
+            "seconds": round(time.time() - start, 1),
+        }
         meta["curve"].append(point)
-        bar.set_postfix(round=rnd, val_median=f"{point['median_error']:.2e}", val_falls=f"{point['falls_per_session']:.2f}")
+        bar.set_postfix(
+            round=rnd, val_median=f"{point['median_error']:.2e}", val_falls=f"{point['falls_per_session']:.2f}"
+        )
     bar.close()
     meta["train_seconds"] = round(time.time() - start, 1)
     meta["train_experiments"] = done
@@ -210,19 +226,31 @@ def train(settings: Settings, *, progress: bool = True) -> QuantileNet:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from osc_env.options import Parser, finite_at_least, int_at_least
+    from oscid.options import Parser, finite_at_least, int_at_least
 
     d = Settings()
     p = Parser(prog=PROG, description="train the learned searcher on simulated sessions (compiled engine)")
     p.add_argument("--env", default=d.env_id, help=f"learn-to-search env id (default {d.env_id})")
-    p.add_argument("--session-length", type=int_at_least(1), default=d.session_length,
-                   help=f"experiments per session, K (default {d.session_length})")
-    p.add_argument("--experiments", type=int_at_least(1), default=d.experiments,
-                   help=f"training experiments in all rounds (default {d.experiments})")
+    p.add_argument(
+        "--session-length",
+        type=int_at_least(1),
+        default=d.session_length,
+        help=f"experiments per session, K (default {d.session_length})",
+    )
+    p.add_argument(
+        "--experiments",
+        type=int_at_least(1),
+        default=d.experiments,
+        help=f"training experiments in all rounds (default {d.experiments})",
+    )
     p.add_argument("--seed", type=int_at_least(0), default=d.seed, help="training seed (default 0)")
     p.add_argument("--rounds", type=int_at_least(1), default=d.rounds, help=f"collection rounds (default {d.rounds})")
-    p.add_argument("--step-quantile", type=finite_at_least(0.0), default=d.step_quantile,
-                   help=f"quantile of the cliff distance each step goes to, in (0, 0.5) (default {d.step_quantile})")
+    p.add_argument(
+        "--step-quantile",
+        type=finite_at_least(0.0),
+        default=d.step_quantile,
+        help=f"quantile of the cliff distance each step goes to, in (0, 0.5) (default {d.step_quantile})",
+    )
     p.add_argument("--epochs", type=int_at_least(1), default=d.epochs, help=f"epochs per round (default {d.epochs})")
     p.add_argument("--out", required=True, help="path of the searcher file (.npz); its folder must exist")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -230,7 +258,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _main(argv: list[str] | None) -> int:
-    from osc_env.options import CliError
+    from oscid.options import CliError
 
     args = build_parser().parse_args(argv)
     if args.env not in osc_env.SEARCH_ENV_IDS:
@@ -240,20 +268,35 @@ def _main(argv: list[str] | None) -> int:
     out = Path(args.out)
     if not out.resolve().parent.is_dir():
         raise CliError(f"--out {args.out!r}: folder {str(out.resolve().parent)!r} does not exist")
-    settings = Settings(env_id=args.env, session_length=args.session_length, experiments=args.experiments,
-                        seed=args.seed, rounds=args.rounds, step_quantile=args.step_quantile, epochs=args.epochs)
+    settings = Settings(
+        env_id=args.env,
+        session_length=args.session_length,
+        experiments=args.experiments,
+        seed=args.seed,
+        rounds=args.rounds,
+        step_quantile=args.step_quantile,
+        epochs=args.epochs,
+    )
     net = train(settings, progress=not args.no_progress)
     net.meta["command"] = " ".join([PROG, *(sys.argv[1:] if argv is None else argv)])
     net.save(out)
     last = net.meta["curve"][-1]
-    print(json.dumps({"out": str(out), "train_experiments": net.meta["train_experiments"],
-                      "train_seconds": net.meta["train_seconds"], "validation": last}))
+    print(
+        json.dumps(
+            {
+                "out": str(out),
+                "train_experiments": net.meta["train_experiments"],
+                "train_seconds": net.meta["train_seconds"],
+                "validation": last,
+            }
+        )
+    )
     return 0
 
 
 def main(argv: list[str] | None = None) -> int:
     """Command line: train and write a searcher file (exit 2 on bad input)."""
-    from osc_env.options import run_cli
+    from oscid.options import run_cli
 
     return run_cli(PROG, _main, argv)
 

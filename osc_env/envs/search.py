@@ -148,7 +148,7 @@ class OscIdSearchEnv(gym.Env):
     | timestep       | 1/60    | seconds per step                                 |
     | fall_cost      | 0.5     | reward lost per fall                             |
     | error_floor    | 1e-4    | precision below which the potential saturates    |
-    | engine         | "mujoco"| "mujoco" or "compiled" (`osc_env.compiled`, faster, same results to round-off) |
+    | engine         | "mujoco"| "mujoco" or "compiled" (`osc_env.chain.compiled`, faster, same results to round-off) |
 
     ## Version History
 
