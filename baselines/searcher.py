@@ -119,9 +119,15 @@ class History:
         return np.concatenate(parts)
 
 
-def distance_target(reference: np.ndarray, optimum: np.ndarray) -> np.ndarray:
-    """(n,) the training target: log10 of each factor's distance to its cliff, floored at LOG_FLOOR."""
-    d = np.log(np.asarray(reference, dtype=float) / np.asarray(optimum, dtype=float))
+def distance_target(reference: np.ndarray, optimum: np.ndarray, standoff: float = 0.0) -> np.ndarray:
+    """(n,) the training target: log10 of each factor's distance to its aim, floored at LOG_FLOOR.
+
+    The aim is `standoff` above the cliff, f*_a (1 + standoff): closer than
+    about 1e-4 the push's amplitude (about push / omega) leaves the fall
+    window of a 3-DOF arm that is stable (docs/method.md section 6), so
+    stepping closer costs falls and buys no precision.
+    """
+    d = np.log(np.asarray(reference, dtype=float) / np.asarray(optimum, dtype=float)) - math.log1p(standoff)
     return np.log10(np.maximum(d, 10.0**LOG_FLOOR))
 
 

@@ -54,6 +54,7 @@ class Settings:
     seed: int = 0
     rounds: int = 8
     step_quantile: float = 0.2
+    standoff: float = 0.0
     hidden: list[int] = field(default_factory=lambda: [128, 128])
     sessions_per_robot: int = 8
     robots_per_batch: int = 32
@@ -67,8 +68,9 @@ class Settings:
 class SessionBatch:
     """Sessions on a batch of robots in lockstep; collects (features, target) and the final errors."""
 
-    def __init__(self, env: OscIdSearchEnv, robots: int, per_robot: int) -> None:
+    def __init__(self, env: OscIdSearchEnv, robots: int, per_robot: int, standoff: float = 0.0) -> None:
         self.env, self.per_robot = env, per_robot
+        self.env_standoff = standoff
         self.plants = []  # (experiment, optimum, full factors of all-ones) per robot
         n = env.n_links
         for _ in range(robots):
@@ -91,7 +93,7 @@ class SessionBatch:
             x = np.stack([h.features() for h in self.histories])
             ref = np.stack([h.reference for h in self.histories])
             xs.append(x)
-            ts.append(distance_target(ref, optimum))
+            ts.append(distance_target(ref, optimum, self.env_standoff))
             if net is None:
                 logd = rng.uniform(-4.0, 0.0, (s_count, n))
             else:
@@ -175,6 +177,7 @@ def train(settings: Settings, *, progress: bool = True) -> QuantileNet:
         "session_length": k,
         "quantiles": quantiles,
         "step_quantile": settings.step_quantile,
+        "standoff": settings.standoff,
         "settings": settings.__dict__,
         "curve": [],
     }
@@ -186,7 +189,9 @@ def train(settings: Settings, *, progress: bool = True) -> QuantileNet:
     ts: list[np.ndarray] = []
     net: QuantileNet | None = None
     done, start = 0, time.time()
-    bar = tqdm(total=settings.experiments, unit="exp", disable=not progress, file=sys.stderr, dynamic_ncols=True)
+    session = k * settings.sessions_per_robot  # experiments per robot
+    total = settings.rounds * math.ceil(per_round / session) * session  # what the rounds below run
+    bar = tqdm(total=total, unit="exp", disable=not progress, file=sys.stderr, dynamic_ncols=True)
     for rnd in range(settings.rounds):
         collected = 0
         while collected < per_round:
@@ -194,7 +199,7 @@ def train(settings: Settings, *, progress: bool = True) -> QuantileNet:
                 1,
                 min(settings.robots_per_batch, math.ceil((per_round - collected) / (k * settings.sessions_per_robot))),
             )
-            batch = SessionBatch(train_env, robots, settings.sessions_per_robot)
+            batch = SessionBatch(train_env, robots, settings.sessions_per_robot, settings.standoff)
             x, t, _, _ = batch.run(net, rng, *((settings.boldness, settings.jitter) if net is not None else (0.0, 0.0)))
             xs.append(x)
             ts.append(t)
@@ -251,6 +256,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=d.step_quantile,
         help=f"quantile of the cliff distance each step goes to, in (0, 0.5) (default {d.step_quantile})",
     )
+    p.add_argument(
+        "--standoff",
+        type=finite_at_least(0.0),
+        default=d.standoff,
+        help=f"relative distance above the cliff the searcher aims at (default {d.standoff})",
+    )
     p.add_argument("--epochs", type=int_at_least(1), default=d.epochs, help=f"epochs per round (default {d.epochs})")
     p.add_argument("--out", required=True, help="path of the searcher file (.npz); its folder must exist")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -275,6 +286,7 @@ def _main(argv: list[str] | None) -> int:
         seed=args.seed,
         rounds=args.rounds,
         step_quantile=args.step_quantile,
+        standoff=args.standoff,
         epochs=args.epochs,
     )
     net = train(settings, progress=not args.no_progress)
