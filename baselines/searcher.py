@@ -37,6 +37,11 @@ import numpy as np
 RECENT = 4
 #: log10 floor of a distance (targets and the signed log of offsets).
 LOG_FLOOR = -7.0
+#: Which standing experiment distances are measured from (and the searcher's answer): the one with the
+#: lowest mean frequency (the env's answer), or the last one that stood (every step goes down from the
+#: reference, so it is the lowest on every factor; on 2- and 3-DOF the mean of the per-joint crossing
+#: frequencies does not always fall with the factors).
+REFERENCE_RULES = ("lowest-frequency", "last-standing")
 #: Where the shipped searchers are.
 SEARCHER_DIR = Path(__file__).resolve().parent / "searchers"
 
@@ -67,8 +72,12 @@ def _measured(entries: np.ndarray, n: int) -> np.ndarray:
 class History:
     """One session as the searcher saw it: its own factors and the observation entries of each experiment."""
 
-    def __init__(self, n: int, low: np.ndarray, high: np.ndarray, session_length: int) -> None:
-        self.n, self.low, self.high, self.session_length = n, low, high, session_length
+    def __init__(
+        self, n: int, low: np.ndarray, high: np.ndarray, session_length: int, rule: str = "lowest-frequency"
+    ) -> None:
+        if rule not in REFERENCE_RULES:
+            raise ValueError(f"reference rule must be one of {list(REFERENCE_RULES)}, got {rule!r}")
+        self.n, self.low, self.high, self.session_length, self.rule = n, low, high, session_length, rule
         self.factors: list[np.ndarray] = []
         self.entries: list[np.ndarray] = []  # (2n + 3,) float32 observation entries per experiment
         self.ref: int | None = None  # index of the standing experiment with the lowest mean frequency
@@ -83,7 +92,7 @@ class History:
         if e[0] > 0.5:
             if self.fall is None or e[1] > self.entries[self.fall][1]:
                 self.fall = i
-        elif self.ref is None or e[2] < self.entries[self.ref][2]:
+        elif self.ref is None or self.rule == "last-standing" or e[2] < self.entries[self.ref][2]:
             self.ref = i
 
     @property
@@ -189,11 +198,12 @@ class LearnedSearcher:
         self.low, self.high = np.asarray(low, dtype=float), np.asarray(high, dtype=float)
         self.session_length = int(session_length)
         self.q_index = net.quantiles.index(float(net.meta["step_quantile"]))
-        self.history = History(self.n, self.low, self.high, self.session_length)
+        self.rule = str(net.meta.get("reference", "lowest-frequency"))
+        self.history = History(self.n, self.low, self.high, self.session_length, self.rule)
 
     def reset(self) -> None:
         """Start a new session (forget the history)."""
-        self.history = History(self.n, self.low, self.high, self.session_length)
+        self.history = History(self.n, self.low, self.high, self.session_length, self.rule)
 
     def act(self) -> np.ndarray:
         """(n,) the next factors: the reference stepped down to the `step_quantile` distance of the cliff."""

@@ -55,6 +55,7 @@ class Settings:
     rounds: int = 8
     step_quantile: float = 0.2
     standoff: float = 0.0
+    reference: str = "lowest-frequency"
     hidden: list[int] = field(default_factory=lambda: [128, 128])
     sessions_per_robot: int = 8
     robots_per_batch: int = 32
@@ -68,7 +69,9 @@ class Settings:
 class SessionBatch:
     """Sessions on a batch of robots in lockstep; collects (features, target) and the final errors."""
 
-    def __init__(self, env: OscIdSearchEnv, robots: int, per_robot: int, standoff: float = 0.0) -> None:
+    def __init__(
+        self, env: OscIdSearchEnv, robots: int, per_robot: int, standoff: float = 0.0, rule: str = "lowest-frequency"
+    ) -> None:
         self.env, self.per_robot = env, per_robot
         self.env_standoff = standoff
         self.plants = []  # (experiment, optimum, full factors of all-ones) per robot
@@ -79,7 +82,7 @@ class SessionBatch:
             # full_factors(f) = [f / optimum, coriolis ratios] = this vector times [f, 1 ... 1]
             self.plants.append((env.experiment, env.optimum.copy(), env.full_factors(np.ones(n))))
         n, k = env.n_links, env.session_length
-        self.histories = [History(n, env.low, env.high, k) for _ in range(robots * per_robot)]
+        self.histories = [History(n, env.low, env.high, k, rule) for _ in range(robots * per_robot)]
 
     def run(self, net: QuantileNet | None, rng: np.random.Generator, bold: float, jitter: float) -> tuple:
         """All K steps; returns features (S*K, F), targets (S*K, n), final errors (S,), falls (S,)."""
@@ -178,12 +181,13 @@ def train(settings: Settings, *, progress: bool = True) -> QuantileNet:
         "quantiles": quantiles,
         "step_quantile": settings.step_quantile,
         "standoff": settings.standoff,
+        "reference": settings.reference,
         "settings": settings.__dict__,
         "curve": [],
     }
     rng = np.random.default_rng([settings.seed, 3])
     train_env, val_env = make_train_env(settings, 1), make_train_env(settings, 2)
-    val = SessionBatch(val_env, settings.validation_robots, 1)
+    val = SessionBatch(val_env, settings.validation_robots, 1, rule=settings.reference)
     per_round = settings.experiments // settings.rounds
     xs: list[np.ndarray] = []
     ts: list[np.ndarray] = []
@@ -199,7 +203,7 @@ def train(settings: Settings, *, progress: bool = True) -> QuantileNet:
                 1,
                 min(settings.robots_per_batch, math.ceil((per_round - collected) / (k * settings.sessions_per_robot))),
             )
-            batch = SessionBatch(train_env, robots, settings.sessions_per_robot, settings.standoff)
+            batch = SessionBatch(train_env, robots, settings.sessions_per_robot, settings.standoff, settings.reference)
             x, t, _, _ = batch.run(net, rng, *((settings.boldness, settings.jitter) if net is not None else (0.0, 0.0)))
             xs.append(x)
             ts.append(t)
@@ -209,7 +213,7 @@ def train(settings: Settings, *, progress: bool = True) -> QuantileNet:
         done += collected
         loss = _fit(model, opt, quantiles, (np.concatenate(xs), np.concatenate(ts)), settings, gen)
         net = _export(model, settings, meta)
-        val.histories = [History(n, val_env.low, val_env.high, k) for _ in val.histories]
+        val.histories = [History(n, val_env.low, val_env.high, k, settings.reference) for _ in val.histories]
         _, _, err, falls = val.run(net, rng, 0.0, 0.0)
         point = {
             "round": rnd,
@@ -262,6 +266,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=d.standoff,
         help=f"relative distance above the cliff the searcher aims at (default {d.standoff})",
     )
+    p.add_argument(
+        "--reference",
+        choices=("lowest-frequency", "last-standing"),
+        default=d.reference,
+        help=f"the standing experiment steps start from and the answer (default {d.reference})",
+    )
     p.add_argument("--epochs", type=int_at_least(1), default=d.epochs, help=f"epochs per round (default {d.epochs})")
     p.add_argument("--out", required=True, help="path of the searcher file (.npz); its folder must exist")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -287,6 +297,7 @@ def _main(argv: list[str] | None) -> int:
         rounds=args.rounds,
         step_quantile=args.step_quantile,
         standoff=args.standoff,
+        reference=args.reference,
         epochs=args.epochs,
     )
     net = train(settings, progress=not args.no_progress)

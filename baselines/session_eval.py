@@ -6,8 +6,9 @@ robot that way: `baselines/searcher_train.py` seeds the env's generator
 with `[seed, 1]`). Scored alike: the error of the method's answer,
 max_a |true_factor_a - 1|, and the falls in the session.
 
-- `learned`: the shipped searcher (`baselines/searcher.py`), its answer the
-  env's own (the standing experiment with the lowest mean frequency).
+- `learned`: the shipped searcher (`baselines/searcher.py`), its answer its
+  reference (`searcher.REFERENCE_RULES`: the env's own answer, the standing
+  experiment with the lowest mean frequency, or the last one that stood).
 - `bisection` (`coriolis="hold"`), `secant` and `response-fit` from the
   search registry, through `SessionObjective` (their answer: bisection's
   refined point; secant's roots and response-fit's estimate, at which no
@@ -136,7 +137,10 @@ def run_learned(env: OscIdSearchEnv, searcher: Any, seed: int) -> SessionScore:
     from baselines.searcher import run_session
 
     info = run_session(env, searcher, seed)
-    return SessionScore(float(info["best_error"]), int(info["falls"]), int(info["experiments"]))
+    error = float(info["best_error"])  # the env's answer, the searcher's own under its default rule
+    if searcher.rule != "lowest-frequency":
+        error = float(np.max(np.abs(env.true_factors(searcher.history.reference) - 1.0)))
+    return SessionScore(error, int(info["falls"]), int(info["experiments"]))
 
 
 def summary(scores: list[SessionScore]) -> dict[str, Any]:
