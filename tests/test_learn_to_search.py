@@ -85,6 +85,16 @@ def test_history_features_and_propose() -> None:
     assert h.fall == 1 and np.all(np.isfinite(h.features()))
     f = propose(h.reference, np.array([-1.0, 5.0]), low, high)
     assert f[0] < 1.5 and f[1] == 0.5  # a step down, clipped to the box
+    # A later standing experiment with a higher mean frequency: the reference under each rule.
+    higher = stood.copy()
+    higher[2] = 0.5
+    for rule, expected in (("lowest-frequency", [1.5, 1.4]), ("last-standing", [1.2, 1.1])):
+        g = History(2, low, high, 10, rule)
+        g.add(np.array([1.5, 1.4]), stood)
+        g.add(np.array([1.2, 1.1]), higher)
+        np.testing.assert_array_equal(g.reference, expected)
+    with pytest.raises(ValueError, match="reference rule must be one of"):
+        History(2, low, high, 10, "best")
 
 
 @pytest.mark.parametrize("env_id", sorted(SHIPPED))

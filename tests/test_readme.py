@@ -48,6 +48,16 @@ SLOW = {
     " --budget 100 --seeds 3 --workers 2",
     "oscid bench --strategies response-fit response-fit-friction secant --envs OscId-1dof OscId-3dof",
     "oscid bench --strategies response-fit --envs OscId-1dof OscId-2dof OscId-3dof --seeds 3 --budget 10",
+    "python -m baselines.searcher_train --env OscIdSearch-1dof --session-length 12 --experiments 100000 --rounds 8"
+    " --step-quantile 0.2 --seed 0 --out baselines/searchers/oscidsearch_1dof.npz",
+    "python -m baselines.searcher_train --env OscIdSearch-3dof --session-length 30 --experiments 100000 --rounds 5"
+    " --step-quantile 0.05 --standoff 1e-4 --seed 0 --out baselines/searchers/oscidsearch_3dof.npz",
+    "python -m baselines.learn_to_search evaluate --env OscIdSearch-1dof --session-length 12 --eval-robots 30"
+    " --eval-seed-base 1000000 --json out.json",
+    "python -m baselines.learn_to_search evaluate --env OscIdSearch-3dof --session-length 30 --eval-robots 30"
+    " --eval-seed-base 1000000 --engine compiled --json out.json",
+    "python -m baselines.learn_to_search curves --out docs/searcher_training.png --json"
+    " docs/searchers/eval_1dof_1000000.json docs/searchers/eval_3dof_compiled_1000000.json",
     "pip install -e .",
     'pip install -c constraints.txt -e ".[rl,ls]"',
     'pip install -c constraints.txt -e ".[all]"',
