@@ -51,7 +51,8 @@ SLOW = {
     "python -m baselines.searcher_train --env OscIdSearch-1dof --session-length 12 --experiments 100000 --rounds 8"
     " --step-quantile 0.2 --seed 0 --out baselines/searchers/oscidsearch_1dof.npz",
     "python -m baselines.searcher_train --env OscIdSearch-3dof --session-length 30 --experiments 100000 --rounds 5"
-    " --step-quantile 0.05 --standoff 1e-4 --seed 0 --out baselines/searchers/oscidsearch_3dof.npz",
+    " --step-quantile 0.05 --standoff 1e-4 --reference last-standing --seed 0"
+    " --out baselines/searchers/oscidsearch_3dof.npz",
     "python -m baselines.learn_to_search evaluate --env OscIdSearch-1dof --session-length 12 --eval-robots 30"
     " --eval-seed-base 1000000 --json out.json",
     "python -m baselines.learn_to_search evaluate --env OscIdSearch-3dof --session-length 30 --eval-robots 30"
