@@ -103,12 +103,14 @@ def register_envs() -> None:
     for env_id, n in UNIT_ENV_IDS.items():
         if env_id not in registry:
             register(id=env_id, entry_point="osc_env.envs.wrappers:make_unit_env", kwargs={"n_links": n})
-    if "OscId-arm" not in registry:
-        register(id="OscId-arm", entry_point="osc_env.envs.arm:OscIdArmEnv", disable_env_checker=False)
-    for env_id, arm in ARM_ENV_IDS.items():
+    for env_id, arm in {"OscId-arm": None, **ARM_ENV_IDS}.items():
         if env_id not in registry:
             register(
-                id=env_id, entry_point="osc_env.envs.arm:OscIdArmEnv", kwargs={"arm": arm}, disable_env_checker=False
+                id=env_id,
+                entry_point="osc_env.envs.arm:OscIdArmEnv",
+                vector_entry_point="osc_env.envs.vector:make_arm_vector",
+                kwargs={} if arm is None else {"arm": arm},
+                disable_env_checker=False,
             )
 
 

@@ -11,70 +11,34 @@ and `excite` (the excitation experiment of the identification baselines).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from osc_env.core.scoring import DEFAULT_FALL_PENALTY, check_fall_penalty, objective
 from osc_env.core.space import FactorSpace
+from osc_env.plant.protocol import PlantExperiment
+from osc_env.plant.result import ExperimentResult
 from search.base import Outcome, Record
 
 if TYPE_CHECKING:
     from search.response.estimator import Kinematics
 
 
-class ExperimentConfigLike(Protocol):
-    """The options the objective reads (`osc_env.plant.config.ExperimentConfig`)."""
-
-    @property
-    def steps(self) -> int: ...
-    @property
-    def timestep(self) -> float: ...
-    @property
-    def noisy(self) -> bool: ...
-
-
-class ResultLike(Protocol):
-    """What the objective reads of one result (`osc_env.plant.result.ExperimentResult`)."""
-
-    factors: np.ndarray
-    fell: bool
-    fall_step: int | None
-    frequency: np.ndarray
-    qpos: np.ndarray | None
-    qvel: np.ndarray | None
-
-
-class ExperimentLike(Protocol):
-    """The experiment protocol the objective runs on (`osc_env.chain.experiment.Experiment` follows it).
-
-    A second experiment class (another arm, another engine) needs only these.
-    """
-
-    @property
-    def config(self) -> ExperimentConfigLike: ...
-    @property
-    def space(self) -> FactorSpace: ...
-
-    def run(self, factors: np.ndarray, *, seed: int | None = ..., record: bool = ...) -> Any: ...
-
-    def run_batch(
-        self, factors: np.ndarray, *, seeds: Sequence[int | None] | None = ..., record: bool = ...,
-        nthread: int | None = ...,
-    ) -> Sequence[Any]: ...
-
-
 class Objective:
     """f(factors) for one plant, counting experiments and falls.
 
     Args:
-        target: a registered env id (e.g. "OscId-3dof") or an experiment
-            (`osc_env.chain.experiment.Experiment` or anything following `ExperimentLike`).
+        target: a registered env id (e.g. "OscId-3dof", "OscId-ur5e") or an
+            experiment: any plant of the protocol
+            (`osc_env.plant.protocol.PlantExperiment`: the chain's
+            `Experiment`, the arm's `ArmExperiment`).
         env_kwargs: options for the env (as for `gym.make`) when `target` is
             an id.
         fall_penalty: P of the graded fall penalty; taken from the env's
             options when `target` is an id and the options name one.
-        nthread: threads for the batched engine (None: all CPUs).
+        nthread: threads for the batched engine (None: the plant's choice,
+            `osc_env.plant.protocol.batch_threads`).
         seed: seeds the env's reset (which draws the true robot when the env
             has `randomize` on) and the stream of per-experiment sensor-noise
             seeds (used only when the env has noise on).
@@ -82,17 +46,20 @@ class Objective:
 
     def __init__(
         self,
-        target: str | ExperimentLike,
+        target: str | PlantExperiment,
         *,
         env_kwargs: dict[str, Any] | None = None,
         fall_penalty: float | None = None,
         nthread: int | None = None,
         seed: int = 0,
     ) -> None:
+        self.experiment: PlantExperiment
         if not isinstance(target, str):
             if env_kwargs:
                 raise ValueError("env_kwargs apply only when the target is an env id")
-            self.experiment: Any = target
+            if not isinstance(target, PlantExperiment):
+                raise ValueError(f"target must be an env id or a PlantExperiment, got {type(target).__name__}")
+            self.experiment = target
             penalty = DEFAULT_FALL_PENALTY if fall_penalty is None else fall_penalty
         else:
             import gymnasium as gym
@@ -100,12 +67,18 @@ class Objective:
             import osc_env
 
             osc_env.register_envs()
+            from osc_env.envs.base import OscIdBaseEnv
+
+            osc_ids = sorted(i for i in gym.registry if i.startswith("OscId-"))
             if target not in gym.registry:
-                raise ValueError(f"unknown env id {target!r}; registered OscId ids: {sorted(osc_env.ENV_IDS)}")
+                raise ValueError(f"unknown env id {target!r}; registered OscId ids: {osc_ids}")
             env = gym.make(target, **(env_kwargs or {})).unwrapped
+            if not isinstance(env, OscIdBaseEnv):
+                env.close()
+                raise ValueError(f"{target!r} is not a one-experiment OscId env; choose one of {osc_ids}")
             env.reset(seed=seed)  # with `randomize`, this draws the run's true robot
-            self.experiment = env.experiment  # type: ignore[attr-defined]
-            penalty = env.fall_penalty if fall_penalty is None else fall_penalty  # type: ignore[attr-defined]
+            self.experiment = env.experiment
+            penalty = env.fall_penalty if fall_penalty is None else fall_penalty
         self.fall_penalty = check_fall_penalty(penalty)
         self.nthread = nthread
         self._noise_seeds = np.random.default_rng(seed)
@@ -133,14 +106,15 @@ class Objective:
         these to write the closed-loop equations; `secant` reads the
         timestep). A ValueError for an experiment that is not a planar chain.
         """
+        from osc_env.chain.experiment import Experiment
         from search.response.estimator import Kinematics
 
         exp = self.experiment
-        if self.space.chain is None:
+        if not isinstance(exp, Experiment):
             raise ValueError("kinematics are defined for a planar chain only (space.chain is None)")
         return Kinematics(np.array(exp.params.lengths, dtype=float), float(exp.config.timestep), float(exp.lumped.g))
 
-    def value(self, result: ResultLike) -> float:
+    def value(self, result: ExperimentResult) -> float:
         """The objective value of one result."""
         return objective(result, steps=self.experiment.config.steps, fall_penalty=self.fall_penalty)
 
@@ -150,7 +124,7 @@ class Objective:
         self._count([result])
         return self.value(result)
 
-    def run_batch(self, factors: np.ndarray, *, record: bool = False) -> list[Any]:
+    def run_batch(self, factors: np.ndarray, *, record: bool = False) -> list[ExperimentResult]:
         """Full results for a batch of factor vectors, (k, dim), counted."""
         x = np.atleast_2d(factors)
         results = self.experiment.run_batch(x, seeds=self._next_seeds(len(x)), record=record, nthread=self.nthread)
@@ -170,7 +144,10 @@ class Objective:
         records = None
         if record:
             dt = float(self.experiment.config.timestep)
-            records = [Record(r.factors.copy(), r.qpos, r.qvel, r.fall_step, dt) for r in results]
+            records = []
+            for r in results:
+                assert r.qpos is not None and r.qvel is not None  # recorded
+                records.append(Record(r.factors.copy(), r.qpos, r.qvel, r.fall_step, dt))
         return Outcome(values, fell, records)
 
     def excite(self, config: Any, rng: np.random.Generator) -> Any:
@@ -181,11 +158,15 @@ class Objective:
             rng: the generator of the trajectory and the recorded noise.
         """
         from osc_env.chain.excitation import run_excitation
+        from osc_env.chain.experiment import Experiment
 
-        data = run_excitation(self.experiment.params, config=config, model=self.experiment.model, rng=rng)
+        exp = self.experiment
+        if not isinstance(exp, Experiment):
+            raise ValueError("the excitation experiment runs on a planar chain only (space.chain is None)")
+        data = run_excitation(exp.params, config=config, model=exp.model, rng=rng)
         self.experiments += 1
         return data
 
-    def _count(self, results: Sequence[ResultLike]) -> None:
+    def _count(self, results: Sequence[ExperimentResult]) -> None:
         self.experiments += len(results)
         self.falls += sum(r.fell for r in results)

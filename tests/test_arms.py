@@ -286,7 +286,6 @@ def test_render_draws_the_arm() -> None:
         ({"arm": "nonesuch"}, "unknown arm"),
         ({"arm": "ur5e", "pose": [0, 0, 0]}, "6 finite joint angles"),
         ({"arm": "ur5e", "pose": [0, 0, 0, 0, 0, 0]}, "not an equilibrium"),
-        ({"arm": "ur5e", "colour": 1}, "unknown option"),
         ({"model": "/no/such/file.xml"}, "MJCF file path"),
     ],
 )

@@ -543,7 +543,7 @@ def test_bad_search_env_options(kwargs: dict, message: str, tmp_path, monkeypatc
 def test_memory_an_experiment_may_ask_for_is_bounded(engine: str) -> None:
     """Recording readings for many long experiments is refused before anything is allocated."""
     exp = Experiment(ChainParams.make(3), ExperimentConfig(steps=1_000_000, engine=engine))
-    with pytest.raises(ValueError, match=r"record=True for 200 experiments of 1000000 steps would hold 8.9 GiB"):
+    with pytest.raises(ValueError, match=r"record=True for 200 experiments of 1000000 steps would peak at 17.9 GiB"):
         exp.run_batch(np.full((200, 5), 1.1), record=True)
     with pytest.raises(ValueError, match=r"num_envs must be an integer in \[1, 65536\], got 100000000"):
         gym.make_vec("OscId-1dof", num_envs=10**8)

@@ -1,4 +1,4 @@
-"""Skipping the MuJoCo pipeline stages these chains never use changes no bit (`robot.unused_stages`)."""
+"""Skipping the MuJoCo pipeline stages these chains never use changes no bit (`plant.protocol.unused_stages`)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from osc_env.chain.experiment import Experiment, ExperimentConfig
-from osc_env.chain.robot import ChainParams, load_model, unused_stages
+from osc_env.chain.robot import ChainParams, load_model
+from osc_env.plant.protocol import unused_stages
 
 CONFIGS = {
     "default": {},
@@ -25,7 +26,11 @@ def test_mj_step_is_bit_identical_without_unused_stages(name: str) -> None:
     plain = load_model(params, **cfg.model_options())
     fast = load_model(params, **cfg.model_options())
     fast.opt.disableflags |= unused_stages(
-        damping=cfg.damping, frictionloss=cfg.frictionloss, torque_limit=cfg.torque_limit
+        damping=cfg.damping,
+        frictionloss=cfg.frictionloss,
+        clamp=cfg.torque_limit is not None,
+        limits=False,
+        constraints=False,
     )
     assert fast.opt.disableflags != plain.opt.disableflags
     rng = np.random.default_rng(5)

@@ -1,15 +1,26 @@
 """One natural-oscillation experiment on a serial arm (docs/method.md sections 4 and 10), batched.
 
+`ArmExperiment` is the serial arm's plant of the experiment protocol
+(`osc_env.plant.protocol.PlantExperiment`), with every option of
+`ExperimentConfig` but the compiled engine:
+
 1. Reset at the upright pose q*, at rest; 2. push (initial joint velocities,
    default 0.01 rad/s on the first joint that gravity loads);
 3. every step apply the estimate model's bias (gravity and
-   Coriolis/centrifugal, `osc_env.arm.kernels.compensate`) computed from the current
-   state, zero-order hold, as `qfrc_applied`, and step the plant;
-4. stop at a fall (below); 5. measure each joint's q - q* with
-   `osc_env.plant.measure.Meter`, as the planar experiment does.
+   Coriolis/centrifugal, `osc_env.arm.kernels.compensate`) computed from the
+   readings (the state plus `angle_noise`/`rate_noise`), zero-order hold,
+   `delay` steps late (the compensation at q* at rest before that), plus
+   `torque_noise`, clipped to `torque_limit`, as `qfrc_applied`, and step the plant;
+4. stop at a fall (below, on the true state); 5. measure each joint's rate
+   readings with `osc_env.plant.measure.Meter`, as the planar experiment does.
+
+The noise streams are the chain's: experiment `seed` draws its (2, n)
+reading noise per step from `default_rng(seed)` and its (n,) torque noise
+from `default_rng([seed, 1])`.
 
 Every experiment runs on `mujoco.batch.Batch` (persistent, stepping to the
-velocity stage so that the kinematics `compensate` reads come with the step);
+velocity stage so that the kinematics `compensate` reads come with the step;
+with sensor noise a second batch holds the readings' kinematics);
 N experiments with different factors cost one batch step and one compiled
 pass per step. The model's actuators are switched off (the `actuation`
 disable flag): the compensation is the only input, so at f = 1 the applied
@@ -38,6 +49,7 @@ import copy
 import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -48,46 +60,24 @@ from osc_env.arm.build import load_mjcf
 from osc_env.arm.kernels import compensate
 from osc_env.arm.model import ArmModel
 from osc_env.chain.robot import INTEGRATORS
-from osc_env.core.checks import is_integer
 from osc_env.core.space import FactorSpace
 from osc_env.plant.config import DEFAULT_PUSH, ExperimentConfig
+from osc_env.plant.measure import Meter
+from osc_env.plant.protocol import (
+    CHUNK,
+    PlantExperiment,
+    batch_threads,
+    check_randomize,
+    sensor_streams,
+    torque_streams,
+    unused_stages,
+)
 from osc_env.plant.result import ExperimentResult, make_results, quiet_mujoco
 
-CHUNK = 256  # steps per measurement chunk
 #: A joint whose |q - q*| never exceeds this (rad) did not move measurably: frequency 0, no periods.
 STILL = 1e-9
-FACTOR_LOW = 0.5
-#: Below this many simulations one thread beats all CPUs: the hand-off to the pool every step costs more than it
-#: saves. Measured on a quiet 2-core machine (UR5e, 5000 steps): N = 64 ran 43.9 exp/s on one thread and 64.5 on
-#: two, N = 256 33.4 and 52.3; under a load of 5-10 the order reverses (N = 64: 49 and 32), so the threshold
-#: follows the quiet figures, as the planar engine's does.
-SINGLE_THREAD_BELOW = 32
-FACTOR_HIGH = 2.5
-
-
-def _unsupported(config: ExperimentConfig) -> None:
-    if config.noisy or config.delay or config.torque_limit is not None:
-        raise ValueError(
-            "the arm experiment has no sensor/torque noise, delay or torque limit yet; got "
-            f"angle_noise={config.angle_noise}, rate_noise={config.rate_noise}, torque_noise={config.torque_noise}, "
-            f"delay={config.delay}, torque_limit={config.torque_limit}"
-        )
-
-
-def _unused_stages(model: mujoco.MjModel, config: ExperimentConfig, limits: bool) -> int:
-    """Disable flags for the pipeline stages this experiment never uses (results unchanged, steps cheaper).
-
-    No equality constraints, springs or sensors are read; without friction
-    and active joint limits there are no constraints at all, without damping
-    no damper.
-    """
-    d = mujoco.mjtDisableBit
-    flags = d.mjDSBL_EQUALITY | d.mjDSBL_SPRING | d.mjDSBL_SENSOR | d.mjDSBL_CLAMPCTRL
-    if config.frictionloss == 0 and not limits and model.neq == 0 and model.ntendon == 0:
-        flags |= d.mjDSBL_CONSTRAINT | d.mjDSBL_FRICTIONLOSS
-    if config.damping == 0:
-        flags |= d.mjDSBL_DAMPER
-    return int(flags)
+#: The kinematics `compensate` reads (with `qfrc_bias`), bound from a batch.
+KINEMATICS = ("cinert", "cvel", "cdof", "cdof_dot")
 
 
 @njit(cache=True)
@@ -104,7 +94,8 @@ def _gather_heights(
 def _bookkeep(
     k: int,
     j: int,
-    qpos: np.ndarray,
+    read_q: np.ndarray,
+    read_v: np.ndarray,
     qvel: np.ndarray,
     q_star: np.ndarray,
     height: np.ndarray,
@@ -123,17 +114,19 @@ def _bookkeep(
 ) -> int:  # pragma: no cover (compiled)
     """One step's bookkeeping for the live simulations `alive` (na,); returns how many still stand.
 
-    The fall rule (height (na,) below `threshold`, a non-finite rate, or
-    `warned` (na,) by MuJoCo), the chunk buffers' row `j` (buf_v, buf_a
-    (chunk, n, N), valid (chunk, N)), the running amplitude (N, n), the
-    trajectories' row `k` (N, steps + 1, n) if `record`, the previous rates
-    v_prev (N, n) and `fall_step` (N,); `alive` is compacted in place (order
-    kept). The same operations, element by element, as numpy's
-    `qpos - q_star`, `v - v_prev`, `np.maximum` (NaN propagates) and
-    `np.where` (fallen rows 0). The finiteness test sums each row left to
-    right, numpy's order for n < 8; for longer chains a sum could overflow in
-    one order and not the other only for rates near 1e307, far above MuJoCo's
-    1e10 warning level, whose simulations are flagged down through `warned`.
+    The fall rule on the true state (height (na,) below `threshold`, a
+    non-finite true rate `qvel`, or `warned` (na,) by MuJoCo); from the
+    readings (read_q, read_v (N, n): the state, plus noise when it is on) the
+    chunk buffers' row `j` (buf_v, buf_a (chunk, n, N), valid (chunk, N)),
+    the running amplitude (N, n), the trajectories' row `k` (N, steps + 1, n)
+    if `record`, the previous rate readings v_prev (N, n); and `fall_step`
+    (N,); `alive` is compacted in place (order kept). The same operations,
+    element by element, as numpy's `read_q - q_star`, `v - v_prev`,
+    `np.maximum` (NaN propagates) and `np.where` (fallen rows 0). The
+    finiteness test sums each row left to right, numpy's order for n < 8; for
+    longer chains a sum could overflow in one order and not the other only
+    for rates near 1e307, far above MuJoCo's 1e10 warning level, whose
+    simulations are flagged down through `warned`.
     """
     n = q_star.shape[0]
     kept = 0
@@ -145,8 +138,8 @@ def _bookkeep(
         down = not (height[r] >= threshold) or not np.isfinite(s) or warned[r]
         valid[j, i] = not down
         for c in range(n):
-            v = qvel[i, c]
-            q = qpos[i, c] - q_star[c]
+            v = read_v[i, c]
+            q = read_q[i, c] - q_star[c]
             buf_v[j, c, i] = v
             buf_a[j, c, i] = v - v_prev[i, c] if k > 1 else 0.0
             a = 0.0 if down else abs(q)
@@ -165,7 +158,22 @@ def _bookkeep(
     return kept
 
 
-class ArmExperiment:
+def draw_inertials(model: mujoco.MjModel, body_ids: np.ndarray, rng: np.random.Generator, r: float) -> mujoco.MjModel:
+    """A copy of `model` whose moving bodies each have their mass, first moment and rotational inertia scaled by
+    three independent uniform draws in [1 - r, 1 + r] (the COM moves with the first moment's draw over the mass's).
+    """
+    r = check_randomize(r)
+    m = copy.deepcopy(model)
+    ids = np.asarray(body_ids)
+    mass, moment, inertia = rng.uniform(1 - r, 1 + r, (3, len(ids)))
+    m.body_mass[ids] = m.body_mass[ids] * mass
+    m.body_ipos[ids] = m.body_ipos[ids] * (moment / mass)[:, None]
+    m.body_inertia[ids] = m.body_inertia[ids] * inertia[:, None]
+    mujoco.mj_setConst(m, mujoco.MjData(m))  # the constants derived from the inertials (subtree masses, ...)
+    return m
+
+
+class ArmExperiment(PlantExperiment):
     """A serial arm, its upright pose, factors and experiment rules, built once.
 
     Args:
@@ -175,8 +183,8 @@ class ArmExperiment:
             actuators, contacts, springs, equality constraints and sensors are
             switched off (the compensation, applied as `qfrc_applied`, is the
             only input).
-        config: clock and fall rule (`ExperimentConfig`; noise, delay and
-            torque limits are not supported here and raise ValueError).
+        config: clock, fall rule and realism (`ExperimentConfig`; every option
+            but engine="compiled", which runs planar chains only).
         pose: the upright equilibrium (n,) if known; else the model's first
             keyframe, else found by Newton's method from `start`.
         start: (n,) start of the pose search (default zeros).
@@ -195,20 +203,27 @@ class ArmExperiment:
         push: Sequence[float] | np.ndarray | None = None,
         joint_limits: str = "refuse",
     ) -> None:
-        self.config = config or ExperimentConfig()
-        _unsupported(self.config)
-        m = copy.deepcopy(load_mjcf(model))
-        cfg = self.config
+        self.config = cfg = config or ExperimentConfig()
+        if cfg.engine != "mujoco":
+            raise ValueError(f"the compiled engine runs planar chains only, got engine={cfg.engine!r} for an arm")
+        self.source = load_mjcf(model)  # the arm as given, for drawing randomised ones
+        self._options = {"push": push, "joint_limits": joint_limits}
+        m = copy.deepcopy(self.source)
         m.opt.timestep = cfg.timestep
         m.opt.integrator = INTEGRATORS[cfg.integrator]
         m.dof_damping[:] = cfg.damping
         m.dof_frictionloss[:] = cfg.frictionloss
         m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_ACTUATION) | int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
         self.arm = ArmModel(m, pose=pose, start=start, joint_limits=joint_limits)
-        m.opt.disableflags |= _unused_stages(m, cfg, self.arm.limits_active)
+        m.opt.disableflags |= unused_stages(
+            damping=cfg.damping,
+            frictionloss=cfg.frictionloss,
+            clamp=False,  # the torque limit is applied to `qfrc_applied` here, not by MuJoCo
+            limits=self.arm.limits_active,
+            constraints=m.neq > 0 or m.ntendon > 0,
+        )
         self.model = m
         self.n = self.arm.n
-        self.factor_names = list(self.arm.factor_names)
         self.identifiable = self.arm.identifiable.copy()
         if push is None:
             push = np.zeros(self.n)
@@ -224,176 +239,200 @@ class ArmExperiment:
         self.fall_drop = (1.0 - math.cos(cfg.fall_window)) * self.lever  # kg m of sum m_b z_b
 
     @property
-    def n_factors(self) -> int:
-        return self.n
-
-    @property
     def space(self) -> FactorSpace:
         """The factors for search: the bodies, gravity mask = the identifiable ones, no Coriolis factors, no chain."""
         return FactorSpace(
-            tuple(self.factor_names), tuple(bool(x) for x in self.identifiable), (False,) * self.n, chain=None
+            tuple(self.arm.factor_names), tuple(bool(x) for x in self.identifiable), (False,) * self.n, chain=None
         )
 
-    def check_push(self, push: Sequence[float] | np.ndarray) -> np.ndarray:
-        """A push as a finite (n,) array of joint velocities, or a ValueError."""
-        try:
-            p = np.asarray(push, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"push must be {self.n} joint velocities (rad/s), got {push!r}") from exc
-        if p.shape != (self.n,) or not np.all(np.isfinite(p)):
-            raise ValueError(f"push must be {self.n} finite joint velocities (rad/s), got {push!r}")
-        return p
+    def linear_frequencies(self, factors: Sequence[float] | np.ndarray) -> np.ndarray:
+        """Linear-theory modal frequencies (rad/s) about q* (`ArmModel.linear_frequencies`), 0 for unstable and
+        neutral modes."""
+        return self.arm.linear_frequencies(np.asarray(factors, dtype=float))
 
-    def check_factors(self, factors: np.ndarray) -> np.ndarray:
-        """Factor vectors as a finite, positive (N, n) array, or a ValueError."""
-        f = np.asarray(factors, dtype=float)
-        if f.ndim == 1:
-            f = f[None]
-        if f.ndim != 2 or f.shape[1] != self.n or f.shape[0] < 1:
-            raise ValueError(
-                f"factors must have shape (N, {self.n}) (one per body: {', '.join(self.factor_names)}), "
-                f"got shape {np.shape(factors)}"
-            )
-        if not np.all(np.isfinite(f)) or np.any(f <= 0):
-            raise ValueError(f"factors must be finite and positive, got {f.tolist()}")
-        return f
+    def true_params(self) -> dict[str, Any]:
+        """The moving bodies' true inertials: per body its mass (kg), COM in the body frame (m) and principal
+        inertia (kg m^2)."""
+        ids = self.arm.body_ids
+        return {
+            "bodies": list(self.arm.factor_names),
+            "masses": self.model.body_mass[ids].tolist(),
+            "coms": self.model.body_ipos[ids].tolist(),
+            "inertias": self.model.body_inertia[ids].tolist(),
+        }
 
-    def run(
-        self,
-        factors: Sequence[float] | np.ndarray,
-        *,
-        push: Sequence[float] | np.ndarray | None = None,
-        seed: int | None = None,
-        record: bool = False,
-    ) -> ExperimentResult:
-        """One experiment: `run_batch` of one factor vector (n,), one per body in `factor_names` order."""
-        f = np.asarray(factors, dtype=float)
-        if f.shape != (self.n,):
-            raise ValueError(f"factors must have shape ({self.n},) ({', '.join(self.factor_names)}), got {f.shape}")
-        pushes = None if push is None else self.check_push(push)[None]
-        return self.run_batch(f[None], pushes=pushes, seeds=None if seed is None else [seed], record=record)[0]
+    def drawn(self, rng: np.random.Generator, r: float) -> ArmExperiment:
+        """The same experiment on an arm drawn around this one (`draw_inertials`), its pose searched from q*."""
+        model = draw_inertials(self.source, self.arm.body_ids, rng, r)
+        return ArmExperiment(model, self.config, start=self.arm.pose.qpos, **self._options)  # type: ignore[arg-type]
 
     def run_batch(
         self,
         factors: np.ndarray,
         *,
         pushes: np.ndarray | None = None,
-        seeds: Sequence[int] | np.ndarray | None = None,
+        seeds: Sequence[int | None] | np.ndarray | None = None,
         record: bool = False,
         nthread: int | None = None,
     ) -> list[ExperimentResult]:
-        """Run N experiments at once.
+        """Run N experiments at once (`PlantExperiment.run_batch`): factors (N, n), one per body in
+        `factor_names` order. Per-joint arrays are (n,); `qpos` holds the readings of q - q*."""
+        f_all, p_all, seed_list = self.check_batch(factors, pushes, seeds, nthread, record)
+        return _run(self, f_all, p_all, seed_list, bool(record), batch_threads(nthread, len(f_all)))
 
-        Args:
-            factors: (N, n) one factor vector per experiment.
-            pushes: (N, n) or (n,) initial joint velocities, None for the default.
-            seeds: accepted for the common protocol; nothing here is random.
-            record: keep `qpos` (q - q*) and `qvel` trajectories.
-            nthread: batch threads; None: one below `SINGLE_THREAD_BELOW` simulations, else all CPUs.
 
-        Returns:
-            N `ExperimentResult`s; per-joint arrays are (n,) and `qpos` holds
-            q - q*.
-        """
-        f_all = self.check_factors(factors)
-        count = len(f_all)
-        if pushes is None:
-            p_all = np.tile(self.push, (count, 1))
-        else:
-            p_arr = np.asarray(pushes, dtype=float)
-            p_arr = np.tile(p_arr, (count, 1)) if p_arr.ndim == 1 else p_arr
-            if p_arr.shape != (count, self.n):
-                raise ValueError(f"pushes must have shape ({count}, {self.n}) or ({self.n},), got {p_arr.shape}")
-            p_all = np.array([self.check_push(row) for row in p_arr])
-        if seeds is not None and len(seeds) != count:
-            raise ValueError(f"seeds must have {count} entries (one per experiment), got {len(seeds)}")
-        if nthread is not None and not is_integer(nthread, 0):
-            raise ValueError(f"nthread must be a non-negative integer or None, got {nthread!r}")
-        if nthread is None:
-            nthread = 1 if count < SINGLE_THREAD_BELOW else 0
-        return self._run(f_all, p_all, record, int(nthread))
+class _Readings:
+    """What the controller and the meter see: the state, or with sensor noise the state plus each step's draw,
+    whose kinematics a second batch computes for `compensate`."""
 
-    def _run(self, f_all: np.ndarray, p_all: np.ndarray, record: bool, nthread: int) -> list[ExperimentResult]:
-        cfg, n, m = self.config, self.n, self.model
-        count, steps = len(f_all), cfg.steps
-        q_star = self.arm.pose.qpos
-        body_ids = np.asarray(self.arm.body_ids, dtype=np.int64)
-        gravity = np.array(m.opt.gravity)
-        vel = int(mujoco.mjtStage.mjSTAGE_VEL)
+    def __init__(self, exp: ArmExperiment, seeds: Sequence[int | None], count: int, nthread: int) -> None:
+        cfg = exp.config
+        self.sq, self.sv = cfg.angle_noise, cfg.rate_noise
+        self.streams = sensor_streams(cfg, seeds, exp.n)
+        self.q_star = exp.arm.pose.qpos
+        self.q = np.zeros((count, exp.n))
+        self.v = np.zeros((count, exp.n))
+        self.z: np.ndarray | None = None
+        self.batch: Batch | None = None
+        if self.streams is not None:
+            self.batch = Batch(exp.model, nsim=count, nthread=nthread, persistent=True)
+            self.qpos, self.qvel = self.batch.bind("qpos"), self.batch.bind("qvel")
+            self.fields = [self.batch.bind(x) for x in KINEMATICS]
+            self.bias = self.batch.bind("qfrc_bias")
+            self.batch.reset(stage=int(mujoco.mjtStage.mjSTAGE_NONE))
 
-        batch = Batch(m, nsim=count, nthread=nthread, persistent=True)
-        qpos, qvel, applied = batch.bind("qpos"), batch.bind("qvel"), batch.bind("qfrc_applied")
-        fields = [batch.bind(x) for x in ("cinert", "cvel", "cdof", "cdof_dot")]
-        bias, xipos = batch.bind("qfrc_bias"), batch.bind("xipos")
-        batch.reset(stage=int(mujoco.mjtStage.mjSTAGE_NONE))
-        qpos[:] = q_star
-        qvel[:] = p_all
+    def draw(self, rows: int, alive: np.ndarray) -> None:
+        if self.streams is not None:
+            self.z = self.streams.draw(rows, alive)
+
+    def read(self, j: int, qpos: np.ndarray, qvel: np.ndarray, alive: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The readings (N, n) of the true state qpos, qvel at chunk row j (rows `alive` written)."""
+        if self.z is None:
+            return qpos, qvel
+        self.q[alive] = qpos[alive] + self.sq * self.z[j, 0][:, alive].T
+        self.v[alive] = qvel[alive] + self.sv * self.z[j, 1][:, alive].T
+        assert self.batch is not None
+        self.qpos[alive], self.qvel[alive] = self.q[alive], self.v[alive]
+        self.batch.forward(ids=alive, stage=int(mujoco.mjtStage.mjSTAGE_VEL))
+        return self.q, self.v
+
+
+def _run(
+    exp: ArmExperiment,
+    f_all: np.ndarray,
+    p_all: np.ndarray,
+    seeds: Sequence[int | None],
+    record: bool,
+    nthread: int,
+) -> list[ExperimentResult]:
+    cfg, n, m = exp.config, exp.n, exp.model
+    count, steps = len(f_all), cfg.steps
+    q_star = exp.arm.pose.qpos
+    body_ids = np.asarray(exp.arm.body_ids, dtype=np.int64)
+    gravity = np.array(m.opt.gravity)
+    vel = int(mujoco.mjtStage.mjSTAGE_VEL)
+
+    batch = Batch(m, nsim=count, nthread=nthread, persistent=True)
+    qpos, qvel, applied = batch.bind("qpos"), batch.bind("qvel"), batch.bind("qfrc_applied")
+    fields = [batch.bind(x) for x in KINEMATICS]
+    bias, xipos = batch.bind("qfrc_bias"), batch.bind("xipos")
+    batch.reset(stage=int(mujoco.mjtStage.mjSTAGE_NONE))
+    qpos[:] = q_star
+    weights = f_all - 1.0
+    tau = np.zeros((count, n))
+    kernel: Callable[..., None] = compensate  # compiled: numba's dispatcher
+    everyone = np.arange(count)
+    pending = np.zeros((cfg.delay, count, n))  # torques waiting out the control delay
+    if cfg.delay:  # before the first reading arrives: the compensation of the arm held at q*, at rest
         batch.forward(stage=vel)
+        kernel(*fields, qvel, bias, weights, body_ids, gravity, everyone, tau)
+        pending[:] = tau
+    qvel[:] = p_all
+    batch.forward(stage=vel)
+    readings = _Readings(exp, seeds, count, nthread)
+    sense_fields, sense_bias = (fields, bias) if readings.batch is None else (readings.fields, readings.bias)
+    torque_noise = torque_streams(cfg, seeds, n)
+    limit = cfg.torque_limit
+    slot = 0
 
-        weights = f_all - 1.0
-        tau = np.zeros((count, n))
-        chunk = min(CHUNK, steps)
-        buf_v = np.zeros((chunk, n, count))
-        buf_a = np.zeros((chunk, n, count))
-        amplitude = np.zeros((count, n))
-        valid = np.zeros((chunk, count), dtype=bool)
-        fall_step = np.zeros(count, dtype=np.int64)
-        live = np.arange(count)  # the standing simulations are live[:na], compacted in place by _bookkeep
-        na = count
-        # The meter reads the rates and their step differences (a quarter period
-        # apart, like q and qdot): a constant torque on a loaded joint shifts
-        # the centre of its oscillation away from q*, which would miscount
-        # crossings of q - q*, but not those of qdot and qddot.
-        # No motion floor here (push 0): it is scaled for q and qdot, and these channels are qdot and
-        # its step differences (osc_env.plant.measure); the noise band alone applies, as before.
-        meter = cfg.meter(p_all.T.copy(), np.zeros((n, count)), np.zeros((n, count)))
-        v_prev = p_all.copy()  # (count, n): each simulation's rates at its last standing step
-        rows = steps + 1 if record else 0
-        traj_q = np.zeros((count, rows, n))
-        traj_v = np.zeros((count, rows, n))
-        if record:
-            traj_v[:, 0] = p_all
-        threshold = self.height0 - self.fall_drop
-        masses = self.masses
-        z_buf = np.zeros((count, n))
-        height = np.zeros(count)
-        no_warning = np.zeros(count, dtype=bool)
-        first = 1
-        kernel: Callable[..., None] = compensate  # compiled: numba's dispatcher
-        with quiet_mujoco() as warned:
-            for k in range(1, steps + 1):
-                j = k - first
-                alive = live[:na]
-                kernel(*fields, qvel, bias, weights, body_ids, gravity, alive, tau)
-                n_warned = len(warned)
-                if na == count:
-                    applied[:] = tau
-                    batch.step(stage=vel)
-                else:
-                    applied[alive] = tau[alive]
-                    batch.step(ids=alive, stage=vel)
-                _gather_heights(xipos, body_ids, alive, z_buf)
-                np.matmul(z_buf[:na], masses, out=height[:na])  # BLAS, as `z @ masses` always was: the same bits
-                flagged = batch.warning[alive, :, 1].any(axis=1) if len(warned) > n_warned else no_warning
-                # t = 0 is the acceleration's zero crossing (the arm starts at its
-                # equilibrium), as q = 0 is for the planar meter: the first step's
-                # change of rate is round-off or the push's second-order terms (_bookkeep writes 0 at k = 1).
-                na = _bookkeep(
-                    k, j, qpos, qvel, q_star, height, threshold, flagged, alive, v_prev,
-                    buf_v, buf_a, valid, amplitude, fall_step, record, traj_q, traj_v,
-                )  # fmt: skip
-                if j == chunk - 1 or k == steps or na == 0:
-                    width = j + 1
-                    meter.update(buf_v[:width], buf_a[:width], first, valid[:width])
-                    valid[:] = False
-                    first = k + 1
-                if na == 0:
-                    break
+    chunk = min(CHUNK, steps)
+    buf_v = np.zeros((chunk, n, count))
+    buf_a = np.zeros((chunk, n, count))
+    amplitude = np.zeros((count, n))
+    valid = np.zeros((chunk, count), dtype=bool)
+    fall_step = np.zeros(count, dtype=np.int64)
+    live = np.arange(count)  # the standing simulations are live[:na], compacted in place by _bookkeep
+    na = count
+    readings.draw(1, everyone)  # reading 0, at t = 0; then one draw per chunk, as the chain's engines do
+    read_q, read_v = readings.read(0, qpos, qvel, everyone)
+    # The meter reads the rates and their step differences (a quarter period
+    # apart, like q and qdot): a constant torque on a loaded joint shifts
+    # the centre of its oscillation away from q*, which would miscount
+    # crossings of q - q*, but not those of qdot and qddot. No motion floor
+    # (it is scaled for q and qdot); the noise bands of a rate reading and of
+    # the difference of two (sqrt(2) times wider) apply.
+    band = cfg.hysteresis * cfg.rate_noise
+    meter = Meter(read_v.T.copy(), np.zeros((n, count)), cfg.timestep, band_q=band, band_v=math.sqrt(2) * band)
+    v_prev = read_v.copy()  # (count, n): each simulation's rate readings at its last standing step
+    rows = steps + 1 if record else 0
+    traj_q = np.zeros((count, rows, n))
+    traj_v = np.zeros((count, rows, n))
+    if record:
+        traj_q[:, 0], traj_v[:, 0] = read_q - q_star, read_v
+    threshold = exp.height0 - exp.fall_drop
+    masses = exp.masses
+    z_buf = np.zeros((count, n))
+    height = np.zeros(count)
+    no_warning = np.zeros(count, dtype=bool)
+    first = 1
+    zt: np.ndarray | None = None
+    with quiet_mujoco() as warned:
+        for k in range(1, steps + 1):
+            j = k - first
+            alive = live[:na]
+            if j == 0:
+                rows = min(chunk, steps - first + 1)
+                readings.draw(rows, alive)
+                if torque_noise is not None:
+                    zt = cfg.torque_noise * torque_noise.draw(rows, alive)
+            kernel(*sense_fields, read_v, sense_bias, weights, body_ids, gravity, alive, tau)
+            out = tau
+            if cfg.delay:
+                out, pending[slot] = pending[slot].copy(), tau
+                slot = (slot + 1) % cfg.delay
+            if zt is not None:
+                out = out + zt[j].T
+            if limit is not None:
+                out = np.clip(out, -limit, limit)
+            n_warned = len(warned)
+            if na == count:
+                applied[:] = out
+                batch.step(stage=vel)
+            else:
+                applied[alive] = out[alive]
+                batch.step(ids=alive, stage=vel)
+            _gather_heights(xipos, body_ids, alive, z_buf)
+            np.matmul(z_buf[:na], masses, out=height[:na])  # BLAS, as `z @ masses` always was: the same bits
+            flagged = batch.warning[alive, :, 1].any(axis=1) if len(warned) > n_warned else no_warning
+            read_q, read_v = readings.read(j, qpos, qvel, alive)
+            # t = 0 is the acceleration's zero crossing (the arm starts at its
+            # equilibrium), as q = 0 is for the planar meter: the first step's
+            # change of rate is round-off or the push's second-order terms (_bookkeep writes 0 at k = 1).
+            na = _bookkeep(
+                k, j, read_q, read_v, qvel, q_star, height, threshold, flagged, alive, v_prev,
+                buf_v, buf_a, valid, amplitude, fall_step, record, traj_q, traj_v,
+            )  # fmt: skip
+            if j == chunk - 1 or k == steps or na == 0:
+                width = j + 1
+                meter.update(buf_v[:width], buf_a[:width], first, valid[:width])
+                valid[:] = False
+                first = k + 1
+            if na == 0:
+                break
 
-        periods, freq, below, _ = meter.results()
-        amp = amplitude
-        # Round-off wobble is not an oscillation, nor is the drift of a neutral joint.
-        unseen = (amp <= STILL) | ~self.arm.loaded
-        measured = (np.where(unseen, 0.0, periods), np.where(unseen, 0.0, freq), below | unseen, amp)
-        traj = (traj_q, traj_v) if record else (None, None)
-        return make_results(measured, f_all, p_all, fall_step, steps, *traj)
+    periods, freq, below, _ = meter.results()
+    # Round-off wobble is not an oscillation, nor is the drift of a neutral joint.
+    unseen = (amplitude <= STILL) | ~exp.arm.loaded
+    measured = (np.where(unseen, 0.0, periods), np.where(unseen, 0.0, freq), below | unseen, amplitude)
+    traj = (traj_q, traj_v) if record else (None, None)
+    return make_results(measured, f_all, p_all, fall_step, steps, *traj)

@@ -50,9 +50,12 @@ class ArmModel:
 
     Args:
         model: the `MjModel` (its inertial values are the truth).
-        pose: the upright equilibrium (n,) if known, or None to take the
-            model's first keyframe if it has one, else to search from `start`.
-        start: (n,) a start pose for the Newton search (default zeros).
+        pose: the upright equilibrium (n,) if known, or None to search from
+            `start`, or without a `start` to take the model's first keyframe if
+            it has one, else to search from zeros.
+        start: (n,) a start pose for the Newton search (default zeros); a
+            `start` given wins over a keyframe (a randomised arm searches from
+            the nominal pose).
         joint_limits: "refuse" (default): a pose outside a limited joint's
             range raises ValueError; "disable": joint limits are switched off
             in the model (the `limit` disable flag), so the arm can stand
@@ -96,7 +99,7 @@ class ArmModel:
         if pose is not None:
             q = self._check_q(pose, "pose")
             self.pose = Pose(q, self._residual(q), "given")
-        elif model.nkey > 0:
+        elif model.nkey > 0 and start is None:
             q = np.array(model.key_qpos[0])
             self.pose = Pose(q, self._residual(q), "keyframe")
         else:

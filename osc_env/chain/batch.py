@@ -14,52 +14,19 @@ chunk by chunk, which yields exactly the numbers the single path draws at once.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any, Protocol
+from typing import TYPE_CHECKING
 
-import mujoco
 import numpy as np
 from mujoco.batch import Batch
 
-from osc_env.chain.dynamics import Lumped, check_factors, kernel_columns, n_factors, scaled_terms
-from osc_env.core.checks import as_real_array, check_int
-from osc_env.plant.config import ExperimentConfig, check_seed
+from osc_env.chain.dynamics import kernel_columns, scaled_terms
+from osc_env.plant.protocol import CHUNK, batch_threads, sensor_streams, torque_streams
 from osc_env.plant.result import ExperimentResult, make_results, quiet_mujoco
 
-CHUNK = 256  # steps per measurement chunk: (CHUNK, n, N) buffers
-MAX_RECORD_BYTES = 4 * 2**30  # the readings `record=True` may keep for one batch (angles and rates)
+if TYPE_CHECKING:
+    from osc_env.chain.experiment import Experiment
+
 MIN_BATCH = 5  # smaller batches run one by one (same bits; Batch's per-step overhead costs more)
-SINGLE_THREAD_BELOW = 32  # thread hand-off per step outweighs the work below this many simulations
-
-
-class Plant(Protocol):
-    """What the batched engine needs of an `osc_env.chain.experiment.Experiment`."""
-
-    n: int
-    config: ExperimentConfig
-    model: mujoco.MjModel
-    lumped: Lumped
-    push: np.ndarray
-
-    def check_push(self, push: Sequence[float] | np.ndarray) -> np.ndarray: ...
-
-    def run(
-        self,
-        factors: Sequence[float] | np.ndarray,
-        *,
-        push: Sequence[float] | np.ndarray | None = ...,
-        seed: int | None = ...,
-        record: bool = ...,
-    ) -> ExperimentResult: ...
-
-
-def check_batch_factors(factors: np.ndarray, n: int) -> np.ndarray:
-    """A batch of factor vectors as a finite (N, 2n - 1) array, or a ValueError."""
-    f = as_real_array("factors", factors, what=f"an (N, {n_factors(n)}) array of numbers")
-    if f.ndim != 2 or f.shape[0] < 1:
-        raise ValueError(f"factors must have shape (N, {n_factors(n)}) with N >= 1, got shape {f.shape}")
-    for row in f:
-        check_factors(row, n)
-    return f
 
 
 def cumulative(rows: np.ndarray) -> np.ndarray:
@@ -73,76 +40,8 @@ def cumulative(rows: np.ndarray) -> np.ndarray:
     return out
 
 
-def check_pushes(exp: Plant, pushes: np.ndarray | None, count: int) -> np.ndarray:
-    if pushes is None:
-        return np.tile(exp.push, (count, 1))
-    p_arr = as_real_array("pushes", pushes, what=f"an (N, {exp.n}) array of joint velocities")
-    if p_arr.ndim == 1:
-        p_arr = np.tile(exp.check_push(p_arr), (count, 1))
-    if p_arr.shape != (count, exp.n):
-        raise ValueError(f"pushes must have shape ({count}, {exp.n}) or ({exp.n},), got shape {p_arr.shape}")
-    return np.array([exp.check_push(row) for row in p_arr])
-
-
-def check_record(record: bool, count: int, steps: int, n: int) -> None:
-    """Refuse `record=True` when the readings of `count` experiments would exceed `MAX_RECORD_BYTES`."""
-    if record and count * (steps + 1) * n * 16 > MAX_RECORD_BYTES:
-        gib = count * (steps + 1) * n * 16 / 2**30
-        raise ValueError(
-            f"record=True for {count} experiments of {steps} steps would hold {gib:.1f} GiB of readings "
-            f"(at most {MAX_RECORD_BYTES / 2**30:g} GiB); record fewer experiments or steps"
-        )
-
-
-class _Noise:
-    """Per-simulation noise streams, drawn a chunk at a time with simulations last.
-
-    `shape` is one step's draw: (2, n) for angle and rate readings, (n,) for
-    torques; `seed` is what `np.random.default_rng` gets for simulation i.
-    """
-
-    def __init__(self, seeds: Sequence[Any], shape: tuple[int, ...]) -> None:
-        self.rngs = [np.random.default_rng(s) for s in seeds]
-        self.shape = shape
-
-    def draw(self, rows: int, live: np.ndarray) -> np.ndarray:
-        out = np.zeros((len(self.rngs), rows, *self.shape))
-        for i in live:
-            out[i] = self.rngs[i].standard_normal((rows, *self.shape))
-        return np.moveaxis(out, 0, -1)
-
-
-def check_batch_inputs(
-    exp: Plant,
-    factors: np.ndarray,
-    pushes: np.ndarray | None,
-    seeds: Sequence[int | None] | np.ndarray | None,
-    nthread: int | None,
-    record: bool,
-) -> tuple[np.ndarray, np.ndarray, list[int | None]]:
-    """The checked inputs of a batch of N experiments, shared by both engines.
-
-    Returns:
-        factors (N, 2n - 1), pushes (N, n) and one noise seed (or None) per
-        experiment; a ValueError names any bad value.
-    """
-    cfg = exp.config
-    f_all = check_batch_factors(factors, exp.n)
-    count = f_all.shape[0]
-    p_all = check_pushes(exp, pushes, count)
-    if seeds is None:
-        seed_list = [check_seed(None, cfg.noisy)] * count
-    else:
-        if len(seeds) != count:
-            raise ValueError(f"seeds must have {count} entries (one per experiment), got {len(seeds)}")
-        seed_list = [check_seed(int(s) if isinstance(s, np.integer) else s, cfg.noisy) for s in seeds]
-    check_int("nthread", nthread, low=0, optional=True)
-    check_record(record, count, cfg.steps, exp.n)
-    return f_all, p_all, seed_list
-
-
 def run_batch(
-    exp: Plant,
+    exp: Experiment,
     factors: np.ndarray,
     *,
     pushes: np.ndarray | None = None,
@@ -156,27 +55,24 @@ def run_batch(
     Fewer than `min_batch` experiments run one by one through `Experiment.run`,
     which gives the same results to the bit: MuJoCo's `Batch` pays a fixed
     cost per step (the Python round trip and, with threads, the hand-off to
-    the pool) that only many simulations amortise. With `nthread=None` the
-    batch uses one thread below `SINGLE_THREAD_BELOW` simulations and all
-    CPUs above.
+    the pool) that only many simulations amortise. The threads are
+    `osc_env.plant.protocol.batch_threads`'s.
     """
     n, cfg = exp.n, exp.config
-    f_all, p_all, seed_list = check_batch_inputs(exp, factors, pushes, seeds, nthread, record)
+    f_all, p_all, seed_list = exp.check_batch(factors, pushes, seeds, nthread, record)
     count = f_all.shape[0]
     if count < min_batch:
         return [exp.run(f, push=p, seed=s, record=record) for f, p, s in zip(f_all, p_all, seed_list, strict=True)]
-    if nthread is None:
-        nthread = 1 if count < SINGLE_THREAD_BELOW else 0
 
-    batch = Batch(exp.model, nsim=count, nthread=int(nthread))
+    batch = Batch(exp.model, nsim=count, nthread=batch_threads(nthread, count))
     qpos, qvel, ctrl = batch.bind("qpos"), batch.bind("qvel"), batch.bind("ctrl")
     batch.reset()
     qvel[:] = p_all
 
     steps, window = cfg.steps, cfg.fall_window
     sq, sv = cfg.angle_noise, cfg.rate_noise
-    noise = _Noise(seed_list, (2, n)) if cfg.sensor_noisy else None
-    torque_noise = _Noise([[s, 1] for s in seed_list], (n,)) if cfg.torque_noise > 0 else None
+    noise = sensor_streams(cfg, seed_list, n)
+    torque_noise = torque_streams(cfg, seed_list, n)
     chunk = min(CHUNK, steps)
     # Chunk buffers laid out (step, joint, sim) so each step writes contiguous rows.
     buf_q = np.zeros((chunk, n, count))

@@ -40,16 +40,19 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numba
 import numpy as np
 
-from osc_env.chain.batch import MIN_BATCH, Plant, check_batch_inputs
+from osc_env.chain.batch import MIN_BATCH
 from osc_env.chain.dynamics import check_factors, scaled_terms
 from osc_env.plant.config import check_compiled
+from osc_env.plant.protocol import CHUNK
 from osc_env.plant.result import ExperimentResult, make_results
 
-CHUNK = 256  # steps per noise draw and per measurement chunk, as in osc_env.chain.batch
+if TYPE_CHECKING:
+    from osc_env.chain.experiment import Experiment
 MAX_VAL = 1e10  # MuJoCo's mjMAXVAL: beyond it a value is "bad" and MuJoCo warns
 PARALLEL_FROM = 8  # fewer simulations run on one thread (thread start-up outweighs the work)
 
@@ -469,7 +472,7 @@ def _advance_parallel(  # type: ignore[no-untyped-def]  # numba kernel
 def _draw(rngs: list, rows: int, shape: tuple[int, ...], alive: np.ndarray) -> np.ndarray:
     """(N, rows, *shape) standard normals: simulation i's next draws from its own stream (live ones only).
 
-    The same numbers `osc_env.chain.batch._Noise.draw` takes from the same streams.
+    The same numbers `osc_env.plant.protocol.NoiseStreams.draw` takes from the same streams.
     """
     out = np.zeros((len(rngs), rows, *shape))
     for i in np.flatnonzero(alive):
@@ -478,7 +481,7 @@ def _draw(rngs: list, rows: int, shape: tuple[int, ...], alive: np.ndarray) -> n
 
 
 def run_batch(
-    exp: Plant,
+    exp: Experiment,
     factors: np.ndarray,
     *,
     pushes: np.ndarray | None = None,
@@ -504,7 +507,7 @@ def run_batch(
     """
     cfg, n = exp.config, exp.n
     check_compiled(cfg)
-    f_all, p_all, seed_list = check_batch_inputs(exp, factors, pushes, seeds, nthread, record)
+    f_all, p_all, seed_list = exp.check_batch(factors, pushes, seeds, nthread, record)
     count = f_all.shape[0]
 
     steps = cfg.steps
@@ -632,7 +635,7 @@ def run_batch(
 
 
 def run(
-    exp: Plant,
+    exp: Experiment,
     factors: Sequence[float] | np.ndarray,
     *,
     push: Sequence[float] | np.ndarray | None = None,

@@ -5,10 +5,13 @@
    (zero-order hold) and step the plant; 4. stop at a fall (an absolute link
    angle outside the window, or a non-finite state); 5. measure each joint.
 
-`Experiment` runs without gymnasium: `run` for one factor vector (a plain
-MjData loop on Python floats, the fastest path for one), `run_batch` for many
-on `mujoco.batch.Batch` (see `osc_env.chain.batch`). Both return `ExperimentResult`
-records that agree to the bit for the same inputs.
+`Experiment` is the chain's plant of the experiment protocol
+(`osc_env.plant.protocol.PlantExperiment`) and runs without gymnasium: `run`
+for one factor vector (a plain MjData loop on Python floats, the fastest path
+for one), `run_batch` for many on `mujoco.batch.Batch` (see
+`osc_env.chain.batch`), or both on `osc_env.chain.compiled` with
+`engine="compiled"`. Both return `ExperimentResult`s that agree to the bit for
+the same inputs.
 """
 
 from __future__ import annotations
@@ -16,23 +19,25 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Sequence
+from typing import Any
 
 import mujoco
 import numpy as np
 
 from osc_env.chain.batch import run_batch
-from osc_env.chain.dynamics import Lumped, check_factors, n_factors, scalar_compensator, scaled_terms
-from osc_env.chain.robot import ChainParams, load_model, unused_stages
+from osc_env.chain.dynamics import Lumped, check_factors, scalar_compensator, scaled_terms
+from osc_env.chain.robot import ChainParams, load_model
 from osc_env.core.checks import as_finite_array
 from osc_env.core.space import FactorSpace
 from osc_env.plant.config import DEFAULT_PUSH, ExperimentConfig, check_seed
+from osc_env.plant.protocol import PlantExperiment, unused_stages
 from osc_env.plant.result import ExperimentResult, make_result, quiet_mujoco
 
 __all__ = ["DEFAULT_PUSH", "Experiment", "ExperimentConfig", "ExperimentResult", "check_seed", "quiet_mujoco"]
 
 
-class Experiment:
-    """The plant, its closed-form model and the experiment rules, built once.
+class Experiment(PlantExperiment):
+    """The planar chain, its closed-form model and the experiment rules, built once.
 
     Args:
         params: the true robot.
@@ -54,7 +59,11 @@ class Experiment:
         self.model = load_model(params, **self.config.model_options())
         c = self.config
         self.model.opt.disableflags |= unused_stages(
-            damping=c.damping, frictionloss=c.frictionloss, torque_limit=c.torque_limit
+            damping=c.damping,
+            frictionloss=c.frictionloss,
+            clamp=c.torque_limit is not None,
+            limits=False,
+            constraints=False,
         )
         self.lumped = Lumped.of(params, g=-float(self.model.opt.gravity[2]))
         if push is None:
@@ -64,17 +73,17 @@ class Experiment:
         self.data = mujoco.MjData(self.model)
 
     @property
-    def n_factors(self) -> int:
-        return n_factors(self.n)
-
-    @property
     def space(self) -> FactorSpace:
         """The factor space: 2n - 1 factors of a planar n-link chain."""
         return FactorSpace.for_chain(self.n)
 
-    def check_push(self, push: Sequence[float] | np.ndarray) -> np.ndarray:
-        """A push as a finite (n,) array of joint velocities, or a ValueError."""
-        return as_finite_array("push", push, (self.n,), what=f"{self.n} joint velocities (rad/s)")
+    def linear_frequencies(self, factors: Sequence[float] | np.ndarray) -> np.ndarray:
+        """Linear-theory modal frequencies (rad/s) about upright for the factors (`Lumped.linear_frequencies`)."""
+        return self.lumped.linear_frequencies(factors)
+
+    def true_params(self) -> dict[str, Any]:
+        """The true robot (`ChainParams.as_dict`)."""
+        return self.params.as_dict()
 
     def tip_impulse_push(self, impulse_xz: Sequence[float]) -> np.ndarray:
         """Joint velocities produced by an impulse (N s) at the tip, upright at rest.
@@ -202,21 +211,11 @@ class Experiment:
         record: bool = False,
         nthread: int | None = None,
     ) -> list[ExperimentResult]:
-        """Run N experiments at once on `mujoco.batch.Batch`.
+        """Run N experiments at once (`PlantExperiment.run_batch`) on `mujoco.batch.Batch`.
 
-        Args:
-            factors: (N, 2n - 1) one factor vector per experiment.
-            pushes: (N, n) initial joint velocities, (n,) for all, or None for
-                the default push.
-            seeds: (N,) noise seeds, one per experiment (required when noise
-                is on).
-            record: keep trajectories (memory grows with N * steps).
-            nthread: threads for the batch; None for all CPUs.
-
-        Returns:
-            N results, equal to the bit to `run` on the same inputs. With
-            `config.engine == "compiled"` the batch runs on `osc_env.chain.compiled`
-            (nthread: numba threads; None for all from 8 experiments up).
+        With `config.engine == "compiled"` the batch runs on
+        `osc_env.chain.compiled` (nthread: numba threads; None for all from
+        `compiled.PARALLEL_FROM` experiments up).
         """
         if self.config.engine == "compiled":
             from osc_env.chain import compiled

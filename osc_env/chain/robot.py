@@ -184,27 +184,6 @@ def make_model(
 """
 
 
-def unused_stages(*, damping: float = 0.0, frictionloss: float = 0.0, torque_limit: float | None = None) -> int:
-    """MuJoCo disable flags for the pipeline stages a chain with these options never uses.
-
-    The chain has no equality constraints, joint limits, springs or sensors;
-    without frictionloss it has no constraints at all, without damping no
-    damper and without a torque limit nothing to clamp. Skipping those stages
-    leaves every result bit-identical (tests/test_stages.py) and saves
-    their per-step cost. Not set in `make_model`, whose MJCF others extend
-    (the sysid baseline adds sensors).
-    """
-    d = mujoco.mjtDisableBit
-    flags = d.mjDSBL_EQUALITY | d.mjDSBL_LIMIT | d.mjDSBL_SPRING | d.mjDSBL_SENSOR
-    if frictionloss == 0:
-        flags |= d.mjDSBL_CONSTRAINT | d.mjDSBL_FRICTIONLOSS
-    if damping == 0:
-        flags |= d.mjDSBL_DAMPER
-    if torque_limit is None:
-        flags |= d.mjDSBL_CLAMPCTRL
-    return int(flags)
-
-
 def load_model(params: ChainParams, **options: float | str | None) -> mujoco.MjModel:
     """Compile `make_model(params, **options)` into an `MjModel`."""
     return mujoco.MjModel.from_xml_string(make_model(params, **options))  # type: ignore[arg-type]

@@ -2,43 +2,23 @@
 
 from __future__ import annotations
 
-import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
-import mujoco
 import numpy as np
-from gymnasium import spaces
 
 from osc_env.arm.build import load_arm_params, make_arm_model
-from osc_env.arm.experiment import FACTOR_HIGH, FACTOR_LOW, ArmExperiment
-from osc_env.core.scoring import DEFAULT_FALL_PENALTY, check_fall_penalty, reward
-from osc_env.plant.config import ExperimentConfig
+from osc_env.arm.experiment import ArmExperiment
+from osc_env.core.checks import as_real_array, check_choice, check_real
+from osc_env.core.scoring import DEFAULT_FALL_PENALTY
+from osc_env.envs.base import DEFAULTS, OscIdBaseEnv
 from osc_env.plant.result import ExperimentResult
 
-OPTIONS = (
-    "model",
-    "arm",
-    "pose",
-    "start",
-    "push",
-    "joint_limits",
-    "armature",
-    "timestep",
-    "steps",
-    "integrator",
-    "fall_window",
-    "damping",
-    "frictionloss",
-    "fall_penalty",
-    "render_mode",
-    "width",
-    "height",
-)
+__all__ = ["OscIdArmEnv"]
 
 
-class OscIdArmEnv(gym.Env):
+class OscIdArmEnv(OscIdBaseEnv):
     """Identify a serial arm's per-body mass factors by minimising its natural oscillation.
 
     ## Description
@@ -97,7 +77,16 @@ class OscIdArmEnv(gym.Env):
     the first loaded joint). q* is the `pose` option, else the model's first
     keyframe, else the arm's `upright_pose`, else found from `start` by
     damped Newton on MuJoCo's gravity torques (ValueError if none is found).
-    Nothing is random.
+    Nothing is random in the default env. With `randomize` = r > 0 each reset
+    draws a new true arm from `self.np_random`: every moving body's mass,
+    first moment and rotational inertia are scaled by independent uniform
+    draws in [1 - r, 1 + r] (its COM moves with the first moment), and q* is
+    searched again from the nominal one; the factors stay relative to the
+    drawn arm, so the optimum stays 1.0 (`info["true_params"]` reports it).
+    With noise on, each step draws the noise seed from `self.np_random`. The
+    realism options are `ExperimentConfig`'s, as for `OscIdEnv`: the
+    controller and the measurement see the noisy, delayed readings; the fall
+    rule reads the true state.
 
     ## Episode End
 
@@ -109,16 +98,23 @@ class OscIdArmEnv(gym.Env):
 
     ## Info
 
-    From `step`: `periods`, `frequency`, `below_one_period`, `amplitude`
-    (each (n,)), `fell`, `fall_step`, `steps_run`, `factors`,
-    `factor_error` (f - 1), `max_identifiable_error` (max |f - 1| over the
-    identifiable factors), `linear_frequency` (linear-theory modal
-    frequencies, rad/s, 0 for unstable and neutral modes), `identifiable`.
+    From `step`, the keys every OscId env gives: `periods`, `frequency`,
+    `below_one_period`, `amplitude` (each (n,)), `fell`, `fall_step` (an int,
+    0 when it stood), `steps_run`, `factors`, `factor_error` (f - 1),
+    `max_gravity_error` (max |f - 1| over the identifiable factors, the
+    space's gravity factors), `linear_frequency` (linear-theory modal
+    frequencies, rad/s, 0 for unstable and neutral modes), `true_params`;
+    the arm's own: `max_identifiable_error` (the same number as
+    `max_gravity_error`) and `identifiable`; with `record=True` also `qpos`
+    (readings of q - q*) and `qvel`, (T + 1, n) up to the fall. `reset`'s
+    info holds `pose` (q*) and `true_params`.
 
     ## Arguments
 
-    `gym.make("OscId-arm", model=..., **kwargs)`, or `gym.make("OscId-ur5e")`,
-    `gym.make("OscId-iiwa14")`:
+    `gym.make("OscId-arm", model=..., **options)`, or `gym.make("OscId-ur5e")`,
+    `gym.make("OscId-iiwa14")`; the defaults are `ExperimentConfig`'s
+    (`inspect.signature(OscIdArmEnv)` shows them). An unknown option is a
+    `TypeError` naming it.
 
     | Argument      | Default    | Meaning                                                     |
     |---------------|------------|-------------------------------------------------------------|
@@ -133,167 +129,115 @@ class OscIdArmEnv(gym.Env):
     | steps         | 5000       | steps per experiment                                        |
     | integrator    | "euler"    | "euler", "rk4", "implicit", "implicitfast"                  |
     | fall_window   | pi / 2     | fall when the potential energy lost exceeds a rigid tip by this angle |
+    | fall_penalty  | 100.0      | P in the fall reward                                        |
     | damping       | 0.0        | viscous joint damping (N m s / rad), replaces the model's  |
     | frictionloss  | 0.0        | Coulomb joint friction (N m), replaces the model's         |
-    | fall_penalty  | 100.0      | P in the fall reward                                        |
-    | render_mode   | None       | "rgb_array"                                                 |
+    | torque_limit  | None       | limit on every applied joint torque (N m); None: unlimited  |
+    | angle_noise   | 0.0        | std of joint-angle reading noise (rad), seeded              |
+    | rate_noise    | 0.0        | std of joint-rate reading noise (rad/s), seeded             |
+    | torque_noise  | 0.0        | std of noise on every applied torque (N m), seeded          |
+    | delay         | 0          | control delay (steps, < steps, <= 1000)                     |
+    | hysteresis    | 3.0        | crossing band in noise std                                  |
+    | engine        | "mujoco"   | "mujoco" only (the compiled engine runs planar chains)      |
+    | randomize     | 0.0        | r: each reset draws every body's mass, first moment, inertia within +-r |
+    | record        | False      | put the readings `qpos`, `qvel` ((T+1, n), up to the fall) in `step`'s info |
+    | render_mode   | None       | "rgb_array" for MuJoCo frames ("human" is refused)          |
     | width, height | 480, 480   | frame size                                                  |
 
     ## Version History
 
-    * v0: initial release (`OscId-arm`, `OscId-ur5e`, `OscId-iiwa14`).
+    * v0: initial release (`OscId-arm`, `OscId-ur5e`, `OscId-iiwa14`);
+      record, noise, delay, torque limit and randomised arms as the chain's.
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 60}
-
-    def __init__(self, **kwargs: Any) -> None:
-        unknown = sorted(set(kwargs) - set(OPTIONS))
-        if unknown:
-            raise ValueError(f"unknown option(s) {unknown}; valid options are {list(OPTIONS)}")
-        model, arm = kwargs.get("model"), kwargs.get("arm")
+    def __init__(
+        self,
+        model: str | Path | None = None,
+        *,
+        arm: str | Path | None = None,
+        pose: Sequence[float] | None = None,
+        start: Sequence[float] | None = None,
+        push: Sequence[float] | None = None,
+        joint_limits: str = "refuse",
+        armature: float | None = None,
+        timestep: float = DEFAULTS.timestep,
+        steps: int = DEFAULTS.steps,
+        integrator: str = DEFAULTS.integrator,
+        fall_window: float = DEFAULTS.fall_window,
+        fall_penalty: float = DEFAULT_FALL_PENALTY,
+        damping: float = DEFAULTS.damping,
+        frictionloss: float = DEFAULTS.frictionloss,
+        torque_limit: float | None = DEFAULTS.torque_limit,
+        angle_noise: float = DEFAULTS.angle_noise,
+        rate_noise: float = DEFAULTS.rate_noise,
+        torque_noise: float = DEFAULTS.torque_noise,
+        delay: int = DEFAULTS.delay,
+        hysteresis: float = DEFAULTS.hysteresis,
+        engine: str = DEFAULTS.engine,
+        randomize: float = 0.0,
+        record: bool = False,
+        render_mode: str | None = None,
+        width: int = 480,
+        height: int = 480,
+    ) -> None:
+        self._setup(locals())
         if (model is None) == (arm is None):
             raise ValueError("give exactly one of model (MJCF path or text) and arm (a shipped arm or JSON path)")
-        self.config = ExperimentConfig(
-            timestep=kwargs.get("timestep", 1 / 60),
-            steps=kwargs.get("steps", 5000),
-            integrator=kwargs.get("integrator", "euler"),
-            fall_window=kwargs.get("fall_window", math.pi / 2),
-            damping=kwargs.get("damping", 0.0),
-            frictionloss=kwargs.get("frictionloss", 0.0),
+        check_choice("joint_limits", joint_limits, ("refuse", "disable"))
+        # Numbers only (the length and finiteness are the arm's to check, once it is built).
+        q_pose, q_start, q_push = (
+            None if v is None else as_real_array(name, v, what="numbers, one per joint")
+            for name, v in (("pose", pose), ("start", start), ("push", push))
         )
-        pose, start = kwargs.get("pose"), kwargs.get("start")
         if arm is not None:
             params = load_arm_params(arm)
-            if pose is None and start is None:
-                pose, start = params.get("upright_pose"), params.get("upright_start")
-            armature = kwargs.get("armature")
-            model = make_arm_model(
-                params, timestep=self.config.timestep, integrator=self.config.integrator, armature=armature
-            )
+            if q_pose is None and q_start is None:
+                q_pose, q_start = params.get("upright_pose"), params.get("upright_start")
+            if armature is not None:
+                armature = check_real("armature", armature, low=0.0, unit=" kg m^2 (or None)")
+            model = make_arm_model(params, timestep=timestep, integrator=integrator, armature=armature)
             self.arm_name = str(params.get("name", arm))
         else:
-            if kwargs.get("armature") is not None:
+            if armature is not None:
                 raise ValueError("armature applies to `arm`; set it in the MJCF for `model`")
             self.arm_name = Path(str(model)).stem if not str(model).lstrip().startswith("<") else "arm"
-        self.experiment = ArmExperiment(
-            model,
-            self.config,
-            pose=pose,
-            start=start,
-            push=kwargs.get("push"),
-            joint_limits=kwargs.get("joint_limits", "refuse"),
+        self.nominal = ArmExperiment(
+            model, self.config, pose=q_pose, start=q_start, push=q_push, joint_limits=joint_limits
         )
-        self.fall_penalty = check_fall_penalty(kwargs.get("fall_penalty", DEFAULT_FALL_PENALTY))
-        render_mode = kwargs.get("render_mode")
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"unknown render_mode {render_mode!r}; choose None or 'rgb_array'")
-        self.render_mode = render_mode
-        self.width, self.height = int(kwargs.get("width", 480)), int(kwargs.get("height", 480))
-        if not (1 <= self.width <= 1024 and 1 <= self.height <= 1024):
-            raise ValueError(f"width and height must be in [1, 1024] pixels, got {self.width} x {self.height}")
+        self._set_plant(self.nominal)
+        self._make_spaces()
 
-        exp = self.experiment
-        n = exp.n
-        self.n_links = n
-        self.factor_names = list(exp.factor_names)
-        self.identifiable = exp.identifiable.copy()
-        self.loaded = exp.arm.loaded.copy()
-        self.action_space: spaces.Box = spaces.Box(FACTOR_LOW, FACTOR_HIGH, shape=(n,), dtype=np.float64)
-        dt, steps = self.config.timestep, self.config.steps
-        low = np.zeros(3 * n + 2, dtype=np.float32)
-        high = np.concatenate([np.full(n, np.pi / dt), np.full(n, steps), np.full(n, 2 * np.pi), [1.0, 1.0]]).astype(
-            np.float32
-        )
-        self.observation_space: spaces.Box = spaces.Box(low, high, dtype=np.float32)
-        self._renderer: mujoco.Renderer | None = None
-        self._qpos = exp.arm.pose.qpos.copy()
-        self.last_result: ExperimentResult | None = None
+    @property
+    def experiment(self) -> ArmExperiment:
+        """The experiment of the current true arm (`OscIdBaseEnv.experiment`)."""
+        exp = self._experiment
+        assert isinstance(exp, ArmExperiment)
+        return exp
 
-    def reset(
-        self, *, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[np.ndarray, dict[str, Any]]:
-        super().reset(seed=seed)
-        if options:
-            raise ValueError(f"reset takes no options, got {sorted(options)}")
-        self.last_result = None
-        self._qpos = self.experiment.arm.pose.qpos.copy()
-        return np.zeros(self.observation_space.shape, dtype=np.float32), {"pose": self._qpos.copy()}
+    @property
+    def identifiable(self) -> np.ndarray:
+        """(n,) bool: the factors this experiment can see (G_b != 0 at the pose)."""
+        return self.experiment.identifiable.copy()
 
-    def check_action(self, action: Any) -> np.ndarray:
-        """The action as an (n,) float64 array inside the box, or a ValueError."""
-        try:
-            a = np.asarray(action, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"action must be {self.n_links} mass factors, got {action!r}") from exc
-        if a.shape != self.action_space.shape:
-            raise ValueError(
-                f"action must have shape {self.action_space.shape} ({', '.join(self.factor_names)}), "
-                f"got shape {a.shape}"
-            )
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"action must be finite, got {a.tolist()}")
-        outside = (a < FACTOR_LOW) | (a > FACTOR_HIGH)
-        if outside.any():
-            bad = {self.factor_names[i]: float(a[i]) for i in np.flatnonzero(outside)}
-            raise ValueError(f"action outside the box [{FACTOR_LOW}, {FACTOR_HIGH}]: {bad}")
-        return a
+    @property
+    def loaded(self) -> np.ndarray:
+        """(n,) bool: the joints gravity loads at the pose (the others are neutral: they drift)."""
+        return self.experiment.arm.loaded.copy()
 
-    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        a = self.check_action(action)
-        result = self.experiment.run(a, record=self.render_mode is not None)
-        if result.qpos is not None:
-            self._qpos = self.experiment.arm.pose.qpos + result.qpos[-1]
-        self.last_result = result
-        return self.observe(result), self.score(result), True, False, self.describe(result)
+    def draw_plant(self) -> ArmExperiment:
+        """The experiment of an arm drawn around the nominal one from `self.np_random` (`ArmExperiment.drawn`)."""
+        return self.nominal.drawn(self.np_random, self.randomize)
 
-    def observe(self, result: ExperimentResult) -> np.ndarray:
-        """The observation for one result, (3n + 2,) float32, clipped to the space."""
-        survived = result.steps_run / self.config.steps if result.fell else 1.0
-        obs = np.concatenate(
-            [result.frequency, result.periods, result.amplitude, [float(result.fell), survived]]
-        ).astype(np.float32)
-        return np.clip(obs, self.observation_space.low, self.observation_space.high)
+    def rest_qpos(self) -> np.ndarray:
+        """The upright pose q*."""
+        return self.experiment.arm.pose.qpos.copy()
 
-    def score(self, result: ExperimentResult) -> float:
-        return float(reward(result, steps=self.config.steps, fall_penalty=self.fall_penalty))
+    def reset_info(self) -> dict[str, Any]:
+        return {"pose": self.rest_qpos(), **super().reset_info()}
 
-    def describe(self, result: ExperimentResult) -> dict[str, Any]:
-        """The `info` dict for one result."""
+    def plant_info(self, result: ExperimentResult) -> dict[str, Any]:
         err = result.factors - 1.0
         return {
-            "periods": result.periods,
-            "frequency": result.frequency,
-            "below_one_period": result.below_one_period,
-            "amplitude": result.amplitude,
-            "fell": bool(result.fell),
-            "fall_step": result.fall_step,
-            "steps_run": int(result.steps_run),
-            "factors": result.factors,
-            "factor_error": err,
-            "max_identifiable_error": float(np.max(np.abs(err[self.identifiable]))),
-            "linear_frequency": self.experiment.arm.linear_frequencies(result.factors),
-            "identifiable": self.identifiable.copy(),
+            "max_identifiable_error": float(np.max(np.abs(err[self.experiment.identifiable]))),
+            "identifiable": self.identifiable,
         }
-
-    def render(self) -> np.ndarray | None:
-        """A frame of the arm at the end of the last experiment (at q* before any)."""
-        if self.render_mode is None:
-            gym.logger.warn("render() called without render_mode; pass render_mode='rgb_array' to gym.make")
-            return None
-        return self.render_state(self._qpos)
-
-    def render_state(self, qpos: np.ndarray) -> np.ndarray:
-        """A (height, width, 3) uint8 frame of the arm at joint angles `qpos`."""
-        m = self.experiment.model
-        if self._renderer is None:
-            self._renderer = mujoco.Renderer(m, height=self.height, width=self.width)
-        data = mujoco.MjData(m)
-        data.qpos[:] = qpos
-        mujoco.mj_forward(m, data)
-        self._renderer.update_scene(data, camera="side" if m.ncam > 0 else -1)
-        return self._renderer.render().copy()
-
-    def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None

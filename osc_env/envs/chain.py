@@ -1,30 +1,18 @@
-"""The Gymnasium environment: one natural-oscillation experiment per episode."""
+"""The planar chain's Gymnasium environment: one natural-oscillation experiment per episode."""
 
 from __future__ import annotations
 
-import atexit
-import weakref
 from collections.abc import Sequence
-from typing import Any
 
-import gymnasium as gym
-import mujoco
 import numpy as np
-from gymnasium import spaces
 
-from osc_env.chain.dynamics import factor_names, n_factors
 from osc_env.chain.experiment import Experiment
 from osc_env.chain.robot import ChainParams
-from osc_env.core import gl as _gl
-from osc_env.core.checks import as_real_array, check_int, check_real, show
-from osc_env.core.scoring import DEFAULT_FALL_PENALTY, check_fall_penalty, max_gravity_error, reward
-from osc_env.plant.config import ExperimentConfig
-from osc_env.plant.result import ExperimentResult
+from osc_env.core.scoring import DEFAULT_FALL_PENALTY
+from osc_env.envs.base import DEFAULTS, OscIdBaseEnv
+from osc_env.plant.protocol import FACTOR_HIGH, FACTOR_LOW
 
-_CFG = ExperimentConfig()  # the one place of the experiment options' defaults
-
-FACTOR_LOW = 0.5
-FACTOR_HIGH = 2.5
+__all__ = ["FACTOR_HIGH", "FACTOR_LOW", "PAPER_NAMES", "OscIdEnv"]
 
 #: The paper's factor names, by number of links, in our action order.
 PAPER_NAMES: dict[int, list[str]] = {
@@ -33,18 +21,8 @@ PAPER_NAMES: dict[int, list[str]] = {
     3: ["f_m1", "f_m2", "f_m3", "f_m5", "f_m4"],
 }
 
-#: Renderers alive, closed at exit while the GL libraries are still loaded (OSMesa's teardown
-#: otherwise prints a ctypes traceback from `Renderer.__del__`).
-_RENDERERS: weakref.WeakSet[mujoco.Renderer] = weakref.WeakSet()
 
-
-@atexit.register
-def _close_renderers() -> None:
-    for renderer in list(_RENDERERS):
-        renderer.close()
-
-
-class OscIdEnv(gym.Env):
+class OscIdEnv(OscIdBaseEnv):
     """Identify a chain's mass factors by minimising its natural oscillation.
 
     ## Description
@@ -171,15 +149,6 @@ class OscIdEnv(gym.Env):
       delay, randomised robots).
     """
 
-    # A property, not a class attribute: `gym.make` then passes render_mode="human" to __init__,
-    # which refuses it in one line, instead of wrapping the env in HumanRendering (a pygame window
-    # that fails on first render without a display).
-    @property
-    def metadata(self) -> dict[str, Any]:  # type: ignore[override]
-        config = self.__dict__.get("config")
-        fps = 60 if config is None else max(1, round(1 / config.timestep))
-        return {"render_modes": ["rgb_array"], "render_fps": fps}
-
     def __init__(
         self,
         n_links: int = 3,
@@ -188,110 +157,69 @@ class OscIdEnv(gym.Env):
         masses: float | Sequence[float] | None = None,
         coms: float | Sequence[float] | None = None,
         inertias: float | Sequence[float] | None = None,
-        timestep: float = _CFG.timestep,
-        steps: int = _CFG.steps,
-        integrator: str = _CFG.integrator,
-        fall_window: float = _CFG.fall_window,
         push: Sequence[float] | None = None,
         tip_impulse: Sequence[float] | None = None,
+        timestep: float = DEFAULTS.timestep,
+        steps: int = DEFAULTS.steps,
+        integrator: str = DEFAULTS.integrator,
+        fall_window: float = DEFAULTS.fall_window,
         fall_penalty: float = DEFAULT_FALL_PENALTY,
-        damping: float = _CFG.damping,
-        frictionloss: float = _CFG.frictionloss,
-        torque_limit: float | None = _CFG.torque_limit,
-        angle_noise: float = _CFG.angle_noise,
-        rate_noise: float = _CFG.rate_noise,
-        torque_noise: float = _CFG.torque_noise,
-        delay: int = _CFG.delay,
-        hysteresis: float = _CFG.hysteresis,
-        engine: str = _CFG.engine,
+        damping: float = DEFAULTS.damping,
+        frictionloss: float = DEFAULTS.frictionloss,
+        torque_limit: float | None = DEFAULTS.torque_limit,
+        angle_noise: float = DEFAULTS.angle_noise,
+        rate_noise: float = DEFAULTS.rate_noise,
+        torque_noise: float = DEFAULTS.torque_noise,
+        delay: int = DEFAULTS.delay,
+        hysteresis: float = DEFAULTS.hysteresis,
+        engine: str = DEFAULTS.engine,
         randomize: float = 0.0,
         record: bool = False,
         render_mode: str | None = None,
         width: int = 480,
         height: int = 480,
     ) -> None:
+        self._setup(locals())
         self.nominal = ChainParams.make(n_links, lengths=lengths, masses=masses, coms=coms, inertias=inertias)
         self._rod_inertia = inertias is None
-        self.config = ExperimentConfig(
-            timestep=timestep,
-            steps=steps,
-            integrator=integrator,
-            fall_window=fall_window,
-            damping=damping,
-            frictionloss=frictionloss,
-            torque_limit=torque_limit,
-            angle_noise=angle_noise,
-            rate_noise=rate_noise,
-            torque_noise=torque_noise,
-            delay=delay,
-            hysteresis=hysteresis,
-            engine=engine,
-        )
-        self.fall_penalty = check_fall_penalty(fall_penalty)
-        self.randomize = check_real(
-            "randomize", randomize, low=0.0, high=0.5, high_open=True, constraint="a relative spread in [0, 0.5)"
-        )
-        if not isinstance(record, bool):
-            raise ValueError(f"record must be True or False, got {record!r}")
-        self.record = record
         self._push: Sequence[float] | None = push
         self._impulse = tip_impulse
         if self._push is not None and self._impulse is not None:
             raise ValueError("give either push or tip_impulse, not both")
-        self._renderer: mujoco.Renderer | None = None
-        self._build(self.nominal)
-        if render_mode == "human":
-            raise ValueError(
-                "unknown render_mode 'human': OscId has no on-screen viewer; choose None or 'rgb_array' "
-                "(frames of one experiment: record=True and osc_env.plotting.save_animation)"
-            )
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"unknown render_mode {show(render_mode)}; choose None or 'rgb_array'")
-        self.render_mode = render_mode
-        self.width = check_int("width", width, low=1, high=1024, unit=" pixels")
-        self.height = check_int("height", height, low=1, high=1024, unit=" pixels")
+        self._set_plant(self._plant(self.nominal))
+        self._make_spaces()
 
-        n = self.nominal.n
-        self.n_links = n
-        self.factor_names = factor_names(n)
-        self.action_space: spaces.Box = spaces.Box(FACTOR_LOW, FACTOR_HIGH, shape=(n_factors(n),), dtype=np.float64)
-        dt, steps = self.config.timestep, self.config.steps
-        low = np.zeros(3 * n + 2, dtype=np.float32)
-        high = np.concatenate(
-            [np.full(n, np.pi / dt), np.full(n, steps), np.full(n, 2 * np.pi), [1.0, 1.0]]
-        ).astype(np.float32)
-        self.observation_space: spaces.Box = spaces.Box(low, high, dtype=np.float32)
-        self.last_result: ExperimentResult | None = None
-
-    def _build(self, params: ChainParams) -> None:
-        """Make `params` the true robot: plant, model and push."""
-        self.params = params
-        self._experiment = Experiment(params, self.config, push=self._push)
+    def _plant(self, params: ChainParams) -> Experiment:
+        """The experiment of the true robot `params`, with this env's push."""
+        exp = Experiment(params, self.config, push=self._push)
         if self._impulse is not None:
-            self._experiment.push = self._experiment.tip_impulse_push(self._impulse)
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+            exp.push = exp.tip_impulse_push(self._impulse)
+        return exp
 
     @property
     def experiment(self) -> Experiment:
-        """The experiment of the current true robot (read-only; rebuilt at reset when `randomize` > 0).
+        """The experiment of the current true robot (`OscIdBaseEnv.experiment`); its `params` are the truth."""
+        exp = self._experiment
+        assert isinstance(exp, Experiment)
+        return exp
 
-        The public way to run this env's experiments without Gymnasium's
-        step: `env.unwrapped.experiment.run_batch(factors)` (the vector env,
-        `search.objective.Objective` and the command line use it). Its
-        `params` are the true robot: privileged, for scoring and baselines.
-        """
-        return self._experiment
+    @property
+    def params(self) -> ChainParams:
+        """The current true robot."""
+        return self.experiment.params
 
-    def draw_robot(self) -> ChainParams:
-        """A true robot drawn around the nominal one from `self.np_random`.
+    def draw_plant(self) -> Experiment:
+        """The experiment of a true robot drawn around the nominal one from `self.np_random`.
 
         Masses, lengths and centres of mass (as a fraction of the length) are
         each scaled by an independent uniform draw in [1 - r, 1 + r]; the
         inertias follow the rod formula m l^2 / 12 unless they were given,
         in which case they are scaled the same way.
         """
+        return self._plant(self.draw_robot())
+
+    def draw_robot(self) -> ChainParams:
+        """A true robot drawn around the nominal one from `self.np_random` (see `draw_plant`)."""
         r, nom, n = self.randomize, self.nominal, self.nominal.n
 
         def scale() -> np.ndarray:
@@ -303,107 +231,6 @@ class OscIdEnv(gym.Env):
         inertias = masses * lengths**2 / 12 if self._rod_inertia else nom.inertias * scale()
         return ChainParams.make(n, lengths=lengths, masses=masses, coms=coms, inertias=inertias)
 
-    def reset(
-        self, *, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[np.ndarray, dict[str, Any]]:
-        super().reset(seed=seed)
-        if options:
-            raise ValueError(f"reset takes no options, got {sorted(options)}")
-        self.last_result = None
-        if self.randomize > 0:
-            self._build(self.draw_robot())
-        mujoco.mj_resetData(self.experiment.model, self.experiment.data)
-        return np.zeros(self.observation_space.shape, dtype=np.float32), {"true_params": self.params.as_dict()}
-
-    def noise_seed(self, rng: np.random.Generator | None = None) -> int | None:
-        """A seed for the next experiment's noise, from `rng` (default `self.np_random`); None without noise."""
-        if not self.config.noisy:
-            return None
-        return int((self.np_random if rng is None else rng).integers(2**63 - 1))
-
-    def check_action(self, action: Any) -> np.ndarray:
-        """The action as a (2n - 1,) float64 array inside the box, or a ValueError."""
-        a = as_real_array("action", action, what=f"{self.action_space.shape[0]} mass factors")
-        if a.shape != self.action_space.shape:
-            raise ValueError(
-                f"action must have shape {self.action_space.shape} ({', '.join(self.factor_names)}), "
-                f"got shape {a.shape}"
-            )
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"action must be finite, got {show(action)}")
-        outside = (a < FACTOR_LOW) | (a > FACTOR_HIGH)
-        if outside.any():
-            bad = {self.factor_names[i]: float(a[i]) for i in np.flatnonzero(outside)}
-            raise ValueError(f"action outside the box [{FACTOR_LOW}, {FACTOR_HIGH}]: {bad}")
-        return a
-
-    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        a = self.check_action(action)
-        result = self.experiment.run(a, seed=self.noise_seed(), record=self.record)
-        self.last_result = result
-        return self.observe(result), self.score(result), True, False, self.describe(result)
-
-    def observe(self, result: ExperimentResult) -> np.ndarray:
-        """The observation for one result, (3n + 2,) float32, clipped to the space."""
-        survived = result.steps_run / self.config.steps if result.fell else 1.0
-        obs = np.concatenate(
-            [result.frequency, result.periods, result.amplitude, [float(result.fell), survived]]
-        ).astype(np.float32)
-        return np.clip(obs, self.observation_space.low, self.observation_space.high)
-
-    def score(self, result: ExperimentResult) -> float:
-        return float(reward(result, steps=self.config.steps, fall_penalty=self.fall_penalty))
-
-    def describe(self, result: ExperimentResult) -> dict[str, Any]:
-        """The `info` dict for one result."""
-        err = result.factors - 1.0
-        info: dict[str, Any] = {
-            "periods": result.periods,
-            "frequency": result.frequency,
-            "below_one_period": result.below_one_period,
-            "amplitude": result.amplitude,
-            "fell": bool(result.fell),
-            "fall_step": 0 if result.fall_step is None else int(result.fall_step),
-            "steps_run": int(result.steps_run),
-            "factors": result.factors,
-            "factor_error": err,
-            "max_gravity_error": max_gravity_error(result.factors, self.experiment.space),
-            "linear_frequency": self.experiment.lumped.linear_frequencies(result.factors),
-            "true_params": self.params.as_dict(),
-        }
-        if self.record:
-            info["qpos"], info["qvel"] = result.qpos, result.qvel
-        return info
-
-    def render(self) -> np.ndarray | None:
-        """A frame of the arm in its current state (end of the last experiment)."""
-        if self.render_mode is None:
-            gym.logger.warn("render() called without render_mode; pass render_mode='rgb_array' to gym.make")
-            return None
-        return self.render_state(self.experiment.data.qpos)
-
-    def render_state(self, qpos: np.ndarray) -> np.ndarray:
-        """A (height, width, 3) uint8 frame of the arm at joint angles `qpos`."""
-        exp = self.experiment
-        if self._renderer is None:
-            try:
-                self._renderer = mujoco.Renderer(exp.model, height=self.height, width=self.width)
-            except Exception as exc:  # FatalError, RuntimeError or ImportError from the GL backend
-                raise RuntimeError(_gl.render_error(exc)) from exc
-            _RENDERERS.add(self._renderer)
-        data = mujoco.MjData(exp.model)
-        data.qpos[:] = qpos
-        mujoco.mj_forward(exp.model, data)
-        self._renderer.update_scene(data, camera="side")
-        return self._renderer.render().copy()
-
-    def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
-
-    def __getstate__(self) -> dict[str, Any]:
-        """Pickle without the renderer (an OpenGL context); the copy opens its own on first render."""
-        state = self.__dict__.copy()
-        state["_renderer"] = None
-        return state
+    def rest_qpos(self) -> np.ndarray:
+        """Upright: every joint at 0."""
+        return np.zeros(self.nominal.n)

@@ -154,13 +154,17 @@ class OscIdSearchEnv(gym.Env):
         self.mass_spread = check_real("mass_spread", spread, low=0.0, high=1.0, high_open=True, constraint="in [0, 1)")
         self.low = as_finite_array("low", low, (n,), what=f"a number or {n} gravity factors", broadcast=True)
         self.high = as_finite_array("high", high, (n,), what=f"a number or {n} gravity factors", broadcast=True)
-        if not (np.all(np.isfinite(self.low)) and np.all(np.isfinite(self.high)) and np.all(self.low < self.high)
-                and np.all(self.low > 0)):
+        if not (
+            np.all(np.isfinite(self.low))
+            and np.all(np.isfinite(self.high))
+            and np.all(self.low < self.high)
+            and np.all(self.low > 0)
+        ):
             raise ValueError(f"need 0 < low < high, finite, got low={self.low.tolist()} high={self.high.tolist()}")
-        self.fall_cost = check_real("fall_cost", fall_cost, low=0.0,
-                                    constraint="a non-negative finite number")
-        self.error_floor = check_real("error_floor", error_floor, low=0.0, low_open=True,
-                                      constraint="a positive finite number")
+        self.fall_cost = check_real("fall_cost", fall_cost, low=0.0, constraint="a non-negative finite number")
+        self.error_floor = check_real(
+            "error_floor", error_floor, low=0.0, low_open=True, constraint="a positive finite number"
+        )
         self.config = ExperimentConfig(timestep=timestep, steps=steps)
         self.nominal = ChainParams.make(n)
         self.nominal_lumped = Lumped.of(self.nominal)

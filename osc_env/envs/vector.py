@@ -1,9 +1,11 @@
 """N OscId envs as one `gymnasium.vector.VectorEnv`, stepped by the batched engine.
 
-`gym.make_vec("OscId-3dof", num_envs=N)` builds this through the ids'
+`gym.make_vec("OscId-3dof", num_envs=N)` (or any OscId id with one experiment
+per episode: the chains and the arms) builds this through the ids'
 `vector_entry_point`, and it is the recommended route: one `step(actions)`
-runs all N experiments in a single `Experiment.run_batch` call, and the N
-results equal those of N single envs to the bit, noise included.
+runs all N experiments in a single `run_batch` call of the plant
+(`osc_env.plant.protocol.PlantExperiment`), and the N results equal those of
+N single envs to the bit, noise included.
 
 Seeds follow Gymnasium's vector convention: `reset(seed=s)` seeds sub-env i
 with s + i, `reset(seed=[s0, s1, ...])` each with its own, `reset()` each
@@ -33,7 +35,8 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from osc_env.core.checks import as_real_array, check_int, is_integer
-from osc_env.envs.chain import OscIdEnv
+from osc_env.envs.base import OscIdBaseEnv
+from osc_env.plant.protocol import check_record
 
 #: The most sub-envs (each holds an observation and an action row, and one simulation of the batch).
 MAX_ENVS = 65536
@@ -43,18 +46,29 @@ _RAGGED = ("qpos", "qvel")
 
 
 class OscIdVectorEnv(VectorEnv):
-    """`num_envs` copies of `OscIdEnv(**kwargs)` run as one batch.
+    """`num_envs` copies of `env_class(**kwargs)` run as one batch.
 
     Args:
         num_envs: number of parallel envs (>= 1).
-        nthread: threads for the batched engine (None: all CPUs).
-        **kwargs: the options of `OscIdEnv` (see its docstring).
+        env_class: the single env, `OscIdEnv` (None, the default) or `OscIdArmEnv`.
+        nthread: threads for the batched engine (None: one below
+            `osc_env.plant.protocol.SINGLE_THREAD_BELOW` envs, all CPUs from there).
+        **kwargs: the options of the single env (see its docstring); checked
+            by it, so an unknown one is a TypeError.
     """
 
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
 
-    def __init__(self, num_envs: int = 1, *, nthread: int | None = None, **kwargs: Any) -> None:
+    def __init__(
+        self,
+        num_envs: int = 1,
+        *,
+        env_class: type[OscIdBaseEnv] | None = None,
+        nthread: int | None = None,
+        **kwargs: Any,
+    ) -> None:
         check_int("num_envs", num_envs, low=1, high=MAX_ENVS)
+        check_int("nthread", nthread, low=0, optional=True)
         if kwargs.get("render_mode") is not None:
             raise ValueError("the vector env does not render; make a single env with render_mode='rgb_array'")
         if kwargs.get("randomize"):
@@ -62,7 +76,13 @@ class OscIdVectorEnv(VectorEnv):
                 "randomize draws one robot per env, which one batched plant cannot hold; "
                 "use gym.make_vec(..., vectorization_mode='sync') for randomised robots"
             )
-        self.env = OscIdEnv(**kwargs)
+        if env_class is None:
+            from osc_env.envs.chain import OscIdEnv
+
+            env_class = OscIdEnv
+        self.env = env_class(**kwargs)
+        # Refused now, not at the first step: the readings of all the envs at the peak of one batch.
+        check_record(self.env.record, int(num_envs), self.env.config.steps, self.env.n_links)
         self.num_envs = int(num_envs)
         self.nthread = nthread
         self.single_action_space = self.env.action_space
@@ -71,7 +91,7 @@ class OscIdVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.render_mode = None
         self._rngs: list[np.random.Generator] | None = None
-        self._reset_info: dict[str, Any] = {"true_params": self.env.params.as_dict()}
+        self._reset_info: dict[str, Any] = self.env.reset_info()
 
     def reset(
         self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
@@ -124,8 +144,15 @@ class OscIdVectorEnv(VectorEnv):
 
 
 def make_vector(num_envs: int = 1, **kwargs: Any) -> OscIdVectorEnv:
-    """The `vector_entry_point` of the OscId ids."""
+    """The `vector_entry_point` of the chain ids."""
     return OscIdVectorEnv(num_envs, **kwargs)
 
 
-__all__ = ["OscIdVectorEnv", "make_vector"]
+def make_arm_vector(num_envs: int = 1, **kwargs: Any) -> OscIdVectorEnv:
+    """The `vector_entry_point` of the arm ids."""
+    from osc_env.envs.arm import OscIdArmEnv
+
+    return OscIdVectorEnv(num_envs, env_class=OscIdArmEnv, **kwargs)
+
+
+__all__ = ["OscIdVectorEnv", "make_arm_vector", "make_vector"]
