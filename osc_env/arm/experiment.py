@@ -266,19 +266,12 @@ class ArmExperiment(PlantExperiment):
         model = draw_inertials(self.source, self.arm.body_ids, rng, r)
         return ArmExperiment(model, self.config, start=self.arm.pose.qpos, **self._options)  # type: ignore[arg-type]
 
-    def run_batch(
-        self,
-        factors: np.ndarray,
-        *,
-        pushes: np.ndarray | None = None,
-        seeds: Sequence[int | None] | np.ndarray | None = None,
-        record: bool = False,
-        nthread: int | None = None,
+    def run_checked(
+        self, factors: np.ndarray, pushes: np.ndarray, seeds: list[int | None], record: bool, nthread: int | None
     ) -> list[ExperimentResult]:
-        """Run N experiments at once (`PlantExperiment.run_batch`): factors (N, n), one per body in
-        `factor_names` order. Per-joint arrays are (n,); `qpos` holds the readings of q - q*."""
-        f_all, p_all, seed_list = self.check_batch(factors, pushes, seeds, nthread, record)
-        return _run(self, f_all, p_all, seed_list, bool(record), batch_threads(nthread, len(f_all)))
+        """N experiments at once (see `PlantExperiment.run_batch`): factors (N, n), one per body in `factor_names`
+        order. Per-joint arrays are (n,); `qpos` holds the readings of q - q*."""
+        return _run(self, factors, pushes, seeds, record, batch_threads(nthread, len(factors)))
 
 
 class _Readings:

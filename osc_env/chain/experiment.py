@@ -202,21 +202,11 @@ class Experiment(PlantExperiment):
         traj = (qs[: last + 1], vs[: last + 1]) if record else (None, None)
         return make_result(meter.results(), 0, f, p, fall_step, steps, *traj)
 
-    def run_batch(
-        self,
-        factors: np.ndarray,
-        *,
-        pushes: np.ndarray | None = None,
-        seeds: Sequence[int | None] | np.ndarray | None = None,
-        record: bool = False,
-        nthread: int | None = None,
+    def run_checked(
+        self, factors: np.ndarray, pushes: np.ndarray, seeds: list[int | None], record: bool, nthread: int | None
     ) -> list[ExperimentResult]:
-        """Run N experiments at once (`PlantExperiment.run_batch`) on `mujoco.batch.Batch`.
-
-        With `config.engine == "compiled"` the batch runs on
-        `osc_env.chain.compiled` (nthread: numba threads; None for all from
-        `compiled.PARALLEL_FROM` experiments up).
-        """
+        """N experiments on `mujoco.batch.Batch` (`osc_env.chain.batch`), or with `config.engine == "compiled"` on
+        `osc_env.chain.compiled` (nthread: numba threads; None for all from `compiled.PARALLEL_FROM` up)."""
         if self.config.engine == "compiled":
             from osc_env.chain import compiled
 

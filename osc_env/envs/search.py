@@ -13,7 +13,7 @@ from gymnasium import spaces
 from osc_env.chain.dynamics import Lumped, n_factors
 from osc_env.chain.experiment import Experiment
 from osc_env.chain.robot import MAX_LINKS, ChainParams
-from osc_env.core.checks import as_finite_array, check_int, check_real
+from osc_env.core.checks import as_finite_array, check_int, check_real, show
 from osc_env.plant.config import ExperimentConfig
 from osc_env.plant.result import ExperimentResult
 
@@ -146,7 +146,11 @@ class OscIdSearchEnv(gym.Env):
         timestep: float = _CFG.timestep,
         fall_cost: float = 0.5,
         error_floor: float = 1e-4,
+        render_mode: str | None = None,
     ) -> None:
+        if render_mode is not None:
+            raise ValueError(f"unknown render_mode {show(render_mode)}: a search session renders nothing; choose None")
+        self.render_mode = None
         self.n_links = n = check_int("n_links", n_links, low=1, high=MAX_LINKS)
         k = session_length
         self.session_length = check_int("session_length", k, low=1, high=MAX_SESSION)

@@ -146,8 +146,9 @@ class PlantExperiment(abc.ABC):
 
     Attributes a plant sets: `n` (joints), `config` (`ExperimentConfig`),
     `model` (the true `MjModel`), `push` ((n,) default initial joint
-    velocities). It defines `space`, `run_batch`, `linear_frequencies` and
-    `true_params`; `run` defaults to a batch of one.
+    velocities). It defines `space`, `run_checked` (the batch on checked
+    inputs), `linear_frequencies` and `true_params`; `run_batch` checks the
+    inputs and `run` defaults to a batch of one.
     """
 
     n: int
@@ -178,7 +179,6 @@ class PlantExperiment(abc.ABC):
     def true_params(self) -> dict[str, Any]:
         """The true plant's parameters as plain numbers (privileged: for scoring and reports)."""
 
-    @abc.abstractmethod
     def run_batch(
         self,
         factors: np.ndarray,
@@ -199,12 +199,21 @@ class PlantExperiment(abc.ABC):
             record: keep the readings `qpos`, `qvel` ((T + 1, n) up to the
                 fall); refused when the run would peak above
                 `MAX_RECORD_BYTES`.
-            nthread: threads (0: all CPUs); None for one below
-                `SINGLE_THREAD_BELOW` experiments and all CPUs from there.
+            nthread: threads (0: all CPUs); None for the plant's choice (one
+                below `SINGLE_THREAD_BELOW` experiments and all CPUs from
+                there, `batch_threads`).
 
         Returns:
             N results, each equal to the bit to `run` on the same inputs.
         """
+        f_all, p_all, seed_list = self.check_batch(factors, pushes, seeds, nthread, record)
+        return self.run_checked(f_all, p_all, seed_list, bool(record), nthread)
+
+    @abc.abstractmethod
+    def run_checked(
+        self, factors: np.ndarray, pushes: np.ndarray, seeds: list[int | None], record: bool, nthread: int | None
+    ) -> list[ExperimentResult]:
+        """`run_batch` on inputs `check_batch` has checked: factors (N, dim), pushes (N, n), N seeds."""
 
     def run(
         self,
