@@ -225,15 +225,16 @@ def test_fall_rule_is_the_potential_energy_of_a_rigid_tip_by_the_window() -> Non
         assert r.fell and abs(r.fall_step - expected) <= 1.0, (window, r.fall_step, expected)
 
 
-def test_newton_finds_the_iiwa_pose_and_refuses_a_hanging_one() -> None:
+def test_least_squares_finds_the_iiwa_pose_and_retries_a_hanging_start() -> None:
     params = load_arm_params("iiwa14")
     m = load_mjcf(make_arm_model(params))
     arm = ArmModel(m, start=np.zeros(7))
-    assert arm.pose.source.startswith("newton")
+    assert arm.pose.source.startswith("least squares from start")
     np.testing.assert_allclose(arm.pose.qpos, [0, 0, 0.02195, 0, 0.00481, 0, 0], atol=5e-5)
-    assert arm.pose.residual < 1e-9
-    with pytest.raises(ValueError, match="not upright"):
-        ArmModel(load_mjcf(make_arm_model(params)), start=np.array([0, math.pi, 0, 0, 0, 0, 0.0]))
+    assert arm.pose.residual <= 1e-12 * arm.gravity_scale()
+    hanging = ArmModel(load_mjcf(make_arm_model(params)), start=np.array([0, math.pi, 0, 0, 0, 0, 0.0]))
+    assert hanging.pose.source.startswith("least squares from zeros")  # the hanging start was tried first
+    np.testing.assert_allclose(hanging.pose.qpos, arm.pose.qpos, atol=1e-9)
 
 
 def test_joint_limits_that_exclude_the_pose_are_refused_or_disabled() -> None:

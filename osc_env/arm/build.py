@@ -9,10 +9,12 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-import mujoco
 import numpy as np
 
+from osc_env.arm.load import load_mjcf
 from osc_env.chain.robot import GRAVITY, INTEGRATORS
+
+__all__ = ["SHIPPED_ARMS", "load_arm_params", "load_mjcf", "make_arm_model"]
 
 #: Arms shipped in `osc_env/arm/data/` (published parameters, see each file's "source").
 SHIPPED_ARMS = ("ur5e", "iiwa14")
@@ -180,20 +182,3 @@ def make_arm_model(
   <actuator>{motors}</actuator>
 </mujoco>
 """
-
-
-def load_mjcf(model: str | Path | mujoco.MjModel) -> mujoco.MjModel:
-    """An `MjModel` from an MJCF path, an MJCF string, or a model (returned as is)."""
-    if isinstance(model, mujoco.MjModel):
-        return model
-    text = str(model)
-    try:
-        if text.lstrip().startswith("<"):
-            return mujoco.MjModel.from_xml_string(text)
-        if not Path(text).is_file():
-            raise ValueError(f"model must be an MJCF file path or MJCF text, got {text[:80]!r}")
-        return mujoco.MjModel.from_xml_path(text)
-    except (ValueError, TypeError) as exc:
-        if "model must be" in str(exc):
-            raise
-        raise ValueError(f"MuJoCo could not compile the model: {str(exc).splitlines()[0]}") from exc

@@ -26,37 +26,47 @@ fall, so this experiment cannot see it (`ArmModel.identifiable`).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
-#: Relative size of ||G_b|| (to the largest body's) below which body b counts as unseen.
-IDENTIFIABLE_RTOL = 1e-6
+from osc_env.arm.load import MAX_JOINTS, describe
+from osc_env.arm.pose import Pose, check_angles, find_upright
+from osc_env.plant.config import ExperimentConfig
+
+__all__ = ["ArmModel", "Pose", "check_serial_hinge_chain", "resolution"]
 
 
-@dataclass(frozen=True)
-class Pose:
-    """An upright equilibrium: where the arm stands and how it was found."""
+def resolution(horizon: float) -> float:
+    """The smallest frequency change (rad/s) an experiment of `horizon` seconds resolves: a quarter period.
 
-    qpos: np.ndarray
-    residual: float  # max |gravity torque| there (N m)
-    source: str  # "given", "keyframe" or "newton (k iterations)"
+    The meter counts quarter-period events, omega = pi J / (2 t_J)
+    (`osc_env.plant.measure`), so one event more or less over the horizon T
+    moves the estimate by pi / (2 T): 0.019 rad/s at the defaults (5000 steps
+    of 1/60 s).
+    """
+    return math.pi / (2.0 * horizon)
 
 
 class ArmModel:
     """A compiled arm checked as a serial chain of hinges, with its factors, pose and gravity stiffness.
 
     Args:
-        model: the `MjModel` (its inertial values are the truth).
-        pose: the upright equilibrium (n,) if known, or None to take the
-            model's first keyframe if it has one, else to search from `start`.
-        start: (n,) a start pose for the Newton search (default zeros).
+        model: the `MjModel` (its inertial values are the truth), e.g. from
+            `osc_env.arm.load.load_mjcf`.
+        pose: the upright equilibrium (n,) if known (checked to 1e-8 of the
+            arm's gravity scale), or None to find it (`osc_env.arm.pose`: from
+            `start`, the model's first keyframe, zeros, and the arm
+            stretched up, in that order).
+        start: (n,) the first start of the pose search.
         joint_limits: "refuse" (default): a pose outside a limited joint's
             range raises ValueError; "disable": joint limits are switched off
             in the model (the `limit` disable flag), so the arm can stand
             wherever gravity balances it.
+        horizon: the experiment's length (s), for `identifiable` and `loaded`
+            (default: `ExperimentConfig()`'s).
 
     Attributes:
         n: joints (= factors).
@@ -65,10 +75,15 @@ class ArmModel:
         joint_names: the joints' names.
         pose: the `Pose`.
         G: (n, n, n) gravity-torque Jacobians G_b at the pose.
-        identifiable: (n,) bool, G_b != 0 (relative to the largest).
+        reach: (n,) the frequency (rad/s) body b's gravity stiffness alone
+            gives at factor 2 (its weight doubled): sqrt of the largest
+            |eigenvalue| of M^-1 G_b.
+        identifiable: (n,) bool, reach >= `resolution(horizon)`: a body whose
+            gravity stiffness moves the frequency by less than the experiment
+            resolves over its horizon cannot be seen, whatever its round-off.
         loaded: (n,) bool, joints on which gravity acts as a spring at the
-            pose (diagonal of sum_b G_b nonzero); the others are neutral: they
-            drift, they do not oscillate.
+            pose: |H_jj| / M_jj >= resolution^2, H = sum_b G_b; the others
+            are neutral: they drift, they do not oscillate.
         pivot: the first loaded joint (the default push goes there).
     """
 
@@ -79,6 +94,7 @@ class ArmModel:
         pose: Sequence[float] | np.ndarray | None = None,
         start: Sequence[float] | np.ndarray | None = None,
         joint_limits: str = "refuse",
+        horizon: float | None = None,
     ) -> None:
         self.model = model
         self.n = n = check_serial_hinge_chain(model)
@@ -92,21 +108,29 @@ class ArmModel:
         if joint_limits == "disable":
             model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_LIMIT)
         self.limits_active = joint_limits == "refuse" and bool(model.jnt_limited.any())
+        if horizon is None:
+            cfg = ExperimentConfig()
+            horizon = cfg.steps * cfg.timestep
+        if not (math.isfinite(horizon) and horizon > 0):
+            raise ValueError(f"horizon must be a positive number of seconds, got {horizon!r}")
         self.data = mujoco.MjData(model)
-        if pose is not None:
-            q = self._check_q(pose, "pose")
-            self.pose = Pose(q, self._residual(q), "given")
-        elif model.nkey > 0:
-            q = np.array(model.key_qpos[0])
-            self.pose = Pose(q, self._residual(q), "keyframe")
-        else:
-            self.pose = self.find_pose(np.zeros(n) if start is None else self._check_q(start, "start"))
         scale = self.gravity_scale()
-        if not self.pose.residual <= 1e-8 * scale:
-            raise ValueError(
-                f"the pose {self.pose.qpos.tolist()} ({self.pose.source}) is not an equilibrium: gravity torque "
-                f"{self.pose.residual:.3g} N m (more than 1e-8 of the arm's {scale:.3g} N m scale)"
-            )
+        if pose is not None:
+            q = check_angles(pose, n, "pose")
+            self.pose = Pose(q, self._residual(q), "given")
+            if not self.pose.residual <= 1e-8 * scale:
+                raise ValueError(
+                    f"the pose {q.tolist()} is not an equilibrium: gravity torque {self.pose.residual:.3g} N m "
+                    f"(more than 1e-8 of the arm's {scale:.3g} N m scale)"
+                )
+        else:
+            starts: list[tuple[str, np.ndarray | None]] = []
+            if start is not None:
+                starts.append(("start", check_angles(start, n, "start")))
+            if model.nkey > 0:
+                starts.append(("keyframe", check_angles(model.key_qpos[0], n, "the model's keyframe")))
+            starts += [("zeros", np.zeros(n)), ("stretched up", None)]
+            self.pose = find_upright(self, starts)
         if self.limits_active:
             lo, hi = model.jnt_range[:, 0], model.jnt_range[:, 1]
             outside = model.jnt_limited.astype(bool) & ((self.pose.qpos < lo) | (self.pose.qpos > hi))
@@ -117,22 +141,23 @@ class ArmModel:
                     f"range [{lo[j]:.6g}, {hi[j]:.6g}]; pass joint_limits='disable' to run without joint limits"
                 )
         self.G = self.gravity_jacobians(self.pose.qpos)
-        norms = np.linalg.norm(self.G.reshape(n, -1), axis=1)
-        self.identifiable = norms > IDENTIFIABLE_RTOL * norms.max()
+        floor = resolution(horizon)
+        M = self.mass_matrix()
+        Li = np.linalg.inv(np.linalg.cholesky(M))
+        self.reach = np.array([np.sqrt(np.max(np.abs(np.linalg.eigvalsh(Li @ g @ Li.T)))) for g in self.G])
+        self.identifiable = self.reach >= floor
         if not self.identifiable.any():
-            raise ValueError("no body's gravity torque changes about this pose: nothing to identify")
-        stiff = np.abs(np.diagonal(self.G.sum(axis=0)))
-        self.loaded = stiff > IDENTIFIABLE_RTOL * stiff.max()
+            raise ValueError(
+                f"no body's gravity stiffness moves the frequency by the {floor:.3g} rad/s this experiment resolves "
+                f"(largest: {self.reach.max():.3g} rad/s at factor 2): nothing to identify about this pose"
+            )
+        self.loaded = np.abs(np.diagonal(self.G.sum(axis=0))) / np.diagonal(M) >= floor**2
+        if not self.loaded.any():
+            raise ValueError("gravity loads no joint at this pose as a spring: nothing oscillates")
         self.pivot = int(np.flatnonzero(self.loaded)[0])
 
-    def _check_q(self, q: Sequence[float] | np.ndarray, what: str) -> np.ndarray:
-        try:
-            arr = np.asarray(q, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"{what} must be {self.n} joint angles (rad), got {q!r}") from exc
-        if arr.shape != (self.n,) or not np.all(np.isfinite(arr)):
-            raise ValueError(f"{what} must be {self.n} finite joint angles (rad), got {q!r}")
-        return arr
+    def _residual(self, q: np.ndarray) -> float:
+        return float(np.max(np.abs(self.gravity_torque(q))))
 
     def gravity_torque(self, q: np.ndarray) -> np.ndarray:
         """MuJoCo's gravity torques (qfrc_bias at zero velocity), (n,)."""
@@ -141,9 +166,6 @@ class ArmModel:
         d.qvel[:] = 0.0
         mujoco.mj_forward(self.model, d)
         return np.array(d.qfrc_bias)
-
-    def _residual(self, q: np.ndarray) -> float:
-        return float(np.max(np.abs(self.gravity_torque(q))))
 
     def gravity_scale(self) -> float:
         """sum_b m_b g r_b: the gravity torque the arm's moving bodies can reach (N m), for tolerances."""
@@ -160,69 +182,22 @@ class ArmModel:
         Body b's gravity torque is tau_b = m_b g dz_b/dq (its COM height z_b),
         so G_b[i, j] = m_b g d2 z_b / dq_i dq_j with, for joints i <= j <= b
         (axis a, anchor o, COM p, world frame),
-        d2 p / dq_i dq_j = a_i x (a_j x (p - o_j)).
+        d2 p / dq_i dq_j = a_i x (a_j x (p - o_j)); all at once in numpy.
         """
         m, d, n = self.model, self.data, self.n
         d.qpos[:] = q
         mujoco.mj_kinematics(m, d)
         g = -float(m.opt.gravity[2])
         axes, anchors = np.array(d.xaxis[:n]), np.array(d.xanchor[:n])
-        out = np.zeros((n, n, n))
-        for k, b in enumerate(self.body_ids):
-            p = d.xipos[b]
-            for i in range(k + 1):
-                for j in range(i, k + 1):
-                    h = np.cross(axes[i], np.cross(axes[j], p - anchors[j]))[2]
-                    out[k, i, j] = out[k, j, i] = m.body_mass[b] * g * h
-        return out
-
-    def find_pose(self, start: np.ndarray, *, iterations: int = 50) -> Pose:
-        """The upright equilibrium nearest `start`: damped Newton on MuJoCo's gravity torques.
-
-        Each step solves (H^T H + lambda I) dq = -H^T tau with H = sum_b G_b,
-        the exact gravity Hessian (singular at upright along neutral joints,
-        hence the damping lambda = 1e-9 of its largest entry squared), and halves
-        the step until the residual decreases; it stops at round-off (1e-15 of
-        the arm's gravity scale sum_b m_b g r_b) or when the residual no longer
-        falls. Raises ValueError if the
-        residual does not reach 1e-12 of the arm's gravity scale, or if the
-        equilibrium found is not upright (no unstable direction, or the moving
-        bodies' mass centre below the first joint: the arm hangs).
-        """
-        q = np.array(start, dtype=float)
-        scale = self.gravity_scale()
-        tau = self.gravity_torque(q)
-        res = float(np.max(np.abs(tau)))
-        it = 0
-        # Iterate until the residual reaches round-off or stops falling.
-        for it in range(1, iterations + 1):  # noqa: B007
-            if res <= 1e-15 * scale:
-                break
-            H = self.gravity_jacobians(q).sum(axis=0)
-            lam = 1e-9 * float(np.max(np.abs(H))) ** 2 + 1e-300
-            dq = -np.linalg.solve(H.T @ H + lam * np.eye(self.n), H.T @ tau)
-            step, trial = 1.0, tau
-            for _ in range(30):
-                trial = self.gravity_torque(q + step * dq)
-                if np.max(np.abs(trial)) < res:
-                    break
-                step /= 2
-            else:
-                break
-            q, tau = q + step * dq, trial
-            res = float(np.max(np.abs(tau)))
-        if not res <= 1e-12 * scale:
-            raise ValueError(
-                f"no upright equilibrium found from {start.tolist()}: after Newton's method the gravity torque is "
-                f"still {res:.3g} N m at {q.tolist()}; give the pose or a better start"
-            )
-        H = self.gravity_jacobians(q).sum(axis=0)
-        if np.linalg.eigvalsh(H).min() >= -1e-9 * scale or not self.stands_up(q):
-            raise ValueError(
-                f"the equilibrium found from {start.tolist()} at {q.tolist()} is not upright (the arm hangs: no "
-                "unstable direction, or its mass centre below the first joint); give a start nearer the upright pose"
-            )
-        return Pose(q, res, f"newton ({it} iterations)")
+        p = d.xipos[self.body_ids]  # (n, 3): body k's COM
+        c = np.cross(axes[None, :, :], p[:, None, :] - anchors[None, :, :])  # (k, j, 3): a_j x (p_k - o_j)
+        # z of a_i x c[k, j] = a_i,x c_y - a_i,y c_x, (k, i, j)
+        h = axes[None, :, None, 0] * c[:, None, :, 1] - axes[None, :, None, 1] * c[:, None, :, 0]
+        i, j = np.arange(n)[:, None], np.arange(n)[None, :]
+        k = np.arange(n)[:, None, None]
+        upper = np.where((i <= j) & (j <= k), h, 0.0)
+        out = upper + np.transpose(upper, (0, 2, 1)) * (i != j)
+        return out * (m.body_mass[self.body_ids] * g)[:, None, None]
 
     def stands_up(self, q: np.ndarray) -> bool:
         """Whether the moving bodies' mass centre is above the first joint's anchor at q."""
@@ -260,19 +235,31 @@ class ArmModel:
         """Linear-theory modal frequencies (rad/s) for the factors, ascending; 0 for unstable or neutral modes."""
         return np.sqrt(np.maximum(self.linear_modes(factors)[0], 0.0))
 
+    def linear_growth(self, factors: np.ndarray) -> np.ndarray:
+        """Every linear mode's growth rate (1/s) at the factors, in `linear_modes` order: sqrt(-omega^2), 0 if stable.
+
+        The closed loop about q* is M qddot = sum_b (f_b - 1) G_b (q - q*); a mode with omega^2 < 0 grows as
+        exp(sqrt(-omega^2) t). On a planar chain every mode is stable for all factors above 1; on 3D arms some
+        stay unstable (docs/method.md section 12).
+        """
+        return np.sqrt(np.maximum(-self.linear_modes(factors)[0], 0.0))
+
 
 def check_serial_hinge_chain(model: mujoco.MjModel) -> int:
     """The number of joints n of a serial chain of hinges (joint k on body k of the chain), or a ValueError.
 
     Bodies welded to the world (a fixed base) are allowed; every other body
-    must carry exactly one hinge and be the child of the previous one.
+    must carry exactly one hinge and be the child of the previous one (what
+    `osc_env.arm.load.load_mjcf` makes of a shipped model).
     """
     if model.njnt == 0:
         raise ValueError("the model has no joints: need a serial chain of hinge joints")
+    if model.njnt > MAX_JOINTS:
+        raise ValueError(f"the arm has {model.njnt} joints; at most {MAX_JOINTS} are supported (see MAX_JOINTS)")
     bad = [j for j in range(model.njnt) if model.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE]
     if bad:
-        name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, bad[0])
-        raise ValueError(f"joint {name!r} is not a hinge: only serial chains of hinge joints are supported")
+        what = describe(model, mujoco.mjtObj.mjOBJ_JOINT, bad[0], "joint")
+        raise ValueError(f"{what} is not a hinge: only serial chains of hinge joints are supported")
     n = model.njnt
     bodies = [int(model.jnt_bodyid[j]) for j in range(n)]
     if len(set(bodies)) != n:
@@ -280,14 +267,20 @@ def check_serial_hinge_chain(model: mujoco.MjModel) -> int:
     for k, b in enumerate(bodies):
         parent = int(model.body_parentid[b])
         if k > 0 and parent != bodies[k - 1]:
-            name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, b)
-            raise ValueError(f"body {name!r} is not the child of the previous jointed body: not a serial chain")
+            what = describe(model, mujoco.mjtObj.mjOBJ_BODY, b, "body")
+            raise ValueError(
+                f"{what} is not the child of the previous jointed body: not a serial chain (load the MJCF path or "
+                "text with osc_env.arm.load.load_mjcf, which fuses jointless bodies and takes lock=[...] for branches)"
+            )
         if model.body_dofadr[b] != k:
             raise ValueError("joints must be ordered from the base outward (dof k on the k-th body)")
     for b in range(1, model.nbody):
         if b not in bodies and model.body_weldid[b] != 0:
-            name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, b)
-            raise ValueError(f"body {name!r} has no joint but moves with the chain: merge it into its parent")
+            what = describe(model, mujoco.mjtObj.mjOBJ_BODY, b, "body")
+            raise ValueError(
+                f"{what} has no joint but moves with the chain: load the MJCF path or text with "
+                "osc_env.arm.load.load_mjcf, which fuses it into its parent"
+            )
     g = np.asarray(model.opt.gravity)
     if not (g[0] == 0.0 and g[1] == 0.0 and g[2] < 0.0):
         raise ValueError(f"gravity must point along -z, got {g.tolist()}")

@@ -1,0 +1,169 @@
+"""The upright equilibrium of a serial arm: least squares on MuJoCo's gravity torques from documented starts.
+
+docs/method.md section 10. The pose q* solves tau(q) = 0, tau the gravity
+torque (MuJoCo's `qfrc_bias` at rest), whose exact Jacobian is the gravity
+Hessian H = sum_b G_b (`ArmModel.gravity_jacobians`). scipy's
+`least_squares` with the exact Jacobian solves it by Levenberg-Marquardt
+(MINPACK: it stays near the start along neutral joints, where H is
+singular; the trust-region method stalled at 1e-12 relative on a 1e-6 kg
+body), or, where that leaves a joint's range, by the trust-region method
+inside the ranges, polished by Levenberg-Marquardt to 1e-12 of the arm's gravity scale
+sum_b m_b g r_b where an equilibrium exists. Angles are then wrapped into the
+joint's range, or into (-pi, pi] for an unlimited joint. An equilibrium is
+upright if gravity has an unstable direction there and the moving bodies'
+mass centre is above the first joint (else the arm hangs), and it must lie
+inside the ranges of limited joints while limits are on.
+
+Starts, in order, until one gives an upright equilibrium (the error lists
+each one and what it gave):
+
+1. the user's `start`, if given;
+2. the model's first keyframe, if it has one;
+3. zeros (q = 0);
+4. the arm stretched up along gravity: the nearest maximum of the moving
+   bodies' COM heights sum_b m_b z_b(q) from zeros (inverse kinematics on
+   the COM heights by L-BFGS-B, its gradient being tau, inside the joint
+   ranges while limits are on). A maximum of the height is an equilibrium
+   with every direction unstable or neutral: the arm pointing up.
+
+A start that already balances to 1e-12 is taken as it is.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+from scipy.optimize import least_squares, minimize
+
+if TYPE_CHECKING:
+    from osc_env.arm.model import ArmModel
+
+#: A pose or start more than this many whole turns from zero is refused (no arm needs it; 1e15 rad is a typo).
+TURNS = 2
+#: The residual |tau| a solved pose reaches, relative to the arm's gravity scale.
+SOLVED = 1e-12
+
+
+@dataclass(frozen=True)
+class Pose:
+    """An upright equilibrium: where the arm stands and how it was found."""
+
+    qpos: np.ndarray
+    residual: float  # max |gravity torque| there (N m)
+    source: str  # "given", "keyframe", or "least squares from <start> (k evaluations)"
+
+
+def check_angles(q: object, n: int, what: str) -> np.ndarray:
+    """`q` as n finite joint angles within `TURNS` turns, or a ValueError naming it."""
+    try:
+        arr = np.asarray(q, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{what} must be {n} joint angles (rad), got {q!r}") from exc
+    if arr.shape != (n,) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"{what} must be {n} finite joint angles (rad), got {q!r}")
+    if np.any(np.abs(arr) > 2 * math.pi * TURNS):
+        raise ValueError(
+            f"{what} must be within {TURNS} turns of zero (|q| <= {2 * math.pi * TURNS:.4g} rad), got {q!r}"
+        )
+    return arr
+
+
+def wrap(q: np.ndarray, lo: np.ndarray, hi: np.ndarray, limited: np.ndarray) -> np.ndarray:
+    """Each angle into (-pi, pi], then, for a limited joint outside its range, the whole turn that brings it inside."""
+    out = np.pi - np.mod(np.pi - np.asarray(q, dtype=float), 2 * np.pi)
+    for j in np.flatnonzero(limited):
+        if not lo[j] <= out[j] <= hi[j]:
+            for k in (1, -1, 2, -2):
+                if lo[j] <= out[j] + 2 * np.pi * k <= hi[j]:
+                    out[j] += 2 * np.pi * k
+                    break
+    return out
+
+
+def _bounds(arm: ArmModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    m = arm.model
+    limited = m.jnt_limited.astype(bool) & arm.limits_active
+    lo = np.where(limited, m.jnt_range[:, 0], -np.inf)
+    hi = np.where(limited, m.jnt_range[:, 1], np.inf)
+    return lo, hi, limited
+
+
+def stretched(arm: ArmModel) -> np.ndarray:
+    """The arm stretched up along gravity: the nearest maximum of sum_b m_b g z_b from zeros (module docstring)."""
+    lo, hi, limited = _bounds(arm)
+    scale = arm.gravity_scale()
+    d, ids = arm.data, arm.body_ids
+    masses = arm.model.body_mass[ids]
+    g = -float(arm.model.opt.gravity[2])
+
+    def minus_height(q: np.ndarray) -> tuple[float, np.ndarray]:
+        tau = arm.gravity_torque(q)  # runs the kinematics of q too
+        return -g * float(masses @ d.xipos[ids, 2]) / scale, -tau / scale
+
+    x0 = np.clip(np.zeros(arm.n), lo, hi)
+    bounds = [(float(a), float(b)) if lim else (None, None) for a, b, lim in zip(lo, hi, limited, strict=True)]
+    res = minimize(minus_height, x0, jac=True, method="L-BFGS-B", bounds=bounds, options={"gtol": 1e-14, "ftol": 0})
+    return np.asarray(res.x)
+
+
+def find_upright(arm: ArmModel, starts: list[tuple[str, np.ndarray | None]]) -> Pose:
+    """The first upright equilibrium reached from `starts` ((label, q) pairs; q None: `stretched`), or a ValueError."""
+    lo, hi, limited = _bounds(arm)
+    scale = arm.gravity_scale()
+    tried = []
+    for label, start in starts:
+        q0 = stretched(arm) if start is None else np.asarray(start, dtype=float)
+        res0 = float(np.max(np.abs(arm.gravity_torque(q0))))
+        if res0 <= SOLVED * scale:
+            q, res, source = q0, res0, label
+        else:
+            q, nfev = _solve(arm, q0, lo, hi)
+            res = float(np.max(np.abs(arm.gravity_torque(q))))
+            source = f"least squares from {label} ({nfev} evaluations)"
+        shown = np.array2string(q, precision=5, separator=", ")
+        if not res <= SOLVED * scale:
+            tried.append(f"{label}: stopped at {shown} with gravity torque {res:.3g} N m")
+        elif not upright(arm, q, scale):
+            tried.append(f"{label}: reached {shown}, where the arm hangs")
+        elif limited.any() and np.any((q < lo) | (q > hi)):
+            j = int(np.flatnonzero((q < lo) | (q > hi))[0])
+            tried.append(
+                f"{label}: reached {shown}, which puts joint {arm.joint_names[j]!r} outside its range "
+                f"[{lo[j]:.6g}, {hi[j]:.6g}]"
+            )
+        else:
+            return Pose(q, res, source)
+    raise ValueError(
+        "no upright equilibrium found (tried "
+        + "; ".join(tried)
+        + "); give pose=, or start= near the upright pose"
+        + (", or joint_limits='disable'" if limited.any() else "")
+    )
+
+
+def _solve(arm: ArmModel, q0: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, int]:
+    """tau(q) = 0 near q0: Levenberg-Marquardt; if that leaves a joint's range, the trust-region method inside the
+    ranges first, then Levenberg-Marquardt to round-off from there."""
+
+    def jac(q: np.ndarray) -> np.ndarray:
+        return arm.gravity_jacobians(q).sum(axis=0)
+
+    tol = {"xtol": 1e-15, "ftol": 1e-15, "gtol": 1e-15, "max_nfev": 100 * arm.n}
+    free = least_squares(arm.gravity_torque, q0, jac=jac, method="lm", **tol)
+    limited = np.isfinite(lo) | np.isfinite(hi)
+    q = wrap(free.x, lo, hi, limited)
+    if not np.any((q < lo) | (q > hi)):
+        return q, int(free.nfev)
+    inside = np.clip(q0, np.nextafter(lo, np.inf), np.nextafter(hi, -np.inf))
+    first = least_squares(arm.gravity_torque, inside, jac=jac, method="trf", bounds=(lo, hi), **tol)
+    polish = least_squares(arm.gravity_torque, first.x, jac=jac, method="lm", **tol)
+    return wrap(polish.x, lo, hi, limited), int(free.nfev + first.nfev + polish.nfev)
+
+
+def upright(arm: ArmModel, q: np.ndarray, scale: float) -> bool:
+    """Gravity has an unstable direction at q and the moving bodies' mass centre is above the first joint."""
+    H = arm.gravity_jacobians(q).sum(axis=0)
+    return bool(np.linalg.eigvalsh(H).min() < -1e-9 * scale) and arm.stands_up(q)
