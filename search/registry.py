@@ -11,6 +11,7 @@ same way; `register(name)` adds a class defined at run time (a decorator).
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import inspect
 from collections.abc import Callable, Iterator, Mapping
 from typing import Any, TypeVar
@@ -34,6 +35,15 @@ ENTRY_POINTS: dict[str, str] = {
 
 #: Names whose modules need an optional extra, and the extra.
 EXTRAS: dict[str, str] = {"least-squares": "ls", "mujoco-sysid": "sysid", "rl-ppo": "rl", "rl-sac": "rl"}
+
+#: The modules each extra installs (found without importing them: `importlib.util.find_spec`).
+#: `sysid` is MuJoCo's own `mujoco[sysid]` extra, whose modules `mujoco.sysid` imports.
+EXTRA_MODULES: dict[str, tuple[str, ...]] = {
+    "ls": ("cvxpy",),
+    "rl": ("stable_baselines3", "torch"),
+    "sysid": ("absl", "jinja2", "plotly", "tabulate", "yaml"),
+    "ray": ("ray",),
+}
 
 _loaded: dict[str, type[Searcher]] = {}
 
@@ -65,6 +75,26 @@ def names() -> list[str]:
     return list(dict.fromkeys([*ENTRY_POINTS, *_loaded]))
 
 
+def install_hint(extra: str) -> str:
+    """The pip command that installs the project's optional `extra`."""
+    return f"pip install 'oscid[{extra}]'"
+
+
+def missing_extra(name: str) -> str:
+    """Why the strategy `name` cannot run here, in one line naming the pip extra, or "" when it can.
+
+    Looks the extra's modules up without importing them, so it is cheap enough
+    to ask before a benchmark starts.
+    """
+    extra = EXTRAS.get(name)
+    if extra is None:
+        return ""
+    absent = [m for m in EXTRA_MODULES[extra] if importlib.util.find_spec(m) is None]
+    if not absent:
+        return ""
+    return f"strategy {name!r} needs the extra {extra!r}: {install_hint(extra)} (missing: {', '.join(absent)})"
+
+
 def load(name: str) -> type[Searcher]:
     """The class registered as `name`, importing its module on first use.
 
@@ -76,6 +106,9 @@ def load(name: str) -> type[Searcher]:
         return _loaded[name]
     if name not in ENTRY_POINTS:
         raise ValueError(f"unknown strategy {name!r}; choose one of {sorted(names())}")
+    why = missing_extra(name)
+    if why:
+        raise ImportError(why)
     module, _, attr = ENTRY_POINTS[name].partition(":")
     cls = getattr(importlib.import_module(module), attr)
     if not (isinstance(cls, type) and issubclass(cls, Searcher)):

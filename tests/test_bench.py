@@ -188,8 +188,26 @@ def test_a_trace_of_one_point_is_drawn_with_a_marker(tmp_path: Path, monkeypatch
 
     monkeypatch.setattr(matplotlib.axes.Axes, "plot", spy)
     out = tmp_path / "b.csv"
-    assert main(["--strategies", "random", "--envs", "OscId-1dof", "--seeds", "1", "--budget", "1", "--quiet",
-                 "--env-option", "steps=300", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "--strategies",
+                "random",
+                "--envs",
+                "OscId-1dof",
+                "--seeds",
+                "1",
+                "--budget",
+                "1",
+                "--quiet",
+                "--env-option",
+                "steps=300",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     single = [kw for n, kw in drawn if n == 1]
     assert single and all(kw.get("marker") == "o" for kw in single), drawn
 
@@ -319,3 +337,63 @@ def test_an_estimate_answer_is_not_reported_as_fallen() -> None:
     assert record.falls == 0
     assert record.best_fell is False
     assert record.max_gravity_error < 1e-9
+
+
+def test_a_failed_run_is_retried_by_a_rerun(tmp_path, capsys) -> None:
+    """A failed run is never "done": the rerun runs it again, replaces its row and says how many it retried."""
+    from search.base import Strategy
+    from search.bench import main as bench
+    from search.registry import STRATEGIES, register
+
+    if "fails-while-told" not in STRATEGIES:
+
+        @register("fails-while-told")
+        class FailsWhileTold(Strategy):
+            fail = True
+
+            def _propose(self):
+                if type(self).fail:
+                    raise RuntimeError("not yet")
+                return (self.low + self.high) / 2
+
+    cls = STRATEGIES["fails-while-told"]
+    out = tmp_path / "r.csv"
+    argv = ["--envs", "OscId-1dof", "--strategies", "random,fails-while-told", "--seeds", "1", "--budget", "2"]
+    argv += ["--workers", "1", "--out", str(out), "--env-option", "steps=200", "--no-plots"]
+    cls.fail = True
+    try:
+        assert bench(argv) == 0
+        first = {r["strategy"]: r for r in csv.DictReader(out.open())}
+        assert first["fails-while-told"]["error"] == "RuntimeError: not yet"
+        assert "2 runs, 0 already done, 0 retried after failing" in capsys.readouterr().out
+        cls.fail = False
+        assert bench(argv) == 0
+    finally:
+        cls.fail = True
+    rows = list(csv.DictReader(out.open()))
+    assert len(rows) == 2  # the failed row was replaced, not kept beside the new one
+    second = {r["strategy"]: r for r in rows}
+    assert second["fails-while-told"]["error"] == "" and float(second["fails-while-told"]["max_gravity_error"]) < 1
+    assert second["random"] == first["random"]  # the finished run was not rerun
+    assert "2 runs, 1 already done, 1 retried after failing" in capsys.readouterr().out
+
+
+def test_a_strategy_whose_extra_is_missing_is_refused_before_anything_runs(tmp_path, monkeypatch, capsys) -> None:
+    """One line naming the pip extra, exit code 2, nothing written (the extra's module looked up, not imported)."""
+    from search import registry
+    from search.bench import main as bench
+
+    monkeypatch.setitem(registry.EXTRA_MODULES, "ls", ("no_such_module_for_the_test",))
+    out = tmp_path / "x.csv"
+    argv = ["--envs", "OscId-1dof", "--strategies", "random,least-squares", "--seeds", "1", "--budget", "2"]
+    assert bench([*argv, "--out", str(out)]) == 2
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert lines == [
+        "oscid bench: error: strategy 'least-squares' needs the extra 'ls': pip install 'oscid[ls]' "
+        "(missing: no_such_module_for_the_test)"
+    ]
+    assert captured.out == "" and list(tmp_path.iterdir()) == []
+    monkeypatch.delitem(registry._loaded, "least-squares", raising=False)
+    with pytest.raises(ImportError, match=r"needs the extra 'ls': pip install 'oscid\[ls\]'"):
+        registry.load("least-squares")  # a library user gets the same line

@@ -54,7 +54,7 @@ class OscIdVectorEnv(VectorEnv):
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
 
     def __init__(self, num_envs: int = 1, *, nthread: int | None = None, **kwargs: Any) -> None:
-        check_int("num_envs", num_envs, low=1, high=MAX_ENVS)
+        num_envs = check_int("num_envs", num_envs, low=1, high=MAX_ENVS)
         if kwargs.get("render_mode") is not None:
             raise ValueError("the vector env does not render; make a single env with render_mode='rgb_array'")
         if kwargs.get("randomize"):
@@ -64,7 +64,7 @@ class OscIdVectorEnv(VectorEnv):
             )
         self.env = OscIdEnv(**kwargs)
         self.num_envs = int(num_envs)
-        self.nthread = nthread
+        self.nthread = check_int("nthread", nthread, low=0, optional=True)
         self.single_action_space = self.env.action_space
         self.single_observation_space = self.env.observation_space
         self.action_space = batch_space(self.single_action_space, self.num_envs)

@@ -82,20 +82,33 @@ class ExperimentConfig:
     engine: str = "mujoco"
 
     def __post_init__(self) -> None:
-        check_real("timestep", self.timestep, low=0.0, low_open=True, unit=" s")
-        check_int("steps", self.steps, low=1, high=MAX_STEPS)
+        # Each number is kept as the Python int or float its check returns: a numpy scalar
+        # (np.uint8(255) steps) would overflow in later arithmetic (steps + 1).
+        def keep(name: str, value: object) -> None:
+            object.__setattr__(self, name, value)
+
+        keep("timestep", check_real("timestep", self.timestep, low=0.0, low_open=True, unit=" s"))
+        keep("steps", check_int("steps", self.steps, low=1, high=MAX_STEPS))
         if not isinstance(self.integrator, str) or self.integrator not in INTEGRATORS:
             raise ValueError(f"unknown integrator {self.integrator!r}; choose one of {sorted(INTEGRATORS)}")
-        check_real("fall_window", self.fall_window, low=0.0, low_open=True, high=math.pi, constraint="in (0, pi] rad")
-        check_real("damping", self.damping, low=0.0, unit=" N m s/rad")
-        check_real("frictionloss", self.frictionloss, low=0.0, unit=" N m")
+        keep(
+            "fall_window",
+            check_real(
+                "fall_window", self.fall_window, low=0.0, low_open=True, high=math.pi, constraint="in (0, pi] rad"
+            ),
+        )
+        keep("damping", check_real("damping", self.damping, low=0.0, unit=" N m s/rad"))
+        keep("frictionloss", check_real("frictionloss", self.frictionloss, low=0.0, unit=" N m"))
         if self.torque_limit is not None:
-            check_real("torque_limit", self.torque_limit, low=0.0, low_open=True, unit=" N m (or None)")
-        check_real("angle_noise", self.angle_noise, low=0.0, unit=" rad")
-        check_real("rate_noise", self.rate_noise, low=0.0, unit=" rad/s")
-        check_real("torque_noise", self.torque_noise, low=0.0, unit=" N m")
-        check_int("delay", self.delay, low=0, high=min(MAX_DELAY, int(self.steps) - 1), unit=" steps")
-        check_real("hysteresis", self.hysteresis, low=0.0, unit=" noise standard deviations")
+            keep(
+                "torque_limit",
+                check_real("torque_limit", self.torque_limit, low=0.0, low_open=True, unit=" N m (or None)"),
+            )
+        keep("angle_noise", check_real("angle_noise", self.angle_noise, low=0.0, unit=" rad"))
+        keep("rate_noise", check_real("rate_noise", self.rate_noise, low=0.0, unit=" rad/s"))
+        keep("torque_noise", check_real("torque_noise", self.torque_noise, low=0.0, unit=" N m"))
+        keep("delay", check_int("delay", self.delay, low=0, high=min(MAX_DELAY, self.steps - 1), unit=" steps"))
+        keep("hysteresis", check_real("hysteresis", self.hysteresis, low=0.0, unit=" noise standard deviations"))
         if not isinstance(self.engine, str) or self.engine not in ENGINES:
             raise ValueError(f"unknown engine {show(self.engine)}; choose one of {list(ENGINES)}")
         if self.engine == "compiled":

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import math
 import os
 import sys
@@ -29,7 +30,7 @@ from search.bench.store import (
     sidecar_paths,
     write_canonical,
 )
-from search.registry import STRATEGIES, load, names
+from search.registry import STRATEGIES, install_hint, load, missing_extra, names
 
 DEFAULT_STRATEGIES = ("grid", "bisection", "cmaes", "random", "response-fit", "secant", "least-squares")
 DEFAULT_ENVS = ("OscId-1dof", "OscId-2dof", "OscId-3dof")
@@ -173,10 +174,15 @@ def _plan(args: argparse.Namespace) -> _Plan:
     for s in strategies:
         if s not in STRATEGIES:
             raise BenchError(f"unknown strategy {s!r}; choose from {', '.join(sorted(names()))}")
+        why = missing_extra(s)
+        if why:
+            others = [t for t in strategies if t in STRATEGIES and not missing_extra(t)]
+            hint = f"; or leave it out: --strategies {','.join(others)}" if args.strategies is None and others else ""
+            raise BenchError(why + hint)
         try:
             load(s)
         except ImportError as exc:
-            raise BenchError(f"strategy {s!r} needs an optional extra that is not installed: {exc}") from exc
+            raise BenchError(f"strategy {s!r} cannot be imported: {' '.join(str(exc).split())}") from exc
     if not 1 <= args.seeds <= MAX_SEEDS:
         raise BenchError(f"--seeds must be in [1, {MAX_SEEDS}], got {args.seeds}")
     if not 1 <= args.budget <= MAX_BUDGET:
@@ -263,7 +269,9 @@ def _execute(args: argparse.Namespace, plan: _Plan) -> int:
     traces = {k: v for k, v in traces.items() if k in rows}
     # Start from a clean file: drops a torn line and widens the header if needed.
     write_canonical(out, header, rows, traces, envs=plan.envs, strategies=plan.strategies)
-    todo = [s for s in plan.specs if s.key not in rows]
+    # A failed run is never done: it runs again (its old row is replaced when the new one lands).
+    todo = [s for s in plan.specs if s.key not in rows or rows[s.key].failed]
+    retried = sum(1 for s in todo if s.key in rows)
     skipped = len(plan.specs) - len(todo)
     writer = ResultsWriter(out, header)
     workers = args.workers or os.cpu_count() or 1
@@ -280,10 +288,6 @@ def _execute(args: argparse.Namespace, plan: _Plan) -> int:
     try:
         if todo:
             if args.backend == "ray":
-                try:
-                    import ray  # noqa: F401
-                except ImportError as exc:
-                    raise BenchError("--backend ray needs the optional extra: pip install 'oscid[ray]'") from exc
                 run_ray(todo, workers, args.ray_address, on_done)
             else:
                 run_local(todo, workers, on_done)
@@ -292,12 +296,17 @@ def _execute(args: argparse.Namespace, plan: _Plan) -> int:
     write_canonical(out, header, rows, traces, envs=plan.envs, strategies=plan.strategies)
     wanted = {s.key for s in plan.specs}
     mine = [rows[k] for k in sorted(wanted, key=lambda k: order(k, {}, {})) if k in rows]
-    _report(args, plan, mine, traces, skipped)
+    _report(args, plan, mine, traces, skipped, retried)
     return 0
 
 
 def _report(
-    args: argparse.Namespace, plan: _Plan, mine: list[RunRecord], traces: dict[Key, list[float]], skipped: int
+    args: argparse.Namespace,
+    plan: _Plan,
+    mine: list[RunRecord],
+    traces: dict[Key, list[float]],
+    skipped: int,
+    retried: int,
 ) -> None:
     """Write the markdown table and the figures next to the CSV; print the table and the failed runs."""
     out = plan.out
@@ -318,8 +327,8 @@ def _report(
     if not args.quiet:
         print(table)
         print(
-            f"wrote {out} ({len(mine)} runs, {skipped} already done), {paths['md'].name}"
-            + ("" if args.no_plots else f", {paths['error_png'].name}, {paths['ecdf_png'].name}")
+            f"wrote {out} ({len(mine)} runs, {skipped} already done, {retried} retried after failing), "
+            f"{paths['md'].name}" + ("" if args.no_plots else f", {paths['error_png'].name}, {paths['ecdf_png'].name}")
         )
     for r in mine:
         if r.failed:
@@ -329,10 +338,8 @@ def _report(
 
 def _check_ray(address: str | None) -> None:
     """Fail within a bounded time when `--ray-address` cannot be reached (Ray itself waits minutes)."""
-    try:
-        import ray  # noqa: F401
-    except ImportError as exc:
-        raise BenchError("--backend ray needs the optional extra: pip install 'oscid[ray]'") from exc
+    if importlib.util.find_spec("ray") is None:
+        raise BenchError(f"--backend ray needs the extra 'ray': {install_hint('ray')}")
     if address is None or address in ("auto", "local"):
         return
     import socket

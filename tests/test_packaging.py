@@ -1,0 +1,37 @@
+"""pyproject.toml against the tree: the package list, the base dependencies and the extras the code names."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+tomllib = pytest.importorskip("tomllib")
+
+ROOT = Path(__file__).resolve().parents[1]
+PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())
+
+
+def test_the_package_list_is_every_package_in_the_tree() -> None:
+    """Listed explicitly (discovery warned about the data folders); a new subpackage must be added to it."""
+    found = sorted(
+        ".".join(p.parent.relative_to(ROOT).parts)
+        for top in ("osc_env", "oscid", "search", "baselines")
+        for p in (ROOT / top).rglob("__init__.py")
+    )
+    assert sorted(PYPROJECT["tool"]["setuptools"]["packages"]) == found
+
+
+def test_the_default_strategies_need_only_the_base_install() -> None:
+    """scipy (response-fit, the objective's kinematics) is a base dependency; each extra the registry names exists."""
+    from search import registry
+    from search.bench.cli import DEFAULT_STRATEGIES
+
+    base = {re.split(r"[<>=\[ ;]", d)[0].lower() for d in PYPROJECT["project"]["dependencies"]}
+    assert "scipy" in base
+    extras = PYPROJECT["project"]["optional-dependencies"]
+    assert set(registry.EXTRAS.values()) | {"ray"} <= set(extras)
+    assert set(registry.EXTRA_MODULES) == set(registry.EXTRAS.values()) | {"ray"}
+    needing = [s for s in DEFAULT_STRATEGIES if s in registry.EXTRAS]
+    assert needing == ["least-squares"]  # the one default refused, by name, on the base install
