@@ -105,11 +105,11 @@ def test_every_readme_command_has_a_test() -> None:
     found = commands()
     untested, gone = sorted(set(found) - FAST - SLOW), sorted((FAST | SLOW) - set(found))
     assert not untested and not gone, {"untested": untested, "gone": gone}
-    assert len(python_blocks()) == 2
+    assert len(python_blocks()) == 3
 
 
 # Block 1 renders and writes a 60-frame GIF (about 10 s): under -m slow, to keep the default suite under 3 minutes.
-@pytest.mark.parametrize("index", [0, pytest.param(1, marks=pytest.mark.slow)])
+@pytest.mark.parametrize("index", [0, pytest.param(1, marks=pytest.mark.slow), 2])
 def test_python_block_runs_as_written(index: int, tmp_path: Path) -> None:
     code = python_blocks()[index]
     proc = subprocess.run(
@@ -120,6 +120,8 @@ def test_python_block_runs_as_written(index: int, tmp_path: Path) -> None:
         standing, fallen = proc.stdout.strip().splitlines()
         reward, fall_step = fallen.split()
         assert float(reward) == pytest.approx(-100 * (2 - int(fall_step) / 5000)), fallen
+    elif index == 2:  # the arm that hangs at q = 0 stands up from the stretched-up start
+        assert proc.stdout.startswith("least squares from stretched up") and "[3.141593, 0.0]" in proc.stdout
     else:
         assert (tmp_path / "run.gif").stat().st_size > 1000 and (tmp_path / "run.png").stat().st_size > 10_000
 

@@ -23,8 +23,10 @@ each one and what it gave):
 4. the arm stretched up along gravity: the nearest maximum of the moving
    bodies' COM heights sum_b m_b z_b(q) from zeros (inverse kinematics on
    the COM heights by L-BFGS-B, its gradient being tau, inside the joint
-   ranges while limits are on). A maximum of the height is an equilibrium
-   with every direction unstable or neutral: the arm pointing up.
+   ranges while limits are on; where zeros is itself an equilibrium, a
+   hanging arm, the climb starts 0.5 rad along the direction in which the
+   height rises fastest). A maximum of the height is an equilibrium with
+   every direction unstable or neutral: the arm pointing up.
 
 A start that already balances to 1e-12 is taken as it is.
 """
@@ -104,6 +106,12 @@ def stretched(arm: ArmModel) -> np.ndarray:
         return -g * float(masses @ d.xipos[ids, 2]) / scale, -tau / scale
 
     x0 = np.clip(np.zeros(arm.n), lo, hi)
+    if np.max(np.abs(arm.gravity_torque(x0))) <= 1e-9 * scale:
+        # An equilibrium already (a hanging arm): no gradient to climb. Nudge along the direction in which the
+        # height rises fastest, the largest eigenvalue's vector of the gravity Hessian, signed towards positive.
+        lam, vec = np.linalg.eigh(arm.gravity_jacobians(x0).sum(axis=0))
+        e = vec[:, -1] * np.sign(vec[np.argmax(np.abs(vec[:, -1])), -1])
+        x0 = np.clip(x0 + 0.5 * e, lo, hi) if lam[-1] > 0 else x0
     bounds = [(float(a), float(b)) if lim else (None, None) for a, b, lim in zip(lo, hi, limited, strict=True)]
     res = minimize(minus_height, x0, jac=True, method="L-BFGS-B", bounds=bounds, options={"gtol": 1e-14, "ftol": 0})
     return np.asarray(res.x)
