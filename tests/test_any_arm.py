@@ -269,3 +269,24 @@ def test_the_test_arm_stands_at_1_falls_at_0_99_and_grows_at_1_01(arm_path: Path
     np.testing.assert_allclose(growth, np.sqrt(np.maximum(-lam, 0)))
     # K(0.99) = -K(1.01): below 1 every spring turns over into a growing mode of the same rate
     np.testing.assert_allclose(np.sort(exp.arm.linear_growth(np.full(3, 0.99))), np.sort(np.sqrt(np.maximum(lam, 0))))
+
+
+def test_parameter_files_name_a_missing_field_and_their_names_are_escaped() -> None:
+    import copy
+
+    from osc_env.arm.build import load_arm_params, make_arm_model
+
+    params = copy.deepcopy(load_arm_params("ur5e"))
+    del params["bodies"][3]["pos"]
+    with pytest.raises(ValueError, match=r"^arm parameters: body 3 \('wrist_1_link'\) has no field 'pos'"):
+        make_arm_model(params)
+    params = copy.deepcopy(load_arm_params("ur5e"))
+    params["bodies"][3]["parent"] = "nowhere"
+    with pytest.raises(ValueError, match="parent 'nowhere', which is neither 'base' nor a body"):
+        make_arm_model(params)
+    params = copy.deepcopy(load_arm_params("ur5e"))
+    odd = 'fore<arm> "link" & co'
+    params["bodies"][2]["name"] = params["bodies"][3]["parent"] = odd
+    params["bodies"][2]["joint"]["name"] = "elbow's <joint>"
+    m = load_mjcf(make_arm_model(params))
+    assert m.body(3).name == odd and m.joint(2).name == "elbow's <joint>"

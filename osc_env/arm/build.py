@@ -8,6 +8,7 @@ from collections.abc import Sequence
 from importlib import resources
 from pathlib import Path
 from typing import Any
+from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
@@ -45,6 +46,31 @@ def load_arm_params(name: str | Path) -> dict[str, Any]:
     if not isinstance(params, dict) or not isinstance(params.get("bodies"), list) or not params["bodies"]:
         raise ValueError(f"arm parameters {name!r} need a non-empty 'bodies' list")
     return params
+
+
+#: The fields every body of a parameter file needs (`com` defaults to the origin, `quat` to identity).
+BODY_FIELDS = ("name", "pos", "joint", "mass", "diag")
+
+
+def _check_fields(params: dict[str, Any]) -> None:
+    """One line naming the first missing field of a parameter file, instead of a KeyError deep in the builder."""
+    for k, b in enumerate(params.get("bodies") or []):
+        where = f"body {k}" + (f" ({b['name']!r})" if isinstance(b, dict) and "name" in b else "")
+        if not isinstance(b, dict):
+            raise ValueError(f"arm parameters: {where} must be an object with fields {list(BODY_FIELDS)}, got {b!r}")
+        missing = [f for f in BODY_FIELDS if f not in b]
+        if missing:
+            raise ValueError(f"arm parameters: {where} has no field {missing[0]!r} (needs {list(BODY_FIELDS)})")
+        joint = b["joint"]
+        if not isinstance(joint, dict) or "name" not in joint or "axis" not in joint:
+            raise ValueError(f"arm parameters: {where}'s joint needs the fields 'name' and 'axis', got {joint!r}")
+        if not isinstance(joint["name"], str) or not joint["name"]:
+            raise ValueError(f"arm parameters: {where}'s joint name must be a non-empty string, got {joint['name']!r}")
+    base = params.get("base")
+    if base is not None:
+        missing = [f for f in ("name", "mass", "diag") if not isinstance(base, dict) or f not in base]
+        if missing:
+            raise ValueError(f"arm parameters: the base has no field {missing[0]!r} (needs name, mass, diag)")
 
 
 def _vec(values: Sequence[float] | np.ndarray, n: int, what: str) -> str:
@@ -102,6 +128,7 @@ def make_arm_model(
             raise ValueError(f"{what} must be a non-negative finite number, got {value!r}")
     if torque_limit is not None and not (math.isfinite(torque_limit) and torque_limit > 0):
         raise ValueError(f"torque_limit must be a positive finite number of N m or None, got {torque_limit!r}")
+    _check_fields(params)
     bodies = params["bodies"]
     base = params.get("base")
     names = [b.get("name") for b in bodies]
@@ -111,13 +138,13 @@ def make_arm_model(
     root = base["name"] if base else "world"
     for b in bodies:
         children.setdefault(b.get("parent", root), []).append(b)
+    known = {root, *names}
+    for b in bodies:
+        if b.get("parent", root) not in known:
+            raise ValueError(f"body {b['name']!r} has parent {b.get('parent')!r}, which is neither {root!r} nor a body")
     for parent, kids in children.items():
         if len(kids) > 1:
             raise ValueError(f"body {parent!r} has several children {[k['name'] for k in kids]}: only serial chains")
-
-    def reach(b: dict[str, Any]) -> float:
-        kids = children.get(b["name"], [])
-        return float(np.linalg.norm(kids[0]["pos"])) if kids else 0.1
 
     radius = 0.04 * max(1e-3, sum(float(np.linalg.norm(b["pos"])) for b in bodies) / len(bodies)) / 0.2
     radius = min(max(radius, 0.01), 0.06)
@@ -140,9 +167,10 @@ def make_arm_model(
         seg = f'<geom type="capsule" fromto="0 0 0 {end}" size="{radius!r}" rgba="{rgba}"/>' if kids else ""
         inner = "".join(body_xml(k, depth + 1) for k in kids)
         return (
-            f'<body name="{b["name"]}" pos="{_vec(b["pos"], 3, what + " pos")}" '
+            f'<body name={quoteattr(b["name"])} pos="{_vec(b["pos"], 3, what + " pos")}" '
             f'quat="{_vec(b.get("quat", [1, 0, 0, 0]), 4, what + " quat")}">'
-            f'<joint name="{joint["name"]}" type="hinge" axis="{_vec(joint["axis"], 3, what + " axis")}"{rng}/>'
+            f'<joint name={quoteattr(joint["name"])} type="hinge" '
+            f'axis="{_vec(joint["axis"], 3, what + " axis")}"{rng}/>'
             f"{_inertial(b, what)}{seg}"
             f'<geom type="sphere" pos="{_vec(b.get("com", [0, 0, 0]), 3, what + " com")}" '
             f'size="{1.3 * radius!r}" rgba="{rgba}"/>'
@@ -155,16 +183,16 @@ def make_arm_model(
     chain = body_xml(first[0], 0)
     if base:
         chain = (
-            f'<body name="{base["name"]}" quat="{_vec(base.get("quat", [1, 0, 0, 0]), 4, "base quat")}">'
+            f'<body name={quoteattr(base["name"])} quat="{_vec(base.get("quat", [1, 0, 0, 0]), 4, "base quat")}">'
             f"{_inertial(base, 'base')}"
             f'<geom type="cylinder" size="{2.2 * radius!r} {radius!r}" pos="0 0 {radius!r}" rgba="0.3 0.3 0.3 1"/>'
             f"{chain}</body>"
         )
     joints = [b["joint"]["name"] for b in bodies]
     limit = "" if torque_limit is None else f' ctrllimited="true" ctrlrange="{-torque_limit!r} {torque_limit!r}"'
-    motors = "".join(f'<motor name="{j}_motor" joint="{j}" gear="1"{limit}/>' for j in joints)
+    motors = "".join(f'<motor name={quoteattr(j + "_motor")} joint={quoteattr(j)} gear="1"{limit}/>' for j in joints)
     mj_name = {"euler": "Euler", "rk4": "RK4", "implicit": "implicit", "implicitfast": "implicitfast"}
-    return f"""<mujoco model="{params.get("name", "arm")}">
+    return f"""<mujoco model={quoteattr(str(params.get("name", "arm")))}>
   <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>
   <option timestep="{timestep!r}" integrator="{mj_name[integrator]}" gravity="0 0 {-GRAVITY!r}">
     <flag contact="disable" autoreset="disable"/>
@@ -175,7 +203,7 @@ def make_arm_model(
   <worldbody>
     <light name="top" pos="0 -1 {2 * height!r}" dir="0 0.4 -1"/>
     <camera name="side" pos="{0.8 * height!r} {-1.7 * height!r} {0.6 * height!r}" mode="targetbodycom"
-            target="{first[0]["name"]}"/>
+            target={quoteattr(first[0]["name"])}/>
     <geom name="floor" type="plane" size="{2 * height!r} {2 * height!r} 0.01" rgba="0.85 0.85 0.8 1"/>
     {chain}
   </worldbody>
