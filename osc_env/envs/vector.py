@@ -67,8 +67,8 @@ class OscIdVectorEnv(VectorEnv):
         nthread: int | None = None,
         **kwargs: Any,
     ) -> None:
-        check_int("num_envs", num_envs, low=1, high=MAX_ENVS)
-        check_int("nthread", nthread, low=0, optional=True)
+        num_envs = check_int("num_envs", num_envs, low=1, high=MAX_ENVS)
+        nthread = check_int("nthread", nthread, low=0, optional=True)
         if kwargs.get("render_mode") is not None:
             raise ValueError("the vector env does not render; make a single env with render_mode='rgb_array'")
         if kwargs.get("randomize"):
