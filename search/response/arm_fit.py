@@ -1,0 +1,176 @@
+"""Estimate an arm's optimum factors from the rows of its recorded experiments (docs/method.md section 12).
+
+The rows (`search.response.arm_rows`) are X x = w in x = [pi, a, psi] with
+the structure pi_b = theta_b psi_b; theta_b is the optimum factor of body b.
+Every experiment's rows are compressed at once into square-root form: the R
+factor of a QR of each time block's rows, (p, p) with p = 21 n, so that
+memory stays bounded and nothing is squared (the weakest directions the data
+sees sit near 1e-9 of the strongest; a Gram matrix would lose them to
+round-off). The fit (`solve`), on the stacked R of all blocks:
+
+1. Per body b, the columns of its nominal (the compensation's bias, scaled by
+   the factors) split psi_b into what the data sees, S_b (singular values
+   above `RTOL` of the largest of the whole problem, each direction scaled
+   by 1 / its singular value: by what it can do at these amplitudes), and
+   the null space N_b it never sees. A body with nothing seen (G_b = 0 and
+   no Coriolis terms: e.g. a body turned only by a vertical axis) is
+   unidentified: NaN, std inf.
+2. The plant's columns (pi and the armature) span what any plant could do;
+   removing their span from the seen nominal columns leaves the part only
+   the right nominal explains: its null vector is psi on S (up to scale).
+   This needs factor vectors that separate the bodies (n + 1 affinely
+   independent ones): with all-equal factors a mass moved between adjacent
+   bodies would fit as well.
+3. Then pi_b = theta_b psi_b + N_b nu_b (the unseen part of psi_b is free)
+   makes the rows linear in (theta, nu, a): least squares. theta_b is
+   unidentified when its column lies in the span of the others.
+
+The uncertainty is a grouped jackknife: the fit repeated with each of
+`GROUPS` groups of consecutive time blocks left out; the spread of the
+leave-one-out estimates (times (G - 1) / G) is the variance. It reads the
+noise from the data itself; no noise level is given.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from search.response.arm_rows import unknown_slices
+
+#: Singular values below this fraction of the largest count as directions the data never sees.
+RTOL = 1e-11
+#: A body's theta column must keep this fraction of its norm outside the others' span to count as identified.
+IDENT_RTOL = 1e-6
+#: Groups of time blocks for the jackknife.
+GROUPS = 16
+#: Steps per compressed block.
+BLOCK = 250
+
+
+@dataclass(frozen=True)
+class ArmEstimate:
+    """The estimated optimum per body and its uncertainty.
+
+    Attributes:
+        factors: (n,) theta_b, NaN where unidentified.
+        std: (n,) one standard deviation each (inf where unidentified).
+        identified: (n,) bool.
+        gap: smallest over next-smallest singular value of step 2 (near 0
+            when the nominal is singled out; near 1 when the design does not
+            separate the bodies).
+    """
+
+    factors: np.ndarray
+    std: np.ndarray
+    identified: np.ndarray
+    gap: float
+
+
+class Pool:
+    """The compressed rows of all experiments so far: a running R and one R per jackknife group (bounded memory).
+
+    Args:
+        p: unknowns (21 n).
+        groups: jackknife groups; time blocks are dealt to them in turn, so
+            every group spans every experiment.
+        block: steps per block.
+    """
+
+    def __init__(self, p: int, *, groups: int = GROUPS, block: int = BLOCK) -> None:
+        self.p = p
+        self.block = block
+        self.total = np.zeros((0, p))
+        self.groups = [np.zeros((0, p)) for _ in range(groups)]
+        self.blocks = 0
+        self.rows = 0
+
+    def add(self, rows: np.ndarray) -> None:
+        """Add one experiment's rows (T, n, p)."""
+        rows = np.asarray(rows, dtype=float)
+        if rows.ndim != 3 or rows.shape[-1] != self.p:
+            raise ValueError(f"rows must have shape (T, n, {self.p}), got {rows.shape}")
+        fresh: list[list[np.ndarray]] = [[] for _ in self.groups]
+        for start in range(0, len(rows), self.block):
+            chunk = rows[start : start + self.block].reshape(-1, self.p)
+            fresh[self.blocks % len(self.groups)].append(chunk)
+            self.blocks += 1
+            self.rows += len(chunk)
+        for i, new in enumerate(fresh):
+            if new:
+                self.groups[i] = _stack([self.groups[i], *new])
+        self.total = _stack([g for g in self.groups if len(g)])  # the stack of the groups: every block once
+
+
+def _stack(blocks: Sequence[np.ndarray]) -> np.ndarray:
+    r = np.vstack(blocks)
+    return np.linalg.qr(r, mode="r") if r.shape[0] > r.shape[1] else r
+
+
+def _orth(m: np.ndarray, tol: float) -> np.ndarray:
+    u, s, _ = np.linalg.svd(m, full_matrices=False)
+    return u[:, s > tol]
+
+
+def _point(r: np.ndarray, n: int, tol: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """theta (n,) (NaN where unidentified), the identified mask and the gap, from one stacked R."""
+    s = unknown_slices(n)
+    a_cols = r[:, : s["armature"].stop]
+    psi_cols = r[:, s["psi"]]
+    pi_cols = r[:, s["pi"]]
+    seen, unseen = [], []
+    for b in range(n):
+        cols = psi_cols[:, 10 * b : 10 * b + 10]
+        _, sv, vt = np.linalg.svd(cols)
+        k = int(np.sum(sv > tol))
+        seen.append(vt[:k].T / sv[:k])
+        unseen.append(vt[k:].T)
+    q = _orth(a_cols, tol)
+    nom = np.hstack([psi_cols[:, 10 * b : 10 * b + 10] @ seen[b] for b in range(n)])
+    theta = np.full(n, np.nan)
+    ident = np.zeros(n, dtype=bool)
+    if nom.shape[1] == 0:
+        return theta, ident, 1.0
+    resid = nom - q @ (q.T @ nom)
+    _, sv, vt = np.linalg.svd(resid)
+    gap = float(sv[-1] / sv[-2]) if len(sv) > 1 and sv[-2] > 0 else 0.0
+    w = vt[-1]
+    psi = np.zeros(10 * n)
+    start = 0
+    for b in range(n):
+        k = seen[b].shape[1]
+        psi[10 * b : 10 * b + 10] = seen[b] @ w[start : start + k]
+        start += k
+    has = [b for b in range(n) if seen[b].shape[1] > 0]
+    cols = [pi_cols[:, 10 * b : 10 * b + 10] @ psi[10 * b : 10 * b + 10] for b in has]
+    nuisance = np.hstack([pi_cols[:, 10 * b : 10 * b + 10] @ unseen[b] for b in range(n)] + [r[:, s["armature"]]])
+    design = np.column_stack([*cols, nuisance])
+    rhs = -psi_cols @ psi
+    sol = np.linalg.lstsq(design, rhs, rcond=None)[0]
+    for i, b in enumerate(has):
+        others = np.column_stack([*(cols[j] for j in range(len(has)) if j != i), nuisance])
+        qo = _orth(others, tol)
+        lone = cols[i] - qo @ (qo.T @ cols[i])
+        if np.linalg.norm(lone) > IDENT_RTOL * np.linalg.norm(cols[i]) > 0:
+            theta[b], ident[b] = sol[i], True
+    return theta, ident, gap
+
+
+def solve(pool: Pool, n: int) -> ArmEstimate:
+    """The estimate from the pooled rows of all experiments, with its grouped-jackknife std."""
+    nan = ArmEstimate(np.full(n, np.nan), np.full(n, np.inf), np.zeros(n, dtype=bool), 1.0)
+    if pool.rows == 0:
+        return nan
+    r = pool.total
+    tol = RTOL * float(np.max(np.linalg.norm(r, axis=0)))
+    theta, ident, gap = _point(r, n, tol)
+    std = np.full(n, np.inf)
+    parts = [g for g in pool.groups if len(g)]
+    if len(parts) >= 2 and ident.any():
+        g = len(parts)
+        loo = np.array([_point(_stack(parts[:i] + parts[i + 1 :]), n, tol)[0] for i in range(g)])
+        spread = np.sqrt((g - 1) / g * np.sum((loo - loo.mean(axis=0)) ** 2, axis=0))
+        std = np.where(ident & np.all(np.isfinite(loo), axis=0), spread, np.inf)
+    return ArmEstimate(np.where(ident, theta, np.nan), std, ident, gap)

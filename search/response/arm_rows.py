@@ -1,0 +1,219 @@
+"""A serial arm's closed-loop rows, linear and homogeneous in the unknowns (docs/method.md section 12).
+
+For a serial arm the rigid-body dynamics are linear in each moving body's ten
+standard inertial parameters pi_b (mass, first moment, rotational inertia
+about the joint frame, Pinocchio's `Inertia.toDynamicParameters` order):
+tau = Y(q, qd, qdd) pi, with Y Pinocchio's joint-torque regressor, which
+depends on the kinematics alone. MuJoCo's semi-implicit Euler step without
+damping makes qdd_k = (qd_{k+1} - qd_k) / h exact, and the compensation at
+step k is the estimate model's bias, f_b times an unknown nominal psi_b per
+body, so every recorded step gives n rows
+
+    Y(q_k, qd_k, qdd_k) pi + a * qdd_k - sum_b f_b Y_b(q_k, qd_k, 0) psi_b = 0
+
+in the unknown vector x = [pi (10 n), a (n), psi (10 n)] (`unknown_slices`):
+the plant's inertial parameters, its joint armature (unknown: a rotor's
+inertia is a plant property like any other) and the nominal. The optimum
+factor of body b is the scale theta_b with pi_b = theta_b psi_b (the
+compensation with f_b = theta_b is the plant's own bias).
+
+What the searcher knows (`ArmKinematics`): each moving body's frame relative
+to its parent (MuJoCo's compiled `body_pos`, `body_quat`, the welded base's
+placement), each joint's anchor and axis, gravity, the timestep and the pose
+q* where every experiment starts. Never a mass, a centre of mass, an inertia
+or an armature: `kinematics_of` reads only those arrays, and the Pinocchio
+model it builds carries zero inertias (the regressor does not read them).
+`true_parameters` is the answer key for tests and benchmarks; no searcher
+calls it.
+
+Pinocchio is the optional extra `arm-fit`; without it `require_pinocchio`
+raises one line that names the extra.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+#: The refusal when the optional dependency is missing.
+MISSING_PIN = "response-fit on arms needs the extra arm-fit: pip install 'oscid[arm-fit]'"
+
+
+def require_pinocchio() -> Any:
+    """The `pinocchio` module, or an ImportError naming the `arm-fit` extra."""
+    try:
+        import pinocchio
+    except ImportError as exc:
+        raise ImportError(MISSING_PIN) from exc
+    return pinocchio
+
+
+def unknown_slices(n: int) -> dict[str, slice]:
+    """Where the plant's parameters (`pi`), armature (`armature`) and the nominal (`psi`) sit in x."""
+    return {"pi": slice(0, 10 * n), "armature": slice(10 * n, 11 * n), "psi": slice(11 * n, 21 * n)}
+
+
+def _rot(quat: np.ndarray) -> np.ndarray:
+    w, x, y, z = (float(v) for v in np.asarray(quat, dtype=float) / np.linalg.norm(quat))
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+@dataclass(frozen=True)
+class ArmKinematics:
+    """What the arm's searcher knows: frames, joint anchors and axes, gravity, timestep, the pose.
+
+    Attributes:
+        base_rot, base_pos: (3, 3), (3,) the world placement of the first
+            moving body's parent (the welded base).
+        body_rot, body_pos: (n, 3, 3), (n, 3) each moving body's frame in its
+            parent's (MuJoCo's body_quat, body_pos).
+        joint_pos, joint_axis: (n, 3) each hinge's anchor and axis in its body frame.
+        gravity: (3,) m/s^2.
+        timestep: seconds per step.
+        pose: (n,) q*, where every experiment starts (readings are q - q*).
+    """
+
+    base_rot: np.ndarray
+    base_pos: np.ndarray
+    body_rot: np.ndarray
+    body_pos: np.ndarray
+    joint_pos: np.ndarray
+    joint_axis: np.ndarray
+    gravity: np.ndarray
+    timestep: float
+    pose: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return len(self.joint_axis)
+
+    def pinocchio_model(self) -> Any:
+        """A Pinocchio model of the same chain with zero inertias (joint k's frame: body k's, moved to its anchor).
+
+        Body k's pose is B_k(q) = B_{k-1}(q) P_k T(p_k) R(axis_k, q_k) T(-p_k)
+        (P_k its placement in the parent, p_k the anchor); the joint frame
+        J_k = B_k T(p_k) turns about its own origin, and J_k = J_{k-1}
+        T(-p_{k-1}) P_k T(p_k) R(axis_k, q_k).
+        """
+        pin = require_pinocchio()
+        model = pin.Model()
+        model.gravity = pin.Motion(np.concatenate([self.gravity, np.zeros(3)]))
+        parent = 0
+        for k in range(self.n):
+            if k == 0:
+                before = pin.SE3(self.base_rot.copy(), self.base_pos.copy())
+            else:
+                before = pin.SE3(np.eye(3), -self.joint_pos[k - 1])
+            place = (
+                before
+                * pin.SE3(self.body_rot[k].copy(), self.body_pos[k].copy())
+                * pin.SE3(np.eye(3), self.joint_pos[k].copy())
+            )
+            axis = self.joint_axis[k] / np.linalg.norm(self.joint_axis[k])
+            parent = model.addJoint(parent, pin.JointModelRevoluteUnaligned(axis), place, f"joint{k}")
+            model.appendBodyToJoint(parent, pin.Inertia.Zero(), pin.SE3.Identity())
+        return model
+
+
+def kinematics_of(model: Any, body_ids: np.ndarray, pose: np.ndarray) -> ArmKinematics:
+    """The `ArmKinematics` of a compiled serial hinge chain (`osc_env.arm.model.check_serial_hinge_chain`).
+
+    Reads the model's frames, anchors, axes, gravity and timestep only.
+
+    Args:
+        model: the `mujoco.MjModel`.
+        body_ids: (n,) the moving bodies in chain order (body k carries dof k).
+        pose: (n,) q*.
+    """
+    import mujoco
+
+    ids = np.asarray(body_ids, dtype=int)
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    parent = int(model.body_parentid[ids[0]])  # welded to the world: its placement is fixed
+    return ArmKinematics(
+        base_rot=np.array(data.xmat[parent]).reshape(3, 3),
+        base_pos=np.array(data.xpos[parent]),
+        body_rot=np.array([_rot(model.body_quat[b]) for b in ids]),
+        body_pos=np.array(model.body_pos[ids]),
+        joint_pos=np.array(model.jnt_pos[: len(ids)]),
+        joint_axis=np.array(model.jnt_axis[: len(ids)]),
+        gravity=np.array(model.opt.gravity),
+        timestep=float(model.opt.timestep),
+        pose=np.array(pose, dtype=float),
+    )
+
+
+def true_parameters(model: Any, body_ids: np.ndarray) -> np.ndarray:
+    """The answer key: each moving body's ten parameters in its joint frame, (10 n,). Tests and benchmarks only."""
+    pin = require_pinocchio()
+    out = []
+    for k, b in enumerate(np.asarray(body_ids, dtype=int)):
+        r = _rot(model.body_iquat[b])
+        inertia = r @ np.diag(model.body_inertia[b]) @ r.T
+        lever = np.array(model.body_ipos[b]) - np.array(model.jnt_pos[k])
+        out.append(pin.Inertia(float(model.body_mass[b]), lever, inertia).toDynamicParameters())
+    return np.concatenate(out)
+
+
+class RowBuilder:
+    """The rows of recorded experiments on one arm (a Pinocchio model built once).
+
+    Args:
+        kin: the `ArmKinematics`.
+    """
+
+    def __init__(self, kin: ArmKinematics) -> None:
+        self.kin = kin
+        self.n = kin.n
+        self._pin = require_pinocchio()
+        self._model = kin.pinocchio_model()
+        self._data = self._model.createData()
+
+    def regressor(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
+        """Pinocchio's joint-torque regressor Y(q, v, a), (n, 10 n): tau = Y pi."""
+        return np.array(self._pin.computeJointTorqueRegressor(self._model, self._data, q, v, a))
+
+    def rows(
+        self, factors: np.ndarray, q: np.ndarray, v: np.ndarray, a: np.ndarray, q_read: np.ndarray, v_read: np.ndarray
+    ) -> np.ndarray:
+        """The rows of T steps, (T, n, 21 n): row (k, i) times x is joint i's actuator noise at step k.
+
+        Args:
+            factors: (n,) the experiment's factors.
+            q, v, a: (T, n) the plant's absolute joint angles, rates and
+                accelerations as the estimator sees them.
+            q_read, v_read: (T, n) the readings the compensation was computed from.
+        """
+        n = self.n
+        s = unknown_slices(n)
+        zero = np.zeros(n)
+        weights = np.repeat(np.asarray(factors, dtype=float), 10)
+        out = np.zeros((len(q), n, 21 * n))
+        for k in range(len(q)):
+            out[k, :, s["pi"]] = self.regressor(q[k], v[k], a[k])
+            out[k, :, s["psi"]] = -self.regressor(q_read[k], v_read[k], zero) * weights
+        idx = np.arange(n)
+        out[:, idx, s["armature"].start + idx] = a
+        return out
+
+    def record_rows(self, factors: np.ndarray, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
+        """The exact rows of one noiseless recording, (T, n, 21 n), T = len(qpos) - 1.
+
+        Args:
+            factors: (n,) the experiment's factors.
+            qpos: (T + 1, n) readings q - q* from t = 0 (the record's convention).
+            qvel: (T + 1, n) rate readings.
+        """
+        q = np.asarray(qpos, dtype=float) + self.kin.pose
+        v = np.asarray(qvel, dtype=float)
+        a = (v[1:] - v[:-1]) / self.kin.timestep
+        return self.rows(factors, q[:-1], v[:-1], a, q[:-1], v[:-1])
