@@ -92,7 +92,7 @@ class Pool:
         rows = np.asarray(rows, dtype=float)
         if rows.ndim != 3 or rows.shape[-1] != self.p:
             raise ValueError(f"rows must have shape (T, n, {self.p}), got {rows.shape}")
-        fresh: list[list[np.ndarray]] = [[] for _ in self.groups]
+        fresh: list[list[np.ndarray]] = [[] for _ in range(len(self.groups))]
         for start in range(0, len(rows), self.block):
             chunk = rows[start : start + self.block].reshape(-1, self.p)
             fresh[self.blocks % len(self.groups)].append(chunk)
@@ -105,8 +105,11 @@ class Pool:
 
 
 def _stack(blocks: Sequence[np.ndarray]) -> np.ndarray:
+    """The R factor of the stacked rows (the rows themselves while there are fewer than columns)."""
     r = np.vstack(blocks)
-    return np.linalg.qr(r, mode="r") if r.shape[0] > r.shape[1] else r
+    if r.shape[0] <= r.shape[1]:
+        return r
+    return np.asarray(np.linalg.qr(r, mode="r"))
 
 
 def _orth(m: np.ndarray, tol: float) -> np.ndarray:
@@ -144,16 +147,16 @@ def _point(r: np.ndarray, n: int, tol: float) -> tuple[np.ndarray, np.ndarray, f
         psi[10 * b : 10 * b + 10] = seen[b] @ w[start : start + k]
         start += k
     has = [b for b in range(n) if seen[b].shape[1] > 0]
-    cols = [pi_cols[:, 10 * b : 10 * b + 10] @ psi[10 * b : 10 * b + 10] for b in has]
+    theta_cols = [pi_cols[:, 10 * b : 10 * b + 10] @ psi[10 * b : 10 * b + 10] for b in has]
     nuisance = np.hstack([pi_cols[:, 10 * b : 10 * b + 10] @ unseen[b] for b in range(n)] + [r[:, s["armature"]]])
-    design = np.column_stack([*cols, nuisance])
+    design = np.column_stack([*theta_cols, nuisance])
     rhs = -psi_cols @ psi
     sol = np.linalg.lstsq(design, rhs, rcond=None)[0]
     for i, b in enumerate(has):
-        others = np.column_stack([*(cols[j] for j in range(len(has)) if j != i), nuisance])
+        others = np.column_stack([*(theta_cols[j] for j in range(len(has)) if j != i), nuisance])
         qo = _orth(others, tol)
-        lone = cols[i] - qo @ (qo.T @ cols[i])
-        if np.linalg.norm(lone) > IDENT_RTOL * np.linalg.norm(cols[i]) > 0:
+        lone = theta_cols[i] - qo @ (qo.T @ theta_cols[i])
+        if np.linalg.norm(lone) > IDENT_RTOL * np.linalg.norm(theta_cols[i]) > 0:
             theta[b], ident[b] = sol[i], True
     return theta, ident, gap
 

@@ -63,6 +63,16 @@ class ResponseFit(Strategy):
 
     wants_records: ClassVar[bool] = True
 
+    def __new__(cls, **kwargs: Any) -> Any:
+        """A serial arm's space (`space.chain` None) gets `search.strategies.response_fit_arm.ArmResponseFit`."""
+        if getattr(kwargs.get("space"), "chain", 0) is not None:
+            return super().__new__(cls)
+        if cls is not ResponseFit:
+            raise ValueError(f"{cls.__name__} needs a planar chain (space.chain), got a general arm")
+        from search.strategies.response_fit_arm import ArmResponseFit
+
+        return ArmResponseFit(**kwargs)  # not a ResponseFit: Python does not initialise it again
+
     def __init__(
         self,
         *,

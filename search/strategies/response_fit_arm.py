@@ -1,0 +1,196 @@
+"""`response-fit` on a serial arm: every seen body's factor from a few standing experiments (docs/method.md section 12).
+
+`ResponseFit` hands an arm's space (`space.chain is None`) to `ArmResponseFit`;
+one strategy name for chains and arms.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from typing import Any, ClassVar
+
+import numpy as np
+
+from osc_env.core.checks import check_real
+from search.base import Evaluation, Record, SearchResult, Strategy
+from search.response.arm_fit import ArmEstimate, Pool, solve
+from search.response.arm_rows import MISSING_PIN, ArmKinematics, RowBuilder, kinematics_of
+
+
+class ArmResponseFit(Strategy):
+    """Fit the arm's closed-loop rows to the recorded readings of all experiments so far.
+
+    It sees the readings (joint angles and rates, up to a fall) of its own
+    experiments and the arm's kinematics (`search.response.arm_rows.ArmKinematics`):
+    never torques, masses, inertias, armatures or the true parameters. It does
+    not assume the optimum: each body's nominal is an unknown psi_b and the
+    plant's body theta_b psi_b, theta_b the optimum factor.
+
+    Design, one experiment at a time:
+
+    1. The first n_seen + 1 experiments separate the bodies (affinely
+       independent factor vectors, which the fit needs): every factor at
+       the top of the box, then each body the space marks as seen
+       (`space.gravity`) lowered alone by `first_step` of the box width.
+    2. Then every factor at the running estimate plus `margin + sigmas * std`,
+       at most `max_step` of the way down from the last design at once
+       (straight up when the target rose above it), never below `margin`
+       above the highest design that fell (a fall doubles `margin`), with a
+       small seeded jitter of 10% of the step so the designs stay affinely
+       independent. Unidentified bodies keep the top of the box.
+
+    It stops once every identified factor's std is below `gtol`. The
+    answer's unidentified bodies (nothing in the data depends on their
+    factor: G_b = 0 and no Coriolis effect) are NaN with an uncertainty of
+    inf.
+
+    Args:
+        method: "naive" (exact rows from the rate readings; the only one for now).
+        margin, sigmas, first_step, max_step: as for `ResponseFit`.
+        gtol: early-stop tolerance on the identified factors' std.
+        ctol, friction: `ResponseFit`'s options; arms have no Coriolis
+            factors, and friction is refused.
+        kinematics: an `ArmKinematics`; None to read it from the objective's experiment.
+        **kwargs: as for `Strategy`.
+    """
+
+    wants_records: ClassVar[bool] = True
+
+    def __init__(
+        self,
+        *,
+        method: str = "naive",
+        margin: float = 0.01,
+        sigmas: float = 4.0,
+        first_step: float = 0.15,
+        max_step: float = 0.7,
+        gtol: float = 1e-7,
+        ctol: float = 1e-7,
+        friction: bool = False,
+        kinematics: ArmKinematics | None = None,
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(**kwargs)
+        if importlib.util.find_spec("pinocchio") is None:
+            raise ValueError(MISSING_PIN)
+        if method != "naive":
+            raise ValueError(f"response-fit on arms supports method='naive' only, got {method!r}")
+        if friction is not False:
+            raise ValueError(f"response-fit on arms does not fit joint friction, got friction={friction!r}")
+        self.margin = check_real("margin", margin, low=0, low_open=True)
+        self.sigmas = check_real("sigmas", sigmas, low=0, low_open=True)
+        self.first_step = check_real("first_step", first_step, low=0, high=1, low_open=True, high_open=True)
+        self.max_step = check_real("max_step", max_step, low=0, high=1, low_open=True)
+        self.gtol = check_real("gtol", gtol, low=0, low_open=True)
+        del ctol  # arms have no Coriolis factors
+        if kinematics is not None and not isinstance(kinematics, ArmKinematics):
+            raise ValueError(f"kinematics of an arm must be an ArmKinematics, got {kinematics!r}")
+        self.kinematics = kinematics
+        self.seen = np.array(self.space.gravity, dtype=bool)
+        self._builder: RowBuilder | None = None
+        self._pool: Pool | None = None
+        self.estimates: list[ArmEstimate | None] = []  # after each experiment
+
+    def optimize(self, objective: Any, *, callback: Any = None) -> SearchResult:
+        """The base loop; the kinematics from the objective's experiment first (`kinematics_of`).
+
+        Refuses a controller that does not apply the compensation of the
+        current readings as computed (a control `delay` or a `torque_limit`).
+        """
+        exp = objective.experiment
+        cfg = exp.config
+        delay, limit = int(getattr(cfg, "delay", 0)), getattr(cfg, "torque_limit", None)
+        if delay or limit is not None:
+            raise ValueError(
+                f"response-fit's rows need the compensation of the current readings; got delay={delay!r}, "
+                f"torque_limit={limit!r} (use delay=0 and no torque limit)"
+            )
+        if self.kinematics is None:
+            self.kinematics = kinematics_of(exp.model, exp.arm.body_ids, exp.arm.pose.qpos)
+        return super().optimize(objective, callback=callback)
+
+    # -- the loop ---------------------------------------------------------------
+
+    def _propose(self) -> np.ndarray:
+        k, width = len(self.history), self.high - self.low
+        seen_ids = np.flatnonzero(self.seen)
+        x = self.high.copy()
+        if k == 0:
+            pass
+        elif k <= len(seen_ids):
+            x[seen_ids[k - 1]] -= self.first_step * width[seen_ids[k - 1]]
+        else:
+            est = self.estimates[-1] if self.estimates else None
+            prev = self.history[-1].factors
+            if est is None:
+                x = self.high - self.first_step * width * self.rng.uniform(0.0, 1.0, self.dim)
+            else:
+                ok = est.identified
+                target = np.where(ok, est.factors + self.margin + self.sigmas * np.where(ok, est.std, 0.0), x)
+                step = np.where(target < prev, self.max_step * (prev - target), 0.0)
+                x = np.where(target < prev, prev - step * self.rng.uniform(0.9, 1.0, self.dim), target)
+                fell = [e.factors for e in self.history if e.fell]
+                if fell:
+                    x = np.maximum(x, np.max(fell, axis=0) + self.margin)
+        return np.clip(x, self.low, self.high)[None, :]
+
+    def _update(self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray, records: list[Record] | None) -> None:
+        if records is None:
+            raise ValueError("response-fit needs the recorded readings of its experiments (records=...)")
+        if self.kinematics is None:
+            raise ValueError("response-fit on an arm needs its kinematics (ArmKinematics)")
+        if self._builder is None:
+            self._builder = RowBuilder(self.kinematics)
+            self._pool = Pool(21 * self._builder.n)
+        assert self._pool is not None
+        for x, r, f in zip(np.atleast_2d(factors), records, np.atleast_1d(fell), strict=True):
+            if r.qpos is None or r.qvel is None:
+                raise ValueError("response-fit needs qpos and qvel readings; run the objective with record=True")
+            if len(r.qpos) >= 3:
+                self._pool.add(self._builder.record_rows(np.asarray(x, dtype=float), r.qpos, r.qvel))
+            if f:
+                self.margin *= 2.0
+            self.estimates.append(self._fit_arm())
+
+    def _fit_arm(self) -> ArmEstimate | None:
+        if self._pool is None or len(self.history) < int(self.seen.sum()) + 1:
+            return None
+        est = solve(self._pool, self.dim)
+        return est if est.identified.any() else None
+
+    def stop(self) -> bool:
+        """The budget is spent, or every identified factor's std is below `gtol`."""
+        if super().stop():
+            return True
+        est = self.estimates[-1] if self.estimates else None
+        if est is None:
+            return False
+        return bool(np.all(est.std[est.identified] < self.gtol))
+
+    # -- what it reports ----------------------------------------------------------
+
+    def best_at(self, k: int) -> Evaluation | None:
+        """The estimate after the first `k` experiments (None before there is one); unidentified bodies NaN."""
+        for est in reversed(self.estimates[: max(k, 0)]):
+            if est is not None:
+                f = np.where(est.identified, np.clip(est.factors, self.low, self.high), np.nan)
+                return Evaluation(f, float("nan"), False)
+        return None
+
+    @property
+    def uncertainty(self) -> np.ndarray:
+        """(n,) standard deviation of each factor of the current estimate (inf where unidentified, or before one)."""
+        est = next((e for e in reversed(self.estimates) if e is not None), None)
+        return np.full(self.dim, np.inf) if est is None else est.std.copy()
+
+    def _answer(self) -> Evaluation | None:
+        """The last estimate (`value` NaN: no experiment ran at it); before one, the base rule."""
+        best = self.best_at(len(self.history))
+        return super()._answer() if best is None else best
+
+    @property
+    def result(self) -> SearchResult:
+        """The answer with its `uncertainty`."""
+        base = super().result
+        base.uncertainty = self.uncertainty
+        return base
