@@ -169,28 +169,32 @@ class ArmResponseFit(Strategy):
 
     # -- what it reports ----------------------------------------------------------
 
+    @property
+    def result(self) -> SearchResult:
+        """The answer (the last estimate, unidentified bodies NaN; before one, the base rule) and its `uncertainty`."""
+        out = super().result
+        out.uncertainty = self.uncertainty
+        return out
+
+    def _answer(self) -> Evaluation | None:
+        return self.best_at(len(self.history)) or super()._answer()
+
     def best_at(self, k: int) -> Evaluation | None:
-        """The estimate after the first `k` experiments (None before there is one); unidentified bodies NaN."""
-        for est in reversed(self.estimates[: max(k, 0)]):
-            if est is not None:
-                f = np.where(est.identified, np.clip(est.factors, self.low, self.high), np.nan)
-                return Evaluation(f, float("nan"), False)
-        return None
+        """The estimate after the first `k` experiments (None before there is one); unidentified bodies NaN.
+
+        Its `value` is NaN: no experiment ran at it.
+        """
+        est = self._estimate(k)
+        if est is None:
+            return None
+        return Evaluation(np.where(est.identified, np.clip(est.factors, self.low, self.high), np.nan), np.nan, False)
 
     @property
     def uncertainty(self) -> np.ndarray:
         """(n,) standard deviation of each factor of the current estimate (inf where unidentified, or before one)."""
-        est = next((e for e in reversed(self.estimates) if e is not None), None)
+        est = self._estimate(len(self.history))
         return np.full(self.dim, np.inf) if est is None else est.std.copy()
 
-    def _answer(self) -> Evaluation | None:
-        """The last estimate (`value` NaN: no experiment ran at it); before one, the base rule."""
-        best = self.best_at(len(self.history))
-        return super()._answer() if best is None else best
-
-    @property
-    def result(self) -> SearchResult:
-        """The answer with its `uncertainty`."""
-        base = super().result
-        base.uncertainty = self.uncertainty
-        return base
+    def _estimate(self, k: int) -> ArmEstimate | None:
+        """The last estimate after the first `k` experiments."""
+        return next((e for e in reversed(self.estimates[: max(k, 0)]) if e is not None), None)
