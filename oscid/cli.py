@@ -1,7 +1,7 @@
 """The `oscid` command line: `oscid sweep` (experiments for listed factors) and `oscid bench`.
 
-The top layer: the one module of `osc_env` that may import `search` (it hands
-`oscid bench` to `search.bench.cli`).
+The top layer, above `osc_env`, `search` and `baselines` (it hands `oscid bench`
+to `search.bench.cli`). The text `oscid --help` prints is `USER_HELP` and `EXAMPLES`.
 """
 
 from __future__ import annotations
@@ -12,6 +12,22 @@ import sys
 import numpy as np
 
 from oscid.options import CliError, Parser, env_option, int_at_least
+
+USER_HELP = """\
+Identify a robot arm's dynamics parameters by minimising its natural oscillation.
+
+Each experiment stands the arm upright under a gravity and Coriolis compensation
+built from estimated mass factors (relative to the true robot: the answer is every
+factor 1.0), pushes it once and measures how it oscillates or falls."""
+
+EXAMPLES = """\
+examples:
+  oscid sweep 1.05 1.0 0.98               three experiments on OscId-1dof, at f_g1 = 1.05, 1.0, 0.98
+  oscid sweep --env OscId-2dof 1.1,1.05,1.0
+  oscid bench                             the search benchmark on its defaults (results/bench.csv)
+  oscid bench --envs OscId-1dof --seeds 1 --budget 10
+
+`oscid sweep --help` and `oscid bench --help` list each command's options."""
 
 __all__ = ["CliError", "Parser", "build_parser", "main", "parse_factor_vector", "sweep"]
 
@@ -80,9 +96,14 @@ def sweep(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     from osc_env import __version__
 
-    parser = Parser(prog="oscid", description=__doc__)
+    parser = Parser(
+        prog="oscid",
+        description=USER_HELP,
+        epilog=EXAMPLES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     parser.add_argument("--version", action="version", version=f"oscid {__version__}", help="print the version")
-    sub = parser.add_subparsers(dest="command", required=True)
+    sub = parser.add_subparsers(dest="command", required=True, title="commands", metavar="COMMAND")
     p = sub.add_parser("sweep", help="run the experiment for a list of factor vectors and print one row each")
     p.add_argument("factors", nargs="+", help="factor vectors: '1.1' for every factor, or '1.1,1.05,...' (2n - 1)")
     p.add_argument("--env", default="OscId-1dof", help="env id (default OscId-1dof)")

@@ -75,6 +75,30 @@ def env_option(text: str) -> tuple[str, Any]:
         raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
     try:
         value = json.loads(raw)
+        deep = _depth(value) > MAX_OPTION_DEPTH
     except json.JSONDecodeError:
-        value = raw
+        value, deep = raw, False
+    except RecursionError:  # deeper than the parser's stack
+        value, deep = None, True
+    if deep:
+        shown = raw if len(raw) <= 40 else raw[:40] + "..."
+        raise argparse.ArgumentTypeError(
+            f"{key.strip()}: the JSON value is nested more than {MAX_OPTION_DEPTH} deep, got {shown!r}"
+        )
     return key.strip(), value
+
+
+#: The deepest nesting of lists and objects an option value may have (the options are numbers and lists of them).
+MAX_OPTION_DEPTH = 8
+
+
+def _depth(value: Any) -> int:
+    """How deep lists and dicts nest in `value` (0 for a number or a string), level by level, no recursion."""
+    depth, level = 0, [value]
+    while depth <= MAX_OPTION_DEPTH:
+        containers = [x for x in level if isinstance(x, (list, dict))]
+        if not containers:
+            break
+        depth += 1
+        level = [v for x in containers for v in (x.values() if isinstance(x, dict) else x)]
+    return depth

@@ -164,7 +164,7 @@ CLI_CASES = [
     (["sweep", "--env", "OscIdSearch-1dof", "1.1"], "'OscIdSearch-1dof' is not a one-experiment OscId env"),
     (["sweep", "--env-option", "steps=10000000", "1.1"], r"steps must be an integer in \[1, 1000000\], got 10000000"),
     (["sweep", "--env-option", "masses=[1, true]", "--env", "OscId-2dof", "1.1"], r"got \[1, True\]"),
-    (["--frobnicate"], "the following arguments are required: command"),
+    (["--frobnicate"], "the following arguments are required: COMMAND"),
 ]
 
 
@@ -591,3 +591,100 @@ def test_bad_input_at_the_other_entry_points(call, message: str, tmp_path, monke
         call()
     assert "\n" not in str(caught.value)
     assert list(tmp_path.iterdir()) == []
+
+
+# -- class 6: the command line, finished (issue 20) ------------------------------------------------
+
+DEEP = "[" * 30000 + "]" * 30000
+CLASS6_BENCH_CASES = [
+    (["--env-option", f"push={DEEP}"], r"argument --env-option: push: the JSON value is nested more than 8 deep"),
+    (["--env-option", "masses=[[[[[[[[[1]]]]]]]]]"], r"masses: the JSON value is nested more than 8 deep"),
+    (
+        ["--envs", "OscId-1dof", "--env-option", "n_links=3"],
+        r"--env-option n_links=3 changes what OscId-1dof is \(its n_links is 1\); choose OscId-3dof instead",
+    ),
+    (["--envs", "OscId-2dof", "--env-option", "n_links=9"], r"changes what OscId-2dof is .*no registered id has n_l"),
+    (["--envs", "OscId-ur5e", "--env-option", "arm=iiwa14"], r"changes what OscId-ur5e is \(its arm is 'ur5e'\)"),
+    (["--out", "\udcff.csv"], r"--out b'\\xff.csv' is not valid UTF-8 \(its reports name it\); give a UTF-8 path"),
+    (["--out", "r\udce9sultats/b.csv"], r"--out b'r\\xe9sultats/b.csv' is not valid UTF-8"),
+]
+
+
+@pytest.mark.parametrize("argv, message", CLASS6_BENCH_CASES)
+def test_bad_bench_command_lines_change_nothing_on_disk(tmp_path, monkeypatch, argv: list, message: str, capsys):
+    """Deep JSON, an option that changes an id, an undecodable --out: one line, exit 2, the folder byte-identical."""
+    from search.bench import main as bench
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "bench.csv").write_bytes(b"not touched\n")
+    before = _snapshot(tmp_path)
+    defaults = [] if "--out" in argv else ["--out", "b.csv"]
+    assert bench([*TINY, *argv, *defaults]) == 2
+    captured = capsys.readouterr()
+    err = captured.err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("oscid bench: error: ") and re.search(message, err[0]), err
+    assert captured.out == "" and _snapshot(tmp_path) == before
+
+
+def test_deep_json_in_a_sweep_option_is_one_line(tmp_path, monkeypatch, capsys) -> None:
+    monkeypatch.chdir(tmp_path)
+    assert oscid(["sweep", "--env-option", f"lengths={DEEP}", "1.1"]) == 2
+    out, err = capsys.readouterr()
+    assert err.strip().splitlines() == [
+        "oscid: error: argument --env-option: lengths: the JSON value is nested more than 8 deep, got "
+        f"{DEEP[:40] + '...'!r}"
+    ]
+    assert out == "" and list(tmp_path.iterdir()) == []
+
+
+def test_the_ray_backend_without_its_extra_names_it(tmp_path, monkeypatch, capsys) -> None:
+    import importlib.util
+
+    from search.bench import main as bench
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "ray" else real(name, *a))
+    monkeypatch.chdir(tmp_path)
+    assert bench([*TINY, "--backend", "ray", "--out", "b.csv"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["oscid bench: error: --backend ray needs the extra 'ray': pip install 'oscid[ray]'"]
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_oscid_help_is_written_for_users(capsys) -> None:
+    """No developer notes (layers, modules, imports): what the tool does, its commands, examples."""
+    with pytest.raises(SystemExit) as done:
+        oscid(["--help"])
+    assert done.value.code == 0
+    text = capsys.readouterr().out
+    for developer_word in ("module", "import", "layer", "osc_env", "search.bench", "__"):
+        assert developer_word not in text, developer_word
+    assert "minimising its natural oscillation" in text and "examples:" in text
+    assert "oscid sweep" in text and "oscid bench" in text
+
+
+def test_ctrl_c_saves_the_finished_runs_and_reports_them_in_one_line(tmp_path, monkeypatch, capsys) -> None:
+    """Ctrl-C after one run: exit 130, one line, the CSV, the .md and both figures for the finished run."""
+    from search.bench import cli, sidecar_paths
+    from search.bench import main as bench
+
+    def one_then_ctrl_c(todo, workers, on_done):
+        from search.bench.run import run_one
+
+        on_done(*run_one(todo[0], nthread=1))
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "run_local", one_then_ctrl_c)
+    out = tmp_path / "bench.csv"
+    args = [*TINY[:4], "--seeds", "3", "--budget", "2", "--env-option", "steps=200"]
+    assert bench([*args, "--out", str(out)]) == 130
+    captured = capsys.readouterr()
+    assert captured.err.strip().splitlines()[-1] == "oscid bench: interrupted: 1 run saved; rerun to resume"
+    assert "Traceback" not in captured.err and captured.out == ""
+    assert len(out.read_text().splitlines()) == 2
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names == sorted(["bench.csv", *(p.name for p in sidecar_paths(out).values())])  # the lock among them
+    assert "| random | 1 |" in (tmp_path / "bench.md").read_text()  # the table of the one finished run
+    monkeypatch.undo()
+    assert bench([*args, "--out", str(out), "--quiet", "--no-plots"]) == 0  # the rerun resumes: 2 more runs
+    assert len(out.read_text().splitlines()) == 4

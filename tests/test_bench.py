@@ -397,3 +397,45 @@ def test_a_strategy_whose_extra_is_missing_is_refused_before_anything_runs(tmp_p
     monkeypatch.delitem(registry._loaded, "least-squares", raising=False)
     with pytest.raises(ImportError, match=r"needs the extra 'ls': pip install 'oscid\[ls\]'"):
         registry.load("least-squares")  # a library user gets the same line
+
+
+# slow: starts a benchmark process with two workers and interrupts it (about 10 s); the Ctrl-C handling itself
+# is tested by default in test_bad_inputs (test_ctrl_c_saves_the_finished_runs_and_reports_them_in_one_line).
+@pytest.mark.slow
+def test_ctrl_c_on_the_process_group_is_one_line_and_exit_130(tmp_path: Path) -> None:
+    """SIGINT reaches the driver and its worker processes: no traceback from any of them, the reports written."""
+    out = tmp_path / "bench.csv"
+    args = [sys.executable, "-m", "search.bench", *SMALL, "--workers", "2", "--out", str(out)]
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    proc = subprocess.Popen(
+        args, cwd=ROOT, env=env, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if out.exists() and out.read_text().count("\n") >= 3:  # header and two runs
+            break
+        time.sleep(0.02)
+    assert proc.poll() is None, "the benchmark finished before it could be interrupted"
+    os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal does
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130
+    saved = len(read_rows(out))
+    assert stderr.strip().splitlines() == [f"oscid bench: interrupted: {saved} runs saved; rerun to resume"]
+    assert stdout == "" and sidecar_paths(out)["md"].exists()
+    assert main([*SMALL, "--workers", "2", "--out", str(out)]) == 0
+    assert len(read_rows(out)) == N_SMALL
+
+
+# slow: starts a local Ray cluster (7-12 s)
+@pytest.mark.slow
+def test_ray_workers_are_capped_at_the_cpus_ray_sees_and_quiet_silences_ray(
+    tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    pytest.importorskip("ray")
+    out = tmp_path / "bench.csv"
+    tiny = ["--strategies", "random", "--envs", "OscId-1dof", "--seeds", "3", "--budget", "2", "--no-plots"]
+    assert main([*tiny, "--backend", "ray", "--workers", "1024", "--quiet", "--out", str(out)]) == 0
+    captured = capfd.readouterr()
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    assert captured.err.strip().splitlines() == [f"oscid bench: --workers 1024 capped at the {cpus} CPUs Ray sees"]
+    assert captured.out == "" and len(read_rows(out)) == 3

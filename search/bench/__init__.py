@@ -21,7 +21,7 @@ objective among the first k experiments that stood. Its error is infinite
 until there is one.
 
 The package: `box` (the per-seed search box), `record` (`RunSpec`,
-`RunRecord`: one typed CSV row), `run` (one run, its error trace), `store`
+`RunRecord`: one typed CSV row), `plan` (the flags checked, the runs listed), `run` (one run, its error trace), `store`
 (append, resume, canonical rewrite, sidecars), `report` (tables, figures),
 `backends` (local, Ray) and `cli` (the command line).
 """

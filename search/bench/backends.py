@@ -23,12 +23,26 @@ def run_local(todo: list[RunSpec], workers: int, on_done: OnDone) -> None:
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx) as pool:
+    # The workers ignore Ctrl-C (it reaches the whole process group): the driver handles it, once.
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx, initializer=_ignore_sigint)
+    try:
         pending = {pool.submit(run_one, spec, 1) for spec in todo}
         while pending:
             done, pending = wait(pending, return_when=FIRST_COMPLETED)
             for fut in done:
                 on_done(*fut.result())
+    except BaseException:  # Ctrl-C or a failed write: stop the runs still going, keep what finished
+        for proc in list(getattr(pool, "_processes", {}).values()):
+            proc.terminate()
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
+
+
+def _ignore_sigint() -> None:
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 #: Seconds `ray.init` may take to join a cluster before the benchmark gives up.
@@ -64,39 +78,61 @@ def _ray_task(spec: RunSpec) -> tuple[RunRecord, dict[str, Any]]:
     return run_one(spec, nthread=1)
 
 
-def run_ray(todo: list[RunSpec], workers: int, address: str | None, on_done: OnDone) -> None:
-    """Run `todo` as Ray tasks: on the cluster at `address`, or on a local cluster of `workers` CPUs."""
+def run_ray(todo: list[RunSpec], workers: int, address: str | None, on_done: OnDone, *, quiet: bool = False) -> None:
+    """Run `todo` as Ray tasks, at most `workers` at a time, capped at the CPUs the cluster has.
+
+    On the cluster at `address`, or on a local one (Ray counts this machine's
+    CPUs). A cap is said in one line on stderr; `quiet` silences Ray's own
+    logging (its start-up lines and warnings).
+    """
+    import logging
+    import sys
+
     import ray
 
     root = str(Path(__file__).resolve().parents[2])
+    level = logging.ERROR if quiet else logging.INFO
     started = False
-    if not ray.is_initialized():
-        if address:
-            import osc_env
-            import search
-
-            modules = [str(Path(osc_env.__file__).parent), str(Path(search.__file__).parent)]
-            _init_within(
-                ray, RAY_INIT_TIMEOUT_S, address=address, runtime_env={"py_modules": modules}, log_to_driver=False
-            )
-        else:
-            # Local workers import the project from the same tree as the driver.
-            path = os.environ.get("PYTHONPATH")
-            os.environ["PYTHONPATH"] = root + (os.pathsep + path if path else "")
-            try:
-                ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
-            finally:  # the local cluster has taken its copy of the environment
-                if path is None:
-                    del os.environ["PYTHONPATH"]
-                else:
-                    os.environ["PYTHONPATH"] = path
-        started = True
+    saved = {k: os.environ.get(k) for k in ("PYTHONPATH", "RAY_BACKEND_LOG_LEVEL")}
     try:
+        if not ray.is_initialized():
+            if address:
+                import osc_env
+                import search
+
+                modules = [str(Path(osc_env.__file__).parent), str(Path(search.__file__).parent)]
+                _init_within(
+                    ray,
+                    RAY_INIT_TIMEOUT_S,
+                    address=address,
+                    runtime_env={"py_modules": modules},
+                    log_to_driver=False,
+                    logging_level=level,
+                )
+            else:
+                # Local workers import the project from the same tree as the driver.
+                path = saved["PYTHONPATH"]
+                os.environ["PYTHONPATH"] = root + (os.pathsep + path if path else "")
+                ray.init(include_dashboard=False, log_to_driver=False, logging_level=level)
+            started = True
+    finally:  # the cluster has taken its copy of the environment
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
+    try:
+        cpus = max(1, int(ray.cluster_resources().get("CPU", 1)))
+        if workers > cpus:
+            print(f"oscid bench: --workers {workers} capped at the {cpus} CPUs Ray sees", file=sys.stderr)
         task = ray.remote(num_cpus=1)(_ray_task)
-        refs = [task.remote(spec) for spec in todo]
-        while refs:
-            done, refs = ray.wait(refs, num_returns=1)
+        queue = list(todo)
+        running = [task.remote(queue.pop(0)) for _ in range(min(workers, cpus, len(queue)))]
+        while running:
+            done, running = ray.wait(running, num_returns=1)
             on_done(*ray.get(done[0]))
+            if queue:
+                running.append(task.remote(queue.pop(0)))
     finally:
         if started:
             ray.shutdown()

@@ -84,10 +84,16 @@ def check_out(out: Path, default: str) -> None:
     """Refuse an `--out` the benchmark must not read or replace, before anything is written.
 
     Raises:
-        BenchError: not a `.csv` path; it or a sidecar is a link, a directory or a
+        BenchError: not valid UTF-8; not a `.csv` path; it or a sidecar is a link, a directory or a
             special file; a file is in the way of its folder; the folder is not
             writable; an existing CSV is foreign or malformed.
     """
+    try:
+        str(out).encode("utf-8")
+    except UnicodeEncodeError as exc:  # bytes the file system encoding could not decode (surrogate escapes)
+        raise BenchError(
+            f"--out {os.fsencode(out)!r} is not valid UTF-8 (its reports name it); give a UTF-8 path"
+        ) from exc
     try:
         is_dir = stat.S_ISDIR(os.lstat(out).st_mode)
     except (FileNotFoundError, NotADirectoryError):
