@@ -32,7 +32,8 @@ class Objective:
         target: a registered env id (e.g. "OscId-3dof", "OscId-ur5e") or an
             experiment: any plant of the protocol
             (`osc_env.plant.protocol.PlantExperiment`: the chain's
-            `Experiment`, the arm's `ArmExperiment`).
+            `Experiment`, the arm's `ArmExperiment`), or a wrapper of one
+            with its `config`, `space`, `run` and `run_batch`.
         env_kwargs: options for the env (as for `gym.make`) when `target` is
             an id.
         fall_penalty: P of the graded fall penalty; taken from the env's
@@ -57,8 +58,6 @@ class Objective:
         if not isinstance(target, str):
             if env_kwargs:
                 raise ValueError("env_kwargs apply only when the target is an env id")
-            if not isinstance(target, PlantExperiment):
-                raise ValueError(f"target must be an env id or a PlantExperiment, got {type(target).__name__}")
             self.experiment = target
             penalty = DEFAULT_FALL_PENALTY if fall_penalty is None else fall_penalty
         else:
