@@ -105,8 +105,15 @@ def run_bisection(env: OscIdSearchEnv, seed: int) -> SessionScore:
     objective = SessionObjective(env)
     low = np.concatenate([env.low, np.full(n - 1, 0.5)])
     high = np.concatenate([env.high, np.full(n - 1, 2.5)])
-    strategy = make_strategy("bisection", space=FactorSpace.for_chain(n), low=low, high=high,
-                             budget=env.session_length, seed=seed, coriolis="hold")
+    strategy = make_strategy(
+        "bisection",
+        space=FactorSpace.for_chain(n),
+        low=low,
+        high=high,
+        budget=env.session_length,
+        seed=seed,
+        coriolis="hold",
+    )
     result = run_search(strategy, objective)
     err = float(np.max(np.abs(env.true_factors(result.best_factors[:n]) - 1.0)))
     return SessionScore(err, result.falls, result.experiments)
@@ -165,15 +172,27 @@ def compare(env_id: str, model: PPO, *, robots: int, env_kwargs: dict[str, Any] 
         seed = EVAL_SEED_BASE + i
         p = run_policy(policy_env, model, seed)
         b = run_bisection(bisect_env, seed)
-        rows.append({"seed": seed, "ppo_error": p.error, "ppo_falls": p.falls,
-                     "bisection_error": b.error, "bisection_falls": b.falls, "bisection_experiments": b.experiments})
+        rows.append(
+            {
+                "seed": seed,
+                "ppo_error": p.error,
+                "ppo_falls": p.falls,
+                "bisection_error": b.error,
+                "bisection_falls": b.falls,
+                "bisection_experiments": b.experiments,
+            }
+        )
 
     def summary(key: str) -> dict[str, float]:
         err = np.array([r[f"{key}_error"] for r in rows])
         falls = np.array([r[f"{key}_falls"] for r in rows])
-        return {"median_error": float(np.median(err)), "mean_log10_error": float(np.mean(np.log10(err + 1e-12))),
-                "max_error": float(err.max()), "within_1e-2": float(np.mean(err <= 1e-2)),
-                "mean_falls": float(falls.mean())}
+        return {
+            "median_error": float(np.median(err)),
+            "mean_log10_error": float(np.mean(np.log10(err + 1e-12))),
+            "max_error": float(err.max()),
+            "within_1e-2": float(np.mean(err <= 1e-2)),
+            "mean_falls": float(falls.mean()),
+        }
 
     return {"ppo": summary("ppo"), "bisection": summary("bisection"), "rows": rows}
 
@@ -219,12 +238,26 @@ def _main(argv: list[str] | None) -> int:
     env_kwargs = {"session_length": args.session_length, "steps": args.steps, "fall_cost": args.fall_cost}
     gym.make(args.env, **env_kwargs)  # bad options fail here, in one line, before any training
     start = time.time()
-    model = train(args.env, experiments=args.train_experiments, seed=args.seed, n_envs=args.n_envs,
-                  env_kwargs=env_kwargs, save_path=args.save, verbose=args.verbose)
+    model = train(
+        args.env,
+        experiments=args.train_experiments,
+        seed=args.seed,
+        n_envs=args.n_envs,
+        env_kwargs=env_kwargs,
+        save_path=args.save,
+        verbose=args.verbose,
+    )
     trained = time.time() - start
     out = compare(args.env, model, robots=args.eval_robots, env_kwargs=env_kwargs)
-    out.update({"env": args.env, "env_kwargs": env_kwargs, "train_experiments": args.train_experiments,
-                "train_seconds": round(trained, 1), "seed": args.seed})
+    out.update(
+        {
+            "env": args.env,
+            "env_kwargs": env_kwargs,
+            "train_experiments": args.train_experiments,
+            "train_seconds": round(trained, 1),
+            "seed": args.seed,
+        }
+    )
     text = json.dumps({k: v for k, v in out.items() if k != "rows"}, indent=2)
     print(text)
     if args.save is not None:

@@ -111,8 +111,9 @@ class BanditVecEnv(VecEnv):
         budget: the most experiments; None for no limit.
     """
 
-    def __init__(self, objective: Objective, low: np.ndarray, high: np.ndarray, *, n_envs: int = 16,
-                 budget: int | None = None) -> None:
+    def __init__(
+        self, objective: Objective, low: np.ndarray, high: np.ndarray, *, n_envs: int = 16, budget: int | None = None
+    ) -> None:
         check_int("n_envs", n_envs, low=1)
         self.objective = objective
         self.low = np.asarray(low, dtype=float)
@@ -144,8 +145,7 @@ class BanditVecEnv(VecEnv):
             raise RuntimeError("step_wait called before step_async")
         if self.budget is not None and self.experiments + self.num_envs > self.budget:
             raise BudgetExceeded(
-                f"{self.num_envs} more experiments would exceed the budget of {self.budget} "
-                f"({self.experiments} used)"
+                f"{self.num_envs} more experiments would exceed the budget of {self.budget} ({self.experiments} used)"
             )
         factors = to_factors(self._actions.reshape(self.num_envs, -1), self.low, self.high)
         out = self.objective.evaluate_batch(factors)
@@ -154,13 +154,15 @@ class BanditVecEnv(VecEnv):
         infos = []
         for f, v, d, r in zip(factors, values, fell, rewards, strict=True):
             self.history.append(Evaluation(f.copy(), float(v), bool(d)))
-            infos.append({
-                "factors": f.copy(),
-                "fell": bool(d),
-                "terminal_observation": np.zeros(1, dtype=np.float32),
-                "TimeLimit.truncated": False,
-                "episode": {"r": float(r), "l": 1, "t": round(time.time() - self._start, 6)},
-            })
+            infos.append(
+                {
+                    "factors": f.copy(),
+                    "fell": bool(d),
+                    "terminal_observation": np.zeros(1, dtype=np.float32),
+                    "TimeLimit.truncated": False,
+                    "episode": {"r": float(r), "l": 1, "t": round(time.time() - self._start, 6)},
+                }
+            )
         self._actions = None
         return self._obs(), rewards, np.ones(self.num_envs, dtype=bool), infos
 
@@ -389,8 +391,15 @@ class RLStrategy(Identifier):
 
     algo: str = ""
 
-    def __init__(self, *, n_envs: int = 16, save_path: str | None = None, progress: bool = False,
-                 hyperparams: dict[str, Any] | None = None, **kwargs: Any) -> None:
+    def __init__(
+        self,
+        *,
+        n_envs: int = 16,
+        save_path: str | None = None,
+        progress: bool = False,
+        hyperparams: dict[str, Any] | None = None,
+        **kwargs: Any,
+    ) -> None:
         super().__init__(**kwargs)
         self.n_envs = int(n_envs)
         self.save_path = save_path
@@ -404,8 +413,16 @@ class RLStrategy(Identifier):
         if objective.space != self.space:
             raise ValueError(f"strategy built for factors {self.space.names}, objective has {objective.space.names}")
         self.trained = train(
-            self.algo, objective, budget=self.budget - 1, low=self.low, high=self.high, seed=self.seed,
-            n_envs=self.n_envs, save_path=self.save_path, progress=self.progress, hyperparams=self.hyperparams,
+            self.algo,
+            objective,
+            budget=self.budget - 1,
+            low=self.low,
+            high=self.high,
+            seed=self.seed,
+            n_envs=self.n_envs,
+            save_path=self.save_path,
+            progress=self.progress,
+            hyperparams=self.hyperparams,
         )
         self.history.extend(self.trained.history)
         out = objective.evaluate_batch(self.trained.factors[None])
@@ -477,17 +494,36 @@ def _main(argv: list[str] | None) -> int:
         raise CliError(f"--save {args.save!r}: folder {str(Path(args.save).resolve().parent)!r} does not exist")
     env_kwargs = {} if args.steps is None else {"steps": args.steps}
     objective = Objective(args.env, env_kwargs=env_kwargs)
-    result = train(args.algo, objective, budget=args.budget, seed=args.seed, n_envs=args.n_envs,
-                   save_path=args.save, progress=True, verbose=args.verbose)
+    result = train(
+        args.algo,
+        objective,
+        budget=args.budget,
+        seed=args.seed,
+        n_envs=args.n_envs,
+        save_path=args.save,
+        progress=True,
+        verbose=args.verbose,
+    )
     check = objective.run_batch(result.factors[None])[0]
-    print(json.dumps({
-        "algo": args.algo, "env": args.env, "budget": args.budget, "seed": args.seed,
-        "experiments": result.experiments, "falls": result.falls, "seconds": round(result.seconds, 1),
-        "factors": result.factors.tolist(),
-        "max_gravity_error": max_gravity_error(result.factors, objective.space),
-        "check_fell": bool(check.fell), "check_frequency": check.frequency.tolist(),
-        "reached_1e-2": bool(max_gravity_error(result.factors, objective.space) <= 1e-2),
-    }, indent=2))
+    print(
+        json.dumps(
+            {
+                "algo": args.algo,
+                "env": args.env,
+                "budget": args.budget,
+                "seed": args.seed,
+                "experiments": result.experiments,
+                "falls": result.falls,
+                "seconds": round(result.seconds, 1),
+                "factors": result.factors.tolist(),
+                "max_gravity_error": max_gravity_error(result.factors, objective.space),
+                "check_fell": bool(check.fell),
+                "check_frequency": check.frequency.tolist(),
+                "reached_1e-2": bool(max_gravity_error(result.factors, objective.space) <= 1e-2),
+            },
+            indent=2,
+        )
+    )
     if not math.isfinite(float(np.sum(result.factors))):
         raise RuntimeError(f"non-finite factors {result.factors.tolist()}")
     return 0

@@ -169,8 +169,15 @@ def identify_sysid(
     check_int("segment", segment, low=2, unit=" steps")
     n = data.q.shape[1]
     lengths = np.asarray(lengths, dtype=float)
-    check_real("guess_scale", guess_scale, low=0.1, high=5.0, low_open=True, high_open=True,
-               constraint="in (0.1, 5) (initial masses in kg)")
+    check_real(
+        "guess_scale",
+        guess_scale,
+        low=0.1,
+        high=5.0,
+        low_open=True,
+        high_open=True,
+        constraint="in (0.1, 5) (initial masses in kg)",
+    )
     nominal = ChainParams.make(n, lengths=lengths, masses=float(guess_scale))
     dt = data.timestep
     spec = sysid_spec(nominal, timestep=dt)
@@ -184,27 +191,51 @@ def identify_sysid(
         inits.append(sysid.create_initial_state(model, data.q[k0], data.qdot[k0]))
         controls.append(sysid.TimeSeries(np.arange(segment) * dt, data.tau[sl]))
         # A rollout's sensor row i is read before step i and stamped with the time after it.
-        sensors.append(sysid.TimeSeries.from_names(np.arange(1, segment + 1) * dt,
-                                                   np.hstack([data.q[sl], data.qdot[sl]]), model))
+        sensors.append(
+            sysid.TimeSeries.from_names(np.arange(1, segment + 1) * dt, np.hstack([data.q[sl], data.qdot[sl]]), model)
+        )
         names.append(f"segment{s}")
     sequences = sysid.ModelSequences("oscid_chain", spec, names, inits, controls, sensors)
     params = sysid.ParameterDict()
     for k in range(n):
         body, length = f"link{k + 1}", float(lengths[k])
-        params.add(sysid.Parameter(f"{body}_mass", nominal=float(nominal.masses[k]), min_value=0.1, max_value=5.0,
-                                   modifier=_setter(body, "mass")))
-        params.add(sysid.Parameter(f"{body}_com", nominal=length / 2, min_value=0.0, max_value=length,
-                                   modifier=_setter(body, "ipos")))
-        params.add(sysid.Parameter(f"{body}_inertia", nominal=float(nominal.inertias[k]), min_value=1e-3,
-                                   max_value=1.0, modifier=_setter(body, "inertia")))
+        params.add(
+            sysid.Parameter(
+                f"{body}_mass",
+                nominal=float(nominal.masses[k]),
+                min_value=0.1,
+                max_value=5.0,
+                modifier=_setter(body, "mass"),
+            )
+        )
+        params.add(
+            sysid.Parameter(
+                f"{body}_com", nominal=length / 2, min_value=0.0, max_value=length, modifier=_setter(body, "ipos")
+            )
+        )
+        params.add(
+            sysid.Parameter(
+                f"{body}_inertia",
+                nominal=float(nominal.inertias[k]),
+                min_value=1e-3,
+                max_value=1.0,
+                modifier=_setter(body, "inertia"),
+            )
+        )
     kwargs: dict[str, Any] = {"models_sequences": [sequences]}
     if nthread is not None:
         kwargs["n_threads"] = int(nthread)
     residual_fn = sysid.build_residual_fn(**kwargs)
     start = time.time()
     out = io.StringIO()
-    opt, result = sysid.optimize(initial_params=params, residual_fn=residual_fn, optimizer="mujoco",
-                                 verbose=False, max_iters=max_iters, output=out)
+    opt, result = sysid.optimize(
+        initial_params=params,
+        residual_fn=residual_fn,
+        optimizer="mujoco",
+        verbose=False,
+        max_iters=max_iters,
+        output=out,
+    )
     seconds = time.time() - start
     log = out.getvalue()
     if verbose:
@@ -233,8 +264,9 @@ def identify_sysid(
     est = Lumped.of(ChainParams.make(n, lengths=lengths, masses=masses, coms=coms, inertias=inertias), g=truth.g)
     residuals, _, _ = residual_fn(x, opt)
     cost = float(sum(np.sum(np.square(r)) for r in residuals))
-    return SysidEstimate(masses, coms, inertias, est, to_factors(est, truth), cost, iterations, len(names), seconds,
-                         status)
+    return SysidEstimate(
+        masses, coms, inertias, est, to_factors(est, truth), cost, iterations, len(names), seconds, status
+    )
 
 
 class MujocoSysidStrategy(ExcitationStrategy):

@@ -55,16 +55,22 @@ def run_one(method: str, env_id: str, level: str, seed: int, budget: int) -> dic
         options = {"consistent": method.endswith("consistent"), "torque_noise": torque}
     elif method == "mujoco-sysid":
         options = {"torque_noise": torque}
-    strategy = make_strategy(name, space=space, low=low, high=high,
-                             budget=2 if name != "bisection" else budget, seed=seed, **options)
+    strategy = make_strategy(
+        name, space=space, low=low, high=high, budget=2 if name != "bisection" else budget, seed=seed, **options
+    )
     start = time.time()
     result = run_search(strategy, objective)
     f = result.best_factors
     row = {
-        "method": method, "env": env_id, "level": level, "seed": seed,
+        "method": method,
+        "env": env_id,
+        "level": level,
+        "seed": seed,
         "gravity_error": max_gravity_error(f, space),
         "coriolis_error": max_coriolis_error(f, space),
-        "experiments": result.experiments, "falls": result.falls, "seconds": time.time() - start,
+        "experiments": result.experiments,
+        "falls": result.falls,
+        "seconds": time.time() - start,
     }
     est = getattr(strategy, "estimate", None)
     if est is not None and hasattr(est, "condition"):
@@ -76,8 +82,9 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--envs", nargs="+", default=["OscId-1dof", "OscId-3dof"])
     parser.add_argument("--levels", nargs="+", default=list(LEVELS), choices=list(LEVELS))
-    parser.add_argument("--methods", nargs="+",
-                        default=["least-squares-plain", "least-squares-consistent", "mujoco-sysid", "bisection"])
+    parser.add_argument(
+        "--methods", nargs="+", default=["least-squares-plain", "least-squares-consistent", "mujoco-sysid", "bisection"]
+    )
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--budget", type=int, default=200, help="experiments for the oscillation method")
     args = parser.parse_args(argv)
@@ -89,11 +96,14 @@ def main(argv: list[str] | None = None) -> None:
                     try:
                         rows.append(run_one(method, env_id, level, seed, args.budget))
                     except RuntimeError as exc:  # a solver failure is reported, never hidden
-                        rows.append({"method": method, "env": env_id, "level": level, "seed": seed,
-                                     "error": str(exc)[:80]})
+                        rows.append(
+                            {"method": method, "env": env_id, "level": level, "seed": seed, "error": str(exc)[:80]}
+                        )
                     print(rows[-1], flush=True)
-    print("\n| env | noise | method | experiments | max abs(f_g - 1) (median) | max abs(f_c - 1) (median) | "
-          "cond(Y) | failures |")
+    print(
+        "\n| env | noise | method | experiments | max abs(f_g - 1) (median) | max abs(f_c - 1) (median) | "
+        "cond(Y) | failures |"
+    )
     print("|---|---|---|---|---|---|---|---|")
     for env_id in args.envs:
         for level in args.levels:
@@ -107,8 +117,10 @@ def main(argv: list[str] | None = None) -> None:
                 c = np.median([r["coriolis_error"] for r in ok])
                 cond = np.median([r["condition"] for r in ok]) if "condition" in ok[0] else float("nan")
                 exps = int(np.median([r["experiments"] for r in ok]))
-                print(f"| {env_id} | {level} | {method} | {exps} | {g:.2e} | {c:.2e} | {cond:.3g} | "
-                      f"{len(group) - len(ok)} |")
+                print(
+                    f"| {env_id} | {level} | {method} | {exps} | {g:.2e} | {c:.2e} | {cond:.3g} | "
+                    f"{len(group) - len(ok)} |"
+                )
 
 
 if __name__ == "__main__":

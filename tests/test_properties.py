@@ -52,9 +52,7 @@ def test_closed_form_equals_qfrc_bias(params: ChainParams, data) -> None:
 def test_no_action_in_the_box_gives_non_finite_output(n: int, data) -> None:
     env = OscIdEnv(n_links=n, steps=400)
     env.reset(seed=0)
-    action = np.array(
-        data.draw(st.lists(st.floats(FACTOR_LOW, FACTOR_HIGH), min_size=2 * n - 1, max_size=2 * n - 1))
-    )
+    action = np.array(data.draw(st.lists(st.floats(FACTOR_LOW, FACTOR_HIGH), min_size=2 * n - 1, max_size=2 * n - 1)))
     obs, reward, terminated, truncated, info = env.step(action)
     assert np.all(np.isfinite(obs)) and np.isfinite(reward) and env.observation_space.contains(obs)
     assert terminated and not truncated

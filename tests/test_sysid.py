@@ -38,8 +38,11 @@ def test_noiseless_recovers_lumped_factors(n: int) -> None:
 def test_needs_raw_rates_and_valid_segments() -> None:
     truth = ChainParams.make(1)
     with pytest.raises(ValueError, match="simulator"):
-        identify_sysid(run_excitation(truth, config=ExcitationConfig(steps=100, derivatives="differences")),
-                       Lumped.of(truth), lengths=truth.lengths)
+        identify_sysid(
+            run_excitation(truth, config=ExcitationConfig(steps=100, derivatives="differences")),
+            Lumped.of(truth),
+            lengths=truth.lengths,
+        )
     data = run_excitation(truth, config=ExcitationConfig(steps=100, derivatives="simulator"))
     with pytest.raises(ValueError, match="segment"):
         identify_sysid(data, Lumped.of(truth), lengths=truth.lengths, segment=1)
@@ -65,8 +68,9 @@ def test_spurious_local_minimum_is_an_error() -> None:
 def test_strategy_smoke() -> None:
     exp = Experiment(ChainParams.make(1, masses=1.3), ExperimentConfig(steps=300))
     objective = Objective(exp, nthread=1)
-    strategy = make_strategy("mujoco-sysid", space=chain(1), low=np.array([0.5]), high=np.array([2.5]), budget=2,
-                             steps=300)
+    strategy = make_strategy(
+        "mujoco-sysid", space=chain(1), low=np.array([0.5]), high=np.array([2.5]), budget=2, steps=300
+    )
     assert isinstance(strategy, MujocoSysidStrategy)
     result = strategy.identify(objective)
     assert result.experiments == 2 == objective.experiments

@@ -65,10 +65,11 @@ class ExperimentResult:
     def same_measurement(self, other: ExperimentResult) -> bool:
         """Bitwise equality of everything measured (trajectories aside)."""
         arrays = ("factors", "push", "periods", "frequency", "below_one_period", "amplitude")
-        return (
-            all(np.array_equal(getattr(self, a), getattr(other, a)) for a in arrays)
-            and (self.fell, self.fall_step, self.steps_run) == (other.fell, other.fall_step, other.steps_run)
-        )
+        return all(np.array_equal(getattr(self, a), getattr(other, a)) for a in arrays) and (
+            self.fell,
+            self.fall_step,
+            self.steps_run,
+        ) == (other.fell, other.fall_step, other.steps_run)
 
 
 def make_result(
