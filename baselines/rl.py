@@ -8,13 +8,14 @@ identified factor vector is the trained policy's *deterministic* action at
 that observation (PPO: the Gaussian mean, clipped; SAC: tanh of the mean).
 
 Actions are rescaled to [-1, 1]: a = -1 is the box's low corner, a = +1 its
-high corner (`to_factors`). The box is the env's [0.5, 2.5] when training on
-an env id, and the strategy's own (drawn per seed by the benchmark) when run
-as a strategy, so the optimum never sits at a = 0 by construction.
+high corner (`osc_env.envs.wrappers.UnitBox`, the mapping of `UnitAction`).
+The box is the env's [0.5, 2.5] when training on an env id, and the
+strategy's own (drawn per seed by the benchmark) when run as a strategy, so
+the optimum never sits at a = 0 by construction.
 
-Experiments run through `BanditVecEnv`, a stable-baselines3 `VecEnv` that
-evaluates the actions of all its `n_envs` copies in one call of the batched
-engine and counts every one of them: budget = environment steps =
+Experiments run through `baselines.bandit.BanditVecEnv`, a stable-baselines3
+`VecEnv` that evaluates the actions of all its `n_envs` copies in one call of
+the batched engine and counts every one of them: budget = environment steps =
 experiments, enforced (a step beyond the budget raises).
 
 Full runs (documented, not in CI):
@@ -34,17 +35,18 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from gymnasium import spaces
 from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.vec_env import VecEnv
 
-from osc_env.core.checks import check_int
+from baselines.bandit import BanditVecEnv, BudgetExceeded, greedy_factors
 from osc_env.core.scoring import max_gravity_error
 from osc_env.core.space import FactorSpace
+from osc_env.plant.protocol import FACTOR_HIGH, FACTOR_LOW
 from search.base import Evaluation, Identifier, SearchResult
 from search.objective import Objective
+
+__all__ = ["BanditVecEnv", "BudgetExceeded", "PPOStrategy", "SACStrategy", "TrainResult", "main", "train"]
 
 ALGOS: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "sac": SAC}
 
@@ -79,167 +81,13 @@ DEFAULT_HYPERPARAMS: dict[str, dict[str, Any]] = {
 }
 
 
-def to_factors(action: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
-    """Map actions in [-1, 1] (clipped) to factors in [low, high]; shape kept."""
-    a = np.clip(np.asarray(action, dtype=float), -1.0, 1.0)
-    return low + (a + 1.0) * 0.5 * (high - low)
-
-
-def to_actions(factors: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
-    """Inverse of `to_factors`."""
-    return 2.0 * (np.asarray(factors, dtype=float) - low) / (high - low) - 1.0
-
-
-class BudgetExceeded(RuntimeError):
-    """A step was asked for beyond the experiment budget."""
-
-
-class BanditVecEnv(VecEnv):
-    """`n_envs` one-step OscId episodes evaluated in one batch per step.
-
-    Observation: `Box(0, 1, (1,), float32)`, always 0 (one context). Action:
-    `Box(-1, 1, (2n - 1,), float32)`, mapped to factors by `to_factors`.
-    Reward: `-objective value`, the OscId env's reward. Every step ends every
-    episode (`done=True`), and `infos` carry the SB3 `episode` record so its
-    logger shows `ep_rew_mean`, plus `factors` and `fell`.
-
-    Args:
-        objective: the plant (counts experiments and falls).
-        low: (2n - 1,) factor box, low corner.
-        high: (2n - 1,) high corner.
-        n_envs: experiments per step.
-        budget: the most experiments; None for no limit.
-    """
-
-    def __init__(
-        self, objective: Objective, low: np.ndarray, high: np.ndarray, *, n_envs: int = 16, budget: int | None = None
-    ) -> None:
-        check_int("n_envs", n_envs, low=1)
-        self.objective = objective
-        self.low = np.asarray(low, dtype=float)
-        self.high = np.asarray(high, dtype=float)
-        dim = self.low.shape[0]
-        obs_space = spaces.Box(0.0, 1.0, shape=(1,), dtype=np.float32)
-        act_space = spaces.Box(-1.0, 1.0, shape=(dim,), dtype=np.float32)
-        super().__init__(int(n_envs), obs_space, act_space)
-        self.budget = budget
-        self.history: list[Evaluation] = []
-        self._actions: np.ndarray | None = None
-        self._start = time.time()
-
-    @property
-    def experiments(self) -> int:
-        return len(self.history)
-
-    def _obs(self) -> np.ndarray:
-        return np.zeros((self.num_envs, 1), dtype=np.float32)
-
-    def reset(self) -> np.ndarray:
-        return self._obs()
-
-    def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.asarray(actions)
-
-    def step_wait(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
-        if self._actions is None:
-            raise RuntimeError("step_wait called before step_async")
-        if self.budget is not None and self.experiments + self.num_envs > self.budget:
-            raise BudgetExceeded(
-                f"{self.num_envs} more experiments would exceed the budget of {self.budget} ({self.experiments} used)"
-            )
-        factors = to_factors(self._actions.reshape(self.num_envs, -1), self.low, self.high)
-        out = self.objective.evaluate_batch(factors)
-        values, fell = out.values, out.fell
-        rewards = -values.astype(np.float32)
-        infos = []
-        for f, v, d, r in zip(factors, values, fell, rewards, strict=True):
-            self.history.append(Evaluation(f.copy(), float(v), bool(d)))
-            infos.append(
-                {
-                    "factors": f.copy(),
-                    "fell": bool(d),
-                    "terminal_observation": np.zeros(1, dtype=np.float32),
-                    "TimeLimit.truncated": False,
-                    "episode": {"r": float(r), "l": 1, "t": round(time.time() - self._start, 6)},
-                }
-            )
-        self._actions = None
-        return self._obs(), rewards, np.ones(self.num_envs, dtype=bool), infos
-
-    def close(self) -> None:
-        pass
-
-    def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
-        return [getattr(self, attr_name)] * len(self._get_indices(indices))
-
-    def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
-        setattr(self, attr_name, value)
-
-    def env_method(self, method_name: str, *method_args: Any, indices: Any = None, **method_kwargs: Any) -> list[Any]:
-        return [getattr(self, method_name)(*method_args, **method_kwargs)] * len(self._get_indices(indices))
-
-    def env_is_wrapped(self, wrapper_class: type, indices: Any = None) -> list[bool]:
-        return [False] * len(self._get_indices(indices))
-
-    def _get_indices(self, indices: Any) -> list[int]:
-        if indices is None:
-            return list(range(self.num_envs))
-        if isinstance(indices, int):
-            return [indices]
-        return list(indices)
-
-
-class ProgressCallback(BaseCallback):
-    """A tqdm bar over experiments, with the recent mean reward, falls and the current greedy factors."""
-
-    def __init__(self, total: int, *, every: int = 64, show: bool = True) -> None:
-        super().__init__()
-        self.total = total
-        self.every = every
-        self.show = show
-        self.bar: Any = None
-        self.last = 0
-
-    def _on_training_start(self) -> None:
-        if self.show:
-            from tqdm.auto import tqdm
-
-            self.bar = tqdm(total=self.total, unit="exp", desc=type(self.model).__name__)
-
-    def _on_step(self) -> bool:
-        n = self.num_timesteps
-        if self.bar is not None:
-            self.bar.update(n - self.bar.n)
-            if n - self.last >= self.every:
-                self.last = n
-                env: BanditVecEnv = self.training_env  # type: ignore[assignment]
-                recent = env.history[-self.every :]
-                greedy = greedy_factors(self.model, env.low, env.high)
-                self.bar.set_postfix(
-                    reward=f"{-np.mean([e.value for e in recent]):.3g}",
-                    falls=sum(e.fell for e in recent),
-                    greedy=np.array2string(greedy, precision=4),
-                )
-        return True
-
-    def _on_training_end(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
-
-
-def greedy_factors(model: BaseAlgorithm, low: np.ndarray, high: np.ndarray) -> np.ndarray:
-    """The policy's deterministic action at the (zero) observation, as factors."""
-    action, _ = model.predict(np.zeros((1, 1), dtype=np.float32), deterministic=True)
-    return to_factors(np.asarray(action).reshape(-1), low, high)
-
-
 @dataclass
 class TrainResult:
     """A trained policy and what it cost.
 
     Attributes:
         model: the trained stable-baselines3 model.
-        factors: (2n - 1,) the identified factors (greedy action).
+        factors: (dim,) the identified factors (greedy action).
         experiments: training experiments used.
         falls: training experiments that fell.
         history: every training experiment.
@@ -256,27 +104,46 @@ class TrainResult:
     seconds: float
     curve: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
+    def summary(self, **run: Any) -> dict[str, Any]:
+        """The run's keys (`run`: algo, seed, budget, ...) and what it cost and identified, as plain numbers."""
+        cost = {"experiments": self.experiments, "falls": self.falls, "seconds": round(self.seconds, 1)}
+        return {**run, **cost, "factors": self.factors.tolist()}
 
-class CurveCallback(BaseCallback):
-    """Records (experiments, recent mean reward, greedy gravity error) every `every` experiments."""
 
-    def __init__(self, space: FactorSpace, every: int = 64) -> None:
+class TrainingCallback(BaseCallback):
+    """Every `every` experiments: a curve row (experiments, recent mean reward, greedy gravity error), and with
+    `show` a tqdm bar over the `total` experiments with the same figures."""
+
+    def __init__(self, space: FactorSpace, total: int, *, every: int = 64, show: bool = False) -> None:
         super().__init__()
-        self.space = space
-        self.every = every
+        self.space, self.total, self.every, self.show = space, total, every, show
         self.rows: list[tuple[float, float, float]] = []
         self.last = 0
+        self.bar: Any = None
+
+    def _on_training_start(self) -> None:
+        if self.show:
+            from tqdm.auto import tqdm
+
+            self.bar = tqdm(total=self.total, unit="exp", desc=type(self.model).__name__)
 
     def _on_step(self) -> bool:
         n = self.num_timesteps
+        if self.bar is not None:
+            self.bar.update(n - self.bar.n)
         if n - self.last >= self.every:
             self.last = n
             env: BanditVecEnv = self.training_env  # type: ignore[assignment]
-            greedy = greedy_factors(self.model, env.low, env.high)
-            recent = env.history[-self.every :]
-            err = max_gravity_error(greedy, self.space)
-            self.rows.append((float(n), -float(np.mean([e.value for e in recent])), err))
+            greedy = greedy_factors(self.model, env.box)
+            reward = -float(np.mean([e.value for e in env.history[-self.every :]]))
+            self.rows.append((float(n), reward, max_gravity_error(greedy, self.space)))
+            if self.bar is not None:
+                self.bar.set_postfix(reward=f"{reward:.3g}", greedy=np.array2string(greedy, precision=4))
         return True
+
+    def _on_training_end(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
 
 
 def train(
@@ -302,8 +169,8 @@ def train(
             trains whole rollouts of `n_steps * n_envs`, so it uses the
             largest multiple of that within the budget; SAC a multiple of
             `n_envs`.
-        low: (2n - 1,) factor box; None for the env's 0.5.
-        high: (2n - 1,) factor box; None for the env's 2.5.
+        low: (dim,) factor box; None for the env's `FACTOR_LOW`.
+        high: (dim,) factor box; None for the env's `FACTOR_HIGH`.
         seed: seeds the algorithm (torch, numpy, action noise).
         n_envs: experiments per environment step (one batch).
         save_path: where to save the model (`.zip` added by SB3) and a
@@ -315,61 +182,39 @@ def train(
     if algo not in ALGOS:
         raise ValueError(f"unknown algo {algo!r}; choose one of {sorted(ALGOS)}")
     dim = objective.space.dim
-    low = np.full(dim, 0.5) if low is None else np.asarray(low, dtype=float)
-    high = np.full(dim, 2.5) if high is None else np.asarray(high, dtype=float)
+    low = np.full(dim, FACTOR_LOW) if low is None else np.asarray(low, dtype=float)
+    high = np.full(dim, FACTOR_HIGH) if high is None else np.asarray(high, dtype=float)
     params = {**DEFAULT_HYPERPARAMS[algo], **(hyperparams or {})}
+    # PPO learns from whole rollouts of n_steps x n_envs experiments, SAC from steps of n_envs.
+    batch = int(params["n_steps"]) * n_envs if algo == "ppo" else n_envs
+    total = (budget // batch) * batch
+    if total < batch:
+        what = f"one rollout ({params['n_steps']} steps x {n_envs} envs)" if algo == "ppo" else f"n_envs = {n_envs}"
+        raise ValueError(f"{algo.upper()} needs a budget of at least {what} = {batch} experiments, got {budget}")
     if algo == "ppo":
-        n_steps = int(params["n_steps"])
-        rollout = n_steps * n_envs
-        total = (budget // rollout) * rollout
-        if total < rollout:
-            raise ValueError(
-                f"PPO needs a budget of at least one rollout ({n_steps} steps x {n_envs} envs = {rollout}), "
-                f"got {budget}"
-            )
-        params["batch_size"] = min(int(params["batch_size"]), rollout)
+        params["batch_size"] = min(int(params["batch_size"]), batch)
     else:
-        total = (budget // n_envs) * n_envs
-        if total < n_envs:
-            raise ValueError(f"SAC needs a budget of at least n_envs = {n_envs}, got {budget}")
         params["learning_starts"] = min(int(params["learning_starts"]), max(total - n_envs, 0))
     env = BanditVecEnv(objective, low, high, n_envs=n_envs, budget=total)
     model = ALGOS[algo]("MlpPolicy", env, seed=seed, verbose=verbose, device="cpu", **params)
-    curve = CurveCallback(objective.space, every=max(n_envs, 64))
-    callbacks: list[BaseCallback] = [curve, ProgressCallback(total, show=progress)]
+    curve = TrainingCallback(objective.space, total, every=max(n_envs, 64), show=progress)
     start = time.time()
-    model.learn(total_timesteps=total, callback=callbacks, progress_bar=False)
-    seconds = time.time() - start
-    factors = greedy_factors(model, low, high)
-    result = TrainResult(
-        model=model,
-        factors=factors,
-        experiments=env.experiments,
-        falls=sum(e.fell for e in env.history),
-        history=list(env.history),
-        seconds=seconds,
-        curve=np.array(curve.rows, dtype=float).reshape(-1, 3),
-    )
+    model.learn(total_timesteps=total, callback=curve, progress_bar=False)
+    history = list(env.history)
+    curve_rows = np.array(curve.rows, dtype=float).reshape(-1, 3)
+    result = TrainResult(model, greedy_factors(model, env.box), env.experiments, sum(e.fell for e in history), history,
+                         time.time() - start, curve_rows)  # fmt: skip
     if save_path is not None:
         save(result, save_path, algo=algo, seed=seed, budget=budget)
     return result
 
 
 def save(result: TrainResult, path: str | Path, *, algo: str, seed: int, budget: int) -> Path:
-    """Save the model (`path.zip`) and a JSON summary (`path.json`); returns the zip path."""
+    """Save the model (`path.zip`) and a JSON summary (`path.json`, `TrainResult.summary`); returns the zip path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     result.model.save(path)
-    summary = {
-        "algo": algo,
-        "seed": seed,
-        "budget": budget,
-        "experiments": result.experiments,
-        "falls": result.falls,
-        "seconds": result.seconds,
-        "factors": result.factors.tolist(),
-        "curve": result.curve.tolist(),
-    }
+    summary = {**result.summary(algo=algo, seed=seed, budget=budget), "curve": result.curve.tolist()}
     path.with_suffix(".json").write_text(json.dumps(summary, indent=2))
     return path.with_suffix(".zip")
 
@@ -402,9 +247,7 @@ class RLStrategy(Identifier):
     ) -> None:
         super().__init__(**kwargs)
         self.n_envs = int(n_envs)
-        self.save_path = save_path
-        self.progress = bool(progress)
-        self.hyperparams = hyperparams
+        self.options = {"save_path": save_path, "progress": bool(progress), "hyperparams": hyperparams}
         self.trained: TrainResult | None = None
         self.check: Evaluation | None = None
 
@@ -412,18 +255,9 @@ class RLStrategy(Identifier):
         """Train on `objective` within the budget, then measure the greedy factors once."""
         if objective.space != self.space:
             raise ValueError(f"strategy built for factors {self.space.names}, objective has {objective.space.names}")
-        self.trained = train(
-            self.algo,
-            objective,
-            budget=self.budget - 1,
-            low=self.low,
-            high=self.high,
-            seed=self.seed,
-            n_envs=self.n_envs,
-            save_path=self.save_path,
-            progress=self.progress,
-            hyperparams=self.hyperparams,
-        )
+        box = {"low": self.low, "high": self.high}
+        run = {"budget": self.budget - 1, "seed": self.seed, "n_envs": self.n_envs}
+        self.trained = train(self.algo, objective, **box, **run, **self.options)  # type: ignore[arg-type]
         self.history.extend(self.trained.history)
         out = objective.evaluate_batch(self.trained.factors[None])
         self.check = Evaluation(self.trained.factors.copy(), float(out.values[0]), bool(out.fell[0]))
@@ -494,36 +328,13 @@ def _main(argv: list[str] | None) -> int:
         raise CliError(f"--save {args.save!r}: folder {str(Path(args.save).resolve().parent)!r} does not exist")
     env_kwargs = {} if args.steps is None else {"steps": args.steps}
     objective = Objective(args.env, env_kwargs=env_kwargs)
-    result = train(
-        args.algo,
-        objective,
-        budget=args.budget,
-        seed=args.seed,
-        n_envs=args.n_envs,
-        save_path=args.save,
-        progress=True,
-        verbose=args.verbose,
-    )
+    run = {"budget": args.budget, "seed": args.seed, "n_envs": args.n_envs, "verbose": args.verbose}
+    result = train(args.algo, objective, **run, save_path=args.save, progress=True)
     check = objective.run_batch(result.factors[None])[0]
-    print(
-        json.dumps(
-            {
-                "algo": args.algo,
-                "env": args.env,
-                "budget": args.budget,
-                "seed": args.seed,
-                "experiments": result.experiments,
-                "falls": result.falls,
-                "seconds": round(result.seconds, 1),
-                "factors": result.factors.tolist(),
-                "max_gravity_error": max_gravity_error(result.factors, objective.space),
-                "check_fell": bool(check.fell),
-                "check_frequency": check.frequency.tolist(),
-                "reached_1e-2": bool(max_gravity_error(result.factors, objective.space) <= 1e-2),
-            },
-            indent=2,
-        )
-    )
+    error = max_gravity_error(result.factors, objective.space)
+    summary = result.summary(algo=args.algo, env=args.env, budget=args.budget, seed=args.seed)
+    checked = {"check_fell": bool(check.fell), "check_frequency": check.frequency.tolist()}
+    print(json.dumps({**summary, "max_gravity_error": error, **checked, "reached_1e-2": bool(error <= 1e-2)}, indent=2))
     if not math.isfinite(float(np.sum(result.factors))):
         raise RuntimeError(f"non-finite factors {result.factors.tolist()}")
     return 0

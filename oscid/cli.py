@@ -24,6 +24,7 @@ EXAMPLES = """\
 examples:
   oscid sweep 1.05 1.0 0.98               three experiments on OscId-1dof, at f_g1 = 1.05, 1.0, 0.98
   oscid sweep --env OscId-2dof 1.1,1.05,1.0
+  oscid sweep --env OscId-ur5e 1.05 1.0          the UR5e arm: one factor per moving body
   oscid bench                             the search benchmark on its defaults (results/bench.csv)
   oscid bench --envs OscId-1dof --seeds 1 --budget 10
 
@@ -45,21 +46,34 @@ def parse_factor_vector(text: str, n_factors: int) -> np.ndarray:
     return np.array(values)
 
 
-def sweep(args: argparse.Namespace) -> int:
+def _one_experiment_ids() -> list[str]:
+    """The registered OscId ids whose env runs one experiment per episode (the chains and the arms)."""
     import gymnasium as gym
 
     import osc_env
 
-    if args.env not in gym.registry or not args.env.startswith("OscId"):
-        raise CliError(f"unknown env {args.env!r}; choose one of {sorted(osc_env.ENV_IDS)}")
-    from osc_env.envs.chain import OscIdEnv
+    osc_env.register_envs()
+    return sorted(
+        i
+        for i, spec in gym.registry.items()
+        if i.startswith("OscId-") and str(spec.entry_point).startswith(("osc_env.envs.chain:", "osc_env.envs.arm:"))
+    )
 
+
+def sweep(args: argparse.Namespace) -> int:
+    import gymnasium as gym
+
+    from osc_env.envs.base import OscIdBaseEnv
+
+    ids = _one_experiment_ids()
+    if args.env not in gym.registry or not args.env.startswith("OscId"):
+        raise CliError(f"unknown env {args.env!r}; choose one of {ids}")
     try:
         env = gym.make(args.env, **dict(args.env_option or [])).unwrapped
     except (ValueError, TypeError) as exc:  # a TypeError names an unknown option
         raise CliError(str(exc)) from exc
-    if not isinstance(env, OscIdEnv):
-        raise CliError(f"{args.env!r} is not a one-experiment OscId env; choose one of {sorted(osc_env.ENV_IDS)}")
+    if not isinstance(env, OscIdBaseEnv):
+        raise CliError(f"{args.env!r} is not a one-experiment OscId env; choose one of {ids}")
     factors = np.array([parse_factor_vector(t, env.action_space.shape[0]) for t in args.factors])
     for row in factors:
         try:
@@ -72,8 +86,9 @@ def sweep(args: argparse.Namespace) -> int:
     seeds = [env.noise_seed() for _ in factors] if env.config.noisy else None
     results = env.experiment.run_batch(factors, seeds=seeds)
     n = env.n_links
+    widths = [max(9, len(name)) for name in env.factor_names]
     header = (
-        [f"{name:>9}" for name in env.factor_names]
+        [f"{name:>{w}}" for name, w in zip(env.factor_names, widths, strict=True)]
         + [f"{'periods' + str(k + 1):>9}" for k in range(n)]
         + [f"{'freq' + str(k + 1):>10}" for k in range(n)]
         + ["  fell"]
@@ -82,7 +97,7 @@ def sweep(args: argparse.Namespace) -> int:
     for r in results:
         fell = f"step {r.fall_step}" if r.fell else "no"
         cells = (
-            [f"{x:9.6g}" for x in r.factors]
+            [f"{x:{w}.6g}" for x, w in zip(r.factors, widths, strict=True)]
             + [f"{p:9.1f}" for p in r.periods]
             + [f"{w:10.5f}" + ("*" if b else " ") for w, b in zip(r.frequency, r.below_one_period, strict=True)]
             + [f"  {fell}"]
@@ -105,7 +120,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"oscid {__version__}", help="print the version")
     sub = parser.add_subparsers(dest="command", required=True, title="commands", metavar="COMMAND")
     p = sub.add_parser("sweep", help="run the experiment for a list of factor vectors and print one row each")
-    p.add_argument("factors", nargs="+", help="factor vectors: '1.1' for every factor, or '1.1,1.05,...' (2n - 1)")
+    p.add_argument(
+        "factors",
+        nargs="+",
+        help="factor vectors: '1.1' for every factor, or '1.1,1.05,...' (one per factor of the env)",
+    )
     p.add_argument("--env", default="OscId-1dof", help="env id (default OscId-1dof)")
     p.add_argument(
         "--env-option", action="append", type=env_option, metavar="KEY=VALUE", help="env option (JSON), repeatable"

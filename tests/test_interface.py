@@ -277,3 +277,14 @@ def test_arm_vector_env_equals_single_envs_with_per_env_seeds() -> None:
         _, reward, _, _, info = env.step(actions[i])
         assert reward == rewards[i]
         np.testing.assert_array_equal(info["frequency"], infos["final_info"]["frequency"][i])
+
+
+def test_sweep_runs_on_an_arm(capsys) -> None:
+    from oscid.cli import main as oscid
+
+    assert oscid(["sweep", "--env", "OscId-ur5e", "--env-option", "steps=120", "1.05", "1.0"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].split()[:2] == ["shoulder_link", "upper_arm_link"] and len(lines) >= 3
+    assert lines[1].split()[-1] == "no" and float(lines[1].split()[0]) == 1.05
+    assert oscid(["sweep", "--env", "OscIdSearch-1dof", "1.0"]) == 2
+    assert "'OscId-iiwa14'" in capsys.readouterr().err

@@ -10,11 +10,10 @@ from baselines.rl import (  # noqa: E402
     BudgetExceeded,
     PPOStrategy,
     SACStrategy,
-    to_actions,
-    to_factors,
     train,
 )
 from osc_env.core.space import FactorSpace  # noqa: E402
+from osc_env.envs.wrappers import UnitBox  # noqa: E402
 from search.objective import Objective  # noqa: E402
 from search.registry import make_strategy  # noqa: E402
 
@@ -24,11 +23,12 @@ SMOKE = {"steps": 200}  # env option: a 200-step experiment keeps the smoke runs
 
 
 def test_action_rescaling_round_trip() -> None:
-    low, high = np.array([0.5, 0.7, 0.9]), np.array([2.5, 1.7, 1.3])
-    np.testing.assert_allclose(to_factors(np.array([-1.0, 0.0, 1.0]), low, high), [0.5, 1.2, 1.3])
+    """The RL baselines map actions with `UnitBox`, the mapping of `UnitAction`."""
+    box = UnitBox(np.array([0.5, 0.7, 0.9]), np.array([2.5, 1.7, 1.3]))
+    np.testing.assert_allclose(box.to_factors(np.array([-1.0, 0.0, 1.0])), [0.5, 1.2, 1.3])
     f = np.array([1.0, 1.1, 1.2])
-    np.testing.assert_allclose(to_factors(to_actions(f, low, high), low, high), f)
-    np.testing.assert_allclose(to_factors(np.array([-5.0, 5.0, 0.0]), low, high), [0.5, 1.7, 1.1])  # clipped
+    np.testing.assert_allclose(box.to_factors(box.to_unit(f)), f, rtol=1e-7)
+    np.testing.assert_allclose(box.to_factors(np.array([-5.0, 5.0, 0.0])), [0.5, 1.7, 1.1])  # clipped
 
 
 def test_bandit_vec_env_counts_and_enforces_budget() -> None:

@@ -24,8 +24,31 @@ from gymnasium import spaces
 from osc_env.core.checks import as_real_array, show
 
 
+class UnitBox:
+    """The linear map between unit actions in [-1, 1] and a factor box [low, high], per factor.
+
+    a = -1 is the low corner, a = +1 the high corner; both directions are
+    clipped to the box. `UnitAction` and the RL baselines (`baselines.rl`)
+    use this one mapping.
+    """
+
+    def __init__(self, low: np.ndarray, high: np.ndarray) -> None:
+        self.low = np.asarray(low, dtype=np.float64)
+        self.high = np.asarray(high, dtype=np.float64)
+
+    def to_factors(self, a: np.ndarray) -> np.ndarray:
+        """The factors of unit actions a (any shape ending in the box's), float64, inside the box."""
+        f = self.low + (np.asarray(a, dtype=np.float64) + 1.0) * (self.high - self.low) / 2
+        return np.clip(f, self.low, self.high)
+
+    def to_unit(self, factors: np.ndarray) -> np.ndarray:
+        """The unit action of factors (the inverse of `to_factors`), float32."""
+        f = np.asarray(factors, dtype=np.float64)
+        return (2 * (f - self.low) / (self.high - self.low) - 1.0).astype(np.float32)
+
+
 class UnitAction(gym.ActionWrapper):
-    """The env's factor `Box(low, high)` as a float32 `Box(-1, 1)` of the same shape.
+    """The env's factor `Box(low, high)` as a float32 `Box(-1, 1)` of the same shape (`UnitBox`).
 
     Args:
         env: an env whose action space is a bounded `Box` (an OscId env).
@@ -36,30 +59,28 @@ class UnitAction(gym.ActionWrapper):
         box = env.action_space
         if not isinstance(box, spaces.Box) or not (np.all(np.isfinite(box.low)) and np.all(np.isfinite(box.high))):
             raise ValueError(f"UnitAction needs a bounded Box action space, got {box}")
-        self.low = box.low.astype(np.float64)
-        self.high = box.high.astype(np.float64)
+        self.box = UnitBox(box.low, box.high)
+        self.low, self.high = self.box.low, self.box.high
         self.shape: tuple[int, ...] = box.shape
         self.action_space = spaces.Box(-1.0, 1.0, shape=box.shape, dtype=np.float32)
 
     def action(self, action: Any) -> np.ndarray:
-        """(2n - 1,) unit action in [-1, 1] -> factors in [low, high] (float64); a ValueError outside."""
+        """(dim,) unit action in [-1, 1] -> factors in [low, high] (float64); a ValueError outside."""
         shape = self.shape
         a = as_real_array("action", action, what=f"{shape[0]} numbers in [-1, 1]")
         if a.shape != shape:
             raise ValueError(f"action must have shape {shape}, got shape {a.shape}")
         if not np.all(np.isfinite(a)) or np.any(np.abs(a) > 1.0):
             raise ValueError(f"action must be finite and in [-1, 1], got {show(action)}")
-        return self.to_factors(a)
+        return self.box.to_factors(a)
 
     def to_factors(self, a: np.ndarray) -> np.ndarray:
-        """The factors of unit actions a (any shape ending in the action's), float64."""
-        f = self.low + (np.asarray(a, dtype=np.float64) + 1.0) * (self.high - self.low) / 2
-        return np.clip(f, self.low, self.high)
+        """The factors of unit actions a (`UnitBox.to_factors`)."""
+        return self.box.to_factors(a)
 
     def to_unit(self, factors: np.ndarray) -> np.ndarray:
-        """The unit action of factors (the inverse of `to_factors`), float32."""
-        f = np.asarray(factors, dtype=np.float64)
-        return (2 * (f - self.low) / (self.high - self.low) - 1.0).astype(np.float32)
+        """The unit action of factors (`UnitBox.to_unit`)."""
+        return self.box.to_unit(factors)
 
 
 def make_unit_env(**kwargs: Any) -> UnitAction:
