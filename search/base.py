@@ -42,22 +42,29 @@ class Evaluation:
 
 
 @dataclass(frozen=True)
-class Record:
+class Readings:
     """What the sensors saw in one experiment: never applied torques or true parameters.
+
+    The one type for an experiment's readings: the objective hands them to
+    strategies (`Outcome.records`) and the response-fit estimator reads them
+    (`search.response.estimator`).
 
     Attributes:
         factors: (dim,) the factors of the experiment.
         qpos: (T + 1, n) joint-angle readings from t = 0 up to the fall.
         qvel: (T + 1, n) joint-rate readings.
         fall_step: the step (1-based) at which the arm fell, or None.
-        timestep: seconds between readings.
+        timestep: seconds between readings (None where the reader knows it).
     """
 
     factors: np.ndarray
     qpos: np.ndarray
     qvel: np.ndarray
-    fall_step: int | None
-    timestep: float
+    fall_step: int | None = None
+    timestep: float | None = None
+
+
+Record = Readings  # the old name, kept for code written against it
 
 
 @dataclass(frozen=True)
@@ -72,7 +79,7 @@ class Outcome:
 
     values: np.ndarray
     fell: np.ndarray
-    records: list[Record] | None = None
+    records: list[Readings] | None = None
 
 
 @dataclass
@@ -186,7 +193,7 @@ class Strategy(Searcher, ABC):
             strategy that names its estimate sets `recommends = True`; its
             `result` and `best_at` then follow the estimates it named.
 
-    Set `wants_records = True` to be handed the sensor readings (`Record`) of
+    Set `wants_records = True` to be handed the sensor readings (`Readings`) of
     every experiment in `_update`.
     """
 
@@ -201,7 +208,9 @@ class Strategy(Searcher, ABC):
     def _propose(self) -> np.ndarray:
         """Factor vectors to evaluate next, (k, dim); an empty array ends the search."""
 
-    def _update(self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray, records: list[Record] | None) -> None:
+    def _update(
+        self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray, records: list[Readings] | None
+    ) -> None:
         """Learn from the batch just told (default: nothing to learn)."""
         del factors, values, fell, records
 
@@ -216,7 +225,7 @@ class Strategy(Searcher, ABC):
         return x[: self.remaining]
 
     def tell(
-        self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray, records: list[Record] | None = None
+        self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray, records: list[Readings] | None = None
     ) -> None:
         """Record the outcomes of the last `ask()` and hand them to `_update`."""
         x = np.atleast_2d(np.asarray(factors, dtype=float))

@@ -19,7 +19,7 @@ from osc_env.core.scoring import DEFAULT_FALL_PENALTY, check_fall_penalty, objec
 from osc_env.core.space import FactorSpace
 from osc_env.plant.protocol import PlantExperiment
 from osc_env.plant.result import ExperimentResult
-from search.base import Outcome, Record
+from search.base import Outcome, Readings
 
 if TYPE_CHECKING:
     from search.response.estimator import Kinematics
@@ -146,7 +146,7 @@ class Objective:
             records = []
             for r in results:
                 assert r.qpos is not None and r.qvel is not None  # recorded
-                records.append(Record(r.factors.copy(), r.qpos, r.qvel, r.fall_step, dt))
+                records.append(Readings(r.factors.copy(), r.qpos, r.qvel, r.fall_step, dt))
         return Outcome(values, fell, records)
 
     def excite(self, config: Any, rng: np.random.Generator) -> Any:

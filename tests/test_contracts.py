@@ -18,7 +18,7 @@ from osc_env.core.space import FactorSpace
 from osc_env.envs.chain import OscIdEnv
 from osc_env.plant.config import ExperimentConfig
 from search.base import Identifier, Outcome, Strategy, run_search
-from search.bench.record import RunRecord, RunSpec
+from search.bench.record import RunRow, RunSpec
 from search.bench.run import run_one
 from search.objective import Objective
 from search.registry import ENTRY_POINTS, EXTRAS, STRATEGIES, make_strategy, names
@@ -170,6 +170,6 @@ def test_objective_records_only_what_the_sensors_saw() -> None:
 def test_a_run_record_reads_back_to_the_same_row() -> None:
     record, _ = run_one(RunSpec("random", "OscId-2dof", 1, 4, {"steps": 150}))
     row = record.to_row()
-    again = RunRecord.from_row(row)
+    again = RunRow.from_row(row)
     assert again.to_row() == row and again == record.__class__(**{**vars(again)})
     assert again.max_gravity_error == record.max_gravity_error and again.box_low == record.box_low

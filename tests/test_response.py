@@ -15,7 +15,7 @@ from osc_env import ChainParams, Experiment, ExperimentConfig, Lumped
 from osc_env.core.space import FactorSpace
 from search.objective import Objective
 from search.registry import make_strategy
-from search.response.estimator import Kinematics, Recording, fit
+from search.response.estimator import Kinematics, Readings, fit
 from search.response.regressor import closed_loop_rows, unknown_slices
 
 #: nominal / truth per factor: the optimum is 1 / ratio.
@@ -93,7 +93,7 @@ def test_rows_match_mujoco_mass_matrix_and_bias() -> None:
 def test_noiseless_fit_recovers_a_shifted_optimum(n: int, method: str) -> None:
     exp, optimum = shifted(n)
     f = standing_factors(optimum, n, np.random.default_rng(10 + n), 3)
-    recs = [Recording(r.factors, r.qpos, r.qvel) for r in exp.run_batch(f, record=True, nthread=1)]
+    recs = [Readings(r.factors, r.qpos, r.qvel) for r in exp.run_batch(f, record=True, nthread=1)]
     est = fit(recs, kinematics(exp), method=method)
     err = np.abs(est.factors - optimum)
     assert err[:n].max() <= 1e-9
@@ -105,7 +105,7 @@ def test_noiseless_fit_recovers_a_shifted_optimum(n: int, method: str) -> None:
 def test_one_gravity_value_cannot_separate_truth_from_nominal() -> None:
     exp, optimum = shifted(1)
     r = exp.run(optimum + 0.2, record=True)
-    est = fit([Recording(r.factors, r.qpos, r.qvel)] * 2, kinematics(exp))
+    est = fit([Readings(r.factors, r.qpos, r.qvel)] * 2, kinematics(exp))
     assert np.all(np.isnan(est.factors)) and np.all(np.isinf(est.std))
 
 
@@ -117,7 +117,7 @@ def test_noisy_fit_iv_beats_naive_and_its_std_covers_the_error() -> None:
     f[:, :3] = optimum[:3] + np.array([0.3, 0.1, 0.05, 0.03])[:, None]
     res = exp.run_batch(f, seeds=[11, 12, 13, 14], record=True, nthread=1)
     assert not any(r.fell for r in res)
-    recs = [Recording(r.factors, r.qpos, r.qvel) for r in res]
+    recs = [Readings(r.factors, r.qpos, r.qvel) for r in res]
     iv = fit(recs, kinematics(exp), method="iv")
     naive = fit(recs, kinematics(exp), method="naive")
     err_iv = np.abs(iv.factors[:3] - optimum[:3])
@@ -177,7 +177,7 @@ def test_strategies_refuse_missing_inputs() -> None:
     with pytest.raises(ValueError, match="approach"):
         make_strategy("secant", space=FactorSpace.for_chain(1), low=[0.6], high=[1.8], budget=5, approach=1.5)
     with pytest.raises(ValueError, match="qpos"):
-        fit([Recording(np.ones(1), np.zeros((10, 2)), np.zeros((10, 2)))], Kinematics(np.ones(1), 0.01, 9.81))
+        fit([Readings(np.ones(1), np.zeros((10, 2)), np.zeros((10, 2)))], Kinematics(np.ones(1), 0.01, 9.81))
 
 
 def test_response_fit_refuses_a_delayed_or_clamped_controller() -> None:

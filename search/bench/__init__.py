@@ -21,21 +21,21 @@ objective among the first k experiments that stood. Its error is infinite
 until there is one.
 
 The package: `box` (the per-seed search box), `record` (`RunSpec`,
-`RunRecord`: one typed CSV row), `plan` (the flags checked, the runs listed), `run` (one run, its error trace), `store`
+`RunRow`: one typed CSV row), `plan` (the flags checked, the runs listed), `run` (one run, its error trace), `store`
 (append, resume, canonical rewrite, sidecars), `report` (tables, figures),
 `backends` (local, Ray) and `cli` (the command line).
 """
 
 from search.bench.box import box_is_fair, draw_box
 from search.bench.cli import main
-from search.bench.record import TARGETS, RunRecord, RunSpec, target_column
+from search.bench.record import TARGETS, RunRow, RunSpec, target_column
 from search.bench.run import error_trace, first_met, run_one
 from search.bench.store import BenchError, sidecar_paths
 
 __all__ = [
     "TARGETS",
     "BenchError",
-    "RunRecord",
+    "RunRow",
     "RunSpec",
     "box_is_fair",
     "draw_box",

@@ -7,10 +7,10 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from search.bench.record import RunRecord, RunSpec
+from search.bench.record import RunRow, RunSpec
 from search.bench.run import run_one
 
-OnDone = Callable[[RunRecord, dict[str, Any]], None]
+OnDone = Callable[[RunRow, dict[str, Any]], None]
 
 
 def run_local(todo: list[RunSpec], workers: int, on_done: OnDone) -> None:
@@ -74,7 +74,7 @@ def _init_within(ray: Any, timeout: float, **kwargs: Any) -> None:
         raise BenchError(f"--ray-address {kwargs.get('address')!r}: ray.init failed: {message}")
 
 
-def _ray_task(spec: RunSpec) -> tuple[RunRecord, dict[str, Any]]:
+def _ray_task(spec: RunSpec) -> tuple[RunRow, dict[str, Any]]:
     return run_one(spec, nthread=1)
 
 

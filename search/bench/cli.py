@@ -23,7 +23,7 @@ from search.bench.plan import (
     make_plan,
     noise_options,
 )
-from search.bench.record import Key, RunRecord, chain_factor_names, factor_names_in_header, header_for
+from search.bench.record import Key, RunRow, chain_factor_names, factor_names_in_header, header_for
 from search.bench.report import plot, summarize
 from search.bench.store import (
     BenchError,
@@ -145,7 +145,7 @@ def _execute(args: argparse.Namespace, plan: Plan) -> int:
     workers = args.workers or os.cpu_count() or 1
     bar = tqdm(total=len(plan.specs), initial=skipped, desc="bench", unit="run", file=sys.stderr, disable=args.quiet)
 
-    def on_done(record: RunRecord, trace: dict[str, Any]) -> None:
+    def on_done(record: RunRow, trace: dict[str, Any]) -> None:
         with _interrupts(defer=True):  # the file and `rows` agree when Ctrl-C lands
             writer.write(record, trace)
             rows[record.key] = record
@@ -203,7 +203,7 @@ def _interrupts(*, defer: bool) -> Iterator[None]:
 def _report(
     args: argparse.Namespace,
     plan: Plan,
-    mine: list[RunRecord],
+    mine: list[RunRow],
     traces: dict[Key, list[float]],
     skipped: int,
     retried: int,

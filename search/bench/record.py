@@ -1,6 +1,6 @@
-"""One benchmark run: what to run (`RunSpec`) and what it gave (`RunRecord`, one CSV row).
+"""One benchmark run: what to run (`RunSpec`) and what it gave (`RunRow`, one CSV row).
 
-`RunRecord` is typed; `to_row` writes the CSV strings (floats as `repr`, so
+`RunRow` is typed; `to_row` writes the CSV strings (floats as `repr`, so
 they read back to the bit) and `from_row` reads them back, so a resumed
 benchmark rewrites exactly the rows it read.
 """
@@ -100,7 +100,7 @@ def _int_of(text: str) -> int | None:
 
 
 @dataclass(frozen=True)
-class RunRecord:
+class RunRow:
     """The outcome of one run: one CSV row.
 
     Attributes:
@@ -170,7 +170,7 @@ class RunRecord:
         return row
 
     @classmethod
-    def from_row(cls, row: Mapping[str, str]) -> RunRecord:
+    def from_row(cls, row: Mapping[str, str]) -> RunRow:
         """Read a row written by `to_row` back (unknown columns are ignored)."""
         options = json.loads(row["env_options"])
         spec = RunSpec(row["strategy"], row["env"], int(row["seed"]), int(row["budget"]), options)
@@ -197,3 +197,6 @@ class RunRecord:
         """Experiments to `target` as a float, NaN when never met (for the tables)."""
         met = self.to_target.get(target)
         return math.nan if met is None else float(met)
+
+
+RunRecord = RunRow  # the old name, kept for code written against it

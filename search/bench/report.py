@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from search.bench.record import TARGETS, Key, RunRecord
+from search.bench.record import TARGETS, Key, RunRow
 
 
 @contextmanager
@@ -21,9 +21,9 @@ def _quiet_nan() -> Iterator[None]:
         yield
 
 
-def summarize(records: Iterable[RunRecord], *, envs: Sequence[str], strategies: Sequence[str]) -> str:
+def summarize(records: Iterable[RunRow], *, envs: Sequence[str], strategies: Sequence[str]) -> str:
     """The markdown tables, one per env (and env options / budget)."""
-    groups: dict[tuple[str, str, str], dict[str, list[RunRecord]]] = {}
+    groups: dict[tuple[str, str, str], dict[str, list[RunRow]]] = {}
     for r in records:
         group = (r.spec.env, r.spec.options_json, str(r.spec.budget))
         groups.setdefault(group, {}).setdefault(r.spec.strategy, []).append(r)
@@ -80,7 +80,7 @@ def summarize(records: Iterable[RunRecord], *, envs: Sequence[str], strategies: 
 
 
 def plot(
-    records: Sequence[RunRecord],
+    records: Sequence[RunRow],
     traces: dict[Key, list[float]],
     *,
     envs: Sequence[str],

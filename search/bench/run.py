@@ -12,7 +12,7 @@ import numpy as np
 from osc_env.core.scoring import max_coriolis_error, max_gravity_error
 from search.base import Searcher, SearchResult, run_search
 from search.bench.box import draw_box
-from search.bench.record import TARGETS, RunRecord, RunSpec
+from search.bench.record import TARGETS, RunRow, RunSpec
 
 
 def error_trace(searcher: Searcher) -> list[float]:
@@ -47,7 +47,7 @@ def _best_fell(result: SearchResult) -> bool:
     return True
 
 
-def run_one(spec: RunSpec, nthread: int | None = 1) -> tuple[RunRecord, dict[str, Any]]:
+def run_one(spec: RunSpec, nthread: int | None = 1) -> tuple[RunRow, dict[str, Any]]:
     """Run one benchmark run; returns its record and its trace record (`{"key": [...], "trace": [...]}`)."""
     from search.objective import Objective
     from search.registry import make_strategy
@@ -61,7 +61,7 @@ def run_one(spec: RunSpec, nthread: int | None = 1) -> tuple[RunRecord, dict[str
     try:
         result = run_search(searcher, objective)
     except Exception as exc:  # a run that fails is a result too (e.g. a solver refusing), never a lost benchmark
-        failed = RunRecord(
+        failed = RunRow(
             experiments=objective.experiments,
             falls=objective.falls,
             best_value=math.inf,
@@ -80,7 +80,7 @@ def run_one(spec: RunSpec, nthread: int | None = 1) -> tuple[RunRecord, dict[str
     trace = error_trace(searcher)
     err = np.abs(result.best_factors - 1.0)
     coriolis = max_coriolis_error(result.best_factors, space)
-    record = RunRecord(
+    record = RunRow(
         experiments=result.experiments,
         falls=result.falls,
         best_value=float(result.best_value),

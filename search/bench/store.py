@@ -36,7 +36,7 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import IO, Any
 
-from search.bench.record import KEY_COLUMNS, Key, RunRecord
+from search.bench.record import KEY_COLUMNS, Key, RunRow
 
 
 class BenchError(Exception):
@@ -118,7 +118,7 @@ def check_out(out: Path, default: str) -> None:
     load_records(out)
 
 
-def load_records(out: Path) -> tuple[list[str] | None, dict[Key, RunRecord]]:
+def load_records(out: Path) -> tuple[list[str] | None, dict[Key, RunRow]]:
     """Finished runs in an existing CSV, by key; a torn last line (killed mid-write) is dropped.
 
     Raises:
@@ -142,7 +142,7 @@ def load_records(out: Path) -> tuple[list[str] | None, dict[Key, RunRecord]]:
         raise BenchError(f"--out {str(out)!r} exists and is not a benchmark results file ({exc})") from exc
     if header and (header[: len(KEY_COLUMNS)] != list(KEY_COLUMNS) or header[-1] != "wall_s"):
         raise BenchError(f"--out {str(out)!r} exists and is not a benchmark results file (header {header[:5]}...)")
-    records: dict[Key, RunRecord] = {}
+    records: dict[Key, RunRow] = {}
     try:
         for row in reader:
             line = reader.line_num
@@ -151,7 +151,7 @@ def load_records(out: Path) -> tuple[list[str] | None, dict[Key, RunRecord]]:
                     f"--out {str(out)!r} line {line}: {len(header)} columns expected; fix or remove the row"
                 )
             try:
-                record = RunRecord.from_row(row)
+                record = RunRow.from_row(row)
             except (ValueError, KeyError, TypeError, RecursionError) as exc:
                 column = _bad_column(row)
                 raise BenchError(
@@ -236,7 +236,7 @@ def _row_text(header: Sequence[str], row: dict[str, str]) -> str:
 def write_canonical(
     out: Path,
     header: list[str],
-    records: dict[Key, RunRecord],
+    records: dict[Key, RunRow],
     traces: dict[Key, list[float]],
     *,
     envs: Sequence[str],
@@ -292,7 +292,7 @@ class ResultsWriter:
         self.out, self.header = out, header
         self.traces_path = sidecar_paths(out)["traces"]
 
-    def write(self, record: RunRecord, trace: dict[str, Any]) -> None:
+    def write(self, record: RunRow, trace: dict[str, Any]) -> None:
         _append(self.traces_path, json.dumps(trace) + "\n")
         _append(self.out, _row_text(self.header, record.to_row()))
 

@@ -6,6 +6,6 @@ recorded readings of several experiments and returns the optimum factors with
 an uncertainty each. Pure numpy/scipy: no gymnasium, no MuJoCo.
 """
 
-from search.response.estimator import Estimate, Kinematics, Recording, fit
+from search.response.estimator import Estimate, Kinematics, Readings, fit
 
-__all__ = ["Estimate", "Kinematics", "Recording", "fit"]
+__all__ = ["Estimate", "Kinematics", "Readings", "fit"]

@@ -39,24 +39,12 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import oaconvolve
 
+from search.base import Readings
 from search.response.regressor import closed_loop_rows, n_unknowns, unknown_slices
 
+Recording = Readings  # the old name of the readings of one experiment (`search.base.Readings`)
+
 METHODS = ("naive", "filtered", "iv")
-
-
-@dataclass(frozen=True)
-class Recording:
-    """The readings of one experiment, as the sensors saw them, up to the fall.
-
-    Attributes:
-        factors: (2n - 1,) the action.
-        qpos: (T + 1, n) joint-angle readings from t = 0.
-        qvel: (T + 1, n) joint-rate readings.
-    """
-
-    factors: np.ndarray
-    qpos: np.ndarray
-    qvel: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -141,7 +129,7 @@ def _abs(x: np.ndarray) -> np.ndarray:
 
 
 def experiment_rows(
-    rec: Recording, kin: Kinematics, *, method: str, length: int, friction: bool = False
+    rec: Readings, kin: Kinematics, *, method: str, length: int, friction: bool = False
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """Filtered regressor rows of one experiment: X (K, n, p) and the instruments Z (or None).
 
@@ -178,7 +166,7 @@ def experiment_rows(
     return x, z
 
 
-def check_recordings(records: Sequence[Recording], kin: Kinematics) -> None:
+def check_recordings(records: Sequence[Readings], kin: Kinematics) -> None:
     n = kin.n
     if len(records) == 0:
         raise ValueError("need at least one recorded experiment, got none")
@@ -210,7 +198,7 @@ class Moments:
 
 
 def moments(
-    rec: Recording, kin: Kinematics, *, method: str = "iv", span: float = 1.0, friction: bool = False
+    rec: Readings, kin: Kinematics, *, method: str = "iv", span: float = 1.0, friction: bool = False
 ) -> Moments | None:
     """The `Moments` of one recorded experiment (None when it has too few steps to filter)."""
     if method not in METHODS:
@@ -230,7 +218,7 @@ def moments(
 
 
 def fit(
-    records: Sequence[Recording],
+    records: Sequence[Readings],
     kin: Kinematics,
     *,
     method: str = "iv",

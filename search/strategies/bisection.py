@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 
 from osc_env.core.checks import check_real
-from search.base import Record, Strategy
+from search.base import Readings, Strategy
 from search.strategies.grid import LineGrid
 
 
@@ -149,7 +149,9 @@ class Bisection(Strategy):
                 return index
         return None
 
-    def _update(self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray, records: list[Record] | None) -> None:
+    def _update(
+        self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray, records: list[Readings] | None
+    ) -> None:
         k = len(values)
         self._learn(factors, values, fell, list(range(len(self.history) - k, len(self.history))))
 

@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 
 from osc_env.core.checks import check_int, check_real
-from search.base import Record, Strategy
+from search.base import Readings, Strategy
 
 
 class CMAES(Strategy):
@@ -77,7 +77,9 @@ class CMAES(Strategy):
         x = np.array([s[: self.dim] for s in self._asked])
         return np.clip(x, self.low, self.high)[: self.remaining]
 
-    def _update(self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray, records: list[Record] | None) -> None:
+    def _update(
+        self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray, records: list[Readings] | None
+    ) -> None:
         v = values
         if len(v) == len(self._asked):
             self.es.tell(self._asked, [float(a) for a in v])

@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 
 from osc_env.core.checks import is_integer
-from search.base import Record, Strategy
+from search.base import Readings, Strategy
 
 
 def check_points(points: Any) -> int:
@@ -134,7 +134,9 @@ class Grid(Strategy):
             self.lines.advance()
         return np.empty((0, self.dim))
 
-    def _update(self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray, records: list[Record] | None) -> None:
+    def _update(
+        self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray, records: list[Readings] | None
+    ) -> None:
         x, v, f = factors, values, fell
         first = len(self.history) - len(x)
         index = list(range(first, len(self.history)))

@@ -6,8 +6,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from search.base import Evaluation, Record, SearchResult, Strategy
-from search.response.estimator import METHODS, Estimate, Kinematics, Moments, Recording, moments, solve
+from search.base import Evaluation, Readings, SearchResult, Strategy
+from search.response.estimator import METHODS, Estimate, Kinematics, Moments, moments, solve
 
 
 def _positive(name: str, value: Any) -> float:
@@ -108,7 +108,7 @@ class ResponseFit(Strategy):
             raise ValueError(f"friction must be True or False, got {friction!r}")
         self.friction = friction
         self.kinematics = kinematics
-        self.records: list[Recording] = []
+        self.records: list[Readings] = []
         self._moments: list[Moments | None] = []  # each record's share of the fit, computed once
         self.estimates: list[Estimate | None] = []  # after each experiment
         self._design = self.high.copy()
@@ -116,7 +116,7 @@ class ResponseFit(Strategy):
     # -- the loop ---------------------------------------------------------------
 
     def optimize(self, objective: Any, *, callback: Any = None) -> SearchResult:
-        """The base loop (readings come as `Record`s); the kinematics from `objective.kinematics` first.
+        """The base loop (readings come as `Readings`); the kinematics from `objective.kinematics` first.
 
         Refuses a plant whose controller does not apply the compensation of
         the current readings as computed (a control `delay` or a
@@ -158,7 +158,9 @@ class ResponseFit(Strategy):
         self._design = x.copy()
         return x[None, :]
 
-    def _update(self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray, records: list[Record] | None) -> None:
+    def _update(
+        self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray, records: list[Readings] | None
+    ) -> None:
         if records is None:
             raise ValueError("response-fit needs the recorded readings of its experiments (records=...)")
         if self.kinematics is None:
@@ -166,7 +168,7 @@ class ResponseFit(Strategy):
         for x, r, f in zip(np.atleast_2d(factors), records, np.atleast_1d(fell), strict=True):
             if r.qpos is None or r.qvel is None:
                 raise ValueError("response-fit needs qpos and qvel readings; run the objective with record=True")
-            rec = Recording(np.array(x, dtype=float), np.asarray(r.qpos), np.asarray(r.qvel))
+            rec = Readings(np.array(x, dtype=float), np.asarray(r.qpos), np.asarray(r.qvel))
             self.records.append(rec)
             part = (
                 moments(rec, self.kinematics, method=self.method, friction=self.friction)

@@ -12,7 +12,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from osc_env.core.checks import check_real
-from search.base import Evaluation, Record, SearchResult, Strategy
+from search.base import Evaluation, Readings, SearchResult, Strategy
 from search.response.arm_fit import ArmEstimate, Pool, solve
 from search.response.arm_rows import MISSING_PIN, ArmKinematics, RowBuilder, kinematics_of
 
@@ -134,7 +134,9 @@ class ArmResponseFit(Strategy):
                     x = np.maximum(x, np.max(fell, axis=0) + self.margin)
         return np.clip(x, self.low, self.high)[None, :]
 
-    def _update(self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray, records: list[Record] | None) -> None:
+    def _update(
+        self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray, records: list[Readings] | None
+    ) -> None:
         if records is None:
             raise ValueError("response-fit needs the recorded readings of its experiments (records=...)")
         if self.kinematics is None:

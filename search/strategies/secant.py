@@ -6,7 +6,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from search.base import Evaluation, Record, SearchResult, Strategy
+from search.base import Evaluation, Readings, SearchResult, Strategy
 
 
 def _positive(name: str, value: Any) -> float:
@@ -201,7 +201,9 @@ class Secant(Strategy):
         self._asked = asked
         return np.array(rows).reshape(-1, self.dim)[: self.remaining]
 
-    def _update(self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray, records: list[Record] | None) -> None:
+    def _update(
+        self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray, records: list[Readings] | None
+    ) -> None:
         if self._measured is None:
             raise ValueError("secant needs the per-joint frequencies: tell it with tell_frequencies(...)")
         frequency, below_one_period = self._measured
