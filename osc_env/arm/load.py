@@ -15,7 +15,9 @@ chain's dynamics:
   unfused one's at random states;
 - actuators (of any kind) and sensors are removed: the compensation is the
   only input, and sensors read nothing the experiment uses;
-- the first keyframe is kept for the chain's joints (a start for the pose).
+- the first keyframe is kept for the chain's joints (a start for the pose);
+- a light is added where the model has none, and the offscreen buffer made
+  as large as the envs' largest frame (drawing only).
 
 What the experiment cannot honour is refused with one line naming the
 element, never dropped in silence: a joint other than a hinge on the chain,
@@ -131,11 +133,27 @@ def load_mjcf(
         spec.delete(el)
     if key is not None:
         spec.add_key(name=key_name or "", qpos=key.tolist())
+    _visuals(spec, original)
     unfused = _compile(spec.copy(), given_text)
     spec.fuse_static()
     fused = _compile(spec, given_text)
     _check_fused(unfused, fused)
     return fused
+
+
+#: The largest frame the envs draw (pixels a side): the offscreen buffer is at least this big.
+FRAME = 1024
+
+
+def _visuals(spec: mujoco.MjSpec, model: mujoco.MjModel) -> None:
+    """What drawing needs and the physics never reads: a light where the model has none (a directional one from
+    above, `osc_env.arm.view`), and an offscreen buffer as large as the envs' largest frame."""
+    if model.nlight == 0:
+        light = spec.worldbody.add_light()
+        light.name, light.type = "oscid_light", mujoco.mjtLightType.mjLIGHT_DIRECTIONAL
+        light.pos, light.dir, light.diffuse = [0.0, 0.0, 3.0], [0.3, 0.3, -1.0], [0.8, 0.8, 0.8]
+    g = spec.visual.global_
+    g.offwidth, g.offheight = max(g.offwidth, FRAME), max(g.offheight, FRAME)
 
 
 def _lock_ids(model: mujoco.MjModel, names: list[str]) -> set[int]:

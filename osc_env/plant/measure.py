@@ -67,6 +67,30 @@ def motion_bands(
     return band_q, band_v
 
 
+def rate_bands(
+    push: np.ndarray, timestep: float, horizon: float, *, rate_noise: float, hysteresis: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The bands of a meter that reads rates and their step differences (the arm's), set as `motion_bands` does.
+
+    The rate channel's floor is the chain's for qdot, `MEASURABLE` |p|inf.
+    A step difference of the rate is about qddot dt, whose amplitude at
+    frequency omega is |p| omega dt; the slowest frequency the experiment
+    resolves over its horizon T is pi / (2 T) (one quarter period), so its
+    floor is `MEASURABLE` |p|inf dt pi / (2 T) (3.1e-9 rad/s at the defaults),
+    far above the round-off of a drifting rate (which read 2 pi / (4 dt)
+    without it). The noise bands are those of one rate reading and of the
+    difference of two (sqrt(2) wider).
+
+    Returns:
+        band_v, band_dv: (1, N) half-widths for the rates and their step differences (rad/s).
+    """
+    scale = np.max(np.abs(np.asarray(push, dtype=float)), axis=0, keepdims=True)  # (1, N) |p|inf
+    band = hysteresis * rate_noise
+    band_v = np.maximum(band, MEASURABLE * scale)
+    band_dv = np.maximum(np.sqrt(2.0) * band, MEASURABLE * scale * timestep * np.pi / (2.0 * horizon))
+    return band_v, band_dv
+
+
 class _Crossings:
     """Schmitt-trigger zero crossings of one signal, for (n, N) channels (joint, simulation)."""
 
