@@ -29,6 +29,7 @@ import gymnasium as gym
 import numpy as np
 
 import osc_env  # noqa: F401  (registers the ids)
+from osc_env.plant.result import ExperimentResult
 
 #: (package, path inside it, options): the arm MJCFs to try. Models that are not arms (a humanoid, a
 #: quadruped, a mobile base) are listed too: their refusal is part of the table.
@@ -55,11 +56,10 @@ def package_dir(name: str) -> Path | None:
     return Path(list(spec.submodule_search_locations)[0])
 
 
-def outcome(result: object) -> str:
-    fell = getattr(result, "fell")
-    if fell:
-        return f"falls {getattr(result, 'fall_step')} ({getattr(result, 'fall_reason')})"
-    return f"stands, {float(np.max(getattr(result, 'frequency'))):.3g} rad/s"
+def outcome(result: ExperimentResult) -> str:
+    if result.fell:
+        return f"falls {result.fall_step} ({result.fall_reason})"
+    return f"stands, {float(np.max(result.frequency)):.3g} rad/s"
 
 
 def judge(path: Path, options: dict[str, object], steps: int) -> dict[str, str]:
