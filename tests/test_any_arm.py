@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
@@ -32,6 +33,7 @@ def arm_xml(
     *,
     link2_quat: str = "1 0 0 0",
     j2_range: str = "-2 2",
+    j3_range: str = "-2.5 2.5",
     tip_mass: float | None = None,
     extra: str = "",
     link3: str = "",
@@ -61,7 +63,7 @@ def arm_xml(
           <inertial pos="0 0.01 0.15" mass="1.2" diaginertia="0.015 0.015 0.004"/>
           <geom type="capsule" fromto="0 0 0 0 0 0.3" size="0.035" rgba="0.9 0.3 0.1 1"/>
           <body name="link3" pos="0 0 0.3" quat="0.9238795 0 0 0.3826834">
-            <joint name="j3" axis="0 1 0" range="-2.5 2.5" {link3}/>
+            <joint name="j3" axis="0 1 0" range="{j3_range}" {link3}/>
             <inertial pos="0.005 0 0.12" quat="0.96 0.1 0.2 0.15" mass="0.8" diaginertia="0.008 0.007 0.002"/>
             <geom type="capsule" fromto="0 0 0 0 0 0.25" size="0.03" rgba="0.9 0.3 0.1 1"/>
             <body name="hand" pos="0 0 0.25">
@@ -290,3 +292,54 @@ def test_parameter_files_name_a_missing_field_and_their_names_are_escaped() -> N
     params["bodies"][2]["joint"]["name"] = "elbow's <joint>"
     m = load_mjcf(make_arm_model(params))
     assert m.body(3).name == odd and m.joint(2).name == "elbow's <joint>"
+
+
+def _env(path: Path, **kwargs: object) -> gym.Env:
+    return gym.make("OscId-arm", model=str(path), lock=FINGERS, **kwargs)
+
+
+def test_the_env_stands_at_1_with_the_best_reward_and_falls_at_0_99_on_energy(arm_path: Path) -> None:
+    env = _env(arm_path, steps=3000)
+    env.reset(seed=0)
+    r1, i1 = env.step(np.ones(3))[1::3]
+    r101, i101 = env.step(np.full(3, 1.01))[1::3]
+    r099, i099 = env.step(np.full(3, 0.99))[1::3]
+    assert not i1["fell"] and i1["fall_reason"] is None and r1 >= r101 and not i101["fell"]
+    assert i099["fell"] and i099["fall_reason"] == "energy" and r099 < r101
+    u = env.unwrapped
+    np.testing.assert_array_equal(i101["linear_growth"], u.linear_growth(np.full(3, 1.01)))
+    np.testing.assert_array_equal(u.linear_growth(np.ones(3)), np.zeros(3))  # f = 1: K = 0, nothing grows
+
+
+def test_a_body_below_1_leaning_on_a_joint_stop_has_fallen_on_the_limit(tmp_path: Path) -> None:
+    """j2 and j3 limited to +-0.2 rad: link3 at 0.97 tips onto the stops, which hold it; before the stop rule it
+    read as standing, at 59 rad/s with 468 periods. Without limits the same arm falls on the energy rule, later."""
+    path = write_arm(tmp_path, j2_range="-0.2 0.2", j3_range="-0.2 0.2")
+    action = np.array([1.0, 1.0, 0.97])
+    limited = _env(path, steps=3000)
+    limited.reset(seed=0)
+    info = limited.step(action)[4]
+    free = _env(path, steps=3000, joint_limits="disable")
+    free.reset(seed=0)
+    info_free = free.step(action)[4]
+    assert info["fell"] and info["fall_reason"] == "limit", info
+    assert info_free["fell"] and info_free["fall_reason"] == "energy" and info_free["fall_step"] > info["fall_step"]
+
+
+def test_a_frame_shows_the_arm_from_our_camera_or_the_models_by_name(arm_path: Path) -> None:
+    env = _env(arm_path, steps=50, render_mode="rgb_array", width=120, height=120)
+    env.reset(seed=0)
+    frame = env.render().astype(int)
+    r, g, b = frame[..., 0], frame[..., 1], frame[..., 2]
+    orange = (r > 60) & (r > 1.6 * g) & (r > 2 * b)  # the links' colour, 0.9 0.3 0.1, lit
+    assert orange.mean() > 0.01, orange.mean()
+    wrist = _env(arm_path, steps=50, render_mode="rgb_array", width=120, height=120, camera="overview")
+    wrist.reset(seed=0)
+    assert wrist.render().std() > 0
+    with pytest.raises(ValueError, match=r"no camera 'side'; its cameras are \['overview', 'wrist'\]"):
+        _env(arm_path, render_mode="rgb_array", camera="side")
+
+
+def test_an_experiment_too_short_to_resolve_any_body_says_how_long_it_must_be(arm_path: Path) -> None:
+    with pytest.raises(ValueError, match=r"nothing to identify; an experiment of at least \d+ steps"):
+        ArmExperiment(load_mjcf(arm_path, lock=FINGERS), ExperimentConfig(steps=3))

@@ -76,7 +76,7 @@ def pinocchio_with_inertias(exp: ArmExperiment) -> tuple[Any, Any]:
 @pytest.mark.parametrize("name", ARMS)
 def test_pinocchio_rnea_and_crba_equal_mujoco_bias_and_mass_matrix(name: str) -> None:
     """Pinocchio's model of the kinematics plus the true inertias is MuJoCo's arm: qfrc_bias and mj_fullM."""
-    exp = arm_experiment(name, 10)
+    exp = arm_experiment(name, 100)
     m, n = exp.model, exp.n
     model, data = pinocchio_with_inertias(exp)
     d = mujoco.MjData(m)
@@ -118,8 +118,8 @@ def test_rows_times_the_true_unknowns_vanish_on_mujoco_steps(name: str) -> None:
 
 def test_the_searcher_sees_kinematics_only() -> None:
     """The kinematics, the Pinocchio model and the rows are the same whatever the bodies' masses and inertias."""
-    a = arm_experiment("ur5e", 10)
-    b = arm_experiment("ur5e", 10, np.array(SCALES["ur5e"]) * 3.0)
+    a = arm_experiment("ur5e", 100)
+    b = arm_experiment("ur5e", 100, np.array(SCALES["ur5e"]) * 3.0)
     ka = kinematics_of(a.model, a.arm.body_ids, a.arm.pose.qpos)
     kb = kinematics_of(b.model, b.arm.body_ids, b.arm.pose.qpos)
     for field in ("base_rot", "base_pos", "body_rot", "body_pos", "joint_pos", "joint_axis", "gravity", "pose"):
@@ -145,7 +145,7 @@ def test_response_fit_finds_a_shifted_optimum_on_an_arm(name: str) -> None:
 
 
 def test_arm_response_fit_refusals(monkeypatch: pytest.MonkeyPatch) -> None:
-    space = arm_experiment("ur5e", 10).space
+    space = arm_experiment("ur5e", 100).space
     box = {"space": space, "low": np.full(6, 0.7), "high": np.full(6, 1.9), "budget": 5}
     with pytest.raises(ValueError, match="planar chain"):
         make_strategy("response-fit-friction", **box)

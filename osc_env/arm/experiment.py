@@ -54,15 +54,15 @@ from typing import Any
 import mujoco
 import numpy as np
 from mujoco.batch import Batch
-from numba import njit
 
 from osc_env.arm.build import load_mjcf
 from osc_env.arm.kernels import compensate
 from osc_env.arm.model import ArmModel
+from osc_env.arm.steps import FALL_REASONS, bookkeep, gather_heights, stops
 from osc_env.chain.robot import INTEGRATORS
 from osc_env.core.space import FactorSpace
 from osc_env.plant.config import DEFAULT_PUSH, ExperimentConfig
-from osc_env.plant.measure import Meter
+from osc_env.plant.measure import Meter, rate_bands
 from osc_env.plant.protocol import (
     CHUNK,
     PlantExperiment,
@@ -78,84 +78,6 @@ from osc_env.plant.result import ExperimentResult, make_results, quiet_mujoco
 STILL = 1e-9
 #: The kinematics `compensate` reads (with `qfrc_bias`), bound from a batch.
 KINEMATICS = ("cinert", "cvel", "cdof", "cdof_dot")
-
-
-@njit(cache=True)
-def _gather_heights(
-    xipos: np.ndarray, body_ids: np.ndarray, alive: np.ndarray, z: np.ndarray
-) -> None:  # pragma: no cover (compiled)
-    """z[r, b] = xipos[alive[r], body_ids[b], 2]: xipos (N, nbody, 3), alive (na,) -> the first na rows of z (N, n)."""
-    for r in range(alive.shape[0]):
-        for b in range(body_ids.shape[0]):
-            z[r, b] = xipos[alive[r], body_ids[b], 2]
-
-
-@njit(cache=True)
-def _bookkeep(
-    k: int,
-    j: int,
-    read_q: np.ndarray,
-    read_v: np.ndarray,
-    qvel: np.ndarray,
-    q_star: np.ndarray,
-    height: np.ndarray,
-    threshold: float,
-    warned: np.ndarray,
-    alive: np.ndarray,
-    v_prev: np.ndarray,
-    buf_v: np.ndarray,
-    buf_a: np.ndarray,
-    valid: np.ndarray,
-    amplitude: np.ndarray,
-    fall_step: np.ndarray,
-    record: bool,
-    traj_q: np.ndarray,
-    traj_v: np.ndarray,
-) -> int:  # pragma: no cover (compiled)
-    """One step's bookkeeping for the live simulations `alive` (na,); returns how many still stand.
-
-    The fall rule on the true state (height (na,) below `threshold`, a
-    non-finite true rate `qvel`, or `warned` (na,) by MuJoCo); from the
-    readings (read_q, read_v (N, n): the state, plus noise when it is on) the
-    chunk buffers' row `j` (buf_v, buf_a (chunk, n, N), valid (chunk, N)),
-    the running amplitude (N, n), the trajectories' row `k` (N, steps + 1, n)
-    if `record`, the previous rate readings v_prev (N, n); and `fall_step`
-    (N,); `alive` is compacted in place (order kept). The same operations,
-    element by element, as numpy's `read_q - q_star`, `v - v_prev`,
-    `np.maximum` (NaN propagates) and `np.where` (fallen rows 0). The
-    finiteness test sums each row left to right, numpy's order for n < 8; for
-    longer chains a sum could overflow in one order and not the other only
-    for rates near 1e307, far above MuJoCo's 1e10 warning level, whose
-    simulations are flagged down through `warned`.
-    """
-    n = q_star.shape[0]
-    kept = 0
-    for r in range(alive.shape[0]):
-        i = alive[r]
-        s = 0.0
-        for c in range(n):
-            s += qvel[i, c]
-        down = not (height[r] >= threshold) or not np.isfinite(s) or warned[r]
-        valid[j, i] = not down
-        for c in range(n):
-            v = read_v[i, c]
-            q = read_q[i, c] - q_star[c]
-            buf_v[j, c, i] = v
-            buf_a[j, c, i] = v - v_prev[i, c] if k > 1 else 0.0
-            a = 0.0 if down else abs(q)
-            old = amplitude[i, c]
-            amplitude[i, c] = old if (old >= a or old != old) else a
-            if record:
-                traj_q[i, k, c] = 0.0 if down else q
-                traj_v[i, k, c] = 0.0 if down else v
-            if not down:
-                v_prev[i, c] = v
-        if down:
-            fall_step[i] = k
-        else:
-            alive[kept] = i
-            kept += 1
-    return kept
 
 
 def draw_inertials(model: mujoco.MjModel, body_ids: np.ndarray, rng: np.random.Generator, r: float) -> mujoco.MjModel:
@@ -185,12 +107,18 @@ class ArmExperiment(PlantExperiment):
             only input).
         config: clock, fall rule and realism (`ExperimentConfig`; every option
             but engine="compiled", which runs planar chains only).
-        pose: the upright equilibrium (n,) if known; else the model's first
-            keyframe, else found by Newton's method from `start`.
-        start: (n,) start of the pose search (default zeros).
+        pose: the upright equilibrium (n,) if known; else found from `start`,
+            the model's first keyframe, zeros and the arm stretched up
+            (`osc_env.arm.pose`).
+        start: (n,) the first start of the pose search.
         push: (n,) default initial joint velocities; None for 0.01 rad/s on
-            the pivot (the first joint gravity loads at the pose).
+            the pivot (the first joint gravity loads at the pose), towards
+            its farther joint stop when it has stops (the push's drift at
+            f = 1 then has the most room).
         joint_limits: "refuse" or "disable", see `osc_env.arm.model.ArmModel`.
+            With limits on, a joint reaching its stop is a fall ("limit",
+            `osc_env.arm.steps`).
+        lock, assets: for an MJCF path or text, see `osc_env.arm.load.load_mjcf`.
     """
 
     def __init__(
@@ -202,11 +130,13 @@ class ArmExperiment(PlantExperiment):
         start: Sequence[float] | np.ndarray | None = None,
         push: Sequence[float] | np.ndarray | None = None,
         joint_limits: str = "refuse",
+        lock: Sequence[str] = (),
+        assets: str | Path | None = None,
     ) -> None:
         self.config = cfg = config or ExperimentConfig()
         if cfg.engine != "mujoco":
             raise ValueError(f"the compiled engine runs planar chains only, got engine={cfg.engine!r} for an arm")
-        self.source = load_mjcf(model)  # the arm as given, for drawing randomised ones
+        self.source = load_mjcf(model, lock=lock, assets=assets)  # the arm as given, for drawing randomised ones
         self._options = {"push": push, "joint_limits": joint_limits}
         m = copy.deepcopy(self.source)
         m.opt.timestep = cfg.timestep
@@ -214,7 +144,7 @@ class ArmExperiment(PlantExperiment):
         m.dof_damping[:] = cfg.damping
         m.dof_frictionloss[:] = cfg.frictionloss
         m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_ACTUATION) | int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
-        self.arm = ArmModel(m, pose=pose, start=start, joint_limits=joint_limits)
+        self.arm = ArmModel(m, pose=pose, start=start, joint_limits=joint_limits, horizon=cfg.steps * cfg.timestep)
         m.opt.disableflags |= unused_stages(
             damping=cfg.damping,
             frictionloss=cfg.frictionloss,
@@ -227,7 +157,9 @@ class ArmExperiment(PlantExperiment):
         self.identifiable = self.arm.identifiable.copy()
         if push is None:
             push = np.zeros(self.n)
-            push[self.arm.pivot] = DEFAULT_PUSH
+            lo, hi = stops(m, self.arm.limits_active)
+            q = self.arm.pose.qpos[self.arm.pivot]
+            push[self.arm.pivot] = DEFAULT_PUSH if hi[self.arm.pivot] - q >= q - lo[self.arm.pivot] else -DEFAULT_PUSH
         self.push = self.check_push(push)
         d = mujoco.MjData(m)
         d.qpos[:] = self.arm.pose.qpos
@@ -354,18 +286,21 @@ def _run(
     amplitude = np.zeros((count, n))
     valid = np.zeros((chunk, count), dtype=bool)
     fall_step = np.zeros(count, dtype=np.int64)
-    live = np.arange(count)  # the standing simulations are live[:na], compacted in place by _bookkeep
+    reason = np.zeros(count, dtype=np.int64)
+    lo, hi = stops(m, exp.arm.limits_active)
+    live = np.arange(count)  # the standing simulations are live[:na], compacted in place by bookkeep
     na = count
     readings.draw(1, everyone)  # reading 0, at t = 0; then one draw per chunk, as the chain's engines do
     read_q, read_v = readings.read(0, qpos, qvel, everyone)
     # The meter reads the rates and their step differences (a quarter period
     # apart, like q and qdot): a constant torque on a loaded joint shifts
     # the centre of its oscillation away from q*, which would miscount
-    # crossings of q - q*, but not those of qdot and qddot. No motion floor
-    # (it is scaled for q and qdot); the noise bands of a rate reading and of
-    # the difference of two (sqrt(2) times wider) apply.
-    band = cfg.hysteresis * cfg.rate_noise
-    meter = Meter(read_v.T.copy(), np.zeros((n, count)), cfg.timestep, band_q=band, band_v=math.sqrt(2) * band)
+    # crossings of q - q*, but not those of qdot and qddot. Their bands: the
+    # motion floor from the push, or the noise (`rate_bands`).
+    band_v, band_dv = rate_bands(
+        p_all.T, cfg.timestep, steps * cfg.timestep, rate_noise=cfg.rate_noise, hysteresis=cfg.hysteresis
+    )
+    meter = Meter(read_v.T.copy(), np.zeros((n, count)), cfg.timestep, band_q=band_v, band_v=band_dv)
     v_prev = read_v.copy()  # (count, n): each simulation's rate readings at its last standing step
     rows = steps + 1 if record else 0
     traj_q = np.zeros((count, rows, n))
@@ -404,16 +339,16 @@ def _run(
             else:
                 applied[alive] = out[alive]
                 batch.step(ids=alive, stage=vel)
-            _gather_heights(xipos, body_ids, alive, z_buf)
+            gather_heights(xipos, body_ids, alive, z_buf)
             np.matmul(z_buf[:na], masses, out=height[:na])  # BLAS, as `z @ masses` always was: the same bits
             flagged = batch.warning[alive, :, 1].any(axis=1) if len(warned) > n_warned else no_warning
             read_q, read_v = readings.read(j, qpos, qvel, alive)
             # t = 0 is the acceleration's zero crossing (the arm starts at its
             # equilibrium), as q = 0 is for the planar meter: the first step's
-            # change of rate is round-off or the push's second-order terms (_bookkeep writes 0 at k = 1).
-            na = _bookkeep(
-                k, j, read_q, read_v, qvel, q_star, height, threshold, flagged, alive, v_prev,
-                buf_v, buf_a, valid, amplitude, fall_step, record, traj_q, traj_v,
+            # change of rate is round-off or the push's second-order terms (bookkeep writes 0 at k = 1).
+            na = bookkeep(
+                k, j, read_q, read_v, qpos, qvel, lo, hi, q_star, height, threshold, flagged, alive, v_prev,
+                buf_v, buf_a, valid, amplitude, fall_step, reason, record, traj_q, traj_v,
             )  # fmt: skip
             if j == chunk - 1 or k == steps or na == 0:
                 width = j + 1
@@ -428,4 +363,4 @@ def _run(
     unseen = (amplitude <= STILL) | ~exp.arm.loaded
     measured = (np.where(unseen, 0.0, periods), np.where(unseen, 0.0, freq), below | unseen, amplitude)
     traj = (traj_q, traj_v) if record else (None, None)
-    return make_results(measured, f_all, p_all, fall_step, steps, *traj)
+    return make_results(measured, f_all, p_all, fall_step, steps, *traj, reasons=[FALL_REASONS[c] for c in reason])

@@ -82,8 +82,8 @@ class ArmModel:
             gravity stiffness moves the frequency by less than the experiment
             resolves over its horizon cannot be seen, whatever its round-off.
         loaded: (n,) bool, joints on which gravity acts as a spring at the
-            pose: |H_jj| / M_jj >= resolution^2, H = sum_b G_b; the others
-            are neutral: they drift, they do not oscillate.
+            pose: |H_jj| / M_jj above 1e-6 of the largest, H = sum_b G_b; the
+            others are neutral: they drift, they do not oscillate.
         pivot: the first loaded joint (the default push goes there).
     """
 
@@ -147,11 +147,16 @@ class ArmModel:
         self.reach = np.array([np.sqrt(np.max(np.abs(np.linalg.eigvalsh(Li @ g @ Li.T)))) for g in self.G])
         self.identifiable = self.reach >= floor
         if not self.identifiable.any():
+            need = math.ceil(math.pi / (2.0 * max(float(self.reach.max()), 1e-300) * float(model.opt.timestep)))
             raise ValueError(
-                f"no body's gravity stiffness moves the frequency by the {floor:.3g} rad/s this experiment resolves "
-                f"(largest: {self.reach.max():.3g} rad/s at factor 2): nothing to identify about this pose"
+                f"no body's gravity stiffness moves the frequency by the {floor:.3g} rad/s an experiment of "
+                f"{horizon:.3g} s resolves (the largest moves it {self.reach.max():.3g} rad/s at factor 2): nothing "
+                f"to identify; an experiment of at least {need} steps of {model.opt.timestep:.3g} s resolves it"
             )
-        self.loaded = np.abs(np.diagonal(self.G.sum(axis=0))) / np.diagonal(M) >= floor**2
+        # Loaded joints do not depend on the horizon (the pivot, where the push goes, must not): gravity's
+        # stiffness on the joint against the largest one's, above round-off.
+        stiff = np.abs(np.diagonal(self.G.sum(axis=0))) / np.diagonal(M)
+        self.loaded = stiff > 1e-6 * stiff.max()
         if not self.loaded.any():
             raise ValueError("gravity loads no joint at this pose as a spring: nothing oscillates")
         self.pivot = int(np.flatnonzero(self.loaded)[0])

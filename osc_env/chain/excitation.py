@@ -97,8 +97,7 @@ class ExcitationConfig:
         if self.derivatives not in DERIVATIVES:
             raise ValueError(f"derivatives must be one of {DERIVATIVES}, got {self.derivatives!r}")
         if self.filter_hz is not None:
-            check_real("filter_hz", self.filter_hz, low=0.0,
-                       constraint="None or a non-negative finite frequency (Hz)")
+            check_real("filter_hz", self.filter_hz, low=0.0, constraint="None or a non-negative finite frequency (Hz)")
 
     @property
     def noisy(self) -> bool:
@@ -163,8 +162,11 @@ def desired_trajectory(
     weight = rng.uniform(0.5, 1.0, (3, n))
     amp = amplitude * weight / weight.sum(axis=0)  # sum of |A| <= amplitude
     arg = t[:, None, None] * freq[None] + phase[None]
-    absolute = [(amp * np.sin(arg)).sum(axis=1), (amp * freq * np.cos(arg)).sum(axis=1),
-                (-amp * freq**2 * np.sin(arg)).sum(axis=1)]
+    absolute = [
+        (amp * np.sin(arg)).sum(axis=1),
+        (amp * freq * np.cos(arg)).sum(axis=1),
+        (-amp * freq**2 * np.sin(arg)).sum(axis=1),
+    ]
     rel = [np.diff(x, axis=1, prepend=0.0) for x in absolute]
     return rel[0], rel[1], rel[2]
 

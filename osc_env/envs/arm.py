@@ -6,10 +6,12 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import mujoco
 import numpy as np
 
 from osc_env.arm.build import load_arm_params, make_arm_model
 from osc_env.arm.experiment import ArmExperiment
+from osc_env.arm.view import ArmView, camera_id
 from osc_env.core.checks import as_real_array, check_choice, check_real
 from osc_env.core.scoring import DEFAULT_FALL_PENALTY
 from osc_env.envs.base import DEFAULTS, OscIdBaseEnv
@@ -46,7 +48,9 @@ class OscIdArmEnv(OscIdBaseEnv):
     `Box(0.5, 2.5, (n,), float64)`, one factor per moving body, in the order
     `env.unwrapped.factor_names` (the body names, base outward).
     `env.unwrapped.identifiable` (n,) bool marks the factors this experiment
-    can see: those with G_b != 0 at the pose (computed, not listed). A body
+    can see: those whose gravity stiffness G_b at the pose moves the frequency
+    by at least what the experiment resolves over its horizon (computed, not
+    listed; `osc_env.arm.model.ArmModel`). A body
     whose gravity torque does not change to first order about q* (a body
     that only a vertical joint axis turns, like the UR5e's shoulder_link and
     the iiwa's link1) adds no stiffness: its factor changes neither the
@@ -74,9 +78,11 @@ class OscIdArmEnv(OscIdBaseEnv):
     ## Starting State
 
     At q*, with the push as initial joint velocities (default 0.01 rad/s on
-    the first loaded joint). q* is the `pose` option, else the model's first
-    keyframe, else the arm's `upright_pose`, else found from `start` by
-    damped Newton on MuJoCo's gravity torques (ValueError if none is found).
+    the first loaded joint, towards its farther stop). q* is the `pose`
+    option, else the arm's `upright_pose`, else found by least squares on
+    MuJoCo's gravity torques from `start`, the model's first keyframe, zeros
+    and the arm stretched up (`osc_env.arm.pose`; a ValueError listing what
+    was tried if none stands).
     Nothing is random in the default env. With `randomize` = r > 0 each reset
     draws a new true arm from `self.np_random`: every moving body's mass,
     first moment and rotational inertia are scaled by independent uniform
@@ -93,8 +99,10 @@ class OscIdArmEnv(OscIdBaseEnv):
     One step runs the whole experiment: `terminated=True`, `truncated=False`.
     The arm has fallen once its moving bodies have lost the potential energy
     of tipping as a whole about the pivot by more than `fall_window`
-    (default 90 degrees), or the state stops being finite; see
-    `osc_env.arm.experiment`.
+    (default 90 degrees) ("energy"), once a joint reaches an active joint stop
+    ("limit": an arm held by a stop does not stand by itself), or once the
+    state stops being finite ("nonfinite"); `info["fall_reason"]` says which
+    (`osc_env.arm.steps`).
 
     ## Info
 
@@ -104,8 +112,10 @@ class OscIdArmEnv(OscIdBaseEnv):
     `max_gravity_error` (max |f - 1| over the identifiable factors, the
     space's gravity factors), `linear_frequency` (linear-theory modal
     frequencies, rad/s, 0 for unstable and neutral modes), `true_params`;
-    the arm's own: `max_identifiable_error` (the same number as
-    `max_gravity_error`) and `identifiable`; with `record=True` also `qpos`
+    `fall_reason` (None when it stood); the arm's own:
+    `max_identifiable_error` (the same number as `max_gravity_error`),
+    `identifiable` and `linear_growth` (every linear mode's growth rate at the
+    action, 1/s, 0 for the stable ones: `linear_growth`); with `record=True` also `qpos`
     (readings of q - q*) and `qvel`, (T + 1, n) up to the fall. `reset`'s
     info holds `pose` (q*) and `true_params`.
 
@@ -118,10 +128,13 @@ class OscIdArmEnv(OscIdBaseEnv):
 
     | Argument      | Default    | Meaning                                                     |
     |---------------|------------|-------------------------------------------------------------|
-    | model         | None       | MJCF path or text of the arm (or give `arm`)                |
+    | model         | None       | MJCF path or text of the arm as shipped (or give `arm`): `osc_env.arm.load` |
+    | lock          | ()         | joints to hold at their reference (side branches: grippers) |
+    | assets        | None       | for MJCF text: the folder its relative asset paths start from |
+    | camera        | None       | None: our camera framing the arm; or a model camera's name  |
     | arm           | None       | a shipped arm ("ur5e", "iiwa14") or a parameters JSON path  |
     | pose          | None       | q* (n,), an exact upright equilibrium                       |
-    | start         | None       | start of the Newton search for q* (default: the arm's note, or zeros) |
+    | start         | None       | first start of the pose search (default: the arm's note)    |
     | push          | None       | initial joint velocities (n,) (rad/s)                       |
     | joint_limits  | "refuse"   | "refuse": q* outside a joint range is a ValueError; "disable": run without limits |
     | armature      | None       | joint armature for `arm` (default: the parameters')        |
@@ -159,6 +172,9 @@ class OscIdArmEnv(OscIdBaseEnv):
         start: Sequence[float] | None = None,
         push: Sequence[float] | None = None,
         joint_limits: str = "refuse",
+        lock: Sequence[str] = (),
+        assets: str | Path | None = None,
+        camera: str | None = None,
         armature: float | None = None,
         timestep: float = DEFAULTS.timestep,
         steps: int = DEFAULTS.steps,
@@ -202,8 +218,19 @@ class OscIdArmEnv(OscIdBaseEnv):
                 raise ValueError("armature applies to `arm`; set it in the MJCF for `model`")
             self.arm_name = Path(str(model)).stem if not str(model).lstrip().startswith("<") else "arm"
         self.nominal = ArmExperiment(
-            model, self.config, pose=q_pose, start=q_start, push=q_push, joint_limits=joint_limits
+            model,
+            self.config,
+            pose=q_pose,
+            start=q_start,
+            push=q_push,
+            joint_limits=joint_limits,
+            lock=lock,
+            assets=assets,
         )
+        if camera is not None:
+            camera_id(self.nominal.model, camera)  # refused now, not at the first frame
+        self.camera_name = camera
+        self._view: tuple[ArmExperiment, ArmView] | None = None
         self._set_plant(self.nominal)
         self._make_spaces()
 
@@ -235,9 +262,25 @@ class OscIdArmEnv(OscIdBaseEnv):
     def reset_info(self) -> dict[str, Any]:
         return {"pose": self.rest_qpos(), **super().reset_info()}
 
+    def linear_growth(self, factors: Sequence[float] | np.ndarray) -> np.ndarray:
+        """Every linear mode's growth rate (1/s) at the factors (n,), 0 for stable and neutral modes: the linear
+        theory (M, sum_b (f_b - 1) G_b) about q* (`osc_env.arm.model.ArmModel.linear_growth`)."""
+        f = as_real_array("factors", factors, what="mass factors, one per body")
+        if f.shape != (self.n_links,) or not np.all(np.isfinite(f)):
+            raise ValueError(f"factors must be {self.n_links} finite numbers ({', '.join(self.factor_names)})")
+        return self.experiment.arm.linear_growth(f)
+
     def plant_info(self, result: ExperimentResult) -> dict[str, Any]:
         err = result.factors - 1.0
         return {
             "max_identifiable_error": float(np.max(np.abs(err[self.experiment.identifiable]))),
             "identifiable": self.identifiable,
+            "linear_growth": self.experiment.arm.linear_growth(result.factors),
         }
+
+    def render_camera(self, data: mujoco.MjData) -> mujoco.MjvCamera | int:
+        """Our tracking camera framing the arm, or the model camera named by `camera` (`osc_env.arm.view`)."""
+        exp = self.experiment
+        if self._view is None or self._view[0] is not exp:
+            self._view = (exp, ArmView(exp.model, exp.arm.body_ids, exp.arm.pose.qpos, self.camera_name))
+        return self._view[1].camera(data)

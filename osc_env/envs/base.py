@@ -208,6 +208,7 @@ class OscIdBaseEnv(gym.Env, abc.ABC):
             "amplitude": result.amplitude,
             "fell": bool(result.fell),
             "fall_step": 0 if result.fall_step is None else int(result.fall_step),
+            "fall_reason": result.fall_reason,
             "steps_run": int(result.steps_run),
             "factors": result.factors,
             "factor_error": result.factors - 1.0,
@@ -239,9 +240,13 @@ class OscIdBaseEnv(gym.Env, abc.ABC):
         data = mujoco.MjData(m)
         data.qpos[:] = qpos
         mujoco.mj_forward(m, data)
-        side = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, "side")
-        self._renderer.update_scene(data, camera=side)
+        self._renderer.update_scene(data, camera=self.render_camera(data))
         return self._renderer.render().copy()
+
+    def render_camera(self, data: mujoco.MjData) -> mujoco.MjvCamera | int:
+        """The camera of a frame of `data` (after mj_forward): the model's "side" camera (-1, the free camera,
+        if it has none)."""
+        return int(mujoco.mj_name2id(self._experiment.model, mujoco.mjtObj.mjOBJ_CAMERA, "side"))
 
     def close(self) -> None:
         if self._renderer is not None:

@@ -43,6 +43,9 @@ class ExperimentResult:
         fell: whether the arm left the fall window or the state went
             non-finite.
         fall_step: the step (1-based) at which it fell, or None.
+        fall_reason: why it fell, or None (stood, or an engine that does not
+            say): the arm's "energy", "limit" (a joint stop) or "nonfinite"
+            (`osc_env.arm.steps`).
         steps_run: steps simulated (`fall_step` if it fell, else all steps);
             the measurement uses the samples before the fall.
         qpos: (steps_run + 1, n) joint-angle readings from t = 0 (with sensor
@@ -61,14 +64,17 @@ class ExperimentResult:
     steps_run: int
     qpos: np.ndarray | None = field(default=None, repr=False)
     qvel: np.ndarray | None = field(default=None, repr=False)
+    fall_reason: str | None = None
 
     def same_measurement(self, other: ExperimentResult) -> bool:
         """Bitwise equality of everything measured (trajectories aside)."""
         arrays = ("factors", "push", "periods", "frequency", "below_one_period", "amplitude")
-        return (
-            all(np.array_equal(getattr(self, a), getattr(other, a)) for a in arrays)
-            and (self.fell, self.fall_step, self.steps_run) == (other.fell, other.fall_step, other.steps_run)
-        )
+        return all(np.array_equal(getattr(self, a), getattr(other, a)) for a in arrays) and (
+            self.fell,
+            self.fall_step,
+            self.steps_run,
+            self.fall_reason,
+        ) == (other.fell, other.fall_step, other.steps_run, other.fall_reason)
 
 
 def make_result(
@@ -80,6 +86,7 @@ def make_result(
     steps: int,
     qpos: np.ndarray | None,
     qvel: np.ndarray | None,
+    fall_reason: str | None = None,
 ) -> ExperimentResult:
     """Experiment i's record from `Meter.results()` of its batch."""
     periods, freq, below, amp = measured
@@ -95,6 +102,7 @@ def make_result(
         steps_run=steps if fall_step is None else fall_step,
         qpos=qpos,
         qvel=qvel,
+        fall_reason=fall_reason if fall_step is not None else None,
     )
 
 
@@ -106,11 +114,14 @@ def make_results(
     steps: int,
     traj_q: np.ndarray | None,
     traj_v: np.ndarray | None,
+    *,
+    reasons: list[str | None] | None = None,
 ) -> list[ExperimentResult]:
     """The N records of a batch: `measured` from its meter, `fall_step` (N,) with 0 for "stood".
 
     `traj_q` and `traj_v` are (N, steps + 1, n) readings, or None when not
-    recorded; each record keeps its rows up to the fall.
+    recorded; each record keeps its rows up to the fall. `reasons` (N,) says
+    why each fell, where the engine knows.
     """
     out = []
     for i in range(len(factors)):
@@ -118,5 +129,6 @@ def make_results(
         last = steps if fs is None else fs - 1
         tq = None if traj_q is None else traj_q[i, : last + 1].copy()
         tv = None if traj_v is None else traj_v[i, : last + 1].copy()
-        out.append(make_result(measured, i, factors[i], pushes[i], fs, steps, tq, tv))
+        why = None if reasons is None else reasons[i]
+        out.append(make_result(measured, i, factors[i], pushes[i], fs, steps, tq, tv, why))
     return out
