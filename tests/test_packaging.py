@@ -14,13 +14,20 @@ PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())
 
 
 def test_the_package_list_is_every_package_in_the_tree() -> None:
-    """Listed explicitly (discovery warned about the data folders); a new subpackage must be added to it."""
+    """Listed explicitly, data folders too (setuptools warns about a folder it would leave out); a new subpackage
+    or data folder must be added to it."""
     found = sorted(
-        ".".join(p.parent.relative_to(ROOT).parts)
+        ".".join(d.relative_to(ROOT).parts)
         for top in ("osc_env", "oscid", "search", "baselines")
-        for p in (ROOT / top).rglob("__init__.py")
+        for d in [ROOT / top, *(ROOT / top).rglob("*")]
+        if d.is_dir() and d.name != "__pycache__" and any(f.is_file() for f in d.iterdir())
     )
     assert sorted(PYPROJECT["tool"]["setuptools"]["packages"]) == found
+    data = PYPROJECT["tool"]["setuptools"]["package-data"]
+    for package in found:
+        files = [f for f in (ROOT / package.replace(".", "/")).iterdir() if f.is_file() and f.suffix != ".py"]
+        if not (ROOT / package.replace(".", "/") / "__init__.py").exists():
+            assert package in data and files, package  # a data folder ships its files
 
 
 def test_the_default_strategies_need_only_the_base_install() -> None:

@@ -175,5 +175,6 @@ def test_pip_install_lines_run_as_written_without_deprecation_warnings(tmp_path:
         assert proc.returncode == 0, (command, proc.stderr[-3000:])
     verbose = run("pip install -v --no-deps -e .", clone, env=env, timeout=1800)
     assert verbose.returncode == 0 and "deprecated" not in verbose.stdout + verbose.stderr, verbose.stdout[-3000:]
+    assert "Package would be ignored" not in verbose.stdout + verbose.stderr, verbose.stdout[-3000:]  # no discovery box
     check = run("python -c 'import osc_env; print(osc_env.__file__)'", tmp_path, env=env, timeout=300)
     assert check.stdout.strip() == str(clone / "osc_env" / "__init__.py"), check
