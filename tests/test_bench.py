@@ -173,6 +173,23 @@ def test_plots_and_table_are_written(tmp_path: Path, capsys: pytest.CaptureFixtu
         assert paths[name].exists() and paths[name].stat().st_size > 0
     printed = capsys.readouterr().out
     assert "| random | 2 |" in printed and "| grid | 2 |" in printed
+    md = paths["md"].read_text()
+    assert "![error versus experiments](b_error.png)" in md and "(ECDF)](b_ecdf.png)" in md  # links both figures
+
+
+def test_every_strategy_is_drawn_in_its_own_style() -> None:
+    """Curves that coincide (response-fit and least-squares meet the targets at once) stay apart: no two of the
+    strategies, the baselines included, share colour, line style and marker, and later ones are drawn thinner."""
+    from search.bench.report import strategy_styles
+    from search.registry import names
+
+    styles = strategy_styles(names())
+    looks = {(st["color"], st["ls"], st["marker"]) for st in styles.values()}
+    assert len(looks) == len(styles)
+    pairs = [(st["ls"], st["marker"]) for st in styles.values()]
+    assert len(set(pairs[:7])) == 7  # the default strategies differ even in black and white
+    widths = [st["lw"] for st in styles.values()]
+    assert widths == sorted(widths, reverse=True) and widths[0] > widths[-1]
 
 
 def test_a_trace_of_one_point_is_drawn_with_a_marker(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -187,6 +204,17 @@ def test_a_trace_of_one_point_is_drawn_with_a_marker(tmp_path: Path, monkeypatch
         return real(self, *args, **kwargs)
 
     monkeypatch.setattr(matplotlib.axes.Axes, "plot", spy)
+    import matplotlib.figure
+
+    legends: list[str] = []
+    monkeypatch.setattr(matplotlib.axes.Axes, "legend", lambda self, *a, **k: legends.append("inside a panel"))
+    real_legend = matplotlib.figure.Figure.legend
+
+    def figure_legend(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+        legends.append(f"below the panels, headed {kwargs.get('title', '')[:5]!r}")
+        return real_legend(self, *args, **kwargs)
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "legend", figure_legend)
     out = tmp_path / "b.csv"
     assert (
         main(
@@ -209,7 +237,8 @@ def test_a_trace_of_one_point_is_drawn_with_a_marker(tmp_path: Path, monkeypatch
         == 0
     )
     single = [kw for n, kw in drawn if n == 1]
-    assert single and all(kw.get("marker") == "o" for kw in single), drawn
+    assert single and all(kw.get("marker") for kw in single), drawn
+    assert legends == ["below the panels, headed 'line:'", "below the panels, headed 'Each '"]  # outside the data
 
 
 # -- bad flags --------------------------------------------------------------------------------

@@ -214,9 +214,15 @@ def _report(
     out = plan.out
     paths = sidecar_paths(out)
     table = summarize(mine, envs=plan.envs, strategies=plan.strategies)
+    figures = (
+        ""
+        if args.no_plots
+        else f"\n![error versus experiments]({paths['error_png'].name})\n\n"
+        f"![experiments to each target (ECDF)]({paths['ecdf_png'].name})\n"
+    )
     text = (
         f"# Benchmark: {', '.join(plan.strategies)} on {', '.join(plan.envs)}\n\n"
-        f"{len(mine)} runs, seeds 0..{args.seeds - 1}, results in `{out.name}`.\n\n{table}"
+        f"{len(mine)} runs, seeds 0..{args.seeds - 1}, results in `{out.name}`.\n\n{table}{figures}"
     )
 
     def markdown(fh: IO[str]) -> None:

@@ -7,6 +7,7 @@ import warnings
 from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -79,6 +80,52 @@ def summarize(records: Iterable[RunRecord], *, envs: Sequence[str], strategies: 
     return "\n\n".join(parts) + "\n\n" + note + "\n"
 
 
+#: Line styles and markers, one pair per strategy (with its colour), so that curves that coincide
+#: (response-fit and least-squares both meet the targets at once) stay visible: the later one is drawn
+#: thinner and dashed over the earlier one, each with its own markers.
+LINE_STYLES = ("-", "--", "-.", ":")
+MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*", "<", ">")
+
+
+def strategy_styles(strategies: Sequence[str]) -> dict[str, dict[str, Any]]:
+    """matplotlib keywords per strategy: colour, line style, marker, and a width that falls with the index."""
+    return {
+        s: {
+            "color": f"C{i % 10}",
+            "ls": LINE_STYLES[i % len(LINE_STYLES)],
+            "marker": MARKERS[i % len(MARKERS)],
+            "lw": max(1.0, 2.8 - 0.3 * i),
+            "markersize": 5,
+            "markerfacecolor": "none" if i % 2 else f"C{i % 10}",
+        }
+        for i, s in enumerate(strategies)
+    }
+
+
+def _first_answer(med: np.ndarray) -> int | None:
+    """The experiment (1-based) at which the median first has an answer, None if never."""
+    finite = np.flatnonzero(np.isfinite(med))
+    return int(finite[0]) + 1 if finite.size else None
+
+
+def _outside_legend(fig: Any, handles: list[Any], labels: list[str], note: str) -> None:
+    """One legend for the figure, below the panels (outside the data), headed by `note`; saved with
+    `bbox_inches="tight"`, which takes it in."""
+    fig.tight_layout()
+    legend = fig.legend(
+        handles,
+        labels,
+        loc="upper center",
+        bbox_to_anchor=(0.5, 0.0),
+        ncol=min(4, max(1, len(labels))),
+        fontsize="small",
+        frameon=False,
+        title=note,
+        title_fontsize="x-small",
+    )
+    legend.get_title().set_color("0.3")
+
+
 def plot(
     records: Sequence[RunRecord],
     traces: dict[Key, list[float]],
@@ -88,15 +135,25 @@ def plot(
     error_png: Path,
     ecdf_png: Path,
 ) -> None:
-    """Error versus experiments (median, quartiles over seeds) per env, and the ECDF of experiments to target."""
+    """Error versus experiments (median, quartiles over seeds) per env, and the ECDF of experiments to target.
+
+    Both figures carry one legend outside the panels and a note saying what the
+    lines, bands and dotted lines are. A strategy whose first answer comes after
+    experiment 1 (bisection answers once its brackets close; least squares after
+    its excitation run) is named in the legend with that experiment, and its
+    curve starts there, at a marker.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
 
     env_list = [e for e in envs if any(r.spec.env == e for r in records)] or sorted({r.spec.env for r in records})
-    colours = {s: f"C{i}" for i, s in enumerate(strategies)}
-    fig, axes = plt.subplots(1, len(env_list), figsize=(4.5 * len(env_list), 3.8), squeeze=False)
+    styles = strategy_styles(strategies)
+    fig, axes = plt.subplots(1, len(env_list), figsize=(4.6 * len(env_list), 3.8), squeeze=False)
+    handles: dict[str, Any] = {}
+    starts: dict[str, set[int]] = {}
     for ax, env in zip(axes[0], env_list, strict=True):
         for s in strategies:
             found = [traces.get(r.key) for r in records if r.spec.env == env and r.spec.strategy == s]
@@ -110,23 +167,50 @@ def plot(
             x = np.arange(1, length + 1)
             with np.errstate(all="ignore"), _quiet_nan():
                 q1, med, q3 = np.nanpercentile(m, [25, 50, 75], axis=0)
-            # Markers on short traces: a run of one or two experiments (least squares) is a point, which
-            # a line alone would not draw.
-            marker = {"marker": "o", "markersize": 4} if length <= 20 else {}
-            ax.plot(x, med, color=colours[s], label=s, **marker)
-            ax.fill_between(x, q1, q3, color=colours[s], alpha=0.2)
-        for target in TARGETS:
-            ax.axhline(target, color="grey", lw=0.6, ls=":")
+            first = _first_answer(med)
+            if first is not None and first > 1:
+                starts.setdefault(s, set()).add(first)
+            style = dict(styles[s])
+            # Markers at the first answer and every few experiments after it; every point on a short trace
+            # (a run of one or two experiments is a point, which a line alone would not draw).
+            start = (first or 1) - 1
+            style["markevery"] = slice(start, None, 1 if length <= 20 else max(1, (length - start) // 6))
+            (line,) = ax.plot(x, med, **style)
+            handles.setdefault(s, line)
+            ax.fill_between(x, q1, q3, color=style["color"], alpha=0.15, lw=0)
+        for target, ls in zip(TARGETS, (":", (0, (1, 4))), strict=True):
+            ax.axhline(target, color="0.35", lw=0.9, ls=ls)
+            ax.annotate(
+                f"target {target:g}",
+                (1.0, target),
+                xycoords=("axes fraction", "data"),
+                xytext=(-2, 2),
+                textcoords="offset points",
+                ha="right",
+                va="bottom",
+                fontsize="x-small",
+                color="0.35",
+            )
         ax.set_yscale("log")
         ax.set_title(env)
         ax.set_xlabel("experiments")
         ax.set_ylabel("max |f_g - 1| of best so far")
-        ax.legend(fontsize="small")
-    fig.tight_layout()
-    fig.savefig(error_png, dpi=110)
+    labels = []
+    for s in handles:
+        k = starts.get(s)
+        at = "" if not k else f"{min(k)}" if len(k) == 1 else f"{min(k)}-{max(k)}, by env"
+        labels.append(f"{s} (first answer at experiment {at})" if at else s)
+    band = Line2D([], [], color="0.5", lw=6, alpha=0.3)
+    note = (
+        "line: median over seeds; shaded band: quartiles (25-75 %) over seeds; dotted lines: the targets 1e-2, 1e-3.\n"
+        "A curve starts at the strategy's first answer: before it, no standing estimate exists (error inf)."
+    )
+    _outside_legend(fig, [*handles.values(), band], [*labels, "quartiles over seeds"], note)
+    fig.savefig(error_png, dpi=110, bbox_inches="tight")
     plt.close(fig)
 
-    fig, axes = plt.subplots(1, len(TARGETS), figsize=(4.5 * len(TARGETS), 3.8), squeeze=False)
+    fig, axes = plt.subplots(1, len(TARGETS), figsize=(4.6 * len(TARGETS), 3.8), squeeze=False)
+    handles = {}
     for ax, target in zip(axes[0], TARGETS, strict=True):
         for s in strategies:
             rs = [r for r in records if r.spec.strategy == s]
@@ -134,14 +218,16 @@ def plot(
                 continue
             met = np.sort([r.target_met(target) for r in rs if r.to_target.get(target) is not None])
             budget = max(r.spec.budget for r in rs)
-            x = np.concatenate([[0], met, [budget]])
+            x = np.concatenate([[1], met, [budget]])  # no run meets a target before its first experiment
             y = np.concatenate([[0], np.arange(1, len(met) + 1), [len(met)]]) / len(rs)
-            ax.step(x, y, where="post", color=colours[s], label=s)
-        ax.set_ylim(0, 1.02)
+            (line,) = ax.step(x, y, where="post", **styles[s])
+            handles.setdefault(s, line)
+        ax.set_ylim(0, 1.04)
+        ax.set_xscale("log")  # as COCO draws them: strategies that meet a target in 1, 2 or 3 experiments part
         ax.set_title(f"target max |f_g - 1| <= {target:g}, all envs")
-        ax.set_xlabel("experiments")
-        ax.set_ylabel("fraction of runs")
-        ax.legend(fontsize="small")
-    fig.tight_layout()
-    fig.savefig(ecdf_png, dpi=110)
+        ax.set_xlabel("experiments (log scale)")
+        ax.set_ylabel("fraction of runs that met it")
+    note = "Each step: one run (env, seed) reaching the target after that many experiments; flat: never met."
+    _outside_legend(fig, list(handles.values()), list(handles), note)
+    fig.savefig(ecdf_png, dpi=110, bbox_inches="tight")
     plt.close(fig)
