@@ -688,3 +688,32 @@ def test_ctrl_c_saves_the_finished_runs_and_reports_them_in_one_line(tmp_path, m
     monkeypatch.undo()
     assert bench([*args, "--out", str(out), "--quiet", "--no-plots"]) == 0  # the rerun resumes: 2 more runs
     assert len(out.read_text().splitlines()) == 4
+
+
+STEP_TWICE_CASES = [
+    ("OscId-2dof", {"steps": 400}, [1.2, 1.1, 1.0], [0.99, 1.05, 1.0]),
+    ("OscId-2dof", {"steps": 400, "randomize": 0.2}, [1.2, 1.1, 1.0], [1.3, 1.2, 1.0]),
+    ("OscId-2dof", {"steps": 400, "angle_noise": 1e-4}, [1.2, 1.1, 1.0], [1.3, 1.2, 1.0]),
+    ("OscId-ur5e", {"steps": 300}, [1.05] * 6, [1.02] * 6),
+]
+
+
+@pytest.mark.parametrize("env_id, options, first, second", STEP_TWICE_CASES)
+def test_a_second_step_without_reset_is_a_fresh_experiment(env_id: str, options: dict, first, second) -> None:
+    """The chosen rule (documented on `OscIdBaseEnv.step`): nothing of the first experiment carries into the
+    second; it equals the same step after a reset with the same seed, on the same robot, with the noise seed
+    `np_random` draws next."""
+
+    def run(*actions):
+        env = gym.make(env_id, **options)
+        env.reset(seed=7)
+        outs = [env.step(np.array(a)) for a in actions]
+        obs, reward, terminated, truncated, info = outs[-1]
+        return obs.tobytes(), reward, terminated, truncated, info["fell"], info["frequency"].tobytes()
+
+    twice = run(first, second)
+    assert twice[2:4] == (True, False)
+    if "angle_noise" in options:  # the second experiment's noise is the second draw: differs from the first's
+        assert twice != run(second) and twice == run(first, second)
+    else:
+        assert twice == run(second)  # no state carried over, same robot (randomize drew it at the reset)

@@ -176,6 +176,14 @@ class OscIdBaseEnv(gym.Env, abc.ABC):
         return a
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """Run one whole experiment at the mass factors `action`; the episode ends (`terminated=True`).
+
+        A step needs no reset before it: every experiment starts from the same
+        upright rest and push, and nothing of one carries into the next, so a
+        second `step` without `reset` is a fresh experiment on the same robot
+        (its noise seed the next draw of `np_random`). `reset` re-seeds
+        `np_random` and, with `randomize`, draws a new robot.
+        """
         a = self.check_action(action)
         keep = self.record or self.render_mode is not None  # a frame shows the state the readings end at
         result = self._experiment.run(a, seed=self.noise_seed(), record=keep)
