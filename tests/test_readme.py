@@ -176,5 +176,7 @@ def test_pip_install_lines_run_as_written_without_deprecation_warnings(tmp_path:
     verbose = run("pip install -v --no-deps -e .", clone, env=env, timeout=1800)
     assert verbose.returncode == 0 and "deprecated" not in verbose.stdout + verbose.stderr, verbose.stdout[-3000:]
     assert "Package would be ignored" not in verbose.stdout + verbose.stderr, verbose.stdout[-3000:]  # no discovery box
+    quiet = run("pip install -q --no-deps -e .", clone, env=env, timeout=1800)
+    assert quiet.returncode == 0 and "****" not in quiet.stdout + quiet.stderr, quiet.stderr[-3000:]  # no warning box
     check = run("python -c 'import osc_env; print(osc_env.__file__)'", tmp_path, env=env, timeout=300)
     assert check.stdout.strip() == str(clone / "osc_env" / "__init__.py"), check
