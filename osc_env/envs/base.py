@@ -176,6 +176,14 @@ class OscIdBaseEnv(gym.Env, abc.ABC):
         return a
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """Run one whole experiment at the mass factors `action`; the episode ends (`terminated=True`).
+
+        A step needs no reset before it: every experiment starts from the same
+        upright rest and push, and nothing of one carries into the next, so a
+        second `step` without `reset` is a fresh experiment on the same robot
+        (its noise seed the next draw of `np_random`). `reset` re-seeds
+        `np_random` and, with `randomize`, draws a new robot.
+        """
         a = self.check_action(action)
         keep = self.record or self.render_mode is not None  # a frame shows the state the readings end at
         result = self._experiment.run(a, seed=self.noise_seed(), record=keep)
@@ -208,6 +216,7 @@ class OscIdBaseEnv(gym.Env, abc.ABC):
             "amplitude": result.amplitude,
             "fell": bool(result.fell),
             "fall_step": 0 if result.fall_step is None else int(result.fall_step),
+            "fall_reason": result.fall_reason,
             "steps_run": int(result.steps_run),
             "factors": result.factors,
             "factor_error": result.factors - 1.0,
@@ -239,9 +248,13 @@ class OscIdBaseEnv(gym.Env, abc.ABC):
         data = mujoco.MjData(m)
         data.qpos[:] = qpos
         mujoco.mj_forward(m, data)
-        side = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, "side")
-        self._renderer.update_scene(data, camera=side)
+        self._renderer.update_scene(data, camera=self.render_camera(data))
         return self._renderer.render().copy()
+
+    def render_camera(self, data: mujoco.MjData) -> mujoco.MjvCamera | int:
+        """The camera of a frame of `data` (after mj_forward): the model's "side" camera (-1, the free camera,
+        if it has none)."""
+        return int(mujoco.mj_name2id(self._experiment.model, mujoco.mjtObj.mjOBJ_CAMERA, "side"))
 
     def close(self) -> None:
         if self._renderer is not None:
