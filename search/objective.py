@@ -59,7 +59,11 @@ class ExperimentLike(Protocol):
     def run(self, factors: np.ndarray, *, seed: int | None = ..., record: bool = ...) -> Any: ...
 
     def run_batch(
-        self, factors: np.ndarray, *, seeds: Sequence[int | None] | None = ..., record: bool = ...,
+        self,
+        factors: np.ndarray,
+        *,
+        seeds: Sequence[int | None] | None = ...,
+        record: bool = ...,
         nthread: int | None = ...,
     ) -> Sequence[Any]: ...
 

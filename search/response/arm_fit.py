@@ -117,20 +117,24 @@ def _orth(m: np.ndarray, tol: float) -> np.ndarray:
     return u[:, s > tol]
 
 
-def _point(r: np.ndarray, n: int, tol: float) -> tuple[np.ndarray, np.ndarray, float]:
-    """theta (n,) (NaN where unidentified), the identified mask and the gap, from one stacked R."""
-    s = unknown_slices(n)
-    a_cols = r[:, : s["armature"].stop]
-    psi_cols = r[:, s["psi"]]
-    pi_cols = r[:, s["pi"]]
+def _split(r: np.ndarray, n: int, tol: float) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Per body, the nominal's directions the data sees (scaled by 1 / singular value) and those it never sees."""
+    psi_cols = r[:, unknown_slices(n)["psi"]]
     seen, unseen = [], []
     for b in range(n):
-        cols = psi_cols[:, 10 * b : 10 * b + 10]
-        _, sv, vt = np.linalg.svd(cols)
+        _, sv, vt = np.linalg.svd(psi_cols[:, 10 * b : 10 * b + 10])
         k = int(np.sum(sv > tol))
         seen.append(vt[:k].T / sv[:k])
         unseen.append(vt[k:].T)
-    q = _orth(a_cols, tol)
+    return seen, unseen
+
+
+def _point(r: np.ndarray, n: int, tol: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """theta (n,) (NaN where unidentified), the identified mask and the gap, from one stacked R: steps 1-3."""
+    s = unknown_slices(n)
+    psi_cols, pi_cols = r[:, s["psi"]], r[:, s["pi"]]
+    seen, unseen = _split(r, n, tol)
+    q = _orth(r[:, : s["armature"].stop], tol)
     nom = np.hstack([psi_cols[:, 10 * b : 10 * b + 10] @ seen[b] for b in range(n)])
     theta = np.full(n, np.nan)
     ident = np.zeros(n, dtype=bool)
@@ -139,19 +143,12 @@ def _point(r: np.ndarray, n: int, tol: float) -> tuple[np.ndarray, np.ndarray, f
     resid = nom - q @ (q.T @ nom)
     _, sv, vt = np.linalg.svd(resid)
     gap = float(sv[-1] / sv[-2]) if len(sv) > 1 and sv[-2] > 0 else 0.0
-    w = vt[-1]
-    psi = np.zeros(10 * n)
-    start = 0
-    for b in range(n):
-        k = seen[b].shape[1]
-        psi[10 * b : 10 * b + 10] = seen[b] @ w[start : start + k]
-        start += k
+    psi = _unpack(vt[-1], seen, n)
     has = [b for b in range(n) if seen[b].shape[1] > 0]
     theta_cols = [pi_cols[:, 10 * b : 10 * b + 10] @ psi[10 * b : 10 * b + 10] for b in has]
     nuisance = np.hstack([pi_cols[:, 10 * b : 10 * b + 10] @ unseen[b] for b in range(n)] + [r[:, s["armature"]]])
     design = np.column_stack([*theta_cols, nuisance])
-    rhs = -psi_cols @ psi
-    sol = np.linalg.lstsq(design, rhs, rcond=None)[0]
+    sol = np.linalg.lstsq(design, -psi_cols @ psi, rcond=None)[0]
     for i, b in enumerate(has):
         others = np.column_stack([*(theta_cols[j] for j in range(len(has)) if j != i), nuisance])
         qo = _orth(others, tol)
@@ -159,6 +156,61 @@ def _point(r: np.ndarray, n: int, tol: float) -> tuple[np.ndarray, np.ndarray, f
         if np.linalg.norm(lone) > IDENT_RTOL * np.linalg.norm(theta_cols[i]) > 0:
             theta[b], ident[b] = sol[i], True
     return theta, ident, gap
+
+
+def _unpack(w: np.ndarray, seen: list[np.ndarray], n: int) -> np.ndarray:
+    psi = np.zeros(10 * n)
+    start = 0
+    for b in range(n):
+        k = seen[b].shape[1]
+        psi[10 * b : 10 * b + 10] = seen[b] @ w[start : start + k]
+        start += k
+    return psi
+
+
+def _refine(r: np.ndarray, n: int, tol: float, theta: np.ndarray, ident: np.ndarray) -> np.ndarray:
+    """theta minimising the smallest singular value of the rows with pi_b = theta_b psi_b imposed (step 4).
+
+    With the unseen parts of pi (and the armature) projected out, the rows
+    are M(theta) w = sum_b (theta_b A_b + B_b) w_b in the seen nominal w;
+    J(theta) = sigma_min(M)^2 is zero at the truth without noise and its
+    gradient is 2 sigma u^T A_b w_b (u, w the singular vectors). BFGS from
+    the linear estimate, over the identified bodies.
+    """
+    from scipy.optimize import minimize
+
+    s = unknown_slices(n)
+    pi_cols, psi_cols = r[:, s["pi"]], r[:, s["psi"]]
+    seen, unseen = _split(r, n, tol)
+    nuisance = np.hstack([pi_cols[:, 10 * b : 10 * b + 10] @ unseen[b] for b in range(n)] + [r[:, s["armature"]]])
+    q = _orth(nuisance, tol)
+    a = [pi_cols[:, 10 * b : 10 * b + 10] @ seen[b] for b in range(n)]
+    a = [m - q @ (q.T @ m) for m in a]
+    c = [psi_cols[:, 10 * b : 10 * b + 10] @ seen[b] for b in range(n)]
+    c = [m - q @ (q.T @ m) for m in c]
+    idx = np.flatnonzero(ident)
+    edges = np.cumsum([0] + [m.shape[1] for m in seen])
+    full = np.where(ident, theta, 1.0)
+
+    def value_grad(t: np.ndarray) -> tuple[float, np.ndarray]:
+        th = full.copy()
+        th[idx] = t
+        u, sv, vt = np.linalg.svd(np.hstack([th[b] * a[b] + c[b] for b in range(n)]), full_matrices=False)
+        sig, left, right = sv[-1], u[:, -1], vt[-1]
+        grad = np.array([2 * sig * left @ (a[b] @ right[edges[b] : edges[b + 1]]) for b in idx])
+        return float(sig * sig), grad
+
+    scale = value_grad(theta[idx])[0] + 1e-300
+    out = minimize(
+        lambda t: tuple(v / scale for v in value_grad(t)),
+        theta[idx],
+        jac=True,
+        method="BFGS",
+        options={"gtol": 1e-12, "maxiter": 200},
+    )
+    refined = theta.copy()
+    refined[idx] = out.x
+    return refined
 
 
 def solve(pool: Pool, n: int) -> ArmEstimate:
@@ -169,6 +221,8 @@ def solve(pool: Pool, n: int) -> ArmEstimate:
     r = pool.total
     tol = RTOL * float(np.max(np.linalg.norm(r, axis=0)))
     theta, ident, gap = _point(r, n, tol)
+    if ident.any():
+        theta = _refine(r, n, tol, theta, ident)
     std = np.full(n, np.inf)
     parts = [g for g in pool.groups if len(g)]
     if len(parts) >= 2 and ident.any():

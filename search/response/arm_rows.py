@@ -205,15 +205,37 @@ class RowBuilder:
         out[:, idx, s["armature"].start + idx] = a
         return out
 
-    def record_rows(self, factors: np.ndarray, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
-        """The exact rows of one noiseless recording, (T, n, 21 n), T = len(qpos) - 1.
+    def record_rows(
+        self, factors: np.ndarray, qpos: np.ndarray, qvel: np.ndarray, *, filtered: bool = False
+    ) -> np.ndarray:
+        """The rows of one recording, (T, n, 21 n), T = len(qpos) - 1 (exact without noise).
+
+        With `filtered`, the rows are low-pass filtered in time (a Hann FIR
+        kernel whose first spectral zero sits at 3x the readings' band limit,
+        `search.response.estimator.kernel_length`; 'valid' part only, so every
+        filtered row is a combination of exact rows): it removes most of the
+        differenced rate noise, whose spectrum rises with frequency, from the
+        accelerations.
 
         Args:
             factors: (n,) the experiment's factors.
             qpos: (T + 1, n) readings q - q* from t = 0 (the record's convention).
             qvel: (T + 1, n) rate readings.
+            filtered: low-pass the rows.
         """
+        from scipy.signal import oaconvolve
+
+        from search.response.estimator import hann_kernel, kernel_length
+
         q = np.asarray(qpos, dtype=float) + self.kin.pose
         v = np.asarray(qvel, dtype=float)
         a = (v[1:] - v[:-1]) / self.kin.timestep
-        return self.rows(factors, q[:-1], v[:-1], a, q[:-1], v[:-1])
+        rows = self.rows(factors, q[:-1], v[:-1], a, q[:-1], v[:-1])
+        if not filtered:
+            return rows
+        # kernel_length reads absolute angles of a planar chain (cumulative sums): give it differences
+        # whose cumulative sums are these joint angles.
+        kern = hann_kernel(kernel_length(np.diff(np.asarray(qpos, float), axis=1, prepend=0.0), self.kin.timestep))
+        if len(kern) == 1 or len(kern) > len(rows):
+            return rows
+        return np.asarray(oaconvolve(rows, kern[:, None, None], mode="valid", axes=0))
