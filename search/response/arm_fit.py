@@ -24,6 +24,15 @@ round-off). The fit (`solve`), on the stacked R of all blocks:
 3. Then pi_b = theta_b psi_b + N_b nu_b (the unseen part of psi_b is free)
    makes the rows linear in (theta, nu, a): least squares. theta_b is
    unidentified when its column lies in the span of the others.
+4. From there, theta is refined by minimising the smallest singular value of
+   the rows with pi_b = theta_b psi_b imposed (`_refine`): the structure
+   steps 2-3 did not use.
+
+The rows may be low-pass filtered first (`RowBuilder.record_rows`), which
+keeps exact rows exact. Under sensor and actuator noise this estimator is
+not yet good on 3D arms: bodies whose gravity Jacobians are nearly
+proportional (the UR5e's forearm and wrist_1) are separated only by effects
+far below the noise (see the README's arm section for the measured errors).
 
 The uncertainty is a grouped jackknife: the fit repeated with each of
 `GROUPS` groups of consecutive time blocks left out; the spread of the
@@ -168,14 +177,16 @@ def _unpack(w: np.ndarray, seen: list[np.ndarray], n: int) -> np.ndarray:
     return psi
 
 
-def _refine(r: np.ndarray, n: int, tol: float, theta: np.ndarray, ident: np.ndarray) -> np.ndarray:
+def _refine(
+    r: np.ndarray, n: int, tol: float, theta: np.ndarray, ident: np.ndarray, box: tuple[np.ndarray, np.ndarray]
+) -> np.ndarray:
     """theta minimising the smallest singular value of the rows with pi_b = theta_b psi_b imposed (step 4).
 
     With the unseen parts of pi (and the armature) projected out, the rows
     are M(theta) w = sum_b (theta_b A_b + B_b) w_b in the seen nominal w;
     J(theta) = sigma_min(M)^2 is zero at the truth without noise and its
-    gradient is 2 sigma u^T A_b w_b (u, w the singular vectors). BFGS from
-    the linear estimate, over the identified bodies.
+    gradient is 2 sigma u^T A_b w_b (u, w the singular vectors). L-BFGS-B
+    from the linear estimate, over the identified bodies, within `box`.
     """
     from scipy.optimize import minimize
 
@@ -200,34 +211,54 @@ def _refine(r: np.ndarray, n: int, tol: float, theta: np.ndarray, ident: np.ndar
         grad = np.array([2 * sig * left @ (a[b] @ right[edges[b] : edges[b + 1]]) for b in idx])
         return float(sig * sig), grad
 
-    scale = value_grad(theta[idx])[0] + 1e-300
+    lo, hi = box[0][idx], box[1][idx]
+    start = np.clip(theta[idx], lo, hi)
+    scale = value_grad(start)[0] + 1e-300
     out = minimize(
         lambda t: tuple(v / scale for v in value_grad(t)),
-        theta[idx],
+        start,
         jac=True,
-        method="BFGS",
-        options={"gtol": 1e-12, "maxiter": 200},
+        method="L-BFGS-B",
+        bounds=list(zip(lo, hi, strict=True)),
+        options={"ftol": 1e-30, "gtol": 1e-14, "maxiter": 300},
     )
     refined = theta.copy()
     refined[idx] = out.x
     return refined
 
 
-def solve(pool: Pool, n: int) -> ArmEstimate:
-    """The estimate from the pooled rows of all experiments, with its grouped-jackknife std."""
+def _estimate(
+    r: np.ndarray, n: int, tol: float, box: tuple[np.ndarray, np.ndarray]
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Steps 1-4 on one stacked R: theta (NaN where unidentified), the identified mask, the gap."""
+    theta, ident, gap = _point(r, n, tol)
+    if ident.any():
+        theta = np.where(ident, _refine(r, n, tol, theta, ident, box), np.nan)
+    return theta, ident, gap
+
+
+def solve(pool: Pool, n: int, box: tuple[np.ndarray, np.ndarray] | None = None) -> ArmEstimate:
+    """The estimate from the pooled rows of all experiments, with its grouped-jackknife std.
+
+    Args:
+        pool: the compressed rows.
+        n: bodies.
+        box: (low, high) bounds of theta for the refinement (default (0, inf)).
+    """
     nan = ArmEstimate(np.full(n, np.nan), np.full(n, np.inf), np.zeros(n, dtype=bool), 1.0)
     if pool.rows == 0:
         return nan
+    bounds = (np.zeros(n), np.full(n, np.inf)) if box is None else (np.asarray(box[0]), np.asarray(box[1]))
     r = pool.total
     tol = RTOL * float(np.max(np.linalg.norm(r, axis=0)))
-    theta, ident, gap = _point(r, n, tol)
-    if ident.any():
-        theta = _refine(r, n, tol, theta, ident)
+    theta, ident, gap = _estimate(r, n, tol, bounds)
     std = np.full(n, np.inf)
     parts = [g for g in pool.groups if len(g)]
     if len(parts) >= 2 and ident.any():
         g = len(parts)
-        loo = np.array([_point(_stack(parts[:i] + parts[i + 1 :]), n, tol)[0] for i in range(g)])
+        loo = np.array([_estimate(_stack(parts[:i] + parts[i + 1 :]), n, tol, bounds)[0] for i in range(g)])
         spread = np.sqrt((g - 1) / g * np.sum((loo - loo.mean(axis=0)) ** 2, axis=0))
-        std = np.where(ident & np.all(np.isfinite(loo), axis=0), spread, np.inf)
+        # a factor held at the box's edge by the refinement has no honest spread: report it unknown
+        edge = np.isclose(theta, bounds[0], rtol=0, atol=1e-9) | np.isclose(theta, bounds[1], rtol=0, atol=1e-9)
+        std = np.where(ident & np.all(np.isfinite(loo), axis=0) & ~edge, spread, np.inf)
     return ArmEstimate(np.where(ident, theta, np.nan), std, ident, gap)

@@ -155,7 +155,7 @@ class ArmResponseFit(Strategy):
     def _fit_arm(self) -> ArmEstimate | None:
         if self._pool is None or len(self.history) < int(self.seen.sum()) + 1:
             return None
-        est = solve(self._pool, self.dim)
+        est = solve(self._pool, self.dim, (self.low, self.high))
         return est if est.identified.any() else None
 
     def stop(self) -> bool:
