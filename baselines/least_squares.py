@@ -377,6 +377,14 @@ class LeastSquaresStrategy(ExcitationStrategy):
         solver: cvxpy solver name (None: cvxpy's default).
     """
 
+    def __new__(cls, **kwargs: Any) -> Any:
+        """A serial arm's space (`space.chain` None) gets `baselines.least_squares_arm.ArmLeastSquares`."""
+        if cls is not LeastSquaresStrategy or getattr(kwargs.get("space"), "chain", 0) is not None:
+            return super().__new__(cls)
+        from baselines.least_squares_arm import ArmLeastSquares
+
+        return ArmLeastSquares(**kwargs)  # not a LeastSquaresStrategy: Python does not initialise it again
+
     def __init__(
         self,
         *,

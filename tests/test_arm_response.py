@@ -53,9 +53,10 @@ class Shifted:
     for the factors f / scale.
     """
 
-    def __init__(self, exp: ArmExperiment, scale: np.ndarray) -> None:
+    def __init__(self, exp: ArmExperiment, scale: np.ndarray, nominal: Any = None) -> None:
         self.exp, self.scale = exp, np.asarray(scale, dtype=float)
         self.config, self.space, self.model, self.arm = exp.config, exp.space, exp.model, exp.arm
+        self.nominal = nominal  # the nominal's MjModel, for the least-squares baseline
 
     def run(self, factors: np.ndarray, **kwargs: Any) -> Any:
         return self.exp.run(np.asarray(factors) / self.scale, **kwargs)
@@ -155,3 +156,16 @@ def test_arm_response_fit_refusals(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "pinocchio" else real(name, *a))
     with pytest.raises(ValueError, match=r"needs the extra arm-fit: pip install 'oscid\[arm-fit\]'"):
         make_strategy("response-fit", **box)
+
+
+def test_least_squares_on_an_arm_recovers_a_shifted_optimum() -> None:
+    """The classical anchor on the same plant: one excitation, the regressor, least squares in the factors."""
+    pytest.importorskip("cvxpy")  # the registry asks for the ls extra of `least-squares`
+    scale = np.array(SCALES["ur5e"])
+    exp = arm_experiment("ur5e", 300, scale)
+    low, high = np.full(6, 0.7), np.full(6, 1.9)
+    strategy = make_strategy("least-squares", space=exp.space, low=low, high=high, budget=2, seed=0, steps=600)
+    objective = Objective(Shifted(exp, scale, nominal=arm_experiment("ur5e", 10).model))
+    result = strategy.identify(objective)  # type: ignore[attr-defined]
+    assert np.abs(result.best_factors - scale).max() <= 1e-9
+    assert result.experiments == 2 and objective.experiments == 2

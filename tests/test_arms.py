@@ -310,11 +310,11 @@ def test_the_benchmark_runs_on_an_arm_and_skips_the_planar_baselines(tmp_path, c
     from search.bench.cli import main
 
     out = tmp_path / "arm.csv"
-    argv = ["--strategies", "bisection", "random", "least-squares", "--envs", "OscId-ur5e", "--budget", "4"]
+    argv = ["--strategies", "bisection", "random", "secant", "--envs", "OscId-ur5e", "--budget", "4"]
     argv += ["--seeds", "2", "--env-option", "steps=300", "--workers", "1", "--quiet", "--out", str(out)]
     assert main(argv) == 0
     err = capsys.readouterr().err
-    assert err.count("least-squares does not apply to OscId-ur5e") == 1 and "planar chain" in err
+    assert err.count("secant does not apply to OscId-ur5e") == 1 and "planar chain" in err
     with out.open() as fh:
         rows = list(csv.DictReader(fh))
     assert sorted(r["strategy"] for r in rows) == ["bisection", "bisection", "random", "random"]
