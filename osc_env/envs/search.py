@@ -13,7 +13,7 @@ from gymnasium import spaces
 from osc_env.chain.dynamics import Lumped, n_factors
 from osc_env.chain.experiment import Experiment
 from osc_env.chain.robot import MAX_LINKS, ChainParams
-from osc_env.core.checks import as_finite_array, check_int, check_real
+from osc_env.core.checks import as_finite_array, check_int, check_real, show
 from osc_env.plant.config import ExperimentConfig
 from osc_env.plant.result import ExperimentResult
 
@@ -146,7 +146,11 @@ class OscIdSearchEnv(gym.Env):
         timestep: float = _CFG.timestep,
         fall_cost: float = 0.5,
         error_floor: float = 1e-4,
+        render_mode: str | None = None,
     ) -> None:
+        if render_mode is not None:
+            raise ValueError(f"unknown render_mode {show(render_mode)}: a search session renders nothing; choose None")
+        self.render_mode = None
         self.n_links = n = check_int("n_links", n_links, low=1, high=MAX_LINKS)
         k = session_length
         self.session_length = check_int("session_length", k, low=1, high=MAX_SESSION)
@@ -154,13 +158,17 @@ class OscIdSearchEnv(gym.Env):
         self.mass_spread = check_real("mass_spread", spread, low=0.0, high=1.0, high_open=True, constraint="in [0, 1)")
         self.low = as_finite_array("low", low, (n,), what=f"a number or {n} gravity factors", broadcast=True)
         self.high = as_finite_array("high", high, (n,), what=f"a number or {n} gravity factors", broadcast=True)
-        if not (np.all(np.isfinite(self.low)) and np.all(np.isfinite(self.high)) and np.all(self.low < self.high)
-                and np.all(self.low > 0)):
+        if not (
+            np.all(np.isfinite(self.low))
+            and np.all(np.isfinite(self.high))
+            and np.all(self.low < self.high)
+            and np.all(self.low > 0)
+        ):
             raise ValueError(f"need 0 < low < high, finite, got low={self.low.tolist()} high={self.high.tolist()}")
-        self.fall_cost = check_real("fall_cost", fall_cost, low=0.0,
-                                    constraint="a non-negative finite number")
-        self.error_floor = check_real("error_floor", error_floor, low=0.0, low_open=True,
-                                      constraint="a positive finite number")
+        self.fall_cost = check_real("fall_cost", fall_cost, low=0.0, constraint="a non-negative finite number")
+        self.error_floor = check_real(
+            "error_floor", error_floor, low=0.0, low_open=True, constraint="a positive finite number"
+        )
         self.config = ExperimentConfig(timestep=timestep, steps=steps)
         self.nominal = ChainParams.make(n)
         self.nominal_lumped = Lumped.of(self.nominal)
