@@ -61,23 +61,10 @@ from typing import Any
 
 import numpy as np
 
+from baselines.records import ExcitationReport, lowpass, noise_from
 from osc_env.chain.dynamics import Lumped, n_factors
 from osc_env.chain.excitation import ExcitationConfig, ExcitationData
 from search.base import Evaluation, Identifier, SearchResult
-
-
-def lowpass(x: np.ndarray, cutoff: float, dt: float) -> np.ndarray:
-    """Zero-phase 4th-order Butterworth low-pass along axis 0 (scipy's filtfilt).
-
-    Linear, so filtering both sides of tau = Y pi keeps the identity exact.
-    """
-    from scipy.signal import butter, filtfilt
-
-    nyquist = 0.5 / dt
-    if not 0 < cutoff < nyquist:
-        raise ValueError(f"filter cutoff must be in (0, {nyquist}) Hz for timestep {dt} s, got {cutoff!r}")
-    b, a = butter(4, cutoff / nyquist)
-    return filtfilt(b, a, x, axis=0)
 
 
 def param_names(n: int) -> list[str]:
@@ -270,17 +257,7 @@ def identify(
     )
 
 
-def noise_from(objective: Any, name: str) -> float:
-    """A noise level the objective's experiment declares (config or experiment attribute), else 0."""
-    exp = getattr(objective, "experiment", None)
-    for holder in (getattr(exp, "config", None), exp):
-        v = getattr(holder, name, None)
-        if isinstance(v, (int, float)) and not isinstance(v, bool):
-            return float(v)
-    return 0.0
-
-
-class ExcitationStrategy(Identifier):
+class ExcitationStrategy(ExcitationReport, Identifier):
     """Identification from one excitation experiment, as an `Identifier`: the shared accounting.
 
     Cost: 1 experiment (the excitation, `steps` plant steps, 83.3 s by
@@ -346,23 +323,8 @@ class ExcitationStrategy(Identifier):
             self.history.append(Evaluation(x[0].copy(), float(out.values[0]), bool(out.fell[0])))
         return self.result
 
-    def best_at(self, k: int) -> Evaluation | None:
-        """The estimate once known (after the excitation, k >= 1); from k = 2 its oscillation check.
-
-        The check carries the measured value and whether the arm fell with the
-        estimate (a fallen estimate counts as no estimate in the benchmark).
-        """
-        if k < 1 or not self.history:
-            return None
-        return self.history[min(k, len(self.history)) - 1]
-
-    @property
-    def result(self) -> SearchResult:
-        if self.estimate is None:
-            return super().result
-        falls = sum(e.fell for e in self.history)
-        value = self.history[-1].value
-        return SearchResult(self.estimate.factors.copy(), value, len(self.history), falls, list(self.history))
+    def estimated_factors(self) -> np.ndarray | None:
+        return None if self.estimate is None else np.asarray(self.estimate.factors)
 
 
 class LeastSquaresStrategy(ExcitationStrategy):

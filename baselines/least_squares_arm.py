@@ -17,7 +17,7 @@ The anchor `response-fit` on arms is measured against, on the same plant:
    nominal's (the experiment's `nominal` model if it has one, else its
    own). The recorded torque is then tau = sum_b f_b Y_b pi_b + A a:
    linear least squares in the n factors. With noise on, both sides pass the
-   same zero-phase low-pass (`baselines.least_squares.lowpass`, 2 Hz).
+   same zero-phase low-pass (`baselines.records.lowpass`, 2 Hz).
 3. A body whose column vanishes (nothing of it is excited) is NaN.
 
 Cost: 1 experiment (the excitation), plus 1 oscillation experiment at the
@@ -33,7 +33,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from baselines.least_squares import lowpass, noise_from
+from baselines.records import ExcitationReport, lowpass, noise_from
 from search.base import Evaluation, Identifier, SearchResult
 from search.response.arm_rows import RowBuilder, kinematics_of, true_parameters
 
@@ -75,7 +75,7 @@ def excite(exp: Any, rng: np.random.Generator, *, steps: int, amplitude: float, 
     return {"q": q, "v": v, "tau": tau}
 
 
-class ArmLeastSquares(Identifier):
+class ArmLeastSquares(ExcitationReport, Identifier):
     """`least-squares` on a serial arm (an arm's space is handed here by `LeastSquaresStrategy`).
 
     Options (keyword, besides the standard ones): angle_noise, rate_noise,
@@ -146,15 +146,5 @@ class ArmLeastSquares(Identifier):
             self.history.append(Evaluation(probe[0].copy(), float(out.values[0]), bool(out.fell[0])))
         return self.result
 
-    def best_at(self, k: int) -> Evaluation | None:
-        """The estimate once known (k >= 1); from k = 2 its oscillation check."""
-        if k < 1 or not self.history:
-            return None
-        return self.history[min(k, len(self.history)) - 1]
-
-    @property
-    def result(self) -> SearchResult:
-        if self.factors is None:
-            return super().result
-        falls = sum(e.fell for e in self.history)
-        return SearchResult(self.factors.copy(), self.history[-1].value, len(self.history), falls, list(self.history))
+    def estimated_factors(self) -> np.ndarray | None:
+        return self.factors

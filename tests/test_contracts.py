@@ -109,7 +109,7 @@ def test_boundary_strategies_use_the_gravity_mask(name: str) -> None:
     assert max_gravity_error(result.best_factors, ARM, optimum=1.3) < 2e-2
 
 
-@pytest.mark.parametrize("name", ["least-squares", "mujoco-sysid"])
+@pytest.mark.parametrize("name", ["mujoco-sysid"])  # least-squares has an arm branch (baselines/least_squares_arm.py)
 def test_excitation_identifiers_refuse_a_general_arm(name: str) -> None:
     _needs(name)
     with pytest.raises(ValueError, match="chain"):
