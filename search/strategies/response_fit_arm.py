@@ -149,7 +149,7 @@ class ArmResponseFit(Strategy):
             if r.qpos is None or r.qvel is None:
                 raise ValueError("response-fit needs qpos and qvel readings; run the objective with record=True")
             if len(r.qpos) >= 3:
-                self._pool.add(self._builder.record_rows(np.asarray(x, dtype=float), r.qpos, r.qvel))
+                self._pool.add(self._builder.record_rows(np.asarray(x, dtype=float), r.qpos, r.qvel, filtered=True))
             if f:
                 self.margin *= 2.0
             self.estimates.append(self._fit_arm())
@@ -157,7 +157,7 @@ class ArmResponseFit(Strategy):
     def _fit_arm(self) -> ArmEstimate | None:
         if self._pool is None or len(self.history) < int(self.seen.sum()) + 1:
             return None
-        est = solve(self._pool, self.dim)
+        est = solve(self._pool, self.dim, (self.low, self.high))
         return est if est.identified.any() else None
 
     def stop(self) -> bool:
