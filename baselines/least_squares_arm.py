@@ -85,6 +85,8 @@ class ArmLeastSquares(ExcitationReport, Identifier):
     accepted and have no meaning here.
     """
 
+    name = "least-squares"  # the registry's name: the arm variant `LeastSquaresStrategy` hands an arm to
+
     def __init__(
         self,
         *,

@@ -1,4 +1,23 @@
 """Test-session set-up: import osc_env first, so its headless OpenGL choice (`osc_env.core.gl`) is made
 before any test module imports mujoco (MuJoCo reads MUJOCO_GL once, on its first import)."""
 
+import gymnasium as gym  # noqa: E402  (after osc_env: its import hook registers the ids)
+
 import osc_env  # noqa: F401
+
+osc_env.register_envs()
+
+
+def oscid_ids(*modules: str) -> list[str]:
+    """The registered OscId ids whose entry point lives in one of `modules` (e.g. "osc_env.envs.chain"),
+    read from Gymnasium's registry, so that tests follow the ids as registered, not a hand-written list."""
+    return sorted(
+        env_id
+        for env_id, spec in gym.registry.items()
+        if env_id.startswith("OscId") and str(spec.entry_point).partition(":")[0] in modules
+    )
+
+
+def spec_kwargs(env_id: str) -> dict:
+    """The options an id fixes (e.g. {"n_links": 3} or {"arm": "ur5e"})."""
+    return dict(gym.registry[env_id].kwargs)

@@ -7,6 +7,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
+from conftest import oscid_ids, spec_kwargs
 from gymnasium.utils.env_checker import check_env
 
 import osc_env  # noqa: F401  (registers the ids)
@@ -247,7 +248,7 @@ def test_joint_limits_that_exclude_the_pose_are_refused_or_disabled() -> None:
     assert not exp.run(np.full(exp.n, 1.01)).fell
 
 
-@pytest.mark.parametrize("env_id", ["OscId-ur5e", "OscId-iiwa14"])
+@pytest.mark.parametrize("env_id", [i for i in oscid_ids("osc_env.envs.arm") if spec_kwargs(i)])
 def test_check_env_passes(env_id: str) -> None:
     env = gym.make(env_id, steps=200)
     check_env(env.unwrapped, skip_render_check=True)

@@ -9,14 +9,17 @@ import math
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import oscid_ids, spec_kwargs
 
-import osc_env
+from osc_env.arm.build import load_arm_params, make_arm_model
+from osc_env.arm.experiment import ArmExperiment
 from osc_env.chain.experiment import Experiment
 from osc_env.chain.robot import ChainParams
 from osc_env.core.scoring import max_coriolis_error, max_gravity_error
 from osc_env.core.space import FactorSpace
 from osc_env.envs.chain import OscIdEnv
 from osc_env.plant.config import ExperimentConfig
+from osc_env.plant.protocol import PlantExperiment
 from search.base import Identifier, Outcome, Strategy, run_search
 from search.bench.record import RunRow, RunSpec
 from search.bench.run import run_one
@@ -44,25 +47,46 @@ def _needs(name: str) -> None:
                 pytest.skip(str(exc))
 
 
+def _plant(kind: str) -> PlantExperiment:
+    """A 200-step plant of each kind: the 1-link chain, or the UR5e arm (6 body factors)."""
+    config = ExperimentConfig(steps=200)
+    if kind == "chain":
+        return Experiment(ChainParams.make(1), config)
+    params = load_arm_params("ur5e")
+    return ArmExperiment(make_arm_model(params), config, pose=params["upright_pose"])
+
+
+@pytest.mark.parametrize("plant", ["chain", "arm"])
 @pytest.mark.parametrize("name", names())
-def test_every_registered_search_keeps_the_contract(name: str) -> None:
-    """Budget kept, every experiment counted by the objective alone, a complete history and answer."""
+def test_every_registered_search_keeps_the_contract(name: str, plant: str) -> None:
+    """Budget kept, every experiment counted by the objective alone, a complete history and answer.
+
+    On a chain and on an arm; a strategy that cannot search the arm's space
+    (a planar-chain baseline) must refuse it at construction, in one line.
+    """
     _needs(name)
-    exp = Experiment(ChainParams.make(1), ExperimentConfig(steps=200))
+    exp = _plant(plant)
     objective = Objective(exp)
     budget = BUDGET.get(name, 6)
-    low, high = np.array([0.7]), np.array([2.1])
-    searcher = make_strategy(name, space=exp.space, low=low, high=high, budget=budget, seed=0, **OPTIONS.get(name, {}))
+    dim = exp.space.dim
+    low, high = np.full(dim, 0.7), np.full(dim, 2.1)
+    try:
+        searcher = make_strategy(
+            name, space=exp.space, low=low, high=high, budget=budget, seed=0, **OPTIONS.get(name, {})
+        )
+    except ValueError as exc:
+        assert plant == "arm" and "\n" not in str(exc), exc
+        pytest.skip(f"{name} refuses the arm: {exc}")
     assert isinstance(searcher, (Strategy, Identifier)) and type(searcher).name == name
     assert isinstance(searcher, Strategy) != isinstance(searcher, Identifier)
     result = run_search(searcher, objective)
     assert result.experiments == len(result.history) == objective.experiments <= budget
     assert result.falls == sum(e.fell for e in result.history) == objective.falls
-    assert result.best_factors.shape == (1,)
+    assert result.best_factors.shape == (dim,)
     for k in range(len(result.history) + 1):
         b = searcher.best_at(k)
         # An experiment of the history, or an estimate no experiment ran at (value NaN, response-fit and secant).
-        assert b is None or b in result.history or (math.isnan(b.value) and not b.fell)
+        assert b is None or any(b is e for e in result.history) or (math.isnan(b.value) and not b.fell)
 
 
 @pytest.mark.parametrize("name", names())
@@ -141,9 +165,9 @@ def test_env_options_are_its_signature_with_the_config_defaults() -> None:
     assert params["record"].default is False
 
 
-@pytest.mark.parametrize("env_id", sorted(osc_env.ENV_IDS))
+@pytest.mark.parametrize("env_id", oscid_ids("osc_env.envs.chain"))
 def test_record_puts_the_readings_in_info(env_id: str) -> None:
-    n = osc_env.ENV_IDS[env_id]
+    n = spec_kwargs(env_id)["n_links"]
     env = gym.make(env_id, steps=400, record=True)
     env.reset(seed=0)
     a = np.concatenate([np.full(n, 0.5), np.ones(n - 1)])  # far below the cliff: falls

@@ -5,14 +5,14 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import oscid_ids, spec_kwargs
 from gymnasium.utils.env_checker import check_env
 from gymnasium.wrappers import RescaleAction
 
-import osc_env
 from osc_env.envs.chain import OscIdEnv
 from osc_env.plotting import plot_joint_angles
 
-ENV_IDS = sorted(osc_env.ENV_IDS)
+ENV_IDS = oscid_ids("osc_env.envs.chain")  # the chain ids, as registered
 TOLERATED = "we recommend using a symmetric and normalized space"
 
 
@@ -45,7 +45,7 @@ def test_stable_baselines3_check_env(env_id: str) -> None:
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_episode_contract(env_id: str) -> None:
     env = gym.make(env_id)
-    n = osc_env.ENV_IDS[env_id]
+    n = spec_kwargs(env_id)["n_links"]
     obs, info = env.reset(seed=3)
     assert np.array_equal(obs, np.zeros(3 * n + 2, dtype=np.float32))
     action = np.concatenate([np.full(n, 1.1), np.ones(n - 1)])

@@ -10,9 +10,9 @@ import sys
 import textwrap
 from pathlib import Path
 
+import gymnasium as gym
 import pytest
 
-import osc_env
 from osc_env.core import gl as _gl
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -44,16 +44,22 @@ def test_plain_shell_passes_check_env_on_every_id_and_renders_a_scene() -> None:
         import osc_env
 
         print("backend", os.environ.get("MUJOCO_GL"))
-        for env_id in sorted(osc_env.ENV_IDS):
+        def ids(module):  # the ids as registered, by the module of their entry point
+            spec = gym.registry
+            return sorted(i for i in spec if i.startswith("OscId") and spec[i].entry_point.startswith(module + ":"))
+
+        for env_id in ids("osc_env.envs.chain"):
             check_env(gym.make(env_id, steps=300, render_mode="rgb_array").unwrapped)
             print("checked", env_id)
-        for env_id in sorted(osc_env.SEARCH_ENV_IDS):
+        for env_id in ids("osc_env.envs.search"):
             check_env(gym.make(env_id, steps=300, session_length=2).unwrapped, skip_render_check=True)
             print("checked", env_id)
-        for env_id in sorted(osc_env.UNIT_ENV_IDS):
+        for env_id in ids("osc_env.envs.wrappers"):
             check_env(gym.make(env_id, steps=300, render_mode="rgb_array"))
             print("checked", env_id)
-        for env_id in sorted(osc_env.ARM_ENV_IDS):  # OscId-arm itself needs a model= argument
+        for env_id in ids("osc_env.envs.arm"):
+            if not gym.registry[env_id].kwargs:  # OscId-arm itself needs a model= argument
+                continue
             arm = gym.make(env_id, steps=100, render_mode="rgb_array")
             check_env(arm.unwrapped)
             arm.reset(seed=0)
@@ -74,7 +80,7 @@ def test_plain_shell_passes_check_env_on_every_id_and_renders_a_scene() -> None:
     print("\n".join(lines))  # shown with -s: the backend and the frame's statistics
     assert lines[0] in ("backend egl", "backend osmesa"), lines
     checked = [line.split()[1] for line in lines if line.startswith("checked")]
-    every = [*osc_env.ENV_IDS, *osc_env.SEARCH_ENV_IDS, *osc_env.UNIT_ENV_IDS, *osc_env.ARM_ENV_IDS]
+    every = [i for i in gym.registry if i.startswith("OscId") and i != "OscId-arm"]
     assert sorted(checked) == sorted(every)
     assert all(float(line.split()[-1]) > 15 for line in lines if "arm frame std" in line), lines
     _, height, width, mean, std, colours = next(line for line in lines if line.startswith("frame")).split()

@@ -16,8 +16,8 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
+from conftest import oscid_ids
 
-import osc_env
 from osc_env.arm.build import load_arm_params, make_arm_model
 from osc_env.arm.experiment import ArmExperiment
 from osc_env.chain.experiment import Experiment
@@ -28,28 +28,14 @@ from osc_env.envs.chain import OscIdEnv
 from osc_env.plant.config import ExperimentConfig
 from osc_env.plant.protocol import PlantExperiment, record_peak_bytes
 
-osc_env.register_envs()
-
-
-def _one_experiment_ids() -> list[str]:
-    """The registered ids whose entry point is an `OscIdBaseEnv` and that build without arguments."""
-    out = []
-    for env_id, spec in sorted(gym.registry.items()):
-        if not env_id.startswith("OscId"):
-            continue
-        module, _, name = str(spec.entry_point).partition(":")
-        cls = getattr(__import__(module, fromlist=[name]), name, None)
-        if isinstance(cls, type) and issubclass(cls, OscIdBaseEnv) and (cls is not OscIdArmEnv or spec.kwargs):
-            out.append(env_id)
-    return out
-
-
-ONE_EXPERIMENT_IDS = _one_experiment_ids()
-ALL_OSCID_IDS = sorted(i for i in gym.registry if i.startswith("OscId"))
+#: The ids with one experiment per episode that build without arguments (OscId-arm needs a model), as registered.
+ONE_EXPERIMENT_IDS = [i for i in oscid_ids("osc_env.envs.chain", "osc_env.envs.arm") if i != "OscId-arm"]
+ALL_OSCID_IDS = oscid_ids("osc_env.envs.chain", "osc_env.envs.arm", "osc_env.envs.search", "osc_env.envs.wrappers")
 
 
 def test_the_registry_holds_chains_and_arms() -> None:
     assert {"OscId-1dof", "OscId-3dof", "OscId-ur5e", "OscId-iiwa14"} <= set(ONE_EXPERIMENT_IDS)
+    assert ALL_OSCID_IDS == sorted(i for i in gym.registry if i.startswith("OscId"))  # no id left out
 
 
 def test_both_envs_share_one_base_and_both_plants_one_protocol() -> None:

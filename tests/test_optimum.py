@@ -3,6 +3,7 @@
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import oscid_ids
 
 import osc_env
 from osc_env.plant.measure import MEASURABLE, Meter, motion_bands
@@ -15,7 +16,7 @@ def factors(n: int, level: float) -> np.ndarray:
 
 
 @pytest.mark.parametrize("engine", ["mujoco", "compiled"])
-@pytest.mark.parametrize("env_id", sorted(osc_env.ENV_IDS))
+@pytest.mark.parametrize("env_id", oscid_ids("osc_env.envs.chain"))
 def test_reward_at_one_is_at_least_the_reward_just_above(env_id: str, engine: str) -> None:
     env = gym.make(env_id, engine=engine).unwrapped
     n = env.n_links

@@ -6,12 +6,12 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from conftest import oscid_ids
 
-import osc_env
 from osc_env.envs.wrappers import UnitAction
 
 
-@pytest.mark.parametrize("env_id", sorted(osc_env.UNIT_ENV_IDS))
+@pytest.mark.parametrize("env_id", oscid_ids("osc_env.envs.wrappers"))
 def test_unit_env_passes_both_checkers_without_warnings(env_id: str) -> None:
     from gymnasium.utils.env_checker import check_env
     from stable_baselines3.common.env_checker import check_env as sb3_check_env

@@ -3,13 +3,13 @@
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import oscid_ids
 from gymnasium.vector import AutoresetMode
 from gymnasium.wrappers.vector import RecordEpisodeStatistics
 
-import osc_env
 from osc_env.envs.vector import OscIdVectorEnv
 
-ENV_IDS = sorted(osc_env.ENV_IDS)
+ENV_IDS = oscid_ids("osc_env.envs.chain")  # the chain ids, as registered
 
 
 @pytest.mark.parametrize("env_id", ENV_IDS)

@@ -54,6 +54,8 @@ class ArmResponseFit(Strategy):
         **kwargs: as for `Strategy`.
     """
 
+    name = "response-fit"  # the registry's name: the arm variant `ResponseFit` hands an arm's space to
+
     wants_records: ClassVar[bool] = True
 
     def __init__(
