@@ -41,13 +41,13 @@ SLOW = {
     "oscid bench --engine compiled",
     "python -m search.bench --strategies grid cmaes random --envs OscId-3dof --budget 10000 --engine compiled",
     "python benchmarks/friction_boundary.py",
+    "python scripts/figures.py --list",  # seconds, but from the repository's root (tests/test_figures.py runs it)
     "python benchmarks/random_actions.py",
     "python benchmarks/arm_fall_rule.py",
     "python benchmarks/response_estimators.py OscId-3dof --noise 1e-4 --budget 10",
     "python -m search.bench --strategies bisection grid cmaes random --envs OscId-ur5e OscId-iiwa14"
     " --budget 100 --seeds 3 --workers 2",
     "oscid bench --strategies response-fit response-fit-friction secant --envs OscId-1dof OscId-3dof",
-    "oscid bench --strategies response-fit --envs OscId-1dof OscId-2dof OscId-3dof --seeds 3 --budget 10",
     "pip install -e .",
     'pip install -c constraints.txt -e ".[rl,ls]"',
     'pip install -c constraints.txt -e ".[all]"',
@@ -101,8 +101,23 @@ def fresh_copy(tmp_path: Path) -> Path:
     return out
 
 
+def figure_commands() -> set[str]:
+    """The commands the figure blocks name: `python scripts/figures.py` runs each as written (tests/test_figures.py)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("figures", ROOT / "scripts" / "figures.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["figures"] = module
+    spec.loader.exec_module(module)
+    named = {c for f in module.FIGURES for c in f.commands}
+    return named | {f"python scripts/figures.py --only {f.name}" for f in module.FIGURES}
+
+
 def test_every_readme_command_has_a_test() -> None:
     found = commands()
+    figures = figure_commands() & set(found)
+    found = [c for c in found if c not in figures or c in FAST | SLOW]
     untested, gone = sorted(set(found) - FAST - SLOW), sorted((FAST | SLOW) - set(found))
     assert not untested and not gone, {"untested": untested, "gone": gone}
     assert len(python_blocks()) == 3

@@ -64,7 +64,10 @@ def summarize(records: Iterable[RunRecord], *, envs: Sequence[str], strategies: 
                     cells.append(f"0/{len(rs)}, -, -")
             cells.append(f"{np.median(falls):.0f} [{falls.min():.0f}, {falls.max():.0f}]")
             cor = np.array([math.nan if r.max_coriolis_error is None else r.max_coriolis_error for r in rs])
-            cells.append("-" if np.isnan(cor).all() else f"{np.nanmedian(cor):.2f}")
+            median_cor = np.nanmedian(cor) if not np.isnan(cor).all() else math.nan
+            cells.append(
+                "-" if math.isnan(median_cor) else f"{median_cor:.2f}" if median_cor >= 0.01 else f"{median_cor:.1e}"
+            )
             cells.append(f"{np.median(used):.0f}")
             cells.append(f"{np.median([r.wall_s for r in rs]):.1f}")
             lines.append("| " + " | ".join(cells) + " |")
