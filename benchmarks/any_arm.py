@@ -8,8 +8,8 @@ models; a package that is not installed is skipped, and said so): whether
 found, the identifiable bodies, the outcome at all factors 1.0, 0.99 and
 1.01 (stands, with its largest frequency, or falls at a step, and why), the
 largest linear growth rate at all 1.01, and whether a frame shows the arm
-(our tracking camera; arm pixels are those brighter than the black
-background, ok from 1% of the frame). No file is edited: the only option
+(our tracking camera; the arm's pixels are those that change when its
+moving bodies' geoms are hidden, ok from 1% of the frame). No file is edited: the only option
 given is `lock` where a model has two arms (baxter: the left one held).
 Nothing is downloaded: the packages' files are found with
 `importlib.util.find_spec`, without importing them.
@@ -62,6 +62,11 @@ def outcome(result: ExperimentResult) -> str:
     return f"stands, {float(np.max(result.frequency)):.3g} rad/s"
 
 
+def growth(rate: float) -> str:
+    """A growth rate; below 1e-6 /s (a factor 1.0001 over the default 83 s) it is round-off of a zero."""
+    return f"{rate:.3g} /s" if rate >= 1e-6 else "0 (< 1e-6 /s)"
+
+
 def judge(path: Path, options: dict[str, object], steps: int) -> dict[str, str]:
     """One row of the table."""
     try:
@@ -76,8 +81,15 @@ def judge(path: Path, options: dict[str, object], steps: int) -> dict[str, str]:
     unseen = [name for name, seen in zip(arm.factor_names, arm.identifiable, strict=True) if not seen]
     one, low, high = u.experiment.run_batch(np.array([[1.0] * n, [0.99] * n, [1.01] * n]))
     env.reset(seed=0)
-    frame = env.render()
-    lit = float(np.mean(frame.max(axis=2) > 20))
+    frame = env.render().astype(int)
+    # The arm's pixels: those that change when the moving bodies' geoms are hidden (whatever their colour).
+    model = u.experiment.model
+    moving = np.isin(model.geom_bodyid, arm.body_ids)
+    alpha = model.geom_rgba[moving, 3].copy()
+    model.geom_rgba[moving, 3] = 0.0
+    bare = env.render().astype(int)
+    model.geom_rgba[moving, 3] = alpha
+    lit = float(np.mean(np.abs(frame - bare).max(axis=2) > 8))
     env.close()
     return {
         "loads": f"yes, {n} joints",
@@ -86,7 +98,7 @@ def judge(path: Path, options: dict[str, object], steps: int) -> dict[str, str]:
         "1.0": outcome(one),
         "0.99": outcome(low),
         "1.01": outcome(high),
-        "growth at 1.01": f"{float(u.linear_growth(np.full(n, 1.01)).max()):.3g} /s",
+        "growth at 1.01": growth(float(u.linear_growth(np.full(n, 1.01)).max())),
         "frame": f"{'ok' if lit >= 0.01 else 'EMPTY'} ({100 * lit:.0f}% arm)",
     }
 

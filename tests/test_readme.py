@@ -43,6 +43,7 @@ SLOW = {
     "python benchmarks/friction_boundary.py",
     "python benchmarks/random_actions.py",
     "python benchmarks/arm_fall_rule.py",
+    "python benchmarks/any_arm.py",
     "python benchmarks/response_estimators.py OscId-3dof --noise 1e-4 --budget 10",
     "python -m search.bench --strategies bisection grid cmaes random --envs OscId-ur5e OscId-iiwa14"
     " --budget 100 --seeds 3 --workers 2",
