@@ -165,7 +165,7 @@ def test_least_squares_on_an_arm_recovers_a_shifted_optimum() -> None:
     exp = arm_experiment("ur5e", 300, scale)
     low, high = np.full(6, 0.7), np.full(6, 1.9)
     strategy = make_strategy("least-squares", space=exp.space, low=low, high=high, budget=2, seed=0, steps=600)
-    objective = Objective(Shifted(exp, scale, nominal=arm_experiment("ur5e", 10).model))
+    objective = Objective(Shifted(exp, scale, nominal=arm_experiment("ur5e", 300).model))
     result = strategy.identify(objective)  # type: ignore[attr-defined]
     assert np.abs(result.best_factors - scale).max() <= 1e-9
     assert result.experiments == 2 and objective.experiments == 2
