@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from search.bench.record import TARGETS, Key, RunRecord
+from search.bench.record import TARGETS, Key, RunRow
 
 
 @contextmanager
@@ -22,9 +22,9 @@ def _quiet_nan() -> Iterator[None]:
         yield
 
 
-def summarize(records: Iterable[RunRecord], *, envs: Sequence[str], strategies: Sequence[str]) -> str:
+def summarize(records: Iterable[RunRow], *, envs: Sequence[str], strategies: Sequence[str]) -> str:
     """The markdown tables, one per env (and env options / budget)."""
-    groups: dict[tuple[str, str, str], dict[str, list[RunRecord]]] = {}
+    groups: dict[tuple[str, str, str], dict[str, list[RunRow]]] = {}
     for r in records:
         group = (r.spec.env, r.spec.options_json, str(r.spec.budget))
         groups.setdefault(group, {}).setdefault(r.spec.strategy, []).append(r)
@@ -127,7 +127,7 @@ def _outside_legend(fig: Any, handles: list[Any], labels: list[str], note: str) 
 
 
 def plot(
-    records: Sequence[RunRecord],
+    records: Sequence[RunRow],
     traces: dict[Key, list[float]],
     *,
     envs: Sequence[str],
