@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from osc_env.chain import compiled
+from osc_env.chain import compiled, kernel
 from osc_env.chain.experiment import Experiment, ExperimentConfig, ExperimentResult
 from osc_env.chain.robot import ChainParams
 
@@ -89,7 +89,7 @@ def compare(exp: Experiment, f: np.ndarray, *, pushes=None, seeds=None) -> tuple
     return len(got), knives, still
 
 
-@pytest.mark.parametrize("n", [1, 2, 3, 4, 5, 6])
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 5, 6, 7])  # 1 .. 6: the generated kernels; 7: the generic one
 def test_agrees_on_random_robots_and_factors(n: int) -> None:
     rng = np.random.default_rng(100 + n)
     exp = Experiment(random_robot(rng, n), ExperimentConfig(steps=700))
@@ -176,6 +176,25 @@ def test_single_equals_batch_row_to_the_bit() -> None:
     batch = compiled.run_batch(exp, f, seeds=seeds, nthread=0)
     for i in (0, 5, 15):
         assert compiled.run(exp, f[i], seed=int(seeds[i])).same_measurement(batch[i])
+
+
+@pytest.mark.parametrize("name", ["none", "damping", "delay", "everything"])
+def test_generated_kernel_equals_generic_kernel_to_the_bit(name: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The kernel generated for n (scalar locals, shared trig) performs the generic kernel's operations exactly."""
+    opts = {"none": {}, "damping": dict(damping=0.05), "delay": dict(delay=1, torque_limit=8.0)}
+    opts["everything"] = dict(damping=0.02, delay=1, torque_limit=8.0, angle_noise=5e-5, rate_noise=5e-5)
+    opts["everything"]["torque_noise"] = 1e-3
+    rng = np.random.default_rng(31)
+    exp = Experiment(random_robot(rng, 3), ExperimentConfig(steps=400, **opts[name]))
+    f = random_factors(rng, 3, 10)
+    seeds = np.arange(10) if exp.config.noisy else None
+    pushes = rng.uniform(-0.05, 0.05, (10, 3))
+    fast = compiled.run_batch(exp, f, pushes=pushes, seeds=seeds, record=True)
+    monkeypatch.setattr(kernel, "block_kernel", lambda n: kernel._generic_block)
+    slow = compiled.run_batch(exp, f, pushes=pushes, seeds=seeds, record=True)
+    assert 0 < sum(r.fell for r in slow) < len(slow)
+    for a, b in zip(fast, slow, strict=True):
+        assert a.same_measurement(b) and np.array_equal(a.qpos, b.qpos) and np.array_equal(a.qvel, b.qvel)
 
 
 def test_refuses_what_it_does_not_reproduce() -> None:

@@ -32,438 +32,32 @@ torque_limit, angle/rate/torque noise, delay, any fall window, any robot.
 Refused with a ValueError: frictionloss > 0 (MuJoCo's constraint solver) and
 the rk4 and implicit integrators.
 
-Compilation is cached on disk (`cache=True`): the first call on a machine
-compiles (seconds), later processes load the cache.
+The step runs in `osc_env.chain.kernel`, generated per number of links and
+compiled with numba on the first call for that n on a machine (3 to 15 s of
+CPU for n = 1 .. 6); later processes load it from numba's disk cache. A batch
+from `PARALLEL_FROM` simulations up is shared among threads, one contiguous
+range of blocks each (the kernel releases the GIL).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import nullcontext
 
 import numba
 import numpy as np
 
+from osc_env.chain import kernel
 from osc_env.chain.batch import MIN_BATCH, Plant, check_batch_inputs
 from osc_env.chain.dynamics import check_factors, scaled_terms
 from osc_env.plant.config import check_compiled
 from osc_env.plant.result import ExperimentResult, make_results
 
 CHUNK = 256  # steps per noise draw and per measurement chunk, as in osc_env.chain.batch
-MAX_VAL = 1e10  # MuJoCo's mjMAXVAL: beyond it a value is "bad" and MuJoCo warns
 PARALLEL_FROM = 8  # fewer simulations run on one thread (thread start-up outweighs the work)
-
-
-@numba.njit(cache=True, inline="always")
-def _bad(x: float) -> bool:
-    return x != x or x > MAX_VAL or x < -MAX_VAL
-
-
-@numba.njit(cache=True)
-def _simulate(  # type: ignore[no-untyped-def]  # numba kernel: scalars and arrays, typed by numba
-    i,
-    first,
-    rows,
-    steps,
-    chunk,
-    q,
-    v,
-    qr,
-    vr,
-    gphi,
-    coup,
-    tg,
-    th_true,
-    jd,
-    pending,
-    h,
-    damping,
-    limit,
-    window,
-    sq,
-    sv,
-    tn,
-    zs,
-    zt,
-    fall_step,
-    cnt,
-    side,
-    last_raw,
-    last_ev,
-    chunk_t,
-    chunk_seen,
-    band_q,
-    band_v,
-    strict_q,
-    strict_v,
-    amp,
-    record,
-    traj_q,
-    traj_v,
-):
-    """Advance simulation i by steps first .. first + rows - 1 (1-based), or until it falls."""
-    n = q.shape[1]
-    nd = pending.shape[1]
-    dt = h
-    noisy_sensor = zs.shape[1] > 0
-    noisy_torque = zt.shape[1] > 0
-    s = np.empty(n)
-    c = np.empty(n)
-    w2 = np.empty(n)
-    qa = np.empty(n)
-    tau = np.empty(n)
-    mm = np.empty((n, n))
-    dm = np.empty((n, n))
-    f = np.empty(n)
-    x_ = np.empty(n)
-    dg_ = np.empty(n)
-    dinv = np.empty(n)
-    st = np.empty(n)
-    ct = np.empty(n)
-    wt = np.empty(n)
-    to_flush = chunk - (first - 1) % chunk  # steps until the next measurement-chunk boundary
-    for j in range(rows):
-        k = first + j
-        # 1. Compensation from the readings: `kernel_columns`' operations in its order.
-        t_abs = 0.0
-        r_abs = 0.0
-        for a in range(n):
-            t_abs = qr[i, a] if a == 0 else t_abs + qr[i, a]
-            r_abs = vr[i, a] if a == 0 else r_abs + vr[i, a]
-            s[a] = math.sin(t_abs)
-            c[a] = math.cos(t_abs)
-            w2[a] = r_abs * r_abs
-        for a in range(n):
-            acc = 0.0
-            for b in range(n):
-                term = coup[i, a, b] * (s[a] * c[b] - c[a] * s[b]) * w2[b]
-                acc = term if b == 0 else acc + term
-            qa[a] = acc - gphi[i, a] * s[a]
-        for a in range(n - 1, -1, -1):
-            tau[a] = qa[a] if a == n - 1 else tau[a + 1] + qa[a]
-        if nd > 0:  # the torque computed now goes out `delay` steps later
-            slot = (k - 1) % nd
-            for a in range(n):
-                out = pending[i, slot, a]
-                pending[i, slot, a] = tau[a]
-                tau[a] = out
-        bad = False
-        for a in range(n):
-            if noisy_torque:
-                tau[a] = tau[a] + tn * zt[i, j, a]
-            x = tau[a]
-            tau[a] = -limit if x < -limit else (limit if x > limit else x)  # mju_clip; NaN passes
-            bad = bad or _bad(tau[a]) or _bad(q[i, a]) or _bad(v[i, a])
-        # 2. The plant's mass matrix and bias at the true state.
-        if noisy_sensor:
-            t_abs = 0.0
-            r_abs = 0.0
-            for a in range(n):
-                t_abs = q[i, a] if a == 0 else t_abs + q[i, a]
-                r_abs = v[i, a] if a == 0 else r_abs + v[i, a]
-                st[a] = math.sin(t_abs)
-                ct[a] = math.cos(t_abs)
-                wt[a] = r_abs * r_abs
-        else:  # the readings are the state: reuse their sines and cosines
-            for a in range(n):
-                st[a] = s[a]
-                ct[a] = c[a]
-                wt[a] = w2[a]
-        for a in range(n):
-            acc = 0.0
-            for b in range(n):
-                if b != a:
-                    acc += th_true[a, b] * (st[a] * ct[b] - ct[a] * st[b]) * wt[b]
-                    dm[a, b] = th_true[a, b] * (ct[a] * ct[b] + st[a] * st[b])
-            dm[a, a] = jd[a]
-            qa[a] = acc - tg[a] * st[a]
-        # M_ij = sum over a >= i, b >= j of D_ab: suffix sums down the columns, then along the rows.
-        for b in range(n):
-            for a in range(n - 2, -1, -1):
-                dm[a, b] += dm[a + 1, b]
-        for a in range(n):
-            for b in range(n - 2, -1, -1):
-                dm[a, b] += dm[a, b + 1]
-        bias = 0.0
-        for a in range(n - 1, -1, -1):
-            bias += qa[a]
-            f[a] = (-damping * v[i, a] - bias) + tau[a]
-        # 3. qacc = M^-1 f (MuJoCo warns on it) and, with damping, the implicit (M + h damping I)^-1 f.
-        #    LDL^T written out here: a helper taking arrays costs reference counting every step.
-        for rep in range(2 if damping > 0.0 else 1):
-            implicit = damping > 0.0 and rep == 1
-            for a in range(n):
-                x_[a] = f[a]
-                for b in range(n):
-                    mm[a, b] = dm[a, b]
-                if implicit:
-                    mm[a, a] += h * damping
-            # LDL^T: L below the diagonal of mm, 1 / D in dinv; one division per column, no square root.
-            for col in range(n):
-                acc = mm[col, col]
-                for kk in range(col):
-                    acc -= mm[col, kk] * mm[col, kk] * dg_[kk]
-                dg_[col] = acc
-                dinv[col] = 1.0 / acc
-                for r in range(col + 1, n):
-                    acc = mm[r, col]
-                    for kk in range(col):
-                        acc -= mm[r, kk] * mm[col, kk] * dg_[kk]
-                    mm[r, col] = acc * dinv[col]
-            for r in range(n):
-                acc = x_[r]
-                for kk in range(r):
-                    acc -= mm[r, kk] * x_[kk]
-                x_[r] = acc
-            for r in range(n - 1, -1, -1):
-                acc = x_[r] * dinv[r]
-                for kk in range(r + 1, n):
-                    acc -= mm[kk, r] * x_[kk]
-                x_[r] = acc
-            if rep == 0:
-                for a in range(n):
-                    bad = bad or _bad(x_[a])
-        # 4. Semi-implicit Euler, then the fall rule on the true state.
-        inside = True
-        t_abs = 0.0
-        vsum = 0.0
-        for a in range(n):
-            v[i, a] = v[i, a] + h * x_[a]
-            q[i, a] = q[i, a] + h * v[i, a]
-            t_abs = q[i, a] if a == 0 else t_abs + q[i, a]
-            inside = inside and abs(t_abs) <= window
-            vsum += v[i, a]
-        if bad or not inside or not math.isfinite(vsum):
-            fall_step[i] = k
-            for g in range(2):  # the end of a measurement chunk: its last crossing joins the maximum
-                for a in range(n):
-                    if chunk_seen[i, g, a]:
-                        if chunk_t[i, g, a] > last_ev[i, g, a]:
-                            last_ev[i, g, a] = chunk_t[i, g, a]
-                        chunk_seen[i, g, a] = False
-            return
-        # 5. The readings and the measurement.
-        tp = float(k - 1) * dt
-        for a in range(n):
-            xq = q[i, a]
-            xv = v[i, a]
-            if noisy_sensor:
-                xq = xq + sq * zs[i, j, 0, a]
-                xv = xv + sv * zs[i, j, 1, a]
-            for g in range(2):  # `measure._Crossings.update`, one valid sample at a time
-                x = xq if g == 0 else xv
-                prev = qr[i, a] if g == 0 else vr[i, a]
-                band = band_q[i] if g == 0 else band_v[i]
-                raw = prev * x < 0.0
-                strict = strict_q[i] if g == 0 else strict_v[i]
-                if strict:  # `_Crossings.strict`: every sign change; the chunk's last one counts
-                    if raw:
-                        cnt[i, g, a] += 1
-                        chunk_t[i, g, a] = tp + dt * (prev / (prev - x))
-                        chunk_seen[i, g, a] = True
-                else:  # the Schmitt trigger: an event when the signal leaves the band on the other side
-                    if raw:
-                        t = tp + dt * (prev / (prev - x))
-                        if t > last_raw[i, g, a]:
-                            last_raw[i, g, a] = t
-                    if abs(x) > band:
-                        sign = 1.0 if x > 0.0 else -1.0
-                        if side[i, g, a] != 0.0 and sign != side[i, g, a]:
-                            cnt[i, g, a] += 1
-                            if last_raw[i, g, a] > last_ev[i, g, a]:
-                                last_ev[i, g, a] = last_raw[i, g, a]
-                        side[i, g, a] = sign
-            ab = abs(xq)
-            if ab > amp[i, a]:
-                amp[i, a] = ab
-            qr[i, a] = xq
-            vr[i, a] = xv
-            if record:
-                traj_q[i, k, a] = xq
-                traj_v[i, k, a] = xv
-        to_flush -= 1
-        if to_flush == 0 or k == steps:
-            to_flush = chunk
-            for g in range(2):  # the end of a measurement chunk: its last crossing joins the maximum
-                for a in range(n):
-                    if chunk_seen[i, g, a]:
-                        if chunk_t[i, g, a] > last_ev[i, g, a]:
-                            last_ev[i, g, a] = chunk_t[i, g, a]
-                        chunk_seen[i, g, a] = False
-
-
-@numba.njit(cache=True)
-def _advance_serial(  # type: ignore[no-untyped-def]  # numba kernel
-    first,
-    rows,
-    steps,
-    chunk,
-    q,
-    v,
-    qr,
-    vr,
-    gphi,
-    coup,
-    tg,
-    th_true,
-    jd,
-    pending,
-    h,
-    damping,
-    limit,
-    window,
-    sq,
-    sv,
-    tn,
-    zs,
-    zt,
-    fall_step,
-    cnt,
-    side,
-    last_raw,
-    last_ev,
-    chunk_t,
-    chunk_seen,
-    band_q,
-    band_v,
-    strict_q,
-    strict_v,
-    amp,
-    record,
-    traj_q,
-    traj_v,
-):
-    """Every live simulation by `rows` steps, one after another (one thread)."""
-    for i in range(q.shape[0]):
-        if fall_step[i] == 0:
-            _simulate(
-                i,
-                first,
-                rows,
-                steps,
-                chunk,
-                q,
-                v,
-                qr,
-                vr,
-                gphi,
-                coup,
-                tg,
-                th_true,
-                jd,
-                pending,
-                h,
-                damping,
-                limit,
-                window,
-                sq,
-                sv,
-                tn,
-                zs,
-                zt,
-                fall_step,
-                cnt,
-                side,
-                last_raw,
-                last_ev,
-                chunk_t,
-                chunk_seen,
-                band_q,
-                band_v,
-                strict_q,
-                strict_v,
-                amp,
-                record,
-                traj_q,
-                traj_v,
-            )
-
-
-@numba.njit(cache=True, parallel=True)
-def _advance_parallel(  # type: ignore[no-untyped-def]  # numba kernel
-    first,
-    rows,
-    steps,
-    chunk,
-    q,
-    v,
-    qr,
-    vr,
-    gphi,
-    coup,
-    tg,
-    th_true,
-    jd,
-    pending,
-    h,
-    damping,
-    limit,
-    window,
-    sq,
-    sv,
-    tn,
-    zs,
-    zt,
-    fall_step,
-    cnt,
-    side,
-    last_raw,
-    last_ev,
-    chunk_t,
-    chunk_seen,
-    band_q,
-    band_v,
-    strict_q,
-    strict_v,
-    amp,
-    record,
-    traj_q,
-    traj_v,
-):
-    """Every live simulation by `rows` steps, spread over numba's threads."""
-    for i in numba.prange(q.shape[0]):
-        if fall_step[i] == 0:
-            _simulate(
-                i,
-                first,
-                rows,
-                steps,
-                chunk,
-                q,
-                v,
-                qr,
-                vr,
-                gphi,
-                coup,
-                tg,
-                th_true,
-                jd,
-                pending,
-                h,
-                damping,
-                limit,
-                window,
-                sq,
-                sv,
-                tn,
-                zs,
-                zt,
-                fall_step,
-                cnt,
-                side,
-                last_raw,
-                last_ev,
-                chunk_t,
-                chunk_seen,
-                band_q,
-                band_v,
-                strict_q,
-                strict_v,
-                amp,
-                record,
-                traj_q,
-                traj_v,
-            )
+BLOCK = 32  # simulations a thread advances together, step by step (their state fits the L1 cache)
 
 
 def _draw(rngs: list, rows: int, shape: tuple[int, ...], alive: np.ndarray) -> np.ndarray:
@@ -475,6 +69,14 @@ def _draw(rngs: list, rows: int, shape: tuple[int, ...], alive: np.ndarray) -> n
     for i in np.flatnonzero(alive):
         out[i] = rngs[i].standard_normal((rows, *shape))
     return out
+
+
+def _threads(nthread: int | None, count: int) -> int:
+    """Threads for `count` simulations: `nthread`, with None one below `PARALLEL_FROM` and all CPUs from it, 0 all."""
+    cpus = numba.config.NUMBA_NUM_THREADS  # type: ignore[attr-defined]  # all CPUs, or NUMBA_NUM_THREADS
+    if nthread is None:
+        return 1 if count < PARALLEL_FROM else cpus
+    return cpus if nthread == 0 else min(int(nthread), cpus)
 
 
 def run_batch(
@@ -511,124 +113,73 @@ def run_batch(
     chunk = min(CHUNK, steps)
     lumped = exp.lumped
     gphi, coupling = scaled_terms(lumped, f_all)
-    gphi = np.ascontiguousarray(gphi.T)  # (N, n)
-    coup = np.ascontiguousarray(coupling.transpose(2, 0, 1))  # (N, n, n)
-    tg = lumped.g * lumped.phi
-    th_true = np.ascontiguousarray(lumped.coupling)
-    jd = np.ascontiguousarray(lumped.diag)
+    ps = np.ascontiguousarray(np.concatenate([gphi.T[:, None], coupling.transpose(2, 0, 1)], axis=1))
+    mc = np.ascontiguousarray(np.vstack([lumped.g * lumped.phi, lumped.diag, lumped.coupling]))
 
-    q = np.zeros((count, n))
-    v = np.ascontiguousarray(p_all, dtype=float).copy()
+    xs = np.zeros((count, n, kernel.N_FIELDS))
+    fall = np.zeros(count, dtype=np.int64)
+    xs[:, :, kernel.V] = p_all
     sq, sv = cfg.angle_noise, cfg.rate_noise
-    alive = np.ones(count, dtype=bool)
     sensor = [np.random.default_rng(s) for s in seed_list] if cfg.sensor_noisy else None
     torque = [np.random.default_rng([int(s or 0), 1]) for s in seed_list] if cfg.torque_noise > 0 else None
-    qr, vr = q.copy(), v.copy()
+    xs[:, :, kernel.QR], xs[:, :, kernel.VR] = xs[:, :, kernel.Q], xs[:, :, kernel.V]
     if sensor is not None:  # reading 0
-        z0 = _draw(sensor, 1, (2, n), alive)[:, 0]
-        qr = qr + sq * z0[:, 0]
-        vr = vr + sv * z0[:, 1]
+        z0 = _draw(sensor, 1, (2, n), fall == 0)[:, 0]
+        xs[:, :, kernel.QR] += sq * z0[:, 0]
+        xs[:, :, kernel.VR] += sv * z0[:, 1]
     # The measurement's bands, per experiment: the noise band or the motion floor the push sets
     # (`ExperimentConfig.bands`, what `cfg.meter` gives the MuJoCo engine's `Meter`).
-    bq, bv = cfg.bands(p_all.T)
-    band_q, band_v = np.ascontiguousarray(bq[0]), np.ascontiguousarray(bv[0])  # (N,)
+    bands = np.ascontiguousarray(np.hstack([b[0][:, None] for b in cfg.bands(p_all.T)]))  # (N, 2)
     # A `Meter` counts every sign change (its strict path) when all of its bands are zero. The MuJoCo
     # engine measures a batch of `MIN_BATCH` or more in one Meter and a smaller one experiment by
     # experiment (`Experiment.run`, a Meter each), so the same rule decides here.
-    if count < MIN_BATCH:
-        strict_q, strict_v = band_q == 0.0, band_v == 0.0
-    else:
-        strict_q = np.full(count, not band_q.any())
-        strict_v = np.full(count, not band_v.any())
-    # Meter state per (sim, signal q/v, joint), as `measure._Crossings` starts it.
-    start = np.stack([qr, vr], axis=1)
-    bands = np.stack([band_q, band_v], axis=1)[:, :, None]
-    side = np.where(np.abs(start) > bands, np.sign(start), 0.0)
-    cnt = np.zeros((count, 2, n), dtype=np.int64)
-    last_raw = np.zeros((count, 2, n))
-    last_ev = np.zeros((count, 2, n))
-    chunk_t = np.zeros((count, 2, n))
-    chunk_seen = np.zeros((count, 2, n), dtype=np.bool_)
-    amp = np.zeros((count, n))
-    traj_q = traj_v = np.zeros((1, 1, n))
+    strict = bands == 0.0 if count < MIN_BATCH else np.tile(~bands.any(axis=0), (count, 1))
+    # The meters' confirmed sides start as `measure._Crossings` starts them.
+    for g in range(2):
+        start, side = xs[:, :, kernel.QR + g], kernel.METER + 6 * g + kernel.SIDE
+        xs[:, :, side] = np.where(np.abs(start) > bands[:, g, None], np.sign(start), 0.0)
+    traj = np.zeros((count if record else 0, steps + 1, 2, n))
     if record:
-        traj_q = np.zeros((count, steps + 1, n))
-        traj_v = np.zeros((count, steps + 1, n))
-        traj_q[:, 0], traj_v[:, 0] = qr, vr
+        traj[:, 0] = xs[:, :, kernel.QR : kernel.VR + 1].transpose(0, 2, 1)
     pending = np.zeros((count, cfg.delay, n))
-    fall_step = np.zeros(count, dtype=np.int64)
     limit = math.inf if cfg.torque_limit is None else float(cfg.torque_limit)
-    none_s = np.zeros((count, 0, 2, n))
-    none_t = np.zeros((count, 0, n))
+    h = exp.model.opt.timestep
+    opts = np.array([h, cfg.damping, limit, cfg.fall_window, sq, sv, cfg.torque_noise])
+    none_s, none_t = np.zeros((count, 0, 2, n)), np.zeros((count, 0, n))
 
-    parallel = count >= PARALLEL_FROM if nthread is None else nthread != 1
-    advance = _advance_parallel if parallel else _advance_serial
-    previous = numba.get_num_threads()
-    if parallel and nthread:
-        numba.set_num_threads(min(int(nthread), numba.config.NUMBA_NUM_THREADS))  # type: ignore[attr-defined]
-    try:
-        # Without noise the whole horizon is one call; with noise, one call per drawn chunk.
-        span = chunk if (sensor is not None or torque is not None) else steps
+    kern = kernel.block_kernel(n)
+    threads = _threads(nthread, count)
+    block = max(1, min(BLOCK, -(-count // threads)))
+    blocks = -(-count // block)
+    edges = [min(count, block * (blocks * t // threads)) for t in range(threads + 1)]
+    ranges = [(lo, hi) for lo, hi in zip(edges, edges[1:], strict=False) if lo < hi]  # whole blocks per thread
+    arrays = (opts, xs, fall, ps, mc, bands, strict, pending)
+    # Without noise the whole horizon is one call; with noise, one call per drawn chunk.
+    span = chunk if (sensor is not None or torque is not None) else steps
+    with ThreadPoolExecutor(threads) if threads > 1 else nullcontext() as pool:
         first = 1
-        while first <= steps:
+        while first <= steps and (fall == 0).any():
             rows = min(span, steps - first + 1)
-            alive = fall_step == 0
-            if not alive.any():
-                break
+            alive = fall == 0
             zs = none_s if sensor is None else _draw(sensor, rows, (2, n), alive)
             zt = none_t if torque is None else _draw(torque, rows, (n,), alive)
-            advance(
-                first,
-                rows,
-                steps,
-                chunk,
-                q,
-                v,
-                qr,
-                vr,
-                gphi,
-                coup,
-                tg,
-                th_true,
-                jd,
-                pending,
-                exp.model.opt.timestep,
-                cfg.damping,
-                limit,
-                cfg.fall_window,
-                sq,
-                sv,
-                cfg.torque_noise,
-                zs,
-                zt,
-                fall_step,
-                cnt,
-                side,
-                last_raw,
-                last_ev,
-                chunk_t,
-                chunk_seen,
-                band_q,
-                band_v,
-                strict_q,
-                strict_v,
-                amp,
-                record,
-                traj_q,
-                traj_v,
-            )
+            clock = np.array([first, rows, steps, chunk, block], dtype=np.int64)
+            if pool is None:
+                kern(0, count, clock, *arrays, zs, zt, traj)
+            else:  # one contiguous range of whole blocks per thread; the kernel releases the GIL
+                for task in [pool.submit(kern, lo, hi, clock, *arrays, zs, zt, traj) for lo, hi in ranges]:
+                    task.result()
             first += rows
-    finally:
-        numba.set_num_threads(previous)
 
     # `Meter.results`, on (N, n) arrays.
-    events = cnt[:, 0] + cnt[:, 1]
-    last = np.maximum(last_ev[:, 0], last_ev[:, 1])
+    count_q, count_v = (xs[:, :, kernel.METER + 6 * g + kernel.COUNT].astype(np.int64) for g in range(2))
+    events = count_q + count_v
+    last = np.maximum(xs[:, :, kernel.METER + kernel.EVENT], xs[:, :, kernel.METER + 6 + kernel.EVENT])
     with np.errstate(invalid="ignore", divide="ignore"):
         freq = np.where(events > 0, np.pi * events / (2.0 * last), 0.0)
-    measured = (cnt[:, 0] / 2.0, freq, cnt[:, 0] < 2, amp)
-    traj = (traj_q, traj_v) if record else (None, None)
-    return make_results(measured, f_all, p_all, fall_step, steps, *traj)
+    measured = (count_q / 2.0, freq, count_q < 2, xs[:, :, kernel.AMP].copy())
+    traj_q, traj_v = (traj[:, :, 0], traj[:, :, 1]) if record else (None, None)
+    return make_results(measured, f_all, p_all, fall, steps, traj_q, traj_v)
 
 
 def run(
