@@ -45,30 +45,29 @@ import math
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import nullcontext
+from typing import TYPE_CHECKING
 
 import numba
 import numpy as np
 
 from osc_env.chain import kernel
-from osc_env.chain.batch import MIN_BATCH, Plant, check_batch_inputs
+from osc_env.chain.batch import MIN_BATCH
 from osc_env.chain.dynamics import check_factors, scaled_terms
 from osc_env.plant.config import check_compiled
+from osc_env.plant.protocol import CHUNK, NoiseStreams, sensor_streams, torque_streams
 from osc_env.plant.result import ExperimentResult, make_results
 
-CHUNK = 256  # steps per noise draw and per measurement chunk, as in osc_env.chain.batch
+if TYPE_CHECKING:
+    from osc_env.chain.experiment import Experiment
 PARALLEL_FROM = 8  # fewer simulations run on one thread (thread start-up outweighs the work)
 BLOCK = 32  # simulations a thread advances together, step by step (their state fits the L1 cache)
 
 
-def _draw(rngs: list, rows: int, shape: tuple[int, ...], alive: np.ndarray) -> np.ndarray:
-    """(N, rows, *shape) standard normals: simulation i's next draws from its own stream (live ones only).
-
-    The same numbers `osc_env.chain.batch._Noise.draw` takes from the same streams.
-    """
-    out = np.zeros((len(rngs), rows, *shape))
-    for i in np.flatnonzero(alive):
-        out[i] = rngs[i].standard_normal((rows, *shape))
-    return out
+def _draw(streams: NoiseStreams | None, rows: int, live: np.ndarray, empty: tuple[int, ...]) -> np.ndarray:
+    """(N, rows, *shape) draws of the live simulations' streams, simulations first; `empty` without the noise."""
+    if streams is None:
+        return np.zeros(empty)
+    return np.ascontiguousarray(np.moveaxis(streams.draw(rows, np.flatnonzero(live)), -1, 0))
 
 
 def _threads(nthread: int | None, count: int) -> int:
@@ -80,7 +79,7 @@ def _threads(nthread: int | None, count: int) -> int:
 
 
 def run_batch(
-    exp: Plant,
+    exp: Experiment,
     factors: np.ndarray,
     *,
     pushes: np.ndarray | None = None,
@@ -106,7 +105,7 @@ def run_batch(
     """
     cfg, n = exp.config, exp.n
     check_compiled(cfg)
-    f_all, p_all, seed_list = check_batch_inputs(exp, factors, pushes, seeds, nthread, record)
+    f_all, p_all, seed_list = exp.check_batch(factors, pushes, seeds, nthread, record)
     count = f_all.shape[0]
 
     steps = cfg.steps
@@ -120,11 +119,10 @@ def run_batch(
     fall = np.zeros(count, dtype=np.int64)
     xs[:, :, kernel.V] = p_all
     sq, sv = cfg.angle_noise, cfg.rate_noise
-    sensor = [np.random.default_rng(s) for s in seed_list] if cfg.sensor_noisy else None
-    torque = [np.random.default_rng([int(s or 0), 1]) for s in seed_list] if cfg.torque_noise > 0 else None
+    sensor, torque = sensor_streams(cfg, seed_list, n), torque_streams(cfg, seed_list, n)
     xs[:, :, kernel.QR], xs[:, :, kernel.VR] = xs[:, :, kernel.Q], xs[:, :, kernel.V]
     if sensor is not None:  # reading 0
-        z0 = _draw(sensor, 1, (2, n), fall == 0)[:, 0]
+        z0 = _draw(sensor, 1, fall == 0, ())[:, 0]
         xs[:, :, kernel.QR] += sq * z0[:, 0]
         xs[:, :, kernel.VR] += sv * z0[:, 1]
     # The measurement's bands, per experiment: the noise band or the motion floor the push sets
@@ -145,7 +143,6 @@ def run_batch(
     limit = math.inf if cfg.torque_limit is None else float(cfg.torque_limit)
     h = exp.model.opt.timestep
     opts = np.array([h, cfg.damping, limit, cfg.fall_window, sq, sv, cfg.torque_noise])
-    none_s, none_t = np.zeros((count, 0, 2, n)), np.zeros((count, 0, n))
 
     kern = kernel.block_kernel(n)
     threads = _threads(nthread, count)
@@ -161,8 +158,8 @@ def run_batch(
         while first <= steps and (fall == 0).any():
             rows = min(span, steps - first + 1)
             alive = fall == 0
-            zs = none_s if sensor is None else _draw(sensor, rows, (2, n), alive)
-            zt = none_t if torque is None else _draw(torque, rows, (n,), alive)
+            zs = _draw(sensor, rows, alive, (count, 0, 2, n))
+            zt = _draw(torque, rows, alive, (count, 0, n))
             clock = np.array([first, rows, steps, chunk, block], dtype=np.int64)
             if pool is None:
                 kern(0, count, clock, *arrays, zs, zt, traj)
@@ -183,7 +180,7 @@ def run_batch(
 
 
 def run(
-    exp: Plant,
+    exp: Experiment,
     factors: Sequence[float] | np.ndarray,
     *,
     push: Sequence[float] | np.ndarray | None = None,

@@ -1,0 +1,264 @@
+"""Estimate an arm's optimum factors from the rows of its recorded experiments (docs/method.md section 12).
+
+The rows (`search.response.arm_rows`) are X x = w in x = [pi, a, psi] with
+the structure pi_b = theta_b psi_b; theta_b is the optimum factor of body b.
+Every experiment's rows are compressed at once into square-root form: the R
+factor of a QR of each time block's rows, (p, p) with p = 21 n, so that
+memory stays bounded and nothing is squared (the weakest directions the data
+sees sit near 1e-9 of the strongest; a Gram matrix would lose them to
+round-off). The fit (`solve`), on the stacked R of all blocks:
+
+1. Per body b, the columns of its nominal (the compensation's bias, scaled by
+   the factors) split psi_b into what the data sees, S_b (singular values
+   above `RTOL` of the largest of the whole problem, each direction scaled
+   by 1 / its singular value: by what it can do at these amplitudes), and
+   the null space N_b it never sees. A body with nothing seen (G_b = 0 and
+   no Coriolis terms: e.g. a body turned only by a vertical axis) is
+   unidentified: NaN, std inf.
+2. The plant's columns (pi and the armature) span what any plant could do;
+   removing their span from the seen nominal columns leaves the part only
+   the right nominal explains: its null vector is psi on S (up to scale).
+   This needs factor vectors that separate the bodies (n + 1 affinely
+   independent ones): with all-equal factors a mass moved between adjacent
+   bodies would fit as well.
+3. Then pi_b = theta_b psi_b + N_b nu_b (the unseen part of psi_b is free)
+   makes the rows linear in (theta, nu, a): least squares. theta_b is
+   unidentified when its column lies in the span of the others.
+4. From there, theta is refined by minimising the smallest singular value of
+   the rows with pi_b = theta_b psi_b imposed (`_refine`): the structure
+   steps 2-3 did not use.
+
+The rows may be low-pass filtered first (`RowBuilder.record_rows`), which
+keeps exact rows exact. Under sensor and actuator noise this estimator is
+not yet good on 3D arms: bodies whose gravity Jacobians are nearly
+proportional (the UR5e's forearm and wrist_1) are separated only by effects
+far below the noise (see the README's arm section for the measured errors).
+
+The uncertainty is a grouped jackknife: the fit repeated with each of
+`GROUPS` groups of consecutive time blocks left out; the spread of the
+leave-one-out estimates (times (G - 1) / G) is the variance. It reads the
+noise from the data itself; no noise level is given.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from search.response.arm_rows import unknown_slices
+
+#: Singular values below this fraction of the largest count as directions the data never sees.
+RTOL = 1e-11
+#: A body's theta column must keep this fraction of its norm outside the others' span to count as identified.
+IDENT_RTOL = 1e-6
+#: Groups of time blocks for the jackknife.
+GROUPS = 16
+#: Steps per compressed block.
+BLOCK = 250
+
+
+@dataclass(frozen=True)
+class ArmEstimate:
+    """The estimated optimum per body and its uncertainty.
+
+    Attributes:
+        factors: (n,) theta_b, NaN where unidentified.
+        std: (n,) one standard deviation each (inf where unidentified).
+        identified: (n,) bool.
+        gap: smallest over next-smallest singular value of step 2 (near 0
+            when the nominal is singled out; near 1 when the design does not
+            separate the bodies).
+    """
+
+    factors: np.ndarray
+    std: np.ndarray
+    identified: np.ndarray
+    gap: float
+
+
+class Pool:
+    """The compressed rows of all experiments so far: a running R and one R per jackknife group (bounded memory).
+
+    Args:
+        p: unknowns (21 n).
+        groups: jackknife groups; time blocks are dealt to them in turn, so
+            every group spans every experiment.
+        block: steps per block.
+    """
+
+    def __init__(self, p: int, *, groups: int = GROUPS, block: int = BLOCK) -> None:
+        self.p = p
+        self.block = block
+        self.total = np.zeros((0, p))
+        self.groups = [np.zeros((0, p)) for _ in range(groups)]
+        self.blocks = 0
+        self.rows = 0
+
+    def add(self, rows: np.ndarray) -> None:
+        """Add one experiment's rows (T, n, p)."""
+        rows = np.asarray(rows, dtype=float)
+        if rows.ndim != 3 or rows.shape[-1] != self.p:
+            raise ValueError(f"rows must have shape (T, n, {self.p}), got {rows.shape}")
+        fresh: list[list[np.ndarray]] = [[] for _ in range(len(self.groups))]
+        for start in range(0, len(rows), self.block):
+            chunk = rows[start : start + self.block].reshape(-1, self.p)
+            fresh[self.blocks % len(self.groups)].append(chunk)
+            self.blocks += 1
+            self.rows += len(chunk)
+        for i, new in enumerate(fresh):
+            if new:
+                self.groups[i] = _stack([self.groups[i], *new])
+        self.total = _stack([g for g in self.groups if len(g)])  # the stack of the groups: every block once
+
+
+def _stack(blocks: Sequence[np.ndarray]) -> np.ndarray:
+    """The R factor of the stacked rows (the rows themselves while there are fewer than columns)."""
+    r = np.vstack(blocks)
+    if r.shape[0] <= r.shape[1]:
+        return r
+    return np.asarray(np.linalg.qr(r, mode="r"))
+
+
+def _orth(m: np.ndarray, tol: float) -> np.ndarray:
+    u, s, _ = np.linalg.svd(m, full_matrices=False)
+    return u[:, s > tol]
+
+
+def _split(r: np.ndarray, n: int, tol: float) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Per body, the nominal's directions the data sees (scaled by 1 / singular value) and those it never sees."""
+    psi_cols = r[:, unknown_slices(n)["psi"]]
+    seen, unseen = [], []
+    for b in range(n):
+        _, sv, vt = np.linalg.svd(psi_cols[:, 10 * b : 10 * b + 10])
+        k = int(np.sum(sv > tol))
+        seen.append(vt[:k].T / sv[:k])
+        unseen.append(vt[k:].T)
+    return seen, unseen
+
+
+def _point(r: np.ndarray, n: int, tol: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """theta (n,) (NaN where unidentified), the identified mask and the gap, from one stacked R: steps 1-3."""
+    s = unknown_slices(n)
+    psi_cols, pi_cols = r[:, s["psi"]], r[:, s["pi"]]
+    seen, unseen = _split(r, n, tol)
+    q = _orth(r[:, : s["armature"].stop], tol)
+    nom = np.hstack([psi_cols[:, 10 * b : 10 * b + 10] @ seen[b] for b in range(n)])
+    theta = np.full(n, np.nan)
+    ident = np.zeros(n, dtype=bool)
+    if nom.shape[1] == 0:
+        return theta, ident, 1.0
+    resid = nom - q @ (q.T @ nom)
+    _, sv, vt = np.linalg.svd(resid)
+    gap = float(sv[-1] / sv[-2]) if len(sv) > 1 and sv[-2] > 0 else 0.0
+    psi = _unpack(vt[-1], seen, n)
+    has = [b for b in range(n) if seen[b].shape[1] > 0]
+    theta_cols = [pi_cols[:, 10 * b : 10 * b + 10] @ psi[10 * b : 10 * b + 10] for b in has]
+    nuisance = np.hstack([pi_cols[:, 10 * b : 10 * b + 10] @ unseen[b] for b in range(n)] + [r[:, s["armature"]]])
+    design = np.column_stack([*theta_cols, nuisance])
+    sol = np.linalg.lstsq(design, -psi_cols @ psi, rcond=None)[0]
+    for i, b in enumerate(has):
+        others = np.column_stack([*(theta_cols[j] for j in range(len(has)) if j != i), nuisance])
+        qo = _orth(others, tol)
+        lone = theta_cols[i] - qo @ (qo.T @ theta_cols[i])
+        if np.linalg.norm(lone) > IDENT_RTOL * np.linalg.norm(theta_cols[i]) > 0:
+            theta[b], ident[b] = sol[i], True
+    return theta, ident, gap
+
+
+def _unpack(w: np.ndarray, seen: list[np.ndarray], n: int) -> np.ndarray:
+    psi = np.zeros(10 * n)
+    start = 0
+    for b in range(n):
+        k = seen[b].shape[1]
+        psi[10 * b : 10 * b + 10] = seen[b] @ w[start : start + k]
+        start += k
+    return psi
+
+
+def _refine(
+    r: np.ndarray, n: int, tol: float, theta: np.ndarray, ident: np.ndarray, box: tuple[np.ndarray, np.ndarray]
+) -> np.ndarray:
+    """theta minimising the smallest singular value of the rows with pi_b = theta_b psi_b imposed (step 4).
+
+    With the unseen parts of pi (and the armature) projected out, the rows
+    are M(theta) w = sum_b (theta_b A_b + B_b) w_b in the seen nominal w;
+    J(theta) = sigma_min(M)^2 is zero at the truth without noise and its
+    gradient is 2 sigma u^T A_b w_b (u, w the singular vectors). L-BFGS-B
+    from the linear estimate, over the identified bodies, within `box`.
+    """
+    from scipy.optimize import minimize
+
+    s = unknown_slices(n)
+    pi_cols, psi_cols = r[:, s["pi"]], r[:, s["psi"]]
+    seen, unseen = _split(r, n, tol)
+    nuisance = np.hstack([pi_cols[:, 10 * b : 10 * b + 10] @ unseen[b] for b in range(n)] + [r[:, s["armature"]]])
+    q = _orth(nuisance, tol)
+    a = [pi_cols[:, 10 * b : 10 * b + 10] @ seen[b] for b in range(n)]
+    a = [m - q @ (q.T @ m) for m in a]
+    c = [psi_cols[:, 10 * b : 10 * b + 10] @ seen[b] for b in range(n)]
+    c = [m - q @ (q.T @ m) for m in c]
+    idx = np.flatnonzero(ident)
+    edges = np.cumsum([0] + [m.shape[1] for m in seen])
+    full = np.where(ident, theta, 1.0)
+
+    def value_grad(t: np.ndarray) -> tuple[float, np.ndarray]:
+        th = full.copy()
+        th[idx] = t
+        u, sv, vt = np.linalg.svd(np.hstack([th[b] * a[b] + c[b] for b in range(n)]), full_matrices=False)
+        sig, left, right = sv[-1], u[:, -1], vt[-1]
+        grad = np.array([2 * sig * left @ (a[b] @ right[edges[b] : edges[b + 1]]) for b in idx])
+        return float(sig * sig), grad
+
+    lo, hi = box[0][idx], box[1][idx]
+    start = np.clip(theta[idx], lo, hi)
+    scale = value_grad(start)[0] + 1e-300
+    out = minimize(
+        lambda t: tuple(v / scale for v in value_grad(t)),
+        start,
+        jac=True,
+        method="L-BFGS-B",
+        bounds=list(zip(lo, hi, strict=True)),
+        options={"ftol": 1e-30, "gtol": 1e-14, "maxiter": 300},
+    )
+    refined = theta.copy()
+    refined[idx] = out.x
+    return refined
+
+
+def _estimate(
+    r: np.ndarray, n: int, tol: float, box: tuple[np.ndarray, np.ndarray]
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Steps 1-4 on one stacked R: theta (NaN where unidentified), the identified mask, the gap."""
+    theta, ident, gap = _point(r, n, tol)
+    if ident.any():
+        theta = np.where(ident, _refine(r, n, tol, theta, ident, box), np.nan)
+    return theta, ident, gap
+
+
+def solve(pool: Pool, n: int, box: tuple[np.ndarray, np.ndarray] | None = None) -> ArmEstimate:
+    """The estimate from the pooled rows of all experiments, with its grouped-jackknife std.
+
+    Args:
+        pool: the compressed rows.
+        n: bodies.
+        box: (low, high) bounds of theta for the refinement (default (0, inf)).
+    """
+    nan = ArmEstimate(np.full(n, np.nan), np.full(n, np.inf), np.zeros(n, dtype=bool), 1.0)
+    if pool.rows == 0:
+        return nan
+    bounds = (np.zeros(n), np.full(n, np.inf)) if box is None else (np.asarray(box[0]), np.asarray(box[1]))
+    r = pool.total
+    tol = RTOL * float(np.max(np.linalg.norm(r, axis=0)))
+    theta, ident, gap = _estimate(r, n, tol, bounds)
+    std = np.full(n, np.inf)
+    parts = [g for g in pool.groups if len(g)]
+    if len(parts) >= 2 and ident.any():
+        g = len(parts)
+        loo = np.array([_estimate(_stack(parts[:i] + parts[i + 1 :]), n, tol, bounds)[0] for i in range(g)])
+        spread = np.sqrt((g - 1) / g * np.sum((loo - loo.mean(axis=0)) ** 2, axis=0))
+        # a factor held at the box's edge by the refinement has no honest spread: report it unknown
+        edge = np.isclose(theta, bounds[0], rtol=0, atol=1e-9) | np.isclose(theta, bounds[1], rtol=0, atol=1e-9)
+        std = np.where(ident & np.all(np.isfinite(loo), axis=0) & ~edge, spread, np.inf)
+    return ArmEstimate(np.where(ident, theta, np.nan), std, ident, gap)
