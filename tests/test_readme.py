@@ -44,6 +44,7 @@ SLOW = {
     "python scripts/figures.py --list",  # seconds, but from the repository's root (tests/test_figures.py runs it)
     "python benchmarks/random_actions.py",
     "python benchmarks/arm_fall_rule.py",
+    "python benchmarks/any_arm.py",
     "python benchmarks/response_estimators.py OscId-3dof --noise 1e-4 --budget 10",
     "python -m search.bench --strategies bisection grid cmaes random --envs OscId-ur5e OscId-iiwa14"
     " --budget 100 --seeds 3 --workers 2",

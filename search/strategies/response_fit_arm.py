@@ -12,7 +12,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from osc_env.core.checks import check_real
-from search.base import Evaluation, Record, SearchResult, Strategy
+from search.base import Evaluation, Readings, SearchResult, Strategy
 from search.response.arm_fit import ArmEstimate, Pool, solve
 from search.response.arm_rows import MISSING_PIN, ArmKinematics, RowBuilder, kinematics_of
 
@@ -134,7 +134,9 @@ class ArmResponseFit(Strategy):
                     x = np.maximum(x, np.max(fell, axis=0) + self.margin)
         return np.clip(x, self.low, self.high)[None, :]
 
-    def _update(self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray, records: list[Record] | None) -> None:
+    def _update(
+        self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray, records: list[Readings] | None
+    ) -> None:
         if records is None:
             raise ValueError("response-fit needs the recorded readings of its experiments (records=...)")
         if self.kinematics is None:
@@ -147,7 +149,7 @@ class ArmResponseFit(Strategy):
             if r.qpos is None or r.qvel is None:
                 raise ValueError("response-fit needs qpos and qvel readings; run the objective with record=True")
             if len(r.qpos) >= 3:
-                self._pool.add(self._builder.record_rows(np.asarray(x, dtype=float), r.qpos, r.qvel))
+                self._pool.add(self._builder.record_rows(np.asarray(x, dtype=float), r.qpos, r.qvel, filtered=True))
             if f:
                 self.margin *= 2.0
             self.estimates.append(self._fit_arm())
@@ -155,7 +157,7 @@ class ArmResponseFit(Strategy):
     def _fit_arm(self) -> ArmEstimate | None:
         if self._pool is None or len(self.history) < int(self.seen.sum()) + 1:
             return None
-        est = solve(self._pool, self.dim)
+        est = solve(self._pool, self.dim, (self.low, self.high))
         return est if est.identified.any() else None
 
     def stop(self) -> bool:
