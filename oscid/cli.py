@@ -22,10 +22,10 @@ factor 1.0), pushes it once and measures how it oscillates or falls."""
 
 EXAMPLES = """\
 examples:
-  oscid sweep 1.05 1.0 0.98               three experiments on OscId-1dof, at f_g1 = 1.05, 1.0, 0.98
-  oscid sweep --env OscId-2dof 1.1,1.05,1.0
-  oscid sweep --env OscId-ur5e 1.05 1.0          the UR5e arm: one factor per moving body
-  oscid bench                             the search benchmark on its defaults (results/bench.csv)
+  oscid sweep 1.05 1.0 0.98                  three experiments on OscId-1dof, at f_g1 = 1.05, 1.0, 0.98
+  oscid sweep --env OscId-2dof 1.1,1.05,1.0  one experiment: f_g1, f_g2, f_c2 (the action order)
+  oscid sweep --env OscId-ur5e 1.05 1.0      the UR5e arm: one factor per moving body
+  oscid bench                                the search benchmark on its defaults (results/bench.csv)
   oscid bench --envs OscId-1dof --seeds 1 --budget 10
 
 `oscid sweep --help` and `oscid bench --help` list each command's options."""
