@@ -30,6 +30,7 @@ from osc_env.chain.robot import ChainParams, load_model
 from osc_env.core.checks import as_finite_array
 from osc_env.core.space import FactorSpace
 from osc_env.plant.config import DEFAULT_PUSH, ExperimentConfig, check_seed
+from osc_env.plant.measure import check_resolved
 from osc_env.plant.protocol import PlantExperiment, unused_stages
 from osc_env.plant.result import ExperimentResult, make_result, quiet_mujoco
 
@@ -102,7 +103,7 @@ class Experiment(PlantExperiment):
         gen = jacp[[0, 2]].T @ p
         qdot = np.zeros(self.model.nv)
         mujoco.mj_solveM(self.model, d, qdot.reshape(1, -1), gen.reshape(1, -1))
-        return qdot
+        return check_resolved(qdot, self.config.timestep, what=f"tip_impulse {p.tolist()} gives the push")
 
     def run(
         self,

@@ -79,7 +79,7 @@ def _meter(prev, y, tp, h, band, strict, side, raw, event, chunk_t, count, seen)
 
     Returns the meter's new (side, raw, event, chunk_t, count, seen).
     """
-    crossed = prev * y < 0.0
+    crossed = (prev > 0.0 and y < 0.0) or (prev < 0.0 and y > 0.0)  # the signs: a product of tiny samples underflows
     if strict:  # every sign change counts; the chunk's last one joins the events at the flush
         if crossed:
             return side, raw, event, tp + h * (prev / (prev - y)), count + 1.0, 1.0

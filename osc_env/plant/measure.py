@@ -47,6 +47,30 @@ MEASURABLE = 1e-3
 _FULL_TRIGGER = False
 
 
+def resolved_push(timestep: float) -> float:
+    """The smallest |push|inf (rad/s) whose motion floating point resolves at this clock.
+
+    The smallest oscillation a push p excites is |p|inf dt / pi (see the
+    module docstring); below the smallest normal double (2.2e-308) it is a
+    subnormal number, which carries fewer significant digits the smaller it
+    gets (a push of 1e-312 rad/s measured frequencies 4e-12 off the linear
+    ones, 1e-318 3.6e-6 off; down to 2.2e-308 they held to 1e-15).
+    """
+    return float(np.finfo(float).tiny * np.pi / timestep)
+
+
+def check_resolved(push: np.ndarray, timestep: float, *, what: str = "push") -> np.ndarray:
+    """`push` ((n,) rad/s) unchanged, or a ValueError where it is nonzero but below `resolved_push`."""
+    scale, floor = float(np.max(np.abs(push), initial=0.0)), resolved_push(timestep)
+    if 0.0 < scale < floor:
+        raise ValueError(
+            f"{what} {np.asarray(push).tolist()}: it moves the arm less than floating point resolves, its smallest "
+            f"oscillation |push|inf dt / pi = {scale * timestep / np.pi:.3g} rad is below the smallest normal "
+            f"double {np.finfo(float).tiny:.3g}; give |push|inf >= {floor:.3g} rad/s (or 0 for no push)"
+        )
+    return push
+
+
 def motion_bands(
     push: np.ndarray, timestep: float, *, angle_noise: float, rate_noise: float, hysteresis: float
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -107,10 +131,12 @@ class _Crossings:
 
     def update(self, x: np.ndarray, mask: np.ndarray, t_prev: np.ndarray, dt: float) -> None:
         """x: (K, n, N) samples; mask: (K, 1, N) valid; t_prev: (K, 1, 1) time of each predecessor."""
-        prod = np.empty_like(x)  # each sample times its predecessor, without a shifted copy
-        np.multiply(self.prev, x[0], out=prod[0])
-        np.multiply(x[1:], x[:-1], out=prod[1:])
-        raw = prod < 0.0
+        # A sign change between each sample and its predecessor, read from the signs: the product of
+        # two samples below 1e-154 underflows to zero and would hide the crossing.
+        pos, neg = x > 0.0, x < 0.0
+        raw = np.empty(x.shape, dtype=bool)
+        raw[0] = ((self.prev > 0.0) & neg[0]) | ((self.prev < 0.0) & pos[0])
+        raw[1:] = (pos[:-1] & neg[1:]) | (neg[:-1] & pos[1:])
         raw &= mask
         crossings, seen, t = self._last_crossing(x, raw, t_prev, dt)
         if self.strict:

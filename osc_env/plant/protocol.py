@@ -24,6 +24,7 @@ import numpy as np
 from osc_env.core.checks import as_finite_array, as_real_array, check_int, check_real
 from osc_env.core.space import FactorSpace
 from osc_env.plant.config import ExperimentConfig, check_seed
+from osc_env.plant.measure import check_resolved
 from osc_env.plant.result import ExperimentResult
 
 __all__ = [
@@ -229,8 +230,9 @@ class PlantExperiment(abc.ABC):
         return self.run_batch(f[None], pushes=pushes, seeds=[seed], record=record)[0]
 
     def check_push(self, push: Sequence[float] | np.ndarray) -> np.ndarray:
-        """A push as a finite (n,) array of joint velocities, or a ValueError."""
-        return as_finite_array("push", push, (self.n,), what=f"{self.n} joint velocities (rad/s)")
+        """A push as a finite (n,) array of joint velocities that floating point resolves, or a ValueError."""
+        p = as_finite_array("push", push, (self.n,), what=f"{self.n} joint velocities (rad/s)")
+        return check_resolved(p, self.config.timestep)
 
     def check_factors(self, factors: object) -> np.ndarray:
         """One factor vector as a finite (dim,) float array, or a ValueError naming the factors."""

@@ -37,6 +37,11 @@ def first_met(trace: Sequence[float], target: float) -> int | None:
     return None
 
 
+def _estimate(result: SearchResult) -> bool:
+    """Whether the answer is an estimate that no experiment ran at (its value NaN by convention)."""
+    return not any(np.array_equal(e.factors, result.best_factors) for e in result.history)
+
+
 def _best_fell(result: SearchResult) -> bool:
     """Whether the experiment the answer came from fell; False for an estimate no experiment ran at (value NaN)."""
     if math.isnan(result.best_value):
@@ -60,6 +65,8 @@ def run_one(spec: RunSpec, nthread: int | None = 1) -> tuple[RunRow, dict[str, A
     common = {"spec": spec, "box_low": [float(v) for v in low], "box_high": [float(v) for v in high]}
     try:
         result = run_search(searcher, objective)
+        if math.isinf(result.best_value) or (math.isnan(result.best_value) and not _estimate(result)):
+            raise ValueError(f"the answer's objective value is {result.best_value}, not a measurement")
     except Exception as exc:  # a run that fails is a result too (e.g. a solver refusing), never a lost benchmark
         failed = RunRow(
             experiments=objective.experiments,
