@@ -33,15 +33,13 @@ import numpy as np
 from gymnasium.wrappers import RescaleAction
 
 import osc_env  # noqa: F401  (registers the ids)
-from baselines.session_eval import SessionObjective, SessionScore, run_bisection
+from baselines.session_eval import EVAL_SEED_BASE, SessionObjective, SessionScore, run_bisection
 from osc_env.envs.search import OscIdSearchEnv
 
 if TYPE_CHECKING:
     from stable_baselines3 import PPO
 
 __all__ = ["SessionObjective", "SessionScore", "compare", "main", "run_bisection", "run_policy", "train"]
-
-from baselines.session_eval import EVAL_SEED_BASE
 
 #: PPO settings for K-step sessions (small nets; 2 cores).
 PPO_DEFAULTS: dict[str, Any] = {

@@ -173,6 +173,23 @@ def test_plots_and_table_are_written(tmp_path: Path, capsys: pytest.CaptureFixtu
         assert paths[name].exists() and paths[name].stat().st_size > 0
     printed = capsys.readouterr().out
     assert "| random | 2 |" in printed and "| grid | 2 |" in printed
+    md = paths["md"].read_text()
+    assert "![error versus experiments](b_error.png)" in md and "(ECDF)](b_ecdf.png)" in md  # links both figures
+
+
+def test_every_strategy_is_drawn_in_its_own_style() -> None:
+    """Curves that coincide (response-fit and least-squares meet the targets at once) stay apart: no two of the
+    strategies, the baselines included, share colour, line style and marker, and later ones are drawn thinner."""
+    from search.bench.report import strategy_styles
+    from search.registry import names
+
+    styles = strategy_styles(names())
+    looks = {(st["color"], st["ls"], st["marker"]) for st in styles.values()}
+    assert len(looks) == len(styles)
+    pairs = [(st["ls"], st["marker"]) for st in styles.values()]
+    assert len(set(pairs[:7])) == 7  # the default strategies differ even in black and white
+    widths = [st["lw"] for st in styles.values()]
+    assert widths == sorted(widths, reverse=True) and widths[0] > widths[-1]
 
 
 def test_a_trace_of_one_point_is_drawn_with_a_marker(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -187,11 +204,41 @@ def test_a_trace_of_one_point_is_drawn_with_a_marker(tmp_path: Path, monkeypatch
         return real(self, *args, **kwargs)
 
     monkeypatch.setattr(matplotlib.axes.Axes, "plot", spy)
+    import matplotlib.figure
+
+    legends: list[str] = []
+    monkeypatch.setattr(matplotlib.axes.Axes, "legend", lambda self, *a, **k: legends.append("inside a panel"))
+    real_legend = matplotlib.figure.Figure.legend
+
+    def figure_legend(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+        legends.append(f"below the panels, headed {kwargs.get('title', '')[:5]!r}")
+        return real_legend(self, *args, **kwargs)
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "legend", figure_legend)
     out = tmp_path / "b.csv"
-    assert main(["--strategies", "random", "--envs", "OscId-1dof", "--seeds", "1", "--budget", "1", "--quiet",
-                 "--env-option", "steps=300", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "--strategies",
+                "random",
+                "--envs",
+                "OscId-1dof",
+                "--seeds",
+                "1",
+                "--budget",
+                "1",
+                "--quiet",
+                "--env-option",
+                "steps=300",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     single = [kw for n, kw in drawn if n == 1]
-    assert single and all(kw.get("marker") == "o" for kw in single), drawn
+    assert single and all(kw.get("marker") for kw in single), drawn
+    assert legends == ["below the panels, headed 'line:'", "below the panels, headed 'Each '"]  # outside the data
 
 
 # -- bad flags --------------------------------------------------------------------------------
@@ -319,3 +366,105 @@ def test_an_estimate_answer_is_not_reported_as_fallen() -> None:
     assert record.falls == 0
     assert record.best_fell is False
     assert record.max_gravity_error < 1e-9
+
+
+def test_a_failed_run_is_retried_by_a_rerun(tmp_path, capsys) -> None:
+    """A failed run is never "done": the rerun runs it again, replaces its row and says how many it retried."""
+    from search.base import Strategy
+    from search.bench import main as bench
+    from search.registry import STRATEGIES, register
+
+    if "fails-while-told" not in STRATEGIES:
+
+        @register("fails-while-told")
+        class FailsWhileTold(Strategy):
+            fail = True
+
+            def _propose(self):
+                if type(self).fail:
+                    raise RuntimeError("not yet")
+                return (self.low + self.high) / 2
+
+    cls = STRATEGIES["fails-while-told"]
+    out = tmp_path / "r.csv"
+    argv = ["--envs", "OscId-1dof", "--strategies", "random,fails-while-told", "--seeds", "1", "--budget", "2"]
+    argv += ["--workers", "1", "--out", str(out), "--env-option", "steps=200", "--no-plots"]
+    cls.fail = True
+    try:
+        assert bench(argv) == 0
+        first = {r["strategy"]: r for r in csv.DictReader(out.open())}
+        assert first["fails-while-told"]["error"] == "RuntimeError: not yet"
+        assert "2 runs, 0 already done, 0 retried after failing" in capsys.readouterr().out
+        cls.fail = False
+        assert bench(argv) == 0
+    finally:
+        cls.fail = True
+    rows = list(csv.DictReader(out.open()))
+    assert len(rows) == 2  # the failed row was replaced, not kept beside the new one
+    second = {r["strategy"]: r for r in rows}
+    assert second["fails-while-told"]["error"] == "" and float(second["fails-while-told"]["max_gravity_error"]) < 1
+    assert second["random"] == first["random"]  # the finished run was not rerun
+    assert "2 runs, 1 already done, 1 retried after failing" in capsys.readouterr().out
+
+
+def test_a_strategy_whose_extra_is_missing_is_refused_before_anything_runs(tmp_path, monkeypatch, capsys) -> None:
+    """One line naming the pip extra, exit code 2, nothing written (the extra's module looked up, not imported)."""
+    from search import registry
+    from search.bench import main as bench
+
+    monkeypatch.setitem(registry.EXTRA_MODULES, "ls", ("no_such_module_for_the_test",))
+    out = tmp_path / "x.csv"
+    argv = ["--envs", "OscId-1dof", "--strategies", "random,least-squares", "--seeds", "1", "--budget", "2"]
+    assert bench([*argv, "--out", str(out)]) == 2
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert lines == [
+        "oscid bench: error: strategy 'least-squares' needs the extra 'ls': pip install 'oscid[ls]' "
+        "(missing: no_such_module_for_the_test)"
+    ]
+    assert captured.out == "" and list(tmp_path.iterdir()) == []
+    monkeypatch.delitem(registry._loaded, "least-squares", raising=False)
+    with pytest.raises(ImportError, match=r"needs the extra 'ls': pip install 'oscid\[ls\]'"):
+        registry.load("least-squares")  # a library user gets the same line
+
+
+# slow: starts a benchmark process with two workers and interrupts it (about 10 s); the Ctrl-C handling itself
+# is tested by default in test_bad_inputs (test_ctrl_c_saves_the_finished_runs_and_reports_them_in_one_line).
+@pytest.mark.slow
+def test_ctrl_c_on_the_process_group_is_one_line_and_exit_130(tmp_path: Path) -> None:
+    """SIGINT reaches the driver and its worker processes: no traceback from any of them, the reports written."""
+    out = tmp_path / "bench.csv"
+    args = [sys.executable, "-m", "search.bench", *SMALL, "--workers", "2", "--out", str(out)]
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    proc = subprocess.Popen(
+        args, cwd=ROOT, env=env, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if out.exists() and out.read_text().count("\n") >= 3:  # header and two runs
+            break
+        time.sleep(0.02)
+    assert proc.poll() is None, "the benchmark finished before it could be interrupted"
+    os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal does
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130
+    saved = len(read_rows(out))
+    assert stderr.strip().splitlines() == [f"oscid bench: interrupted: {saved} runs saved; rerun to resume"]
+    assert stdout == "" and sidecar_paths(out)["md"].exists()
+    assert main([*SMALL, "--workers", "2", "--out", str(out)]) == 0
+    assert len(read_rows(out)) == N_SMALL
+
+
+# slow: starts a local Ray cluster (7-12 s)
+@pytest.mark.slow
+def test_ray_workers_are_capped_at_the_cpus_ray_sees_and_quiet_silences_ray(
+    tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    pytest.importorskip("ray")
+    out = tmp_path / "bench.csv"
+    tiny = ["--strategies", "random", "--envs", "OscId-1dof", "--seeds", "3", "--budget", "2", "--no-plots"]
+    assert main([*tiny, "--backend", "ray", "--workers", "1024", "--quiet", "--out", str(out)]) == 0
+    captured = capfd.readouterr()
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    assert captured.err.strip().splitlines() == [f"oscid bench: --workers 1024 capped at the {cpus} CPUs Ray sees"]
+    assert captured.out == "" and len(read_rows(out)) == 3

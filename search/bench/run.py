@@ -12,7 +12,7 @@ import numpy as np
 from osc_env.core.scoring import max_coriolis_error, max_gravity_error
 from search.base import Searcher, SearchResult, run_search
 from search.bench.box import draw_box
-from search.bench.record import TARGETS, RunRecord, RunSpec
+from search.bench.record import TARGETS, RunRow, RunSpec
 
 
 def error_trace(searcher: Searcher) -> list[float]:
@@ -37,6 +37,11 @@ def first_met(trace: Sequence[float], target: float) -> int | None:
     return None
 
 
+def _estimate(result: SearchResult) -> bool:
+    """Whether the answer is an estimate that no experiment ran at (its value NaN by convention)."""
+    return not any(np.array_equal(e.factors, result.best_factors) for e in result.history)
+
+
 def _best_fell(result: SearchResult) -> bool:
     """Whether the experiment the answer came from fell; False for an estimate no experiment ran at (value NaN)."""
     if math.isnan(result.best_value):
@@ -47,7 +52,7 @@ def _best_fell(result: SearchResult) -> bool:
     return True
 
 
-def run_one(spec: RunSpec, nthread: int | None = 1) -> tuple[RunRecord, dict[str, Any]]:
+def run_one(spec: RunSpec, nthread: int | None = 1) -> tuple[RunRow, dict[str, Any]]:
     """Run one benchmark run; returns its record and its trace record (`{"key": [...], "trace": [...]}`)."""
     from search.objective import Objective
     from search.registry import make_strategy
@@ -60,8 +65,10 @@ def run_one(spec: RunSpec, nthread: int | None = 1) -> tuple[RunRecord, dict[str
     common = {"spec": spec, "box_low": [float(v) for v in low], "box_high": [float(v) for v in high]}
     try:
         result = run_search(searcher, objective)
+        if math.isinf(result.best_value) or (math.isnan(result.best_value) and not _estimate(result)):
+            raise ValueError(f"the answer's objective value is {result.best_value}, not a measurement")
     except Exception as exc:  # a run that fails is a result too (e.g. a solver refusing), never a lost benchmark
-        failed = RunRecord(
+        failed = RunRow(
             experiments=objective.experiments,
             falls=objective.falls,
             best_value=math.inf,
@@ -80,7 +87,7 @@ def run_one(spec: RunSpec, nthread: int | None = 1) -> tuple[RunRecord, dict[str
     trace = error_trace(searcher)
     err = np.abs(result.best_factors - 1.0)
     coriolis = max_coriolis_error(result.best_factors, space)
-    record = RunRecord(
+    record = RunRow(
         experiments=result.experiments,
         falls=result.falls,
         best_value=float(result.best_value),
