@@ -189,3 +189,11 @@ def test_train_bad_flags(capsys, tmp_path) -> None:
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and message in err[0], err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_every_flag_has_help_text() -> None:
+    from baselines import searcher_train, session_eval
+
+    for parser in (session_eval.build_parser(), searcher_train.build_parser()):
+        for action in parser._actions:
+            assert action.help, (parser.prog, action.option_strings)
