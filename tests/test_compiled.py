@@ -301,3 +301,40 @@ def test_bench_engine_is_recorded_in_env_options(tmp_path) -> None:
     (row,) = list(csv.DictReader(out.open()))
     assert json.loads(row["env_options"]) == {"engine": "compiled", "steps": 300}
     assert bench([*args, "--engine", "compiled", "--env-option", "engine=mujoco", "--out", str(out)]) == 2
+
+
+def test_extreme_link_lengths_are_refused_where_mujoco_loses_the_short_links_inertia() -> None:
+    """At lengths [1e3, 1e-3] MuJoCo's own mass matrix is off, not the closed form; the compiled engine refuses it.
+
+    M_22 upright is the last rod's inertia about its joint, I + m c^2, whatever the other link: computed exactly in
+    rationals from the model's numbers, MuJoCo's value is 6e-6 off and the closed form's is exact to round-off.
+    """
+    from fractions import Fraction
+
+    import gymnasium as gym
+    import mujoco
+
+    import osc_env
+
+    osc_env.register_envs()
+    params = ChainParams.make(2, lengths=[1e3, 1e-3])
+    exp = Experiment(params, ExperimentConfig(steps=300))
+    data = mujoco.MjData(exp.model)
+    mujoco.mj_forward(exp.model, data)
+    full = np.zeros((2, 2))
+    mujoco.mj_fullM(exp.model, data, full)
+    inertia, mass, com = (Fraction(float(x[1])) for x in (params.inertias, params.masses, params.coms))
+    exact = inertia + mass * com**2
+    assert abs(Fraction(float(full[1, 1])) / exact - 1) > 1e-6  # MuJoCo's round-off
+    assert abs(Fraction(float(exp.lumped.mass_matrix_upright()[1, 1])) / exact - 1) < 1e-15
+    message = r"cannot follow the MuJoCo engine on a chain of lengths \[1000.0, 0.001\].*6.4e-06.*engine='mujoco'"
+    with pytest.raises(ValueError, match=message):
+        compiled.run(exp, [1.2, 1.2, 1.0])
+    with pytest.raises(ValueError, match=message):
+        gym.make("OscId-2dof", lengths=[1e3, 1e-3], engine="compiled")
+    with pytest.raises(ValueError, match=message):
+        Experiment(params, ExperimentConfig(engine="compiled"))
+    # A ratio of 1e3 MuJoCo still holds (its mass matrix within 3e-11): the engines agree as everywhere.
+    wide = Experiment(ChainParams.make(2, lengths=[1e3, 1.0]), ExperimentConfig(steps=2000))
+    f = np.array([[1.05, 1.05, 1.0], [1.2, 1.2, 1.0], [1.5, 1.5, 1.3]])
+    assert compare(wide, f) == (3, 0, 0)

@@ -47,6 +47,7 @@ from concurrent.futures import ThreadPoolExecutor
 from contextlib import nullcontext
 from typing import TYPE_CHECKING
 
+import mujoco
 import numba
 import numpy as np
 
@@ -59,6 +60,10 @@ from osc_env.plant.result import ExperimentResult, make_results
 
 if TYPE_CHECKING:
     from osc_env.chain.experiment import Experiment
+#: The largest difference between MuJoCo's joint-space inertia and the closed form's (relative to the diagonal,
+#: max |dM_ij| / sqrt(M_ii M_jj) at upright) for which the engines are held to agree: their frequencies then
+#: differ by about as much (1e-10 gave 1e-10 to 3e-11 over chains of link-length ratios up to 1e4).
+MASS_AGREEMENT = 1e-10
 PARALLEL_FROM = 8  # fewer simulations run on one thread (thread start-up outweighs the work)
 BLOCK = 32  # simulations a thread advances together, step by step (their state fits the L1 cache)
 
@@ -68,6 +73,34 @@ def _draw(streams: NoiseStreams | None, rows: int, live: np.ndarray, empty: tupl
     if streams is None:
         return np.zeros(empty)
     return np.ascontiguousarray(np.moveaxis(streams.draw(rows, np.flatnonzero(live)), -1, 0))
+
+
+def check_reproducible(exp: Experiment) -> None:
+    """Refuse, in one ValueError, a chain whose MuJoCo model this engine cannot follow to `MASS_AGREEMENT`.
+
+    MuJoCo forms the joint-space inertia from the bodies' inertias moved to
+    their subtrees' centres of mass; with links of very different lengths
+    (a 1 km link carrying a 1 mm one) that loses digits of the short link's
+    inertia: at lengths [1e3, 1e-3] MuJoCo's M_22 differs by 6e-6 from the
+    rod's I + m c^2, which the closed form reproduces to round-off. The
+    engines then differ by about as much, so such a chain runs on
+    engine='mujoco' only.
+    """
+    data = mujoco.MjData(exp.model)
+    mujoco.mj_forward(exp.model, data)  # upright at rest
+    full = np.zeros((exp.n, exp.n))
+    mujoco.mj_fullM(exp.model, data, full)
+    closed = exp.lumped.mass_matrix_upright()
+    scale = np.sqrt(np.diag(closed))
+    gap = float(np.max(np.abs(full - closed) / np.outer(scale, scale)))
+    if not gap <= MASS_AGREEMENT:
+        lengths = exp.params.lengths
+        raise ValueError(
+            f"the compiled engine cannot follow the MuJoCo engine on a chain of lengths {lengths.tolist()} "
+            f"(link-length ratio {lengths.max() / lengths.min():.3g}): MuJoCo's mass matrix differs from the closed "
+            f"form by {gap:.2g} relative to its diagonal (at most {MASS_AGREEMENT:g}), its round-off on links of "
+            "very different lengths; use engine='mujoco'"
+        )
 
 
 def _threads(nthread: int | None, count: int) -> int:
@@ -105,6 +138,7 @@ def run_batch(
     """
     cfg, n = exp.config, exp.n
     check_compiled(cfg)
+    check_reproducible(exp)
     f_all, p_all, seed_list = exp.check_batch(factors, pushes, seeds, nthread, record)
     count = f_all.shape[0]
 

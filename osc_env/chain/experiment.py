@@ -72,6 +72,10 @@ class Experiment(PlantExperiment):
             push[0] = DEFAULT_PUSH
         self.push = self.check_push(push)
         self.data = mujoco.MjData(self.model)
+        if self.config.engine == "compiled":
+            from osc_env.chain import compiled
+
+            compiled.check_reproducible(self)  # a chain it cannot follow is refused here, before any run
 
     @property
     def space(self) -> FactorSpace:
