@@ -246,6 +246,21 @@ OSCILLATION = ("bisection", "grid", "least-squares")
 RESPONSE = ("response-fit", "response-fit-friction", "secant")
 
 
+#: docs/realism/*.md: the whole bench.md of four of the oscillation strategies' conditions.
+REALISM_FILES = {
+    "damping": "__env_option_damping_0_01_",
+    "frictionloss-3e-4": "__env_option_frictionloss_0_0003_",
+    "frictionloss-1e-3": "__env_option_frictionloss_0_001_",
+    "noise-1e-3": "__noise_1e_3_",
+}
+REALISM_LABELS = {
+    "damping": "damping 0.01 N m s/rad",
+    "frictionloss-3e-4": "frictionloss 3e-4 N m",
+    "frictionloss-1e-3": "frictionloss 1e-3 N m",
+    "noise-1e-3": "--noise 1e-3",
+}
+
+
 def _realism(strategies: tuple[str, ...]) -> list[tuple[str, Bench]]:
     return [(label, Bench(("--strategies", *strategies, *REALISM_ENVS, *flags))) for label, flags in CONDITIONS]
 
@@ -295,6 +310,12 @@ FIGURES: list[Figure] = [
         "slow",
         _commands([b for _, b in _realism(RESPONSE)]),
         condition_table(_realism(RESPONSE), _columns(RESPONSE), falls=True),
+    ),
+    *(
+        Figure(f"realism-md-{slug}", f"docs/realism/{file}.md", "slow", _commands([bench]), bench_markdown(bench))
+        for (label, bench) in _realism(OSCILLATION)
+        for slug, file in REALISM_FILES.items()
+        if label == REALISM_LABELS[slug]
     ),
     Figure(
         "baselines",

@@ -70,3 +70,29 @@ def test_the_cheap_figures_are_current() -> None:
         check=False,
     )
     assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-2000:]
+
+
+def test_the_renderers_on_tiny_runs(tmp_path: Path) -> None:
+    """Each kind of figure from two-experiment runs: the bench's tables, its whole .md, a per-body and a
+    condition table (the numbers are the runs' own: read back from their CSV)."""
+    import csv
+
+    figures = _figures()
+    tiny = ("--seeds", "1", "--budget", "2", "--env-option", "steps=200", "--workers", "1")
+    arm = figures.Bench(("--strategies", "random", "--envs", "OscId-ur5e", *tiny))
+    chain = figures.Bench(("--strategies", "random,grid", "--envs", "OscId-1dof", *tiny))
+    damped = figures.Bench(
+        ("--strategies", "random,grid", "--envs", "OscId-1dof", *tiny, "--env-option", "damping=0.1")
+    )
+    runner = figures.Runner(tmp_path, write_figures=False)
+    tables = figures.bench_tables(chain)(runner)
+    assert tables.startswith("#### OscId-1dof, budget 2 experiments per run") and "| grid | 1 |" in tables
+    assert "Max gravity error:" not in tables  # the closing note is left out
+    assert figures.bench_markdown(chain)(runner).startswith("# Benchmark: random, grid on OscId-1dof\n\n2 runs")
+    bodies = figures.per_factor(arm, "OscId-ur5e", "UR5e")(runner).splitlines()
+    (row,) = [r for r in csv.DictReader((next(tmp_path.glob("*ur5e*")) / "bench.csv").open())]
+    assert bodies[0].startswith("| UR5e | falls | ") and bodies[0].endswith("(unseen) |")
+    assert bodies[2].startswith(f"| random | {row['falls']} | ")
+    conditions = figures.condition_table([("none", chain), ("damping 0.1", damped)], [("grid", "OscId-1dof")])(runner)
+    lines = conditions.splitlines()
+    assert lines[0] == "| condition | grid 1-DOF |" and lines[2].startswith("| none | ") and len(lines) == 4
