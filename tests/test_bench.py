@@ -15,6 +15,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -112,20 +113,26 @@ def test_same_seeds_same_file_with_ray(reference: Path, tmp_path: Path) -> None:
     assert sidecar_paths(out)["traces"].read_text() == sidecar_paths(reference)["traces"].read_text()
 
 
+def _start_small_benchmark(out: Path, **popen: Any) -> subprocess.Popen:
+    """The small benchmark in its own process group (two workers), once it has written two runs."""
+    args = [sys.executable, "-m", "search.bench", *SMALL, "--workers", "2", "--out", str(out)]
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    proc = subprocess.Popen(args, cwd=ROOT, env=env, start_new_session=True, **popen)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if out.exists() and out.read_text().count("\n") >= 3:  # header and two runs
+            break
+        time.sleep(0.02)
+    return proc
+
+
 # slow: kills a running benchmark process and reruns it (about 7 s); resuming is tested by default in
 # test_rerun_skips_finished_runs_and_mends_a_torn_line.
 @pytest.mark.slow
 def test_killed_benchmark_resumes_without_repeating_or_losing_runs(reference: Path, tmp_path: Path) -> None:
     out = tmp_path / "bench.csv"
-    args = [sys.executable, "-m", "search.bench", *SMALL, "--workers", "2", "--out", str(out)]
-    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    proc = subprocess.Popen(args, cwd=ROOT, env=env, start_new_session=True, stderr=subprocess.DEVNULL)
+    proc = _start_small_benchmark(out, stderr=subprocess.DEVNULL)
     try:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and proc.poll() is None:
-            if out.exists() and out.read_text().count("\n") >= 3:  # header and two runs
-                break
-            time.sleep(0.02)
         assert proc.poll() is None, "the benchmark finished before it could be killed"
     finally:
         if proc.poll() is None:
@@ -434,16 +441,7 @@ def test_a_strategy_whose_extra_is_missing_is_refused_before_anything_runs(tmp_p
 def test_ctrl_c_on_the_process_group_is_one_line_and_exit_130(tmp_path: Path) -> None:
     """SIGINT reaches the driver and its worker processes: no traceback from any of them, the reports written."""
     out = tmp_path / "bench.csv"
-    args = [sys.executable, "-m", "search.bench", *SMALL, "--workers", "2", "--out", str(out)]
-    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    proc = subprocess.Popen(
-        args, cwd=ROOT, env=env, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
-    )
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and proc.poll() is None:
-        if out.exists() and out.read_text().count("\n") >= 3:  # header and two runs
-            break
-        time.sleep(0.02)
+    proc = _start_small_benchmark(out, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     assert proc.poll() is None, "the benchmark finished before it could be interrupted"
     os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal does
     stdout, stderr = proc.communicate(timeout=60)
