@@ -315,15 +315,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _main(argv: list[str] | None) -> int:
-    import gymnasium as gym
 
     from oscid.options import CliError
 
     args = build_parser().parse_args(argv)
     import osc_env
 
-    if args.env not in osc_env.ENV_IDS and not (args.env in gym.registry and args.env.startswith("OscId-")):
-        raise CliError(f"--env must be a one-experiment OscId env such as {sorted(osc_env.ENV_IDS)}, got {args.env!r}")
+    ids = osc_env.one_experiment_ids()
+    if args.env not in ids:
+        raise CliError(f"--env must be a one-experiment OscId env, one of {ids}, got {args.env!r}")
     if args.save is not None and not Path(args.save).resolve().parent.is_dir():
         raise CliError(f"--save {args.save!r}: folder {str(Path(args.save).resolve().parent)!r} does not exist")
     env_kwargs = {} if args.steps is None else {"steps": args.steps}

@@ -156,7 +156,7 @@ def identify_sysid(
         segment: steps per shooting segment (>= 2).
         max_iters: optimiser iteration limit.
         guess_scale: initial masses are 1 kg times this (inertias follow as rods).
-        nthread: rollout threads (None: all CPUs).
+        nthread: rollout threads (None: `mujoco.sysid`'s own default).
         verbose: print the optimiser's iterations.
 
     Raises:

@@ -1,10 +1,13 @@
 """OscId: identify a robot arm's dynamics parameters by minimising its natural oscillation.
 
-Importing the package registers the environments `OscId-1dof`, `OscId-2dof`
-and `OscId-3dof` (Jamisola & Dadios, 2009), the serial arms `OscId-arm`
-(`model=` an MJCF path or text), `OscId-ur5e` and `OscId-iiwa14`, and the
-learn-to-search ids `OscIdSearch-*` with Gymnasium, by "module:Class" entry
-points: nothing heavy is imported. When Gymnasium is not loaded yet, the ids
+Importing the package registers with Gymnasium, by "module:Class" entry points
+(nothing heavy is imported), the planar chains `OscId-1dof`, `OscId-2dof` and
+`OscId-3dof` (Jamisola & Dadios, 2009), the serial arms `OscId-arm` (`model=`
+an MJCF path or text), `OscId-ur5e` and `OscId-iiwa14` (one experiment per
+episode, both on `osc_env.envs.base.OscIdBaseEnv`, vectorised by
+`gym.make_vec`; `one_experiment_ids()` lists them), the chains behind a
+[-1, 1] action `OscIdUnit-1dof`, `-2dof`, `-3dof`, and the learn-to-search ids
+`OscIdSearch-1dof`, `-2dof`, `-3dof`. When Gymnasium is not loaded yet, the ids
 are registered the moment it is (a one-shot import hook), so `import osc_env`
 loads neither Gymnasium nor MuJoCo, and `import osc_env; gym.make("OscId-3dof")`
 works in either order. The package's names (`Experiment`, `ExperimentConfig`,
@@ -47,6 +50,7 @@ __all__ = [
     "factor_names",
     "make_model",
     "n_factors",
+    "one_experiment_ids",
 ]
 
 #: Registered ids and their number of links.
@@ -82,6 +86,15 @@ def __getattr__(name: str) -> Any:
         globals()[name] = value
         return value
     raise AttributeError(f"module 'osc_env' has no attribute {name!r}")
+
+
+def one_experiment_ids() -> list[str]:
+    """The registered ids with one experiment per episode (the chains and the arms), from Gymnasium's registry."""
+    from gymnasium.envs.registration import registry
+
+    register_envs()
+    plants = ("osc_env.envs.chain:", "osc_env.envs.arm:")
+    return sorted(i for i, spec in registry.items() if str(spec.entry_point).startswith(plants))
 
 
 def register_envs() -> None:

@@ -46,26 +46,13 @@ def parse_factor_vector(text: str, n_factors: int) -> np.ndarray:
     return np.array(values)
 
 
-def _one_experiment_ids() -> list[str]:
-    """The registered OscId ids whose env runs one experiment per episode (the chains and the arms)."""
-    import gymnasium as gym
-
-    import osc_env
-
-    osc_env.register_envs()
-    return sorted(
-        i
-        for i, spec in gym.registry.items()
-        if i.startswith("OscId-") and str(spec.entry_point).startswith(("osc_env.envs.chain:", "osc_env.envs.arm:"))
-    )
-
-
 def sweep(args: argparse.Namespace) -> int:
     import gymnasium as gym
 
+    import osc_env
     from osc_env.envs.base import OscIdBaseEnv
 
-    ids = _one_experiment_ids()
+    ids = osc_env.one_experiment_ids()
     if args.env not in gym.registry or not args.env.startswith("OscId"):
         raise CliError(f"unknown env {args.env!r}; choose one of {ids}")
     try:

@@ -68,7 +68,7 @@ class Objective:
             osc_env.register_envs()
             from osc_env.envs.base import OscIdBaseEnv
 
-            osc_ids = sorted(i for i in gym.registry if i.startswith("OscId-"))
+            osc_ids = osc_env.one_experiment_ids()
             if target not in gym.registry:
                 raise ValueError(f"unknown env id {target!r}; registered OscId ids: {osc_ids}")
             env = gym.make(target, **(env_kwargs or {})).unwrapped

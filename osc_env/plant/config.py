@@ -1,7 +1,9 @@
 """The experiment's options: clock, fall rule and realism, with their defaults in one place.
 
-`ExperimentConfig`'s field defaults are the defaults of every option the env
-exposes (`osc_env.envs.chain.OscIdEnv` takes them from here).
+`ExperimentConfig`'s field defaults are the defaults of the experiment options
+every env exposes (`osc_env.envs.base.DEFAULTS`, which the chain and the arm
+envs' signatures read); the envs' own options (the plant, the fall penalty,
+rendering, `randomize`, `record`) have theirs in the env.
 """
 
 from __future__ import annotations

@@ -1,4 +1,10 @@
-"""What one experiment measured (`ExperimentResult`), shared by the single and the batched engine."""
+"""What one experiment measured (`ExperimentResult`), the one result type of every plant and engine.
+
+The chain's engines (the single MjData loop, the MuJoCo batch, the compiled
+engine) and the arm's (`osc_env.arm.experiment`) all build their results with
+`make_results`; per-joint arrays are (n,) for n joints, factors (dim,) for the
+plant's factor space (2n - 1 for a chain, one per moving body for an arm).
+"""
 
 from __future__ import annotations
 
@@ -31,16 +37,19 @@ class ExperimentResult:
     """What one experiment measured. Per-joint arrays are (n,).
 
     Attributes:
-        factors: (2n - 1,) the mass factors used.
+        factors: (dim,) the mass factors used (2n - 1 for a chain, one per
+            moving body for an arm).
         push: (n,) the initial joint velocities (rad/s).
-        periods: half the number of sign changes of each joint angle, the
+        periods: half the number of sign changes of each joint angle (on an
+            arm: of each joint rate, see `osc_env.arm.experiment`), the
             paper's count of oscillation periods within the horizon.
         frequency: per-joint frequency (rad/s) from quarter-period events,
             finer than whole periods; 0.0 if no event was seen.
         below_one_period: True where fewer than one full period was seen, so
             `frequency` rests on a fraction of a period.
-        amplitude: per-joint peak |q| (rad).
-        fell: whether the arm left the fall window or the state went
+        amplitude: per-joint peak |q - q*| (rad; q* = 0 for a chain).
+        fell: whether the plant fell (the chain: an absolute link angle left
+            the fall window; the arm: its fall rule) or the state went
             non-finite.
         fall_step: the step (1-based) at which it fell, or None.
         fall_reason: why it fell, or None (stood, or an engine that does not
@@ -48,9 +57,10 @@ class ExperimentResult:
             (`osc_env.arm.steps`).
         steps_run: steps simulated (`fall_step` if it fell, else all steps);
             the measurement uses the samples before the fall.
-        qpos: (steps_run + 1, n) joint-angle readings from t = 0 (with sensor
-            noise when it is on), if recorded.
-        qvel: (steps_run + 1, n) joint-rate readings, if recorded.
+        qpos: (T + 1, n) joint-angle readings of q - q* from t = 0 up to the
+            last step before a fall (T = steps_run, or fall_step - 1), with
+            sensor noise when it is on, if recorded.
+        qvel: (T + 1, n) joint-rate readings, if recorded.
     """
 
     factors: np.ndarray
