@@ -192,7 +192,7 @@ def evaluate(
             searcher = LearnedSearcher(net, env.low, env.high, session_length)
             scores = [run_learned(env, searcher, s) for s in seeds]
             out["searcher"] = {
-                "path": str(path),
+                "file": Path(path).name,  # the name only: a report never carries a machine's path
                 "command": net.meta.get("command"),
                 "train_experiments": net.meta.get("train_experiments"),
             }
