@@ -15,11 +15,25 @@ import argparse
 
 import numpy as np
 
+from search.base import Outcome
 from search.bench import draw_box
 from search.bench.cli import noise_options
 from search.objective import Objective
 from search.registry import make_strategy
-from search.response.estimator import METHODS, fit
+from search.response.estimator import METHODS, Recording, fit
+
+
+class Recorded(Objective):
+    """The objective, keeping the readings it hands over (`response-fit` itself keeps only its sums)."""
+
+    def __init__(self, *args: object, **kwargs: object) -> None:
+        super().__init__(*args, **kwargs)  # type: ignore[arg-type]
+        self.recordings: list[Recording] = []
+
+    def evaluate_batch(self, factors: np.ndarray, *, record: bool = False) -> Outcome:
+        out = super().evaluate_batch(factors, record=record)
+        self.recordings += [Recording(r.factors, r.qpos, r.qvel) for r in out.records or []]
+        return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -32,14 +46,14 @@ def main(argv: list[str] | None = None) -> int:
     errors: dict[str, list[float]] = {m: [] for m in METHODS}
     ratios: dict[str, list[float]] = {m: [] for m in METHODS}
     for seed in range(args.seeds):
-        objective = Objective(args.env, env_kwargs=noise_options(args.noise, {}), seed=seed, nthread=1)
+        objective = Recorded(args.env, env_kwargs=noise_options(args.noise, {}), seed=seed, nthread=1)
         space = objective.space
         n = objective.n_links
         low, high = draw_box(seed, space.dim)
         strategy = make_strategy("response-fit", space=space, low=low, high=high, budget=args.budget, seed=seed)
-        strategy.optimize(objective)
+        strategy.optimize(objective)  # type: ignore[attr-defined]
         for method in METHODS:
-            est = fit(strategy.records, objective.kinematics, method=method)  # type: ignore[attr-defined]
+            est = fit(objective.recordings, objective.kinematics, method=method)
             err = np.abs(est.factors[:n] - 1.0)
             errors[method].append(float(err.max()))
             ratios[method].append(float(np.max(err / est.std[:n])))

@@ -87,6 +87,11 @@ class SearchResult:
         history: every experiment, in order.
         uncertainty: (dim,) one standard deviation per factor, from a
             strategy that estimates one (`response-fit`), else None.
+        flags: why `uncertainty` may not cover the error, by code with a
+            one-line reason: "biased" (a check of the model against the data
+            failed, so a model mismatch may bias the answer beyond its
+            uncertainty), "clipped" (the estimate left the box: reported at
+            its edge, with an infinite uncertainty). Empty when none applies.
     """
 
     best_factors: np.ndarray
@@ -95,6 +100,7 @@ class SearchResult:
     falls: int
     history: list[Evaluation] = field(default_factory=list)
     uncertainty: np.ndarray | None = None
+    flags: dict[str, str] = field(default_factory=dict)
 
 
 class BatchObjective(Protocol):

@@ -186,3 +186,117 @@ def test_response_fit_refuses_a_delayed_or_clamped_controller() -> None:
         strategy = make_strategy("response-fit", space=FactorSpace.for_chain(1), low=[0.6], high=[1.8], budget=3)
         with pytest.raises(ValueError, match="delay"):
             strategy.optimize(Objective(exp))
+
+
+# -- honest uncertainty: model mismatch, round-off and the box (issue 20 item 3) --------------------------
+
+
+def run_strategy(env: str, options: dict, strategy: str = "response-fit", *, budget: int = 8, seed: int = 0):
+    """`strategy` on an env with the benchmark's box of `seed`: the result and the strategy."""
+    from search.bench import draw_box
+
+    objective = Objective(env, env_kwargs=options, seed=seed, nthread=1)
+    low, high = draw_box(seed, objective.space.dim)
+    s = make_strategy(strategy, space=objective.space, low=low, high=high, budget=budget, seed=seed)
+    return s.optimize(objective), s
+
+
+def covered_or_flagged(result, n: int) -> bool:
+    """Every factor's |error| <= 3 std, or the result flagged biased (clipped factors have an infinite std)."""
+    ratio = np.abs(result.best_factors - 1.0) / result.uncertainty
+    return bool(np.all(ratio <= 3.0) or "biased" in result.flags)
+
+
+MISMATCH = [  # the cases of issue 20's table whose std understated the error 4x to 60x
+    ("OscId-1dof", {"damping": 0.01, "steps": 3000}, "response-fit"),
+    ("OscId-3dof", {"damping": 1.0, "steps": 3000}, "response-fit"),
+    ("OscId-1dof", {"frictionloss": 3e-4, "steps": 3000}, "response-fit"),
+    ("OscId-3dof", {"frictionloss": 3e-4, "steps": 3000}, "response-fit"),
+]
+
+
+@pytest.mark.parametrize(("env", "options", "strategy"), MISMATCH)
+def test_unmodelled_friction_widens_the_uncertainty_and_flags_the_fit(env: str, options: dict, strategy: str) -> None:
+    """Damping and Coulomb friction the model lacks: the friction fit's shift joins the std, the fit is flagged."""
+    result, _ = run_strategy(env, options, strategy)
+    n = 1 if env == "OscId-1dof" else 3
+    ratio = np.abs(result.best_factors[:n] - 1.0) / result.uncertainty[:n]
+    assert np.all(ratio <= 3.0), ratio
+    assert "biased" in result.flags and "friction" in result.flags["biased"]
+    assert covered_or_flagged(result, n)
+
+
+@pytest.mark.parametrize(
+    ("env", "options", "strategy"),
+    [
+        # A stuck joint: sign(v) is not the soft constraint's friction; the halves of the run disagree.
+        ("OscId-1dof", {"frictionloss": 0.01}, "response-fit-friction"),
+        pytest.param(
+            "OscId-1dof",
+            {"angle_noise": 0.1, "rate_noise": 1.0, "torque_noise": 10.0},
+            "response-fit",
+            marks=pytest.mark.xfail(
+                strict=True,
+                reason="angle noise of 0.1 rad sits in the instruments and the plant's gravity column alike "
+                "(errors in variables), the same along the run: not detected yet",
+            ),
+        ),
+    ],
+)
+def test_a_mismatch_along_the_run_is_flagged(env: str, options: dict, strategy: str) -> None:
+    result, _ = run_strategy(env, options, strategy, budget=20)
+    assert covered_or_flagged(result, 1)
+    assert "biased" in result.flags
+
+
+def test_a_correct_model_under_noise_is_not_flagged() -> None:
+    """The checks do not fire on what the model describes: 3-DOF at --noise 1e-4."""
+    result, _ = run_strategy(
+        "OscId-3dof", {"angle_noise": 1e-4, "rate_noise": 1e-3, "torque_noise": 1e-2, "steps": 3000}, budget=8
+    )
+    assert "biased" not in result.flags
+    assert np.all(np.abs(result.best_factors[:3] - 1.0) <= 3 * result.uncertainty[:3])
+
+
+def test_an_estimate_clipped_to_the_box_has_an_infinite_std_and_a_flag() -> None:
+    """A box that excludes the optimum (1.0): the answer is the box edge, not a precise estimate."""
+    objective = Objective("OscId-1dof", env_kwargs={"steps": 2000}, nthread=1)
+    s = make_strategy("response-fit", space=objective.space, low=[0.5], high=[0.9], budget=4, seed=0)
+    result = s.optimize(objective)
+    assert result.best_factors[0] == 0.9
+    assert np.isinf(result.uncertainty[0])
+    assert "clipped" in result.flags and "f_g1" in result.flags["clipped"]
+
+
+@pytest.mark.slow  # three 3-DOF experiments of 1e6 steps: about 3 minutes
+def test_a_million_steps_noiseless_std_covers_the_round_off() -> None:
+    """The round-off floor: noiseless 1e6-step fits claimed 1e-15 with errors of 7e-14 before it."""
+    result, _ = run_strategy("OscId-3dof", {"steps": 1_000_000, "engine": "compiled"}, budget=3)
+    assert np.all(np.abs(result.best_factors - 1.0) <= 3 * result.uncertainty)
+    assert np.all(result.uncertainty[:3] < 1e-10)  # still the early stop's gtol
+
+
+# -- bounded memory: no recording is kept (issue 20 item 4) ------------------------------------------------
+
+
+def test_a_streamed_recording_gives_the_fit_of_one_pass(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Chunked accumulation (a long recording) agrees with the one-pass sums; merged batches stay bounded."""
+    from search.response import estimator, stats
+
+    cfg = ExperimentConfig(steps=4000, angle_noise=1e-4, rate_noise=1e-3, torque_noise=1e-2)
+    exp, optimum = shifted(2, cfg)
+    f = standing_factors(optimum, 2, np.random.default_rng(5), 3)
+    recs = [Recording(r.factors, r.qpos, r.qvel) for r in exp.run_batch(f, seeds=[1, 2, 3], record=True, nthread=1)]
+    whole = fit(recs, kinematics(exp))
+    monkeypatch.setattr(estimator, "CHUNK_DOUBLES", 3000)  # a few hundred equations per chunk
+    monkeypatch.setattr(stats, "BATCH_DOUBLES", 64 * 13**2)  # the floor of 64 batches: merges happen
+    pool = estimator.new_moments(2)
+    for r in recs:
+        estimator.accumulate(pool, r, kinematics(exp))
+    streamed = estimator.solve(pool, 2)
+    assert np.allclose(streamed.factors, whole.factors, rtol=0, atol=1e-9)
+    assert len(pool.batches.items) < 64 and all(len(b.items) < 64 for b in pool.half_batches)
+    assert np.all(np.abs(streamed.std / whole.std - 1) < 0.5)  # longer batches, same variance
+    assert not hasattr(
+        make_strategy("response-fit", space=FactorSpace.for_chain(1), low=[0.6], high=[1.8], budget=2), "records"
+    )

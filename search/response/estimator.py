@@ -28,18 +28,22 @@ The uncertainty is the sandwich covariance of the (IV or least-squares)
 estimate with a batch-means estimate of the residual correlation (blocks of
 several kernel spans, all joints together), carried to each factor by the
 delta method: f_g* = phi / psi, f_c* = kappa / kappa'. It models the noise
-from the residuals themselves; no noise level is given.
+from the residuals themselves; no noise level is given. Two checks of the
+model against the data widen it or flag the fit as biased
+(`search.response.stats`). What a fit keeps of an experiment is the pooled
+sums of `Moments`, never the recording (`accumulate`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.signal import oaconvolve
 
-from search.response.regressor import closed_loop_rows, n_unknowns, unknown_slices
+from search.response.regressor import closed_loop_rows, n_unknowns
+from search.response.stats import Moments, solve_moments
 
 METHODS = ("naive", "filtered", "iv")
 
@@ -85,15 +89,21 @@ class Estimate:
     Attributes:
         factors: (2n - 1,) the estimated optimum [f_g1..f_gn, f_c2..f_cn].
         std: (2n - 1,) one standard deviation per factor (inf where the data
-            cannot tell).
+            cannot tell): the noise, a detected model shift and the solve's
+            round-off floor (`search.response.stats`).
+        spread: `std` without the round-off floor (what a design steps by).
         unknowns: (5n - 2,) the homogeneous unknowns scaled to J_1 = 1.
         rows: equations used.
+        flags: why `std` may not cover the error, by code: "biased" (a check
+            of the model against the data failed; `search.response.stats`).
     """
 
     factors: np.ndarray
     std: np.ndarray
+    spread: np.ndarray
     unknowns: np.ndarray
     rows: int
+    flags: dict[str, str] = field(default_factory=dict)
 
 
 def hann_kernel(length: int) -> np.ndarray:
@@ -192,41 +202,95 @@ def check_recordings(records: Sequence[Recording], kin: Kinematics) -> None:
             raise ValueError(f"recording {i}: readings must be finite")
 
 
-@dataclass(frozen=True)
-class Moments:
-    """One experiment's share of the fit: everything `solve` needs, computed once.
+#: Doubles per array of equations built at once (16 MiB): a long recording is streamed in chunks.
+CHUNK_DOUBLES = 2**21
 
-    Attributes:
-        cross: (p, p) Z^T X over the experiment's filtered equations.
-        blocks: (B, p, p) Z^T X over consecutive time blocks (several kernel
-            spans, all joints), for the batch-means covariance: the block's
-            score at the unknowns theta is blocks[b, 1:] @ theta.
-        rows: equations used.
+
+def new_moments(n: int) -> Moments:
+    """An empty pool for an n-link chain: the 5n - 2 unknowns and the 2n friction columns."""
+    return Moments(n_unknowns(n) + 2 * n)
+
+
+def _edges(start: int, stop: int, b: int) -> list[tuple[int, int]]:
+    """Blocks of `b` equations from `start` to `stop`; a short tail (under b / 2) joins the last block."""
+    edges = list(range(start, stop, b)) + [stop]
+    if len(edges) > 2 and edges[-1] - edges[-2] < b // 2:
+        edges.pop(-2)
+    return list(zip(edges[:-1], edges[1:], strict=True))
+
+
+def _zx(z: np.ndarray, x: np.ndarray, i: int, j: int, p: int) -> np.ndarray:
+    """Z^T X over equations i:j; the model's own p columns summed exactly as a fit without friction sums them."""
+    zi, xi = z[i:j], x[i:j]
+    out = np.einsum("kip,kiq->pq", zi, xi)
+    out[:p, :p] = np.einsum("kip,kiq->pq", np.ascontiguousarray(zi[..., :p]), np.ascontiguousarray(xi[..., :p]))
+    return out
+
+
+def accumulate(
+    pool: Moments, rec: Recording, kin: Kinematics, *, method: str = "iv", span: float = 1.0, min_steps: int = 20
+) -> bool:
+    """Add one recorded experiment's filtered equations to `pool`; False when it has too few steps.
+
+    The recording is streamed in chunks of whole time blocks (at most
+    `CHUNK_DOUBLES` per array), so the memory it takes does not grow with its
+    steps; nothing of it is kept but the pool's sums.
     """
-
-    cross: np.ndarray
-    blocks: np.ndarray
-    rows: int
-
-
-def moments(
-    rec: Recording, kin: Kinematics, *, method: str = "iv", span: float = 1.0, friction: bool = False
-) -> Moments | None:
-    """The `Moments` of one recorded experiment (None when it has too few steps to filter)."""
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {list(METHODS)}")
     check_recordings([rec], kin)
+    steps = len(rec.qpos)
+    if steps < min_steps:
+        return False
     length = kernel_length(rec.qpos, kin.timestep, span=span)
-    x, z = experiment_rows(rec, kin, method=method, length=length, friction=friction)
-    if len(x) == 0:
-        return None
-    z = x if z is None else z
+    total = steps - 2 - (1 if method == "naive" else length) + 1  # filtered equations
+    if total <= 0:
+        return False
+    width = 1 if method == "naive" else length
     b = max(4 * length, 20)
-    edges = list(range(0, len(x), b)) + [len(x)]
-    if len(edges) > 2 and edges[-1] - edges[-2] < b // 2:  # a short tail joins the last block
-        edges.pop(-2)
-    blocks = np.stack([np.einsum("kip,kiq->pq", z[i:j], x[i:j]) for i, j in zip(edges[:-1], edges[1:], strict=True)])
-    return Moments(blocks.sum(axis=0), blocks, len(x) * kin.n)
+    every = _edges(0, total, b)
+    mid = total // 2
+    straddle = [(i, j) for i, j in every if i < mid < j]
+    parts: dict[str, list[tuple[int, int]]] = {  # the halves reuse the blocks they hold whole
+        "all": every,
+        "first": [(i, j) for i, j in every if j <= mid] + [(i, mid) for i, _ in straddle],
+        "second": [(mid, j) for _, j in straddle] + [(i, j) for i, j in every if i >= mid],
+    }
+    cuts = sorted({e for pair in every for e in pair} | {mid})
+    bounds = [0]  # chunks end on cuts, about CHUNK_DOUBLES per array of equations
+    for c in cuts[1:]:
+        if c == total or c - bounds[-1] >= max(b, CHUNK_DOUBLES // (kin.n * pool.p)):
+            bounds.append(c)
+    p = n_unknowns(kin.n)
+    pieces: dict[tuple[int, int], np.ndarray] = {}  # of blocks that straddle two chunks
+    cross = np.zeros((pool.p, pool.p))
+    gram = np.zeros((pool.p, pool.p))
+    for lo, hi in zip(bounds[:-1], bounds[1:], strict=True):
+        part = Recording(rec.factors, rec.qpos[lo : hi + width + 1], rec.qvel[lo : hi + width + 1])
+        x, z = experiment_rows(part, kin, method=method, length=length, friction=True)
+        z = x if z is None else z
+
+        done: dict[tuple[int, int], np.ndarray] = {}
+        for key, spans in parts.items():
+            for i, j in spans:
+                if (i, j) in done:
+                    blk = done[i, j]
+                elif lo <= i and j <= hi:
+                    blk = done[i, j] = _zx(z, x, i - lo, j - lo, p)
+                elif i < hi and j > lo:  # straddles two chunks: its piece here, added up when complete
+                    if (i, j) not in pieces or key == "all":
+                        pieces[i, j] = pieces.get((i, j), 0) + _zx(z, x, max(i, lo) - lo, min(j, hi) - lo, p)
+                    if j > hi:
+                        continue
+                    blk = done[i, j] = pieces.pop((i, j))
+                else:
+                    continue
+                pool.add_block(key, blk)
+                if key == "all":
+                    cross += blk
+        gram += np.einsum("kip,kiq->pq", x, x)
+    pool.add_totals(cross, gram, total * kin.n)
+    return True
 
 
 def fit(
@@ -258,51 +322,17 @@ def fit(
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {list(METHODS)}")
     check_recordings(records, kin)
-    parts = [moments(r, kin, method=method, span=span, friction=friction) for r in records if len(r.qpos) >= min_steps]
-    return solve([m for m in parts if m is not None], kin.n)
+    pool = new_moments(kin.n)
+    for r in records:
+        accumulate(pool, r, kin, method=method, span=span, min_steps=min_steps)
+    return solve(pool, kin.n, friction=friction)
 
 
-def solve(parts: Sequence[Moments], n: int) -> Estimate:
-    """The pooled estimate from experiments' `Moments` (J_1 = 1), with its sandwich uncertainty."""
-    p = parts[0].cross.shape[0] if parts else n_unknowns(n)
-    nan = np.full(2 * n - 1, np.nan)
-    rows = sum(m.rows for m in parts)
-    if not parts:
-        return Estimate(nan, np.full(2 * n - 1, np.inf), np.full(p, np.nan), 0)
-    cross = np.sum([m.cross for m in parts], axis=0)
-    # J_1 = 1: its column moves to the left side.
-    a_mat, b_vec = cross[1:, 1:], -cross[1:, 0]
-    scale = np.sqrt(np.abs(np.diag(a_mat)))
-    scale[scale == 0] = 1.0
-    a_s = a_mat / scale[:, None] / scale[None, :]
-    cond = np.linalg.cond(a_s)
-    if not np.isfinite(cond) or cond > 1e14:
-        return Estimate(nan, np.full(2 * n - 1, np.inf), np.full(p, np.nan), rows)
-    a_inv = np.linalg.inv(a_s) / scale[:, None] / scale[None, :]
-    theta = np.concatenate([[1.0], a_inv @ b_vec])
-    # Sandwich covariance, batch means over time blocks (all joints of a block together).
-    scores = np.concatenate([m.blocks[:, 1:, :] @ theta for m in parts])  # (B, p - 1)
-    meat = scores.T @ scores
-    cov = np.zeros((p, p))
-    cov[1:, 1:] = a_inv @ meat @ a_inv.T
-    return Estimate(*_ratios(theta, cov, n), theta, rows)
-
-
-def _ratios(theta: np.ndarray, cov: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """f_g* = phi / psi and f_c* = kappa / kappa' with delta-method standard deviations."""
-    s = unknown_slices(n)
-    pairs = [(s["phi"].start + a, s["psi"].start + a) for a in range(n)]
-    pairs += [(s["kappa"].start + c, s["kappa_nominal"].start + c) for c in range(n - 1)]
-    f = np.empty(len(pairs))
-    sd = np.empty(len(pairs))
-    for i, (num, den) in enumerate(pairs):
-        with np.errstate(divide="ignore", invalid="ignore"):
-            f[i] = theta[num] / theta[den]
-            grad = np.zeros(len(theta))
-            grad[num] = 1.0 / theta[den]
-            grad[den] = -theta[num] / theta[den] ** 2
-            var = grad @ cov @ grad
-        sd[i] = np.sqrt(var) if np.isfinite(var) and var >= 0 else np.inf
-        if not np.isfinite(f[i]):
-            f[i], sd[i] = np.nan, np.inf
-    return f, sd
+def solve(pool: Moments, n: int, *, friction: bool = False) -> Estimate:
+    """The pooled estimate from `pool` (J_1 = 1), with its checked uncertainty (`search.response.stats`)."""
+    p = n_unknowns(n) + (2 * n if friction else 0)
+    out = solve_moments(pool, n, friction=friction)
+    if out is None:
+        nan, inf = np.full(2 * n - 1, np.nan), np.full(2 * n - 1, np.inf)
+        return Estimate(nan, inf, inf, np.full(p, np.nan), pool.rows)
+    return Estimate(out.factors, out.std, out.spread, out.unknowns, pool.rows, out.flags)

@@ -7,7 +7,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from search.base import Evaluation, Record, SearchResult, Strategy
-from search.response.estimator import METHODS, Estimate, Kinematics, Moments, Recording, moments, solve
+from search.response.estimator import METHODS, Estimate, Kinematics, Recording, accumulate, new_moments, solve
 
 
 def _positive(name: str, value: Any) -> float:
@@ -41,9 +41,14 @@ class ResponseFit(Strategy):
        in the upper half of their box (larger compensation terms).
 
     Every experiment is pooled into one fit (`search.response.fit`, instrumental
-    variables by default). After each experiment the estimate is recorded:
+    variables by default); of a recording it keeps only the fit's pooled sums
+    (`search.response.stats.Moments`), so its memory does not grow with the
+    steps. After each experiment the estimate is recorded:
     `best_at(k)` reports it (an estimate, not an experiment: its `value` is
-    NaN) and `uncertainty` its standard deviation per factor. It stops early
+    NaN) and `uncertainty` its standard deviation per factor (inf for a
+    factor clipped to the box). `flags` says why the uncertainty may not
+    cover the error: "biased" (a check of the model against the data failed,
+    `search.response.stats`) and "clipped". It stops early
     once every gravity factor's std is below `gtol` and every Coriolis
     factor's below `ctol`.
 
@@ -98,8 +103,8 @@ class ResponseFit(Strategy):
             raise ValueError(f"friction must be True or False, got {friction!r}")
         self.friction = friction
         self.kinematics = kinematics
-        self.records: list[Recording] = []
-        self._moments: list[Moments | None] = []  # each record's share of the fit, computed once
+        self._factors: list[np.ndarray] = []  # of every experiment told
+        self._pool = new_moments(self.n_links)  # the fit's pooled sums: no recording is kept
         self.estimates: list[Estimate | None] = []  # after each experiment
         self._design = self.high.copy()
 
@@ -136,7 +141,7 @@ class ResponseFit(Strategy):
             if k == 1 or est is None or not np.all(np.isfinite(est.factors[:n])):
                 x[:n] = prev - self.first_step * (self.high[:n] - self.low[:n])
             else:
-                target = est.factors[:n] + self.margin + self.sigmas * est.std[:n]
+                target = est.factors[:n] + self.margin + self.sigmas * est.spread[:n]
                 # Down towards the target a step at a time; straight up when the target rose above.
                 x[:n] = np.where(target < prev, prev - self.max_step * (prev - target), target)
                 # Never back into a region that fell (under actuator noise a stiff-enough arm still
@@ -157,23 +162,18 @@ class ResponseFit(Strategy):
             if r.qpos is None or r.qvel is None:
                 raise ValueError("response-fit needs qpos and qvel readings; run the objective with record=True")
             rec = Recording(np.array(x, dtype=float), np.asarray(r.qpos), np.asarray(r.qvel))
-            self.records.append(rec)
-            part = (
-                moments(rec, self.kinematics, method=self.method, friction=self.friction)
-                if len(rec.qpos) >= 20
-                else None
-            )
-            self._moments.append(part)
+            self._factors.append(rec.factors)
+            accumulate(self._pool, rec, self.kinematics, method=self.method)
             if f:
                 self.margin *= 2.0
             self.estimates.append(self._fit())
 
     def _fit(self) -> Estimate | None:
         n = self.n_links
-        distinct = all(len({round(float(r.factors[a]), 12) for r in self.records}) >= 2 for a in range(n))
+        distinct = all(len({round(float(f[a]), 12) for f in self._factors}) >= 2 for a in range(n))
         if not distinct:
             return None
-        est = solve([m for m in self._moments if m is not None], n)
+        est = solve(self._pool, n, friction=self.friction)
         return est if np.all(np.isfinite(est.factors[:n])) else None
 
     def stop(self) -> bool:
@@ -183,7 +183,8 @@ class ResponseFit(Strategy):
         if est is None or len(self.history) < 3:
             return False
         n = self.n_links
-        return bool(np.all(est.std[:n] < self.gtol) and np.all(est.std[n:] < self.ctol))
+        # The spread (noise and model shift): the round-off floor in `std` does not shrink with more data.
+        return bool(np.all(est.spread[:n] < self.gtol) and np.all(est.spread[n:] < self.ctol))
 
     # -- what it reports ----------------------------------------------------------
 
@@ -204,11 +205,33 @@ class ResponseFit(Strategy):
         centre = (self.low + self.high) / 2.0
         return np.clip(np.where(np.isfinite(f), f, centre), self.low, self.high)
 
+    def _current(self) -> Estimate | None:
+        return next((e for e in reversed(self.estimates) if e is not None), None)
+
+    def _outside(self, est: Estimate) -> np.ndarray:
+        """Factors whose estimate left the box (reported clipped to its edge)."""
+        return np.isfinite(est.factors) & ((est.factors < self.low) | (est.factors > self.high))
+
     @property
     def uncertainty(self) -> np.ndarray:
-        """(2n - 1,) standard deviation of each factor of the current estimate (inf before one)."""
-        est = next((e for e in reversed(self.estimates) if e is not None), None)
-        return np.full(self.dim, np.inf) if est is None else est.std.copy()
+        """(2n - 1,) standard deviation of each factor of the current estimate (inf before one, and where clipped)."""
+        est = self._current()
+        if est is None:
+            return np.full(self.dim, np.inf)
+        return np.where(self._outside(est), np.inf, est.std)
+
+    @property
+    def flags(self) -> dict[str, str]:
+        """Why `uncertainty` may not cover the error of the current estimate, by code ("biased", "clipped")."""
+        est = self._current()
+        if est is None:
+            return {}
+        flags = dict(est.flags)
+        out = np.flatnonzero(self._outside(est))
+        if len(out):
+            names = ", ".join(f"{self.space.names[i]} = {est.factors[i]:.6g}" for i in out)
+            flags["clipped"] = f"the estimate left the box ({names}); reported at the box edge, uncertainty inf"
+        return flags
 
     def _answer(self) -> Evaluation | None:
         """The last estimate (`value` NaN: no experiment ran at it); before one, the base rule."""
@@ -217,9 +240,10 @@ class ResponseFit(Strategy):
 
     @property
     def result(self) -> SearchResult:
-        """The answer with its `uncertainty`."""
+        """The answer with its `uncertainty` and `flags`."""
         base = super().result
         base.uncertainty = self.uncertainty
+        base.flags = self.flags
         return base
 
 
