@@ -15,12 +15,12 @@ import argparse
 
 import numpy as np
 
-from search.base import Outcome
+from search.base import Outcome, Readings
 from search.bench import draw_box
 from search.bench.cli import noise_options
 from search.objective import Objective
 from search.registry import make_strategy
-from search.response.estimator import METHODS, Recording, fit
+from search.response.estimator import METHODS, fit
 
 
 class Recorded(Objective):
@@ -28,11 +28,11 @@ class Recorded(Objective):
 
     def __init__(self, *args: object, **kwargs: object) -> None:
         super().__init__(*args, **kwargs)  # type: ignore[arg-type]
-        self.recordings: list[Recording] = []
+        self.recordings: list[Readings] = []
 
     def evaluate_batch(self, factors: np.ndarray, *, record: bool = False) -> Outcome:
         out = super().evaluate_batch(factors, record=record)
-        self.recordings += [Recording(r.factors, r.qpos, r.qvel) for r in out.records or []]
+        self.recordings += list(out.records or [])
         return out
 
 

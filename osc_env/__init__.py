@@ -1,10 +1,13 @@
 """OscId: identify a robot arm's dynamics parameters by minimising its natural oscillation.
 
-Importing the package registers the environments `OscId-1dof`, `OscId-2dof`
-and `OscId-3dof` (Jamisola & Dadios, 2009), the serial arms `OscId-arm`
-(`model=` an MJCF path or text), `OscId-ur5e` and `OscId-iiwa14`, and the
-learn-to-search ids `OscIdSearch-*` with Gymnasium, by "module:Class" entry
-points: nothing heavy is imported. When Gymnasium is not loaded yet, the ids
+Importing the package registers with Gymnasium, by "module:Class" entry points
+(nothing heavy is imported), the planar chains `OscId-1dof`, `OscId-2dof` and
+`OscId-3dof` (Jamisola & Dadios, 2009), the serial arms `OscId-arm` (`model=`
+an MJCF path or text), `OscId-ur5e` and `OscId-iiwa14` (one experiment per
+episode, both on `osc_env.envs.base.OscIdBaseEnv`, vectorised by
+`gym.make_vec`; `one_experiment_ids()` lists them), the chains behind a
+[-1, 1] action `OscIdUnit-1dof`, `-2dof`, `-3dof`, and the learn-to-search ids
+`OscIdSearch-1dof`, `-2dof`, `-3dof`. When Gymnasium is not loaded yet, the ids
 are registered the moment it is (a one-shot import hook), so `import osc_env`
 loads neither Gymnasium nor MuJoCo, and `import osc_env; gym.make("OscId-3dof")`
 works in either order. The package's names (`Experiment`, `ExperimentConfig`,
@@ -47,6 +50,7 @@ __all__ = [
     "factor_names",
     "make_model",
     "n_factors",
+    "one_experiment_ids",
 ]
 
 #: Registered ids and their number of links.
@@ -84,6 +88,15 @@ def __getattr__(name: str) -> Any:
     raise AttributeError(f"module 'osc_env' has no attribute {name!r}")
 
 
+def one_experiment_ids() -> list[str]:
+    """The registered ids with one experiment per episode (the chains and the arms), from Gymnasium's registry."""
+    from gymnasium.envs.registration import registry
+
+    register_envs()
+    plants = ("osc_env.envs.chain:", "osc_env.envs.arm:")
+    return sorted(i for i, spec in registry.items() if str(spec.entry_point).startswith(plants))
+
+
 def register_envs() -> None:
     """Register the OscId ids with Gymnasium (idempotent); imports Gymnasium's registry only."""
     from gymnasium.envs.registration import register, registry
@@ -103,12 +116,14 @@ def register_envs() -> None:
     for env_id, n in UNIT_ENV_IDS.items():
         if env_id not in registry:
             register(id=env_id, entry_point="osc_env.envs.wrappers:make_unit_env", kwargs={"n_links": n})
-    if "OscId-arm" not in registry:
-        register(id="OscId-arm", entry_point="osc_env.envs.arm:OscIdArmEnv", disable_env_checker=False)
-    for env_id, arm in ARM_ENV_IDS.items():
+    for env_id, arm in {"OscId-arm": None, **ARM_ENV_IDS}.items():
         if env_id not in registry:
             register(
-                id=env_id, entry_point="osc_env.envs.arm:OscIdArmEnv", kwargs={"arm": arm}, disable_env_checker=False
+                id=env_id,
+                entry_point="osc_env.envs.arm:OscIdArmEnv",
+                vector_entry_point="osc_env.envs.vector:make_arm_vector",
+                kwargs={} if arm is None else {"arm": arm},
+                disable_env_checker=False,
             )
 
 

@@ -7,6 +7,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
+from conftest import oscid_ids, spec_kwargs
 from gymnasium.utils.env_checker import check_env
 
 import osc_env  # noqa: F401  (registers the ids)
@@ -225,15 +226,16 @@ def test_fall_rule_is_the_potential_energy_of_a_rigid_tip_by_the_window() -> Non
         assert r.fell and abs(r.fall_step - expected) <= 1.0, (window, r.fall_step, expected)
 
 
-def test_newton_finds_the_iiwa_pose_and_refuses_a_hanging_one() -> None:
+def test_least_squares_finds_the_iiwa_pose_and_retries_a_hanging_start() -> None:
     params = load_arm_params("iiwa14")
     m = load_mjcf(make_arm_model(params))
     arm = ArmModel(m, start=np.zeros(7))
-    assert arm.pose.source.startswith("newton")
+    assert arm.pose.source.startswith("least squares from start")
     np.testing.assert_allclose(arm.pose.qpos, [0, 0, 0.02195, 0, 0.00481, 0, 0], atol=5e-5)
-    assert arm.pose.residual < 1e-9
-    with pytest.raises(ValueError, match="not upright"):
-        ArmModel(load_mjcf(make_arm_model(params)), start=np.array([0, math.pi, 0, 0, 0, 0, 0.0]))
+    assert arm.pose.residual <= 1e-12 * arm.gravity_scale()
+    hanging = ArmModel(load_mjcf(make_arm_model(params)), start=np.array([0, math.pi, 0, 0, 0, 0, 0.0]))
+    assert hanging.pose.source.startswith("least squares from zeros")  # the hanging start was tried first
+    np.testing.assert_allclose(hanging.pose.qpos, arm.pose.qpos, atol=1e-9)
 
 
 def test_joint_limits_that_exclude_the_pose_are_refused_or_disabled() -> None:
@@ -246,7 +248,7 @@ def test_joint_limits_that_exclude_the_pose_are_refused_or_disabled() -> None:
     assert not exp.run(np.full(exp.n, 1.01)).fell
 
 
-@pytest.mark.parametrize("env_id", ["OscId-ur5e", "OscId-iiwa14"])
+@pytest.mark.parametrize("env_id", [i for i in oscid_ids("osc_env.envs.arm") if spec_kwargs(i)])
 def test_check_env_passes(env_id: str) -> None:
     env = gym.make(env_id, steps=200)
     check_env(env.unwrapped, skip_render_check=True)
@@ -286,7 +288,6 @@ def test_render_draws_the_arm() -> None:
         ({"arm": "nonesuch"}, "unknown arm"),
         ({"arm": "ur5e", "pose": [0, 0, 0]}, "6 finite joint angles"),
         ({"arm": "ur5e", "pose": [0, 0, 0, 0, 0, 0]}, "not an equilibrium"),
-        ({"arm": "ur5e", "colour": 1}, "unknown option"),
         ({"model": "/no/such/file.xml"}, "MJCF file path"),
     ],
 )
@@ -309,11 +310,11 @@ def test_the_benchmark_runs_on_an_arm_and_skips_the_planar_baselines(tmp_path, c
     from search.bench.cli import main
 
     out = tmp_path / "arm.csv"
-    argv = ["--strategies", "bisection", "random", "least-squares", "--envs", "OscId-ur5e", "--budget", "4"]
+    argv = ["--strategies", "bisection", "random", "secant", "--envs", "OscId-ur5e", "--budget", "4"]
     argv += ["--seeds", "2", "--env-option", "steps=300", "--workers", "1", "--quiet", "--out", str(out)]
     assert main(argv) == 0
     err = capsys.readouterr().err
-    assert err.count("least-squares does not apply to OscId-ur5e") == 1 and "planar chain" in err
+    assert err.count("secant does not apply to OscId-ur5e") == 1 and "planar chain" in err
     with out.open() as fh:
         rows = list(csv.DictReader(fh))
     assert sorted(r["strategy"] for r in rows) == ["bisection", "bisection", "random", "random"]

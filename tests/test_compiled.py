@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from osc_env.chain import compiled
+from osc_env.chain import compiled, kernel
 from osc_env.chain.experiment import Experiment, ExperimentConfig, ExperimentResult
 from osc_env.chain.robot import ChainParams
 
@@ -89,7 +89,7 @@ def compare(exp: Experiment, f: np.ndarray, *, pushes=None, seeds=None) -> tuple
     return len(got), knives, still
 
 
-@pytest.mark.parametrize("n", [1, 2, 3, 4, 5, 6])
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 5, 6, 7])  # 1 .. 6: the generated kernels; 7: the generic one
 def test_agrees_on_random_robots_and_factors(n: int) -> None:
     rng = np.random.default_rng(100 + n)
     exp = Experiment(random_robot(rng, n), ExperimentConfig(steps=700))
@@ -176,6 +176,25 @@ def test_single_equals_batch_row_to_the_bit() -> None:
     batch = compiled.run_batch(exp, f, seeds=seeds, nthread=0)
     for i in (0, 5, 15):
         assert compiled.run(exp, f[i], seed=int(seeds[i])).same_measurement(batch[i])
+
+
+@pytest.mark.parametrize("name", ["none", "damping", "delay", "everything"])
+def test_generated_kernel_equals_generic_kernel_to_the_bit(name: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The kernel generated for n (scalar locals, shared trig) performs the generic kernel's operations exactly."""
+    opts = {"none": {}, "damping": dict(damping=0.05), "delay": dict(delay=1, torque_limit=8.0)}
+    opts["everything"] = dict(damping=0.02, delay=1, torque_limit=8.0, angle_noise=5e-5, rate_noise=5e-5)
+    opts["everything"]["torque_noise"] = 1e-3
+    rng = np.random.default_rng(31)
+    exp = Experiment(random_robot(rng, 3), ExperimentConfig(steps=400, **opts[name]))
+    f = random_factors(rng, 3, 10)
+    seeds = np.arange(10) if exp.config.noisy else None
+    pushes = rng.uniform(-0.05, 0.05, (10, 3))
+    fast = compiled.run_batch(exp, f, pushes=pushes, seeds=seeds, record=True)
+    monkeypatch.setattr(kernel, "block_kernel", lambda n: kernel._generic_block)
+    slow = compiled.run_batch(exp, f, pushes=pushes, seeds=seeds, record=True)
+    assert 0 < sum(r.fell for r in slow) < len(slow)
+    for a, b in zip(fast, slow, strict=True):
+        assert a.same_measurement(b) and np.array_equal(a.qpos, b.qpos) and np.array_equal(a.qvel, b.qvel)
 
 
 def test_refuses_what_it_does_not_reproduce() -> None:
@@ -282,3 +301,40 @@ def test_bench_engine_is_recorded_in_env_options(tmp_path) -> None:
     (row,) = list(csv.DictReader(out.open()))
     assert json.loads(row["env_options"]) == {"engine": "compiled", "steps": 300}
     assert bench([*args, "--engine", "compiled", "--env-option", "engine=mujoco", "--out", str(out)]) == 2
+
+
+def test_extreme_link_lengths_are_refused_where_mujoco_loses_the_short_links_inertia() -> None:
+    """At lengths [1e3, 1e-3] MuJoCo's own mass matrix is off, not the closed form; the compiled engine refuses it.
+
+    M_22 upright is the last rod's inertia about its joint, I + m c^2, whatever the other link: computed exactly in
+    rationals from the model's numbers, MuJoCo's value is 6e-6 off and the closed form's is exact to round-off.
+    """
+    from fractions import Fraction
+
+    import gymnasium as gym
+    import mujoco
+
+    import osc_env
+
+    osc_env.register_envs()
+    params = ChainParams.make(2, lengths=[1e3, 1e-3])
+    exp = Experiment(params, ExperimentConfig(steps=300))
+    data = mujoco.MjData(exp.model)
+    mujoco.mj_forward(exp.model, data)
+    full = np.zeros((2, 2))
+    mujoco.mj_fullM(exp.model, data, full)
+    inertia, mass, com = (Fraction(float(x[1])) for x in (params.inertias, params.masses, params.coms))
+    exact = inertia + mass * com**2
+    assert abs(Fraction(float(full[1, 1])) / exact - 1) > 1e-6  # MuJoCo's round-off
+    assert abs(Fraction(float(exp.lumped.mass_matrix_upright()[1, 1])) / exact - 1) < 1e-15
+    message = r"cannot follow the MuJoCo engine on a chain of lengths \[1000.0, 0.001\].*6.4e-06.*engine='mujoco'"
+    with pytest.raises(ValueError, match=message):
+        compiled.run(exp, [1.2, 1.2, 1.0])
+    with pytest.raises(ValueError, match=message):
+        gym.make("OscId-2dof", lengths=[1e3, 1e-3], engine="compiled")
+    with pytest.raises(ValueError, match=message):
+        Experiment(params, ExperimentConfig(engine="compiled"))
+    # A ratio of 1e3 MuJoCo still holds (its mass matrix within 3e-11): the engines agree as everywhere.
+    wide = Experiment(ChainParams.make(2, lengths=[1e3, 1.0]), ExperimentConfig(steps=2000))
+    f = np.array([[1.05, 1.05, 1.0], [1.2, 1.2, 1.0], [1.5, 1.5, 1.3]])
+    assert compare(wide, f) == (3, 0, 0)

@@ -41,13 +41,14 @@ SLOW = {
     "oscid bench --engine compiled",
     "python -m search.bench --strategies grid cmaes random --envs OscId-3dof --budget 10000 --engine compiled",
     "python benchmarks/friction_boundary.py",
+    "python scripts/figures.py --list",  # seconds, but from the repository's root (tests/test_figures.py runs it)
     "python benchmarks/random_actions.py",
     "python benchmarks/arm_fall_rule.py",
+    "python benchmarks/any_arm.py",
     "python benchmarks/response_estimators.py OscId-3dof --noise 1e-4 --budget 10",
     "python -m search.bench --strategies bisection grid cmaes random --envs OscId-ur5e OscId-iiwa14"
     " --budget 100 --seeds 3 --workers 2",
     "oscid bench --strategies response-fit response-fit-friction secant --envs OscId-1dof OscId-3dof",
-    "oscid bench --strategies response-fit --envs OscId-1dof OscId-2dof OscId-3dof --seeds 3 --budget 10",
     "pip install -e .",
     'pip install -c constraints.txt -e ".[rl,ls]"',
     'pip install -c constraints.txt -e ".[all]"',
@@ -101,15 +102,30 @@ def fresh_copy(tmp_path: Path) -> Path:
     return out
 
 
+def figure_commands() -> set[str]:
+    """The commands the figure blocks name: `python scripts/figures.py` runs each as written (tests/test_figures.py)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("figures", ROOT / "scripts" / "figures.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["figures"] = module
+    spec.loader.exec_module(module)
+    named = {c for f in module.FIGURES for c in f.commands}
+    return named | {f"python scripts/figures.py --only {f.name}" for f in module.FIGURES}
+
+
 def test_every_readme_command_has_a_test() -> None:
     found = commands()
+    figures = figure_commands() & set(found)
+    found = [c for c in found if c not in figures or c in FAST | SLOW]
     untested, gone = sorted(set(found) - FAST - SLOW), sorted((FAST | SLOW) - set(found))
     assert not untested and not gone, {"untested": untested, "gone": gone}
-    assert len(python_blocks()) == 2
+    assert len(python_blocks()) == 3
 
 
 # Block 1 renders and writes a 60-frame GIF (about 10 s): under -m slow, to keep the default suite under 3 minutes.
-@pytest.mark.parametrize("index", [0, pytest.param(1, marks=pytest.mark.slow)])
+@pytest.mark.parametrize("index", [0, pytest.param(1, marks=pytest.mark.slow), 2])
 def test_python_block_runs_as_written(index: int, tmp_path: Path) -> None:
     code = python_blocks()[index]
     proc = subprocess.run(
@@ -120,6 +136,8 @@ def test_python_block_runs_as_written(index: int, tmp_path: Path) -> None:
         standing, fallen = proc.stdout.strip().splitlines()
         reward, fall_step = fallen.split()
         assert float(reward) == pytest.approx(-100 * (2 - int(fall_step) / 5000)), fallen
+    elif index == 2:  # the arm that hangs at q = 0 stands up from the stretched-up start
+        assert proc.stdout.startswith("least squares from stretched up") and "[3.141593, 0.0]" in proc.stdout
     else:
         assert (tmp_path / "run.gif").stat().st_size > 1000 and (tmp_path / "run.png").stat().st_size > 10_000
 
@@ -173,5 +191,8 @@ def test_pip_install_lines_run_as_written_without_deprecation_warnings(tmp_path:
         assert proc.returncode == 0, (command, proc.stderr[-3000:])
     verbose = run("pip install -v --no-deps -e .", clone, env=env, timeout=1800)
     assert verbose.returncode == 0 and "deprecated" not in verbose.stdout + verbose.stderr, verbose.stdout[-3000:]
+    assert "Package would be ignored" not in verbose.stdout + verbose.stderr, verbose.stdout[-3000:]  # no discovery box
+    quiet = run("pip install -q --no-deps -e .", clone, env=env, timeout=1800)
+    assert quiet.returncode == 0 and "****" not in quiet.stdout + quiet.stderr, quiet.stderr[-3000:]  # no warning box
     check = run("python -c 'import osc_env; print(osc_env.__file__)'", tmp_path, env=env, timeout=300)
     assert check.stdout.strip() == str(clone / "osc_env" / "__init__.py"), check

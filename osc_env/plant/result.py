@@ -1,4 +1,10 @@
-"""What one experiment measured (`ExperimentResult`), shared by the single and the batched engine."""
+"""What one experiment measured (`ExperimentResult`), the one result type of every plant and engine.
+
+The chain's engines (the single MjData loop, the MuJoCo batch, the compiled
+engine) and the arm's (`osc_env.arm.experiment`) all build their results with
+`make_results`; per-joint arrays are (n,) for n joints, factors (dim,) for the
+plant's factor space (2n - 1 for a chain, one per moving body for an arm).
+"""
 
 from __future__ import annotations
 
@@ -31,23 +37,30 @@ class ExperimentResult:
     """What one experiment measured. Per-joint arrays are (n,).
 
     Attributes:
-        factors: (2n - 1,) the mass factors used.
+        factors: (dim,) the mass factors used (2n - 1 for a chain, one per
+            moving body for an arm).
         push: (n,) the initial joint velocities (rad/s).
-        periods: half the number of sign changes of each joint angle, the
+        periods: half the number of sign changes of each joint angle (on an
+            arm: of each joint rate, see `osc_env.arm.experiment`), the
             paper's count of oscillation periods within the horizon.
         frequency: per-joint frequency (rad/s) from quarter-period events,
             finer than whole periods; 0.0 if no event was seen.
         below_one_period: True where fewer than one full period was seen, so
             `frequency` rests on a fraction of a period.
-        amplitude: per-joint peak |q| (rad).
-        fell: whether the arm left the fall window or the state went
+        amplitude: per-joint peak |q - q*| (rad; q* = 0 for a chain).
+        fell: whether the plant fell (the chain: an absolute link angle left
+            the fall window; the arm: its fall rule) or the state went
             non-finite.
         fall_step: the step (1-based) at which it fell, or None.
+        fall_reason: why it fell, or None (stood, or an engine that does not
+            say): the arm's "energy", "limit" (a joint stop) or "nonfinite"
+            (`osc_env.arm.steps`).
         steps_run: steps simulated (`fall_step` if it fell, else all steps);
             the measurement uses the samples before the fall.
-        qpos: (steps_run + 1, n) joint-angle readings from t = 0 (with sensor
-            noise when it is on), if recorded.
-        qvel: (steps_run + 1, n) joint-rate readings, if recorded.
+        qpos: (T + 1, n) joint-angle readings of q - q* from t = 0 up to the
+            last step before a fall (T = steps_run, or fall_step - 1), with
+            sensor noise when it is on, if recorded.
+        qvel: (T + 1, n) joint-rate readings, if recorded.
     """
 
     factors: np.ndarray
@@ -61,14 +74,17 @@ class ExperimentResult:
     steps_run: int
     qpos: np.ndarray | None = field(default=None, repr=False)
     qvel: np.ndarray | None = field(default=None, repr=False)
+    fall_reason: str | None = None
 
     def same_measurement(self, other: ExperimentResult) -> bool:
         """Bitwise equality of everything measured (trajectories aside)."""
         arrays = ("factors", "push", "periods", "frequency", "below_one_period", "amplitude")
-        return (
-            all(np.array_equal(getattr(self, a), getattr(other, a)) for a in arrays)
-            and (self.fell, self.fall_step, self.steps_run) == (other.fell, other.fall_step, other.steps_run)
-        )
+        return all(np.array_equal(getattr(self, a), getattr(other, a)) for a in arrays) and (
+            self.fell,
+            self.fall_step,
+            self.steps_run,
+            self.fall_reason,
+        ) == (other.fell, other.fall_step, other.steps_run, other.fall_reason)
 
 
 def make_result(
@@ -80,6 +96,7 @@ def make_result(
     steps: int,
     qpos: np.ndarray | None,
     qvel: np.ndarray | None,
+    fall_reason: str | None = None,
 ) -> ExperimentResult:
     """Experiment i's record from `Meter.results()` of its batch."""
     periods, freq, below, amp = measured
@@ -95,6 +112,7 @@ def make_result(
         steps_run=steps if fall_step is None else fall_step,
         qpos=qpos,
         qvel=qvel,
+        fall_reason=fall_reason if fall_step is not None else None,
     )
 
 
@@ -106,11 +124,14 @@ def make_results(
     steps: int,
     traj_q: np.ndarray | None,
     traj_v: np.ndarray | None,
+    *,
+    reasons: list[str | None] | None = None,
 ) -> list[ExperimentResult]:
     """The N records of a batch: `measured` from its meter, `fall_step` (N,) with 0 for "stood".
 
     `traj_q` and `traj_v` are (N, steps + 1, n) readings, or None when not
-    recorded; each record keeps its rows up to the fall.
+    recorded; each record keeps its rows up to the fall. `reasons` (N,) says
+    why each fell, where the engine knows.
     """
     out = []
     for i in range(len(factors)):
@@ -118,5 +139,6 @@ def make_results(
         last = steps if fs is None else fs - 1
         tq = None if traj_q is None else traj_q[i, : last + 1].copy()
         tv = None if traj_v is None else traj_v[i, : last + 1].copy()
-        out.append(make_result(measured, i, factors[i], pushes[i], fs, steps, tq, tv))
+        why = None if reasons is None else reasons[i]
+        out.append(make_result(measured, i, factors[i], pushes[i], fs, steps, tq, tv, why))
     return out

@@ -42,25 +42,13 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.signal import oaconvolve
 
+from search.base import Readings
 from search.response.regressor import closed_loop_rows, n_unknowns
 from search.response.stats import Moments, solve_moments
 
+Recording = Readings  # the old name of the readings of one experiment (`search.base.Readings`)
+
 METHODS = ("naive", "filtered", "iv")
-
-
-@dataclass(frozen=True)
-class Recording:
-    """The readings of one experiment, as the sensors saw them, up to the fall.
-
-    Attributes:
-        factors: (2n - 1,) the action.
-        qpos: (T + 1, n) joint-angle readings from t = 0.
-        qvel: (T + 1, n) joint-rate readings.
-    """
-
-    factors: np.ndarray
-    qpos: np.ndarray
-    qvel: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -151,7 +139,7 @@ def _abs(x: np.ndarray) -> np.ndarray:
 
 
 def experiment_rows(
-    rec: Recording, kin: Kinematics, *, method: str, length: int, friction: bool = False
+    rec: Readings, kin: Kinematics, *, method: str, length: int, friction: bool = False
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """Filtered regressor rows of one experiment: X (K, n, p) and the instruments Z (or None).
 
@@ -188,7 +176,7 @@ def experiment_rows(
     return x, z
 
 
-def check_recordings(records: Sequence[Recording], kin: Kinematics) -> None:
+def check_recordings(records: Sequence[Readings], kin: Kinematics) -> None:
     n = kin.n
     if len(records) == 0:
         raise ValueError("need at least one recorded experiment, got none")
@@ -228,7 +216,7 @@ def _zx(z: np.ndarray, x: np.ndarray, i: int, j: int, p: int) -> np.ndarray:
 
 
 def accumulate(
-    pool: Moments, rec: Recording, kin: Kinematics, *, method: str = "iv", span: float = 1.0, min_steps: int = 20
+    pool: Moments, rec: Readings, kin: Kinematics, *, method: str = "iv", span: float = 1.0, min_steps: int = 20
 ) -> bool:
     """Add one recorded experiment's filtered equations to `pool`; False when it has too few steps.
 
@@ -266,7 +254,7 @@ def accumulate(
     cross = np.zeros((pool.p, pool.p))
     gram = np.zeros((pool.p, pool.p))
     for lo, hi in zip(bounds[:-1], bounds[1:], strict=True):
-        part = Recording(rec.factors, rec.qpos[lo : hi + width + 1], rec.qvel[lo : hi + width + 1])
+        part = Readings(rec.factors, rec.qpos[lo : hi + width + 1], rec.qvel[lo : hi + width + 1])
         x, z = experiment_rows(part, kin, method=method, length=length, friction=True)
         z = x if z is None else z
 
@@ -294,7 +282,7 @@ def accumulate(
 
 
 def fit(
-    records: Sequence[Recording],
+    records: Sequence[Readings],
     kin: Kinematics,
     *,
     method: str = "iv",

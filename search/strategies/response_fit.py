@@ -6,8 +6,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from search.base import Evaluation, Record, SearchResult, Strategy
-from search.response.estimator import METHODS, Estimate, Kinematics, Recording, accumulate, new_moments, solve
+from search.base import Evaluation, Readings, SearchResult, Strategy
+from search.response.estimator import METHODS, Estimate, Kinematics, accumulate, new_moments, solve
 
 
 def _positive(name: str, value: Any) -> float:
@@ -68,6 +68,16 @@ class ResponseFit(Strategy):
 
     wants_records: ClassVar[bool] = True
 
+    def __new__(cls, **kwargs: Any) -> Any:
+        """A serial arm's space (`space.chain` None) gets `search.strategies.response_fit_arm.ArmResponseFit`."""
+        if getattr(kwargs.get("space"), "chain", 0) is not None:
+            return super().__new__(cls)
+        if cls is not ResponseFit:
+            raise ValueError(f"{cls.__name__} needs a planar chain (space.chain), got a general arm")
+        from search.strategies.response_fit_arm import ArmResponseFit
+
+        return ArmResponseFit(**kwargs)  # not a ResponseFit: Python does not initialise it again
+
     def __init__(
         self,
         *,
@@ -111,7 +121,7 @@ class ResponseFit(Strategy):
     # -- the loop ---------------------------------------------------------------
 
     def optimize(self, objective: Any, *, callback: Any = None) -> SearchResult:
-        """The base loop (readings come as `Record`s); the kinematics from `objective.kinematics` first.
+        """The base loop (readings come as `Readings`); the kinematics from `objective.kinematics` first.
 
         Refuses a plant whose controller does not apply the compensation of
         the current readings as computed (a control `delay` or a
@@ -153,7 +163,9 @@ class ResponseFit(Strategy):
         self._design = x.copy()
         return x[None, :]
 
-    def _update(self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray, records: list[Record] | None) -> None:
+    def _update(
+        self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray, records: list[Readings] | None
+    ) -> None:
         if records is None:
             raise ValueError("response-fit needs the recorded readings of its experiments (records=...)")
         if self.kinematics is None:
@@ -161,7 +173,7 @@ class ResponseFit(Strategy):
         for x, r, f in zip(np.atleast_2d(factors), records, np.atleast_1d(fell), strict=True):
             if r.qpos is None or r.qvel is None:
                 raise ValueError("response-fit needs qpos and qvel readings; run the objective with record=True")
-            rec = Recording(np.array(x, dtype=float), np.asarray(r.qpos), np.asarray(r.qvel))
+            rec = Readings(np.array(x, dtype=float), np.asarray(r.qpos), np.asarray(r.qvel))
             self._factors.append(rec.factors)
             accumulate(self._pool, rec, self.kinematics, method=self.method)
             if f:
