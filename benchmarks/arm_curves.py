@@ -28,11 +28,11 @@ ENVS = ("OscId-ur5e", "OscId-iiwa14")
 STRATEGIES = ("response-fit", "bisection", "cmaes", "least-squares")
 
 
-def run(seeds: int, budget: int, out: Path) -> dict[float, Path]:
+def run(seeds: int, budget: int, out: Path, levels: tuple[float, ...] = LEVELS) -> dict[float, Path]:
     """Run the benchmark at every level; the CSV of each."""
     out.mkdir(parents=True, exist_ok=True)
     paths = {}
-    for level in LEVELS:
+    for level in levels:
         path = out / f"noise_{level:g}.csv"
         argv = ["--strategies", *STRATEGIES, "--envs", *ENVS, "--seeds", str(seeds), "--budget", str(budget)]
         argv += ["--noise", repr(level), "--out", str(path), "--quiet", "--no-plots"]
@@ -48,11 +48,11 @@ def draw(paths: dict[float, Path], png: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(len(ENVS), len(LEVELS), figsize=(4.2 * len(LEVELS), 3.3 * len(ENVS)), squeeze=False)
+    fig, axes = plt.subplots(len(ENVS), len(paths), figsize=(4.2 * len(paths), 3.3 * len(ENVS)), squeeze=False)
     colors = dict(zip(STRATEGIES, ("C3", "C0", "C2", "C7"), strict=True))
     print("| arm | noise | strategy | runs | final max error: median | falls: median | experiments: median |")
     print("|---|---|---|---|---|---|---|")
-    for col, level in enumerate(LEVELS):
+    for col, level in enumerate(paths):
         traces = load_traces(paths[level].with_name(paths[level].stem + ".traces.jsonl"))
         with paths[level].open() as fh:
             rows = list(csv.DictReader(fh))
@@ -100,8 +100,15 @@ def main() -> None:
     ap.add_argument("--budget", type=int, default=30)
     ap.add_argument("--out", type=Path, default=Path("results/arm_curves"))
     ap.add_argument("--figure", type=Path, default=Path("docs/arm_curves.png"))
+    ap.add_argument("--levels", type=float, nargs="+", default=list(LEVELS), help="noise levels (default 0 1e-4 1e-3)")
+    ap.add_argument("--draw-only", action="store_true", help="draw from the CSVs already in --out")
     args = ap.parse_args()
-    draw(run(args.seeds, args.budget, args.out), args.figure)
+    levels = tuple(args.levels)
+    if args.draw_only:
+        paths = {lv: args.out / f"noise_{lv:g}.csv" for lv in levels if (args.out / f"noise_{lv:g}.csv").is_file()}
+    else:
+        paths = run(args.seeds, args.budget, args.out, levels)
+    draw(paths, args.figure)
 
 
 if __name__ == "__main__":

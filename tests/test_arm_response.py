@@ -169,3 +169,24 @@ def test_least_squares_on_an_arm_recovers_a_shifted_optimum() -> None:
     result = strategy.identify(objective)  # type: ignore[attr-defined]
     assert np.abs(result.best_factors - scale).max() <= 1e-9
     assert result.experiments == 2 and objective.experiments == 2
+
+
+@pytest.mark.slow
+def test_arm_uncertainty_covers_the_error_under_noise() -> None:
+    """Under --noise 1e-4 (sensor and actuator noise) the reported std covers the error: mean |error| / std <= 2."""
+    ratios = []
+    for seed in range(3):
+        objective = Objective(
+            "OscId-ur5e",
+            env_kwargs={"steps": 1500, "angle_noise": 1e-4, "rate_noise": 1e-3, "torque_noise": 1e-2},
+            seed=seed,
+        )
+        space = objective.space
+        low, high = np.full(6, 0.75), np.full(6, 1.9)
+        result = make_strategy("response-fit", space=space, low=low, high=high, budget=10, seed=seed).optimize(
+            objective
+        )
+        seen = np.array(space.gravity) & np.isfinite(result.uncertainty)
+        ratios += list(np.abs(result.best_factors[seen] - 1.0) / result.uncertainty[seen])
+        assert result.falls == 0
+    assert len(ratios) >= 10 and float(np.mean(ratios)) <= 2.0

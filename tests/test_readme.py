@@ -48,6 +48,10 @@ SLOW = {
     " --budget 100 --seeds 3 --workers 2",
     "oscid bench --strategies response-fit response-fit-friction secant --envs OscId-1dof OscId-3dof",
     "oscid bench --strategies response-fit --envs OscId-1dof OscId-2dof OscId-3dof --seeds 3 --budget 10",
+    "python -m search.bench --strategies response-fit least-squares --envs OscId-ur5e OscId-iiwa14"
+    " --seeds 3 --budget 12",
+    "python benchmarks/arm_curves.py --seeds 3 --budget 30",
+    "python benchmarks/arm_third_party.py",
     "pip install -e .",
     'pip install -c constraints.txt -e ".[rl,ls]"',
     'pip install -c constraints.txt -e ".[all]"',

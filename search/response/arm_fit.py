@@ -54,7 +54,7 @@ RTOL = 1e-11
 #: A body's theta column must keep this fraction of its norm outside the others' span to count as identified.
 IDENT_RTOL = 1e-6
 #: Groups of time blocks for the jackknife.
-GROUPS = 8
+GROUPS = 6
 #: Steps per compressed block.
 BLOCK = 250
 
