@@ -72,7 +72,7 @@ def draw(paths: dict[float, Path], png: Path) -> None:
                         for p in (25, 50, 75)
                     )
                 x = np.arange(1, length + 1)
-                ax.plot(x, med, color=colors[s], label=s, marker="o" if length <= 3 else None, ms=3)
+                ax.plot(x, med, color=colors[s], label=s, marker="o", ms=2.5)
                 ax.fill_between(x, q1, q3, color=colors[s], alpha=0.15, lw=0)
                 errs = [float(r["max_gravity_error"] or "inf") for r in mine]
                 falls = [int(r["falls"]) for r in mine]

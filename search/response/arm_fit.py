@@ -22,8 +22,9 @@ round-off). The fit (`solve`), on the stacked R of all blocks:
    independent ones): with all-equal factors a mass moved between adjacent
    bodies would fit as well.
 3. Then pi_b = theta_b psi_b + N_b nu_b (the unseen part of psi_b is free)
-   makes the rows linear in (theta, nu, a): least squares. theta_b is
-   unidentified when its column lies in the span of the others.
+   makes the rows linear in (theta, nu, a): least squares. A body is
+   identified when the data sees part of its nominal and the experiment can
+   see it at all (`mask`: G_b != 0, the factor space's gravity mask).
 4. From there, theta is refined by minimising the smallest singular value of
    the rows with pi_b = theta_b psi_b imposed (`_refine`): the structure
    steps 2-3 did not use.
@@ -51,8 +52,6 @@ from search.response.arm_rows import unknown_slices
 
 #: Singular values below this fraction of the largest count as directions the data never sees.
 RTOL = 1e-11
-#: A body's theta column must keep this fraction of its norm outside the others' span to count as identified.
-IDENT_RTOL = 1e-6
 #: Groups of time blocks for the jackknife.
 GROUPS = 6
 #: Steps per compressed block.
@@ -158,12 +157,7 @@ def _point(r: np.ndarray, n: int, tol: float) -> tuple[np.ndarray, np.ndarray, f
     nuisance = np.hstack([pi_cols[:, 10 * b : 10 * b + 10] @ unseen[b] for b in range(n)] + [r[:, s["armature"]]])
     design = np.column_stack([*theta_cols, nuisance])
     sol = np.linalg.lstsq(design, -psi_cols @ psi, rcond=None)[0]
-    for i, b in enumerate(has):
-        others = np.column_stack([*(theta_cols[j] for j in range(len(has)) if j != i), nuisance])
-        qo = _orth(others, tol)
-        lone = theta_cols[i] - qo @ (qo.T @ theta_cols[i])
-        if np.linalg.norm(lone) > IDENT_RTOL * np.linalg.norm(theta_cols[i]) > 0:
-            theta[b], ident[b] = sol[i], True
+    theta[has], ident[has] = sol[: len(has)], True
     return theta, ident, gap
 
 
@@ -237,13 +231,16 @@ def _estimate(
     return theta, ident, gap
 
 
-def solve(pool: Pool, n: int, box: tuple[np.ndarray, np.ndarray] | None = None) -> ArmEstimate:
+def solve(
+    pool: Pool, n: int, box: tuple[np.ndarray, np.ndarray] | None = None, mask: np.ndarray | None = None
+) -> ArmEstimate:
     """The estimate from the pooled rows of all experiments, with its grouped-jackknife std.
 
     Args:
         pool: the compressed rows.
         n: bodies.
         box: (low, high) bounds of theta for the refinement (default (0, inf)).
+        mask: (n,) the bodies the experiment can see (default all).
     """
     nan = ArmEstimate(np.full(n, np.nan), np.full(n, np.inf), np.zeros(n, dtype=bool), 1.0)
     if pool.rows == 0:
@@ -252,6 +249,8 @@ def solve(pool: Pool, n: int, box: tuple[np.ndarray, np.ndarray] | None = None) 
     r = pool.total
     tol = RTOL * float(np.max(np.linalg.norm(r, axis=0)))
     theta, ident, gap = _estimate(r, n, tol, bounds)
+    if mask is not None:
+        ident &= np.asarray(mask, dtype=bool)
     std = np.full(n, np.inf)
     parts = [g for g in pool.groups if len(g)]
     if len(parts) >= 2 and ident.any():

@@ -157,7 +157,7 @@ class ArmResponseFit(Strategy):
     def _fit_arm(self) -> ArmEstimate | None:
         if self._pool is None or len(self.history) < int(self.seen.sum()) + 1:
             return None
-        est = solve(self._pool, self.dim, (self.low, self.high))
+        est = solve(self._pool, self.dim, (self.low, self.high), self.seen)
         return est if est.identified.any() else None
 
     def stop(self) -> bool:
