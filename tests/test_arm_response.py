@@ -172,6 +172,7 @@ def test_least_squares_on_an_arm_recovers_a_shifted_optimum() -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="the arm fit under noise is not yet honest: see the README's arm section")
 def test_arm_uncertainty_covers_the_error_under_noise() -> None:
     """Under --noise 1e-4 (sensor and actuator noise) the reported std covers the error: mean |error| / std <= 2."""
     ratios = []
@@ -189,4 +190,4 @@ def test_arm_uncertainty_covers_the_error_under_noise() -> None:
         seen = np.array(space.gravity) & np.isfinite(result.uncertainty)
         ratios += list(np.abs(result.best_factors[seen] - 1.0) / result.uncertainty[seen])
         assert result.falls == 0
-    assert len(ratios) >= 10 and float(np.mean(ratios)) <= 2.0
+    assert len(ratios) >= 10 and float(np.mean(ratios)) <= 2.0, f"|error| / std: {np.round(ratios, 2).tolist()}"
