@@ -22,10 +22,10 @@ factor 1.0), pushes it once and measures how it oscillates or falls."""
 
 EXAMPLES = """\
 examples:
-  oscid sweep 1.05 1.0 0.98               three experiments on OscId-1dof, at f_g1 = 1.05, 1.0, 0.98
-  oscid sweep --env OscId-2dof 1.1,1.05,1.0
-  oscid sweep --env OscId-ur5e 1.05 1.0          the UR5e arm: one factor per moving body
-  oscid bench                             the search benchmark on its defaults (results/bench.csv)
+  oscid sweep 1.05 1.0 0.98                  three experiments on OscId-1dof, at f_g1 = 1.05, 1.0, 0.98
+  oscid sweep --env OscId-2dof 1.1,1.05,1.0  one experiment: f_g1, f_g2, f_c2 (the action order)
+  oscid sweep --env OscId-ur5e 1.05 1.0      the UR5e arm: one factor per moving body
+  oscid bench                                the search benchmark on its defaults (results/bench.csv)
   oscid bench --envs OscId-1dof --seeds 1 --budget 10
 
 `oscid sweep --help` and `oscid bench --help` list each command's options."""
@@ -46,26 +46,13 @@ def parse_factor_vector(text: str, n_factors: int) -> np.ndarray:
     return np.array(values)
 
 
-def _one_experiment_ids() -> list[str]:
-    """The registered OscId ids whose env runs one experiment per episode (the chains and the arms)."""
-    import gymnasium as gym
-
-    import osc_env
-
-    osc_env.register_envs()
-    return sorted(
-        i
-        for i, spec in gym.registry.items()
-        if i.startswith("OscId-") and str(spec.entry_point).startswith(("osc_env.envs.chain:", "osc_env.envs.arm:"))
-    )
-
-
 def sweep(args: argparse.Namespace) -> int:
     import gymnasium as gym
 
+    import osc_env
     from osc_env.envs.base import OscIdBaseEnv
 
-    ids = _one_experiment_ids()
+    ids = osc_env.one_experiment_ids()
     if args.env not in gym.registry or not args.env.startswith("OscId"):
         raise CliError(f"unknown env {args.env!r}; choose one of {ids}")
     try:
