@@ -211,7 +211,7 @@ class Experiment(PlantExperiment):
         self, factors: np.ndarray, pushes: np.ndarray, seeds: list[int | None], record: bool, nthread: int | None
     ) -> list[ExperimentResult]:
         """N experiments on `mujoco.batch.Batch` (`osc_env.chain.batch`), or with `config.engine == "compiled"` on
-        `osc_env.chain.compiled` (nthread: numba threads; None for all from `compiled.PARALLEL_FROM` up)."""
+        `osc_env.chain.compiled` (nthread: its threads; None for all from `compiled.PARALLEL_FROM` simulations up)."""
         if self.config.engine == "compiled":
             from osc_env.chain import compiled
 
