@@ -21,3 +21,12 @@ def oscid_ids(*modules: str) -> list[str]:
 def spec_kwargs(env_id: str) -> dict:
     """The options an id fixes (e.g. {"n_links": 3} or {"arm": "ur5e"})."""
     return dict(gym.registry[env_id].kwargs)
+
+
+def mujoco_batch(exp, factors, *, seeds=None, record=False, pushes=None):  # noqa: ANN001, ANN201
+    """`exp`'s batched MuJoCo engine (`osc_env.chain.batch.run_checked`) even for fewer than `MIN_BATCH` experiments,
+    to compare it with the single path."""
+    from osc_env.chain.batch import run_checked
+
+    f, p, s = exp.check_batch(factors, pushes, seeds, None, record)
+    return run_checked(exp, f, p, s, record, None, min_batch=1)

@@ -5,8 +5,8 @@ import math
 import mujoco
 import numpy as np
 import pytest
+from conftest import mujoco_batch
 
-from osc_env.chain.batch import run_batch
 from osc_env.chain.experiment import Experiment, ExperimentConfig
 from osc_env.chain.robot import ChainParams
 
@@ -130,7 +130,7 @@ def test_batch_equals_single_to_the_bit(experiments: dict, n: int) -> None:
 def test_batch_all_fall_and_short_horizons(experiments: dict) -> None:
     exp = Experiment(ChainParams.make(2), ExperimentConfig(steps=300))
     factors = np.array([[0.5, 0.5, 1.0], [0.6, 0.9, 1.0]])
-    batch = run_batch(exp, factors, min_batch=1)  # the batched engine even for two
+    batch = mujoco_batch(exp, factors)  # the batched engine even for two
     assert all(r.fell for r in batch)
     for f, b in zip(factors, batch, strict=True):
         assert b.same_measurement(exp.run(f))
@@ -171,7 +171,7 @@ def test_bad_config(kwargs: dict, match: str) -> None:
 def test_small_batches_run_one_by_one_with_the_same_bits(experiments: dict) -> None:
     exp = experiments[2]
     factors = np.array([[1.2, 1.1, 1.0], [0.9, 1.3, 1.0]])
-    for engine, sequential in zip(run_batch(exp, factors, min_batch=1), exp.run_batch(factors), strict=True):
+    for engine, sequential in zip(mujoco_batch(exp, factors), exp.run_batch(factors), strict=True):
         assert engine.same_measurement(sequential)
 
 

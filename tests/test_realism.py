@@ -6,8 +6,8 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
+from conftest import mujoco_batch
 
-from osc_env.chain.batch import run_batch
 from osc_env.chain.experiment import Experiment, ExperimentConfig, quiet_mujoco
 from osc_env.chain.robot import ChainParams
 
@@ -62,7 +62,7 @@ def test_delay_changes_the_run_and_batch_still_equals_single() -> None:
     delayed = one_dof(steps=2000, delay=2)
     assert not base.run([1.2]).same_measurement(delayed.run([1.2]))
     factors = np.array([[1.2], [1.05], [0.97]])
-    for f, b in zip(factors, run_batch(delayed, factors, min_batch=1), strict=True):
+    for f, b in zip(factors, mujoco_batch(delayed, factors), strict=True):
         assert b.same_measurement(delayed.run(f))
 
 
@@ -72,7 +72,7 @@ def test_sensor_noise_is_seeded_and_batch_equals_single() -> None:
     a, b, c = exp.run(f, seed=1, record=True), exp.run(f, seed=1, record=True), exp.run(f, seed=2, record=True)
     assert a.same_measurement(b) and np.array_equal(a.qpos, b.qpos)
     assert not np.array_equal(a.qpos, c.qpos)
-    batch = run_batch(exp, np.tile(f, (3, 1)), seeds=[1, 2, 3], record=True, min_batch=1)
+    batch = mujoco_batch(exp, np.tile(f, (3, 1)), seeds=[1, 2, 3], record=True)
     assert batch[0].same_measurement(a) and np.array_equal(batch[1].qpos, c.qpos)
     with pytest.raises(ValueError, match="give a seed for the noise"):
         exp.run(f)
@@ -106,7 +106,7 @@ def test_mujoco_instability_is_a_fall_not_noise_or_nan(capfd) -> None:
     assert caught and "unstable" in caught[0]  # MuJoCo itself calls this unstable
     factors = np.array([[1.2, 1.2, 1.0], [1.1, 1.3, 1.0]])
     single = exp.run(factors[0])
-    batch = run_batch(exp, factors, min_batch=1)
+    batch = mujoco_batch(exp, factors)
     assert single.fell and single.fall_step == 1 and batch[0].same_measurement(single)
     assert all(r.fell and np.all(np.isfinite(r.frequency)) and np.all(np.isfinite(r.amplitude)) for r in batch)
     out, err = capfd.readouterr()
@@ -133,9 +133,9 @@ def test_torque_noise_is_seeded_separately_and_batch_equals_single() -> None:
     clean = Experiment(ChainParams.make(2), ExperimentConfig(steps=1500)).run(f, record=True)
     a, b = exp.run(f, seed=4, record=True), exp.run(f, seed=5, record=True)
     assert not np.array_equal(a.qpos, clean.qpos) and not np.array_equal(a.qpos, b.qpos)
-    batch = run_batch(exp, np.tile(f, (2, 1)), seeds=[4, 5], record=True, min_batch=1)
+    batch = mujoco_batch(exp, np.tile(f, (2, 1)), seeds=[4, 5], record=True)
     assert batch[0].same_measurement(a) and np.array_equal(batch[1].qpos, b.qpos)
     # Sensor and actuator noise together: still the same bits.
     both = Experiment(ChainParams.make(2), ExperimentConfig(steps=800, angle_noise=1e-4, torque_noise=1e-3, delay=1))
-    pair = run_batch(both, np.tile(f, (2, 1)), seeds=[7, 8], min_batch=1)
+    pair = mujoco_batch(both, np.tile(f, (2, 1)), seeds=[7, 8])
     assert pair[1].same_measurement(both.run(f, seed=8))

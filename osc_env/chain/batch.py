@@ -13,7 +13,6 @@ chunk by chunk, which yields exactly the numbers the single path draws at once.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -40,29 +39,28 @@ def cumulative(rows: np.ndarray) -> np.ndarray:
     return out
 
 
-def run_batch(
+def run_checked(
     exp: Experiment,
-    factors: np.ndarray,
+    f_all: np.ndarray,
+    p_all: np.ndarray,
+    seed_list: list[int | None],
+    record: bool,
+    nthread: int | None,
     *,
-    pushes: np.ndarray | None = None,
-    seeds: Sequence[int | None] | np.ndarray | None = None,
-    record: bool = False,
-    nthread: int | None = None,
     min_batch: int = MIN_BATCH,
 ) -> list[ExperimentResult]:
-    """Run N experiments of `exp` at once; see `Experiment.run_batch`.
+    """Run N experiments of `exp` at once on inputs `Experiment.check_batch` has checked (`Experiment.run_batch`).
 
-    Fewer than `min_batch` experiments run one by one through `Experiment.run`,
+    Fewer than `min_batch` experiments run one by one through `Experiment.run_one`,
     which gives the same results to the bit: MuJoCo's `Batch` pays a fixed
     cost per step (the Python round trip and, with threads, the hand-off to
     the pool) that only many simulations amortise. The threads are
     `osc_env.plant.protocol.batch_threads`'s.
     """
     n, cfg = exp.n, exp.config
-    f_all, p_all, seed_list = exp.check_batch(factors, pushes, seeds, nthread, record)
     count = f_all.shape[0]
     if count < min_batch:
-        return [exp.run(f, push=p, seed=s, record=record) for f, p, s in zip(f_all, p_all, seed_list, strict=True)]
+        return [exp.run_one(f, p, s, record) for f, p, s in zip(f_all, p_all, seed_list, strict=True)]
 
     batch = Batch(exp.model, nsim=count, nthread=batch_threads(nthread, count))
     qpos, qvel, ctrl = batch.bind("qpos"), batch.bind("qvel"), batch.bind("ctrl")

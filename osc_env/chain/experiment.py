@@ -24,8 +24,8 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from osc_env.chain.batch import run_batch
-from osc_env.chain.dynamics import Lumped, check_factors, scalar_compensator, scaled_terms
+from osc_env.chain.batch import run_checked
+from osc_env.chain.dynamics import Lumped, scalar_compensator, scaled_terms
 from osc_env.chain.robot import ChainParams, load_model
 from osc_env.core.checks import as_finite_array
 from osc_env.core.space import FactorSpace
@@ -105,30 +105,15 @@ class Experiment(PlantExperiment):
         mujoco.mj_solveM(self.model, d, qdot.reshape(1, -1), gen.reshape(1, -1))
         return check_resolved(qdot, self.config.timestep, what=f"tip_impulse {p.tolist()} gives the push")
 
-    def run(
-        self,
-        factors: Sequence[float] | np.ndarray,
-        *,
-        push: Sequence[float] | np.ndarray | None = None,
-        seed: int | None = None,
-        record: bool = False,
-    ) -> ExperimentResult:
-        """Run one experiment.
-
-        Args:
-            factors: (2n - 1,) mass factors `[f_g1..f_gn, f_c2..f_cn]`.
-            push: (n,) initial joint velocities; None for the default.
-            seed: seed of the sensor and actuator noise (required when noise is on).
-            record: keep the `qpos` and `qvel` readings in the result.
-        """
+    def run_one(self, factors: np.ndarray, push: np.ndarray, seed: int | None, record: bool) -> ExperimentResult:
+        """One experiment on checked inputs (see `PlantExperiment.run`): a plain MjData loop on Python floats, the
+        fastest path for one, or the compiled engine with `engine="compiled"`."""
         if self.config.engine == "compiled":
             from osc_env.chain import compiled
 
             return compiled.run(self, factors, push=push, seed=seed, record=record)
-        f = check_factors(factors, self.n)
-        p = self.push if push is None else self.check_push(push)
+        f, p = factors, push
         cfg, n, m, d = self.config, self.n, self.model, self.data
-        seed = check_seed(seed, cfg.noisy)
         steps, window = cfg.steps, cfg.fall_window
         sq, sv = cfg.angle_noise, cfg.rate_noise
         # Reading k (k = 0 .. steps) uses noise row k, drawn in one go; the
@@ -212,4 +197,4 @@ class Experiment(PlantExperiment):
             from osc_env.chain import compiled
 
             return compiled.run_batch(self, factors, pushes=pushes, seeds=seeds, record=record, nthread=nthread)
-        return run_batch(self, factors, pushes=pushes, seeds=seeds, record=record, nthread=nthread)
+        return run_checked(self, factors, pushes, seeds, record, nthread)

@@ -224,10 +224,16 @@ class PlantExperiment(abc.ABC):
         seed: int | None = None,
         record: bool = False,
     ) -> ExperimentResult:
-        """One experiment: factors (dim,), push (n,) or None for the default, its noise seed."""
+        """One experiment: factors (dim,), push (n,) or None for the default, its noise seed (required when noise
+        is on), and whether to keep the readings."""
         f = self.check_factors(factors)
-        pushes = None if push is None else self.check_push(push)[None]
-        return self.run_batch(f[None], pushes=pushes, seeds=[seed], record=record)[0]
+        p = self.push if push is None else self.check_push(push)
+        seed = check_seed(int(seed) if isinstance(seed, np.integer) else seed, self.config.noisy)
+        return self.run_one(f, p, seed, check_record(record, 1, self.config.steps, self.n))
+
+    def run_one(self, factors: np.ndarray, push: np.ndarray, seed: int | None, record: bool) -> ExperimentResult:
+        """`run` on checked inputs; by default a batch of one (`run_checked`)."""
+        return self.run_checked(factors[None], push[None], [seed], record, None)[0]
 
     def check_push(self, push: Sequence[float] | np.ndarray) -> np.ndarray:
         """A push as a finite (n,) array of joint velocities that floating point resolves, or a ValueError."""
