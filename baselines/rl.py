@@ -315,7 +315,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _main(argv: list[str] | None) -> int:
-
     from oscid.options import CliError
 
     args = build_parser().parse_args(argv)

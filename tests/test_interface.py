@@ -274,3 +274,23 @@ def test_sweep_runs_on_an_arm(capsys) -> None:
     assert lines[1].split()[-1] == "no" and float(lines[1].split()[0]) == 1.05
     assert oscid(["sweep", "--env", "OscIdSearch-1dof", "1.0"]) == 2
     assert "'OscId-iiwa14'" in capsys.readouterr().err
+
+
+def test_bench_noise_reaches_the_arm(tmp_path) -> None:
+    """`--noise` applies to the arm ids as to the chains (the arm used to refuse noise)."""
+    import csv
+    import json
+
+    from search.bench.cli import main as bench
+
+    out = tmp_path / "b.csv"
+    argv = ["--envs", "OscId-ur5e", "--noise", "1e-4", "--strategies", "grid", "--seeds", "1", "--budget", "2"]
+    assert bench([*argv, "--env-option", "steps=200", "--out", str(out), "--quiet"]) == 0
+    (row,) = list(csv.DictReader(out.open()))
+    assert row["env"] == "OscId-ur5e" and row["error"] == "" and int(row["experiments"]) == 2
+    assert json.loads(row["env_options"]) == {
+        "angle_noise": 1e-4,
+        "rate_noise": 1e-3,
+        "torque_noise": 1e-2,
+        "steps": 200,
+    }
