@@ -37,11 +37,10 @@ import os
 import subprocess
 import sys
 import tempfile
-import time
-from collections.abc import Callable
 
 import numpy as np
 from mujoco.batch import Batch
+from timing import best_time  # benchmarks/timing.py
 
 from osc_env.chain import compiled
 from osc_env.chain.experiment import Experiment, ExperimentConfig
@@ -53,15 +52,6 @@ def factors_for(n: int, count: int) -> np.ndarray:
     f = np.ones((count, 2 * n - 1))
     f[:, :n] = 1.1 + 0.2 * np.linspace(0.0, 1.0, count)[:, None]
     return f
-
-
-def best_time(fn: Callable[[], object], repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
 
 
 def mujoco_engine(exp: Experiment, f: np.ndarray) -> None:

@@ -20,24 +20,14 @@ from __future__ import annotations
 import argparse
 import copy
 import sys
-import time
-from collections.abc import Callable
 
 import mujoco
 import numpy as np
 from mujoco.batch import Batch
+from timing import best_time  # benchmarks/timing.py
 
 from osc_env.arm.build import load_arm_params, make_arm_model
 from osc_env.arm.experiment import ArmExperiment
-
-
-def _best(fn: Callable[[], object], repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
 
 
 def _experiment(name: str) -> ArmExperiment:
@@ -93,10 +83,10 @@ def report(sizes: tuple[int, ...] = (64, 256), repeats: int = 1, arms: tuple[str
         best = (0.0, 0.0)
         for count in sizes:
             f = _factors(exp.n, count)
-            t_batch = _best(lambda: exp.run_batch(f), repeats)  # noqa: B023
+            t_batch = best_time(lambda: exp.run_batch(f), repeats)  # noqa: B023
             # The ceiling on its faster thread count (one thread can win on a loaded machine).
-            t_ceil = min(_best(lambda: ceiling(exp, count, t), repeats) for t in (0, 1))  # noqa: B023
-            t_est = _best(lambda: estimate_models(exp, f), repeats)  # noqa: B023
+            t_ceil = min(best_time(lambda: ceiling(exp, count, t), repeats) for t in (0, 1))  # noqa: B023
+            t_est = best_time(lambda: estimate_models(exp, f), repeats)  # noqa: B023
             print(f"batched_{name}_n{count}_exp_per_s: {count / t_batch:.1f}")
             print(f"ceiling_{name}_n{count}_exp_per_s: {count / t_ceil:.1f}")
             print(f"estimate_models_{name}_n{count}_exp_per_s: {count / t_est:.1f}")
