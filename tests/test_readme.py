@@ -49,6 +49,21 @@ SLOW = {
     "python -m search.bench --strategies bisection grid cmaes random --envs OscId-ur5e OscId-iiwa14"
     " --budget 100 --seeds 3 --workers 2",
     "oscid bench --strategies response-fit response-fit-friction secant --envs OscId-1dof OscId-3dof",
+    "python -m search.bench --strategies response-fit least-squares --envs OscId-ur5e OscId-iiwa14"
+    " --seeds 3 --budget 12",
+    "python benchmarks/arm_curves.py --seeds 3 --budget 30",
+    "python benchmarks/arm_third_party.py",
+    "python -m baselines.searcher_train --env OscIdSearch-1dof --session-length 12 --experiments 100000 --rounds 8"
+    " --step-quantile 0.2 --seed 0 --out baselines/searchers/oscidsearch_1dof.npz",
+    "python -m baselines.searcher_train --env OscIdSearch-3dof --session-length 30 --experiments 100000 --rounds 5"
+    " --step-quantile 0.05 --standoff 1e-4 --reference last-standing --seed 0"
+    " --out baselines/searchers/oscidsearch_3dof.npz",
+    "python -m baselines.learn_to_search evaluate --env OscIdSearch-1dof --session-length 12 --eval-robots 30"
+    " --eval-seed-base 1000000 --json out.json",
+    "python -m baselines.learn_to_search evaluate --env OscIdSearch-3dof --session-length 30 --eval-robots 30"
+    " --eval-seed-base 1000000 --engine compiled --json out.json",
+    "python -m baselines.learn_to_search curves --out docs/searcher_training.png --json"
+    " docs/searchers/eval_1dof_1000000.json docs/searchers/eval_3dof_compiled_1000000.json",
     "pip install -e .",
     'pip install -c constraints.txt -e ".[rl,ls]"',
     'pip install -c constraints.txt -e ".[all]"',
