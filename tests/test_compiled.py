@@ -89,7 +89,10 @@ def compare(exp: Experiment, f: np.ndarray, *, pushes=None, seeds=None) -> tuple
     return len(got), knives, still
 
 
-@pytest.mark.parametrize("n", [1, 2, 3, 4, 5, 6, 7])  # 1 .. 6: the generated kernels; 7: the generic one
+# 1 .. 6: the generated kernels; 7: the generic one. n = 4 .. 7 compile a kernel each (8-12 s on an empty numba
+# cache), so they run under -m slow, keeping the default suite under 3 minutes on a fresh 2-core machine; the
+# generic kernel is also checked to the bit against the generated ones below, by default.
+@pytest.mark.parametrize("n", [1, 2, 3, *(pytest.param(n, marks=pytest.mark.slow) for n in (4, 5, 6, 7))])
 def test_agrees_on_random_robots_and_factors(n: int) -> None:
     rng = np.random.default_rng(100 + n)
     exp = Experiment(random_robot(rng, n), ExperimentConfig(steps=700))
