@@ -157,6 +157,7 @@ def main() -> None:
     for n in (1, 2, 3, 6):
         exp = Experiment(ChainParams.make(n))
         f_c, f_m = factors_for(n, 1024), factors_for(n, 64 if args.quick else 256)
+        compiled.run_batch(exp, f_c[:1])  # the kernel is compiled (or loaded) once per n: not part of the timing
         t_c = best_time(lambda: compiled.run_batch(exp, f_c), repeats)  # noqa: B023
         t_m = best_time(lambda: exp.run_batch(f_m), repeats)  # noqa: B023
         print(f"links_compiled_{n}dof_n1024_exp_per_s: {1024 / t_c:.1f}")
