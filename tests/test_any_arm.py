@@ -261,6 +261,7 @@ def test_a_micro_gram_body_is_not_identifiable_on_the_experiments_resolution(tmp
     assert arm.identifiable.tolist() == [False, True, True, False]
 
 
+@pytest.mark.slow  # 7 s; the env test below keeps stand at 1.0 / fall at 0.99 in the default run
 def test_the_test_arm_stands_at_1_falls_at_0_99_and_grows_at_1_01(arm_path: Path) -> None:
     exp = ArmExperiment(load_mjcf(arm_path, lock=FINGERS), ExperimentConfig(steps=3000))
     one, up, down = exp.run_batch(np.array([[1.0] * 3, [1.01] * 3, [0.99] * 3]))

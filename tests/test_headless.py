@@ -34,6 +34,7 @@ def plain_python(code: str, *, timeout: float = 300) -> subprocess.CompletedProc
     )
 
 
+@pytest.mark.slow  # 13 s; keeps the default suite under 3 minutes on a fresh 2-core clone (195 s with it)
 def test_plain_shell_passes_check_env_on_every_id_and_renders_a_scene() -> None:
     proc = plain_python(
         """

@@ -46,6 +46,7 @@ def test_unit_action_maps_onto_the_factor_box_and_back() -> None:
             wrapper.action(bad)
 
 
+@pytest.mark.slow  # 7 s; PPO itself stays in the default run (test_contracts' rl-ppo, test_rl's smoke tests)
 def test_ppo_with_default_settings_improves_over_its_first_policy() -> None:
     """PPO("MlpPolicy", gym.make("OscIdUnit-1dof")), seeded, with only a shorter rollout (64 instead of 2048)
     so that 1024 experiments make 16 updates. The policy's expected reward (common random numbers: the
