@@ -30,15 +30,32 @@ round-off). The fit (`solve`), on the stacked R of all blocks:
    steps 2-3 did not use.
 
 The rows may be low-pass filtered first (`RowBuilder.record_rows`), which
-keeps exact rows exact. Under sensor and actuator noise this estimator is
-not yet good on 3D arms: bodies whose gravity Jacobians are nearly
-proportional (the UR5e's forearm and wrist_1) are separated only by effects
-far below the noise (see the README's arm section for the measured errors).
+keeps exact rows exact.
 
-The uncertainty is a grouped jackknife: the fit repeated with each of
-`GROUPS` groups of consecutive time blocks left out; the spread of the
-leave-one-out estimates (times (G - 1) / G) is the variance. It reads the
-noise from the data itself; no noise level is given.
+Under noise. Step 4 is a total-least-squares criterion: it treats every
+column as equally noisy, while the noise sits in the plant's columns (the
+accelerations from differenced rate readings, the angle noise in the
+gravity terms) and the actuator noise enters through the accelerations;
+its estimate is biased, and its jackknife spread is often inf (the
+refinement at the box's edge). So when the rows do not fit to round-off
+(the misfit sigma_min / sigma_max of step 4 above `NOISE_MISFIT`; 4e-16
+noiseless on both shipped arms, 1e-6 at `--noise 1e-4`), step 4 is run
+again, from its total-least-squares result, on the instrumented rows
+(two-stage least squares): the instrument of each filtered row is the row
+of the same experiment `lag` steps earlier (`RowBuilder.lag`: beyond the
+filter's span), whose readings and whose torque noise are independent of
+the noise in the row, so its correlation with the row's error is zero in
+expectation and the criterion is consistent. What is kept of it is two
+(p, p) sums per jackknife group, Z^T X and Z^T Z (bounded memory). The
+sums are squared, so this path is for noisy rows only (noiseless, the
+total-least-squares path is exact and unchanged).
+
+What the data can tell at these amplitudes: the joints move by 5e-3 to
+0.3 rad, so the rows see each body's gravity stiffness about q* and the
+mass matrix there, little else; on the UR5e the forearm and wrist_1 load
+the shoulder and the elbow almost alike (wrist_1's own joint carries the
+wrist bodies' load mostly), and their split is what the noise blurs most
+(the README's arm section gives the measured errors).
 """
 
 from __future__ import annotations
@@ -56,6 +73,11 @@ RTOL = 1e-11
 GROUPS = 6
 #: Steps per compressed block.
 BLOCK = 250
+#: Above this misfit (sigma_min / sigma_max of the structured rows at the estimate) the rows carry noise,
+#: and the estimate is refined on the instrumented rows.
+NOISE_MISFIT = 1e-10
+#: Instrument directions with Z^T Z eigenvalues below this fraction of the largest are left out.
+ZTOL = 1e-14
 
 
 @dataclass(frozen=True)
@@ -92,18 +114,35 @@ class Pool:
         self.block = block
         self.total = np.zeros((0, p))
         self.groups = [np.zeros((0, p)) for _ in range(groups)]
+        self.cross = np.zeros((groups, p, p))  # per group: Z^T X of the lagged instruments
+        self.inst = np.zeros((groups, p, p))  # per group: Z^T Z
         self.blocks = 0
         self.rows = 0
 
-    def add(self, rows: np.ndarray) -> None:
-        """Add one experiment's rows (T, n, p)."""
+    def add(self, rows: np.ndarray, lag: int | None = None) -> None:
+        """Add one experiment's rows (T, n, p); with `lag`, the instrumental-variables sums too.
+
+        The instrument of row k is row k - lag of the same experiment
+        (`search.response.arm_rows.RowBuilder.lag`: beyond the filter's span,
+        so its readings and the torque noise before it are independent of
+        the noise in row k); rows k < lag have none.
+        """
         rows = np.asarray(rows, dtype=float)
         if rows.ndim != 3 or rows.shape[-1] != self.p:
             raise ValueError(f"rows must have shape (T, n, {self.p}), got {rows.shape}")
+        if lag is not None and (int(lag) != lag or lag < 1):
+            raise ValueError(f"lag must be a positive integer, got {lag!r}")
         fresh: list[list[np.ndarray]] = [[] for _ in range(len(self.groups))]
         for start in range(0, len(rows), self.block):
-            chunk = rows[start : start + self.block].reshape(-1, self.p)
-            fresh[self.blocks % len(self.groups)].append(chunk)
+            g = self.blocks % len(self.groups)
+            stop = min(start + self.block, len(rows))
+            chunk = rows[start:stop].reshape(-1, self.p)
+            fresh[g].append(chunk)
+            lo = max(start, int(lag or 0))
+            if lag is not None and lo < stop:
+                x, z = rows[lo:stop].reshape(-1, self.p), rows[lo - lag : stop - lag].reshape(-1, self.p)
+                self.cross[g] += z.T @ x
+                self.inst[g] += z.T @ z
             self.blocks += 1
             self.rows += len(chunk)
         for i, new in enumerate(fresh):
@@ -173,14 +212,17 @@ def _unpack(w: np.ndarray, seen: list[np.ndarray], n: int) -> np.ndarray:
 
 def _refine(
     r: np.ndarray, n: int, tol: float, theta: np.ndarray, ident: np.ndarray, box: tuple[np.ndarray, np.ndarray]
-) -> np.ndarray:
+) -> tuple[np.ndarray, float]:
     """theta minimising the smallest singular value of the rows with pi_b = theta_b psi_b imposed (step 4).
 
     With the unseen parts of pi (and the armature) projected out, the rows
     are M(theta) w = sum_b (theta_b A_b + B_b) w_b in the seen nominal w;
     J(theta) = sigma_min(M)^2 is zero at the truth without noise and its
     gradient is 2 sigma u^T A_b w_b (u, w the singular vectors). L-BFGS-B
-    from the linear estimate, over the identified bodies, within `box`.
+    from `theta`, over the identified bodies, within `box`. Also returns
+    the misfit sigma_min / sigma_max of M at the result (round-off without
+    noise). `r` is the stacked R (total least squares) or the whitened
+    instrumental-variables matrix (`_instrumented`): the same algebra.
     """
     from scipy.optimize import minimize
 
@@ -197,10 +239,14 @@ def _refine(
     edges = np.cumsum([0] + [m.shape[1] for m in seen])
     full = np.where(ident, theta, 1.0)
 
-    def value_grad(t: np.ndarray) -> tuple[float, np.ndarray]:
+    def svd(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         th = full.copy()
         th[idx] = t
         u, sv, vt = np.linalg.svd(np.hstack([th[b] * a[b] + c[b] for b in range(n)]), full_matrices=False)
+        return u, sv, vt
+
+    def value_grad(t: np.ndarray) -> tuple[float, np.ndarray]:
+        u, sv, vt = svd(t)
         sig, left, right = sv[-1], u[:, -1], vt[-1]
         grad = np.array([2 * sig * left @ (a[b] @ right[edges[b] : edges[b + 1]]) for b in idx])
         return float(sig * sig), grad
@@ -218,17 +264,44 @@ def _refine(
     )
     refined = theta.copy()
     refined[idx] = out.x
-    return refined
+    sv = svd(out.x)[1]
+    return refined, float(sv[-1] / sv[0]) if sv[0] > 0 else 0.0
 
 
 def _estimate(
     r: np.ndarray, n: int, tol: float, box: tuple[np.ndarray, np.ndarray]
-) -> tuple[np.ndarray, np.ndarray, float]:
-    """Steps 1-4 on one stacked R: theta (NaN where unidentified), the identified mask, the gap."""
+) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """Steps 1-4 on one stacked R: theta (NaN where unidentified), the identified mask, the gap, the misfit."""
     theta, ident, gap = _point(r, n, tol)
+    misfit = 0.0
     if ident.any():
-        theta = np.where(ident, _refine(r, n, tol, theta, ident, box), np.nan)
-    return theta, ident, gap
+        refined, misfit = _refine(r, n, tol, theta, ident, box)
+        theta = np.where(ident, refined, np.nan)
+    return theta, ident, gap, misfit
+
+
+def _instrumented(cross: np.ndarray, inst: np.ndarray) -> np.ndarray:
+    """The whitened instrumental-variables matrix (Z^T Z)^(-1/2) Z^T X on the instruments' seen directions.
+
+    |A x|^2 is the power of the rows' projection on the instruments (two-stage least squares).
+    """
+    ev, vec = np.linalg.eigh(inst)
+    keep = ev > ZTOL * max(float(ev[-1]), 0.0)
+    return np.asarray((vec[:, keep] / np.sqrt(ev[keep])).T @ cross)
+
+
+def _iv(
+    cross: np.ndarray,
+    inst: np.ndarray,
+    n: int,
+    theta: np.ndarray,
+    ident: np.ndarray,
+    box: tuple[np.ndarray, np.ndarray],
+) -> np.ndarray:
+    """Step 4 on the instrumented rows from `theta`: theta (NaN where unidentified)."""
+    a = _instrumented(cross, inst)
+    tol = RTOL * float(np.max(np.linalg.norm(a, axis=0)))
+    return np.where(ident, _refine(a, n, tol, theta, ident, box)[0], np.nan)
 
 
 def solve(
@@ -248,14 +321,24 @@ def solve(
     bounds = (np.zeros(n), np.full(n, np.inf)) if box is None else (np.asarray(box[0]), np.asarray(box[1]))
     r = pool.total
     tol = RTOL * float(np.max(np.linalg.norm(r, axis=0)))
-    theta, ident, gap = _estimate(r, n, tol, bounds)
+    theta, ident, gap, misfit = _estimate(r, n, tol, bounds)
     if mask is not None:
         ident &= np.asarray(mask, dtype=bool)
+    live = [i for i in range(len(pool.groups)) if np.any(pool.inst[i])]
+    loo = None
+    if ident.any() and misfit > NOISE_MISFIT and len(live) >= 2:  # noise: refine on the instrumented rows
+        cross, inst = pool.cross.sum(axis=0), pool.inst.sum(axis=0)
+        theta = _iv(cross, inst, n, theta, ident, bounds)
+        loo = np.array([_iv(cross - pool.cross[i], inst - pool.inst[i], n, theta, ident, bounds) for i in live])
+    elif ident.any():
+        parts = [g for g in pool.groups if len(g)]
+        if len(parts) >= 2:
+            loo = np.array(
+                [_estimate(_stack(parts[:i] + parts[i + 1 :]), n, tol, bounds)[0] for i in range(len(parts))]
+            )
     std = np.full(n, np.inf)
-    parts = [g for g in pool.groups if len(g)]
-    if len(parts) >= 2 and ident.any():
-        g = len(parts)
-        loo = np.array([_estimate(_stack(parts[:i] + parts[i + 1 :]), n, tol, bounds)[0] for i in range(g)])
+    if loo is not None:
+        g = len(loo)
         spread = np.sqrt((g - 1) / g * np.sum((loo - loo.mean(axis=0)) ** 2, axis=0))
         # a factor held at the box's edge by the refinement has no honest spread: report it unknown
         edge = np.isclose(theta, bounds[0], rtol=0, atol=1e-9) | np.isclose(theta, bounds[1], rtol=0, atol=1e-9)

@@ -225,17 +225,32 @@ class RowBuilder:
         """
         from scipy.signal import oaconvolve
 
-        from search.response.estimator import hann_kernel, kernel_length
-
         q = np.asarray(qpos, dtype=float) + self.kin.pose
         v = np.asarray(qvel, dtype=float)
         a = (v[1:] - v[:-1]) / self.kin.timestep
         rows = self.rows(factors, q[:-1], v[:-1], a, q[:-1], v[:-1])
-        if not filtered:
-            return rows
-        # kernel_length reads absolute angles of a planar chain (cumulative sums): give it differences
-        # whose cumulative sums are these joint angles.
-        kern = hann_kernel(kernel_length(np.diff(np.asarray(qpos, float), axis=1, prepend=0.0), self.kin.timestep))
-        if len(kern) == 1 or len(kern) > len(rows):
+        kern = self._kernel(qpos) if filtered else np.ones(1)
+        if len(kern) == 1:
             return rows
         return np.asarray(oaconvolve(rows, kern[:, None, None], mode="valid", axes=0))
+
+    def lag(self, qpos: np.ndarray) -> int:
+        """The lag of the instruments of `record_rows(..., filtered=True)`: the filter's span plus one step.
+
+        Filtered row k combines raw rows k .. k + L - 1, which read steps
+        k .. k + L and the torque noise of steps k .. k + L - 1; row k - L - 1
+        reads steps up to k - 1, and the plant's state there was moved by
+        readings and torque noise before step k only. So the noise in row k
+        is independent of row k - lag (its instrument).
+        """
+        return len(self._kernel(qpos)) + 1
+
+    def _kernel(self, qpos: np.ndarray) -> np.ndarray:
+        """The low-pass kernel `record_rows` applies to a recording of `qpos` (ones(1): none)."""
+        from search.response.estimator import hann_kernel, kernel_length
+
+        q = np.asarray(qpos, dtype=float)
+        # kernel_length reads absolute angles of a planar chain (cumulative sums): give it differences
+        # whose cumulative sums are these joint angles.
+        kern = hann_kernel(kernel_length(np.diff(q, axis=1, prepend=0.0), self.kin.timestep))
+        return np.ones(1) if len(kern) > len(q) - 1 else kern

@@ -151,7 +151,8 @@ class ArmResponseFit(Strategy):
             if r.qpos is None or r.qvel is None:
                 raise ValueError("response-fit needs qpos and qvel readings; run the objective with record=True")
             if len(r.qpos) >= 3:
-                self._pool.add(self._builder.record_rows(np.asarray(x, dtype=float), r.qpos, r.qvel, filtered=True))
+                rows = self._builder.record_rows(np.asarray(x, dtype=float), r.qpos, r.qvel, filtered=True)
+                self._pool.add(rows, lag=self._builder.lag(r.qpos))
             if f:
                 self.margin *= 2.0
             self.estimates.append(self._fit_arm())
