@@ -145,6 +145,23 @@ def test_response_fit_finds_a_shifted_optimum_on_an_arm(name: str) -> None:
     assert np.all(np.isnan(result.best_factors[~seen])) and np.all(np.isinf(result.uncertainty[~seen]))
 
 
+def test_instruments_lie_beyond_the_filter_and_bad_lags_are_refused() -> None:
+    """The instruments' lag is the filter's span plus one step (rows whose noise is independent); lag 0 is refused."""
+    from search.response.arm_fit import Pool
+    from search.response.estimator import hann_kernel, kernel_length
+
+    exp = arm_experiment("ur5e", 100)
+    builder = RowBuilder(kinematics_of(exp.model, exp.arm.body_ids, exp.arm.pose.qpos))
+    t = np.arange(2001) / 60.0
+    qpos = 0.01 * np.sin(np.outer(t, np.linspace(0.5, 2.0, 6)))
+    span = len(hann_kernel(kernel_length(np.diff(qpos, axis=1, prepend=0.0), 1 / 60.0)))
+    assert span > 1 and builder.lag(qpos) == span + 1
+    assert builder.lag(qpos[:3]) == 2  # too short to filter: raw rows read two steps each
+    pool = Pool(21 * 6)
+    with pytest.raises(ValueError, match="lag must be a positive integer, got 0"):
+        pool.add(np.zeros((10, 6, 126)), lag=0)
+
+
 def test_arm_response_fit_refusals(monkeypatch: pytest.MonkeyPatch) -> None:
     space = arm_experiment("ur5e", 100).space
     box = {"space": space, "low": np.full(6, 0.7), "high": np.full(6, 1.9), "budget": 5}

@@ -326,10 +326,12 @@ def solve(
         ident &= np.asarray(mask, dtype=bool)
     live = [i for i in range(len(pool.groups)) if np.any(pool.inst[i])]
     loo = None
-    if ident.any() and misfit > NOISE_MISFIT and len(live) >= 2:  # noise: refine on the instrumented rows
+    noisy = misfit > NOISE_MISFIT
+    if ident.any() and noisy and len(live) >= 2:  # noise: refine on the instrumented rows
         cross, inst = pool.cross.sum(axis=0), pool.inst.sum(axis=0)
-        theta = _iv(cross, inst, n, theta, ident, bounds)
-        loo = np.array([_iv(cross - pool.cross[i], inst - pool.inst[i], n, theta, ident, bounds) for i in live])
+        start, theta = theta, _iv(cross, inst, n, theta, ident, bounds)
+        # each leave-one-out fit from the same start as the full one: the spread includes where the refinement goes
+        loo = np.array([_iv(cross - pool.cross[i], inst - pool.inst[i], n, start, ident, bounds) for i in live])
     elif ident.any():
         parts = [g for g in pool.groups if len(g)]
         if len(parts) >= 2:
@@ -342,5 +344,9 @@ def solve(
         spread = np.sqrt((g - 1) / g * np.sum((loo - loo.mean(axis=0)) ** 2, axis=0))
         # a factor held at the box's edge by the refinement has no honest spread: report it unknown
         edge = np.isclose(theta, bounds[0], rtol=0, atol=1e-9) | np.isclose(theta, bounds[1], rtol=0, atol=1e-9)
+        if noisy and np.any(edge & ident):
+            # under noise the bodies' factors are coupled (nearly proportional gravity Jacobians): with one held at
+            # the edge the others sit at a constrained minimum, whose spread does not cover their error either
+            edge = ident.copy()
         std = np.where(ident & np.all(np.isfinite(loo), axis=0) & ~edge, spread, np.inf)
     return ArmEstimate(np.where(ident, theta, np.nan), std, ident, gap)
