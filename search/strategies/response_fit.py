@@ -6,17 +6,12 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from search.base import Evaluation, Readings, SearchResult, Strategy
+from search.base import Evaluation, Readings, SearchResult
 from search.response.estimator import METHODS, Estimate, Kinematics, accumulate, new_moments, solve
+from search.strategies.response_design import ResponseDesign
 
 
-def _positive(name: str, value: Any) -> float:
-    if not (isinstance(value, (int, float)) and not isinstance(value, bool) and 0 < value < np.inf):
-        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
-    return float(value)
-
-
-class ResponseFit(Strategy):
+class ResponseFit(ResponseDesign):
     """Fit the closed-loop equations to the recorded readings of all experiments so far.
 
     It sees the readings (joint angles and rates as the sensors saw them, up
@@ -54,19 +49,17 @@ class ResponseFit(Strategy):
 
     Args:
         method: estimator, one of `search.response.estimator.METHODS`.
-        margin: the smallest distance kept above the estimated cliff.
-        sigmas: standard deviations added to the margin.
-        first_step: step of the second experiment, as a fraction of the box.
-        max_step: most of the way from the last design to the target in one move.
-        gtol, ctol: early-stop tolerances on the gravity and Coriolis std.
+        gtol: early-stop tolerance on the gravity factors' std.
+        margin, sigmas, first_step, max_step, ctol: as for
+            `search.strategies.response_design.ResponseDesign`.
         friction: also fit unknown viscous and Coulomb joint friction of the
             plant (`search.response.estimator.experiment_rows`).
-        kinematics: the known kinematics; None to take `objective.kinematics`
-            in `optimize`.
+        kinematics: the known kinematics (`search.response.estimator.Kinematics`);
+            None to take `objective.kinematics` in `optimize`.
         **kwargs: as for `Strategy`.
     """
 
-    wants_records: ClassVar[bool] = True
+    kinematics_type: ClassVar[type] = Kinematics
 
     def __new__(cls, **kwargs: Any) -> Any:
         """A serial arm's space (`space.chain` None) gets `search.strategies.response_fit_arm.ArmResponseFit`."""
@@ -78,41 +71,14 @@ class ResponseFit(Strategy):
 
         return ArmResponseFit(**kwargs)  # not a ResponseFit: Python does not initialise it again
 
-    def __init__(
-        self,
-        *,
-        method: str = "iv",
-        margin: float = 0.01,
-        sigmas: float = 4.0,
-        first_step: float = 0.15,
-        max_step: float = 0.7,
-        gtol: float = 1e-10,
-        ctol: float = 1e-7,
-        friction: bool = False,
-        kinematics: Kinematics | None = None,
-        **kwargs: Any,
-    ) -> None:
-        super().__init__(**kwargs)
+    def __init__(self, *, method: str = "iv", gtol: float = 1e-10, **kwargs: Any) -> None:
+        super().__init__(gtol=gtol, **kwargs)
         if self.space.chain is None:
             raise ValueError("response-fit needs a planar chain (space.chain), got a general arm")
         self.n_links = self.space.chain
         if method not in METHODS:
             raise ValueError(f"unknown method {method!r}; choose one of {list(METHODS)}")
         self.method = method
-        self.margin = _positive("margin", margin)
-        self.sigmas = _positive("sigmas", sigmas)
-        self.first_step = _positive("first_step", first_step)
-        if self.first_step >= 1:
-            raise ValueError(f"first_step must be below 1 (a fraction of the box), got {first_step!r}")
-        self.max_step = _positive("max_step", max_step)
-        if self.max_step > 1:
-            raise ValueError(f"max_step must be at most 1, got {max_step!r}")
-        self.gtol = _positive("gtol", gtol)
-        self.ctol = _positive("ctol", ctol)
-        if not isinstance(friction, bool):
-            raise ValueError(f"friction must be True or False, got {friction!r}")
-        self.friction = friction
-        self.kinematics = kinematics
         self._factors: list[np.ndarray] = []  # of every experiment told
         self._pool = new_moments(self.n_links)  # the fit's pooled sums: no recording is kept
         self.estimates: list[Estimate | None] = []  # after each experiment
@@ -156,9 +122,7 @@ class ResponseFit(Strategy):
                 x[:n] = np.where(target < prev, prev - self.max_step * (prev - target), target)
                 # Never back into a region that fell (under actuator noise a stiff-enough arm still
                 # random-walks out of the window): stay `margin` above the highest design that fell.
-                fell = [e.factors[:n] for e in self.history if e.fell]
-                if fell:
-                    x[:n] = np.maximum(x[:n], np.max(fell, axis=0) + self.margin)
+                x[:n] = self._above_falls(x[:n])
             x[:n] = np.clip(x[:n], self.low[:n], self.high[:n])
         self._design = x.copy()
         return x[None, :]
@@ -166,14 +130,8 @@ class ResponseFit(Strategy):
     def _update(
         self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray, records: list[Readings] | None
     ) -> None:
-        if records is None:
-            raise ValueError("response-fit needs the recorded readings of its experiments (records=...)")
-        if self.kinematics is None:
-            raise ValueError("response-fit needs the kinematics (link lengths, timestep, gravity)")
-        for x, r, f in zip(np.atleast_2d(factors), records, np.atleast_1d(fell), strict=True):
-            if r.qpos is None or r.qvel is None:
-                raise ValueError("response-fit needs qpos and qvel readings; run the objective with record=True")
-            rec = Readings(np.array(x, dtype=float), np.asarray(r.qpos), np.asarray(r.qvel))
+        for x, r, f in self._recorded(factors, fell, records):
+            rec = Readings(x, np.asarray(r.qpos), np.asarray(r.qvel))
             self._factors.append(rec.factors)
             accumulate(self._pool, rec, self.kinematics, method=self.method)
             if f:

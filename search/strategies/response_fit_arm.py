@@ -11,13 +11,13 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from osc_env.core.checks import check_real
-from search.base import Evaluation, Readings, SearchResult, Strategy
+from search.base import Evaluation, Readings, SearchResult
 from search.response.arm_fit import ArmEstimate, Pool, solve
 from search.response.arm_rows import MISSING_PIN, ArmKinematics, RowBuilder, kinematics_of
+from search.strategies.response_design import ResponseDesign
 
 
-class ArmResponseFit(Strategy):
+class ArmResponseFit(ResponseDesign):
     """Fit the arm's closed-loop rows to the recorded readings of all experiments so far.
 
     It sees the readings (joint angles and rates, up to a fall) of its own
@@ -46,48 +46,27 @@ class ArmResponseFit(Strategy):
 
     Args:
         method: "naive" (exact rows from the rate readings; the only one for now).
-        margin, sigmas, first_step, max_step: as for `ResponseFit`.
+        margin, sigmas, first_step, max_step: as for
+            `search.strategies.response_design.ResponseDesign`.
         gtol: early-stop tolerance on the identified factors' std.
-        ctol, friction: `ResponseFit`'s options; arms have no Coriolis
-            factors, and friction is refused.
+        ctol, friction: `ResponseFit`'s options, checked alike; arms have no
+            Coriolis factors, and friction=True is refused.
         kinematics: an `ArmKinematics`; None to read it from the objective's experiment.
         **kwargs: as for `Strategy`.
     """
 
     name = "response-fit"  # the registry's name: the arm variant `ResponseFit` hands an arm's space to
 
-    wants_records: ClassVar[bool] = True
+    kinematics_type: ClassVar[type] = ArmKinematics
 
-    def __init__(
-        self,
-        *,
-        method: str = "naive",
-        margin: float = 0.01,
-        sigmas: float = 4.0,
-        first_step: float = 0.15,
-        max_step: float = 0.7,
-        gtol: float = 1e-7,
-        ctol: float = 1e-7,
-        friction: bool = False,
-        kinematics: ArmKinematics | None = None,
-        **kwargs: Any,
-    ) -> None:
+    def __init__(self, *, method: str = "naive", **kwargs: Any) -> None:
         super().__init__(**kwargs)
         if importlib.util.find_spec("pinocchio") is None:
             raise ValueError(MISSING_PIN)
         if method != "naive":
             raise ValueError(f"response-fit on arms supports method='naive' only, got {method!r}")
-        if friction is not False:
-            raise ValueError(f"response-fit on arms does not fit joint friction, got friction={friction!r}")
-        self.margin = check_real("margin", margin, low=0, low_open=True)
-        self.sigmas = check_real("sigmas", sigmas, low=0, low_open=True)
-        self.first_step = check_real("first_step", first_step, low=0, high=1, low_open=True, high_open=True)
-        self.max_step = check_real("max_step", max_step, low=0, high=1, low_open=True)
-        self.gtol = check_real("gtol", gtol, low=0, low_open=True)
-        del ctol  # arms have no Coriolis factors
-        if kinematics is not None and not isinstance(kinematics, ArmKinematics):
-            raise ValueError(f"kinematics of an arm must be an ArmKinematics, got {kinematics!r}")
-        self.kinematics = kinematics
+        if self.friction:
+            raise ValueError("response-fit on arms does not fit joint friction, got friction=True")
         self.seen = np.array(self.space.gravity, dtype=bool)
         self._builder: RowBuilder | None = None
         self._pool: Pool | None = None
