@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -13,14 +13,13 @@ from osc_env.arm.build import load_arm_params, make_arm_model
 from osc_env.arm.experiment import ArmExperiment
 from osc_env.arm.view import ArmView, camera_id
 from osc_env.core.checks import as_real_array, check_choice, check_real
-from osc_env.core.scoring import DEFAULT_FALL_PENALTY
-from osc_env.envs.base import DEFAULTS, OscIdBaseEnv
+from osc_env.envs.base import OscIdBaseEnv, with_shared_options
 from osc_env.plant.result import ExperimentResult
 
 __all__ = ["OscIdArmEnv"]
 
 
-class OscIdArmEnv(OscIdBaseEnv):
+class OscIdArmEnv(OscIdBaseEnv[ArmExperiment]):
     """Identify a serial arm's per-body mass factors by minimising its natural oscillation.
 
     ## Description
@@ -163,6 +162,7 @@ class OscIdArmEnv(OscIdBaseEnv):
       record, noise, delay, torque limit and randomised arms as the chain's.
     """
 
+    @with_shared_options
     def __init__(
         self,
         model: str | Path | None = None,
@@ -176,27 +176,9 @@ class OscIdArmEnv(OscIdBaseEnv):
         assets: str | Path | None = None,
         camera: str | None = None,
         armature: float | None = None,
-        timestep: float = DEFAULTS.timestep,
-        steps: int = DEFAULTS.steps,
-        integrator: str = DEFAULTS.integrator,
-        fall_window: float = DEFAULTS.fall_window,
-        fall_penalty: float = DEFAULT_FALL_PENALTY,
-        damping: float = DEFAULTS.damping,
-        frictionloss: float = DEFAULTS.frictionloss,
-        torque_limit: float | None = DEFAULTS.torque_limit,
-        angle_noise: float = DEFAULTS.angle_noise,
-        rate_noise: float = DEFAULTS.rate_noise,
-        torque_noise: float = DEFAULTS.torque_noise,
-        delay: int = DEFAULTS.delay,
-        hysteresis: float = DEFAULTS.hysteresis,
-        engine: str = DEFAULTS.engine,
-        randomize: float = 0.0,
-        record: bool = False,
-        render_mode: str | None = None,
-        width: int = 480,
-        height: int = 480,
+        shared: Mapping[str, Any],
     ) -> None:
-        self._setup(locals())
+        self._setup(shared)
         if (model is None) == (arm is None):
             raise ValueError("give exactly one of model (MJCF path or text) and arm (a shipped arm or JSON path)")
         check_choice("joint_limits", joint_limits, ("refuse", "disable"))
@@ -211,7 +193,9 @@ class OscIdArmEnv(OscIdBaseEnv):
                 q_pose, q_start = params.get("upright_pose"), params.get("upright_start")
             if armature is not None:
                 armature = check_real("armature", armature, low=0.0, unit=" kg m^2 (or None)")
-            model = make_arm_model(params, timestep=timestep, integrator=integrator, armature=armature)
+            model = make_arm_model(
+                params, timestep=self.config.timestep, integrator=self.config.integrator, armature=armature
+            )
             self.arm_name = str(params.get("name", arm))
         else:
             if armature is not None:
@@ -233,13 +217,6 @@ class OscIdArmEnv(OscIdBaseEnv):
         self._view: tuple[ArmExperiment, ArmView] | None = None
         self._set_plant(self.nominal)
         self._make_spaces()
-
-    @property
-    def experiment(self) -> ArmExperiment:
-        """The experiment of the current true arm (`OscIdBaseEnv.experiment`)."""
-        exp = self._experiment
-        assert isinstance(exp, ArmExperiment)
-        return exp
 
     @property
     def identifiable(self) -> np.ndarray:

@@ -9,8 +9,9 @@ which draws the randomised truth and every experiment's noise seed),
 (`render_mode="human"` refused in one line) and the memory bound of
 `record=True`. A subclass builds its plant (an
 `osc_env.plant.protocol.PlantExperiment`), draws a randomised one, and adds
-its own info keys; each has its own explicit signature, so an unknown option
-is a TypeError.
+its own info keys. Each env's signature is explicit: its own options, then
+the shared ones (`SHARED_OPTIONS`, added by `with_shared_options`), so an
+unknown option is a TypeError.
 """
 
 from __future__ import annotations
@@ -18,9 +19,11 @@ from __future__ import annotations
 import abc
 import atexit
 import dataclasses
+import functools
+import inspect
 import weakref
-from collections.abc import Mapping
-from typing import Any
+from collections.abc import Callable, Mapping
+from typing import Any, Generic, TypeVar
 
 import gymnasium as gym
 import mujoco
@@ -29,12 +32,12 @@ from gymnasium import spaces
 
 from osc_env.core import gl as _gl
 from osc_env.core.checks import as_real_array, check_int, show
-from osc_env.core.scoring import check_fall_penalty, max_gravity_error, reward
+from osc_env.core.scoring import DEFAULT_FALL_PENALTY, check_fall_penalty, max_gravity_error, reward
 from osc_env.plant.config import ExperimentConfig
 from osc_env.plant.protocol import FACTOR_HIGH, FACTOR_LOW, PlantExperiment, check_randomize, check_record
 from osc_env.plant.result import ExperimentResult
 
-#: The one place of the experiment options' defaults (the envs' signatures read them).
+#: The experiment options' defaults (`ExperimentConfig`'s, which the envs' signatures show).
 DEFAULTS = ExperimentConfig()
 #: The largest frame side (pixels): the models' offscreen buffers are 1024 x 1024.
 MAX_FRAME = 1024
@@ -48,6 +51,58 @@ _RENDERERS: weakref.WeakSet[mujoco.Renderer] = weakref.WeakSet()
 def _close_renderers() -> None:
     for renderer in list(_RENDERERS):
         renderer.close()
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvOptions:
+    """The options every OscId env takes besides the experiment's (`ExperimentConfig`), with their defaults.
+
+    Declarations only: `OscIdBaseEnv._setup` checks them.
+    """
+
+    fall_penalty: float = DEFAULT_FALL_PENALTY
+    randomize: float = 0.0
+    record: bool = False
+    render_mode: str | None = None
+    width: int = 480
+    height: int = 480
+
+
+#: The options every env takes after its own, in signature order: the experiment's, then the env's.
+SHARED_OPTIONS = (*dataclasses.fields(ExperimentConfig), *dataclasses.fields(EnvOptions))
+
+
+def with_shared_options(init: Callable[..., None]) -> Callable[..., None]:
+    """An env's `__init__` from `init(self, <its own options>, *, shared)`: its own options, then every shared one.
+
+    The signature is explicit: `inspect.signature(cls)` lists the env's own
+    options and then each of `SHARED_OPTIONS`, keyword-only with its
+    default. A call is bound to that signature as Python binds any call, so
+    an unknown, repeated or missing option is Python's TypeError naming it;
+    `init` gets the shared options as one mapping, by name (`_setup` reads it).
+    """
+    own = list(inspect.signature(init).parameters.values())
+    if own[-1].name != "shared" or own[-1].kind is not inspect.Parameter.KEYWORD_ONLY:
+        raise TypeError(f"{init.__qualname__} must end with a keyword-only parameter `shared`")
+    names = [f.name for f in SHARED_OPTIONS]
+    shared = [
+        inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=f.default, annotation=f.type)
+        for f in SHARED_OPTIONS
+    ]
+    signature = inspect.Signature([*own[:-1], *shared], return_annotation="None")
+
+    @functools.wraps(init)
+    def __init__(*args: Any, **kwargs: Any) -> None:
+        try:
+            bound = signature.bind(*args, **kwargs)
+        except TypeError as exc:  # as Python words it for a plain signature
+            raise TypeError(f"{init.__qualname__}() {exc}") from None
+        bound.apply_defaults()
+        given = bound.arguments
+        init(**{k: v for k, v in given.items() if k not in names}, shared={k: given[k] for k in names})
+
+    __init__.__signature__ = signature  # type: ignore[attr-defined]
+    return __init__
 
 
 def config_of(options: Mapping[str, Any]) -> ExperimentConfig:
@@ -67,8 +122,12 @@ def check_render_mode(render_mode: object) -> str | None:
     return render_mode
 
 
-class OscIdBaseEnv(gym.Env, abc.ABC):
-    """One natural-oscillation experiment per episode on a plant (`PlantExperiment`); see the subclasses' specs."""
+P = TypeVar("P", bound=PlantExperiment)
+
+
+class OscIdBaseEnv(gym.Env, abc.ABC, Generic[P]):
+    """One natural-oscillation experiment per episode on a plant (a `PlantExperiment` of type P); see the subclasses'
+    specs."""
 
     # A property, not a class attribute: `gym.make` then passes render_mode="human" to __init__,
     # which refuses it in one line, instead of wrapping the env in HumanRendering (a pygame window
@@ -80,7 +139,7 @@ class OscIdBaseEnv(gym.Env, abc.ABC):
         return {"render_modes": ["rgb_array"], "render_fps": fps}
 
     def _setup(self, options: Mapping[str, Any]) -> None:
-        """Check the shared options (the subclass's `__init__` arguments by name), before any plant is built."""
+        """Check the shared options (`SHARED_OPTIONS`, by name), before any plant is built."""
         self.render_mode = check_render_mode(options["render_mode"])
         self.width = check_int("width", options["width"], low=1, high=MAX_FRAME, unit=" pixels")
         self.height = check_int("height", options["height"], low=1, high=MAX_FRAME, unit=" pixels")
@@ -91,7 +150,7 @@ class OscIdBaseEnv(gym.Env, abc.ABC):
         self._renderer: mujoco.Renderer | None = None
         self.last_result: ExperimentResult | None = None
 
-    def _set_plant(self, experiment: PlantExperiment) -> None:
+    def _set_plant(self, experiment: P) -> None:
         """Make `experiment` the current plant (at construction, and at each reset that draws a new truth)."""
         self._experiment = experiment
         if self._renderer is not None:
@@ -115,7 +174,7 @@ class OscIdBaseEnv(gym.Env, abc.ABC):
         self.observation_space: spaces.Box = spaces.Box(low, high, dtype=np.float32)
 
     @property
-    def experiment(self) -> PlantExperiment:
+    def experiment(self) -> P:
         """The experiment of the current true plant (read-only; redrawn at reset when `randomize` > 0).
 
         The public way to run this env's experiments without Gymnasium's
@@ -126,7 +185,7 @@ class OscIdBaseEnv(gym.Env, abc.ABC):
         return self._experiment
 
     @abc.abstractmethod
-    def draw_plant(self) -> PlantExperiment:
+    def draw_plant(self) -> P:
         """A true plant drawn around the nominal one from `self.np_random` (each reset with `randomize` > 0)."""
 
     @abc.abstractmethod

@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
 from osc_env.chain.experiment import Experiment
 from osc_env.chain.robot import ChainParams
-from osc_env.core.scoring import DEFAULT_FALL_PENALTY
-from osc_env.envs.base import DEFAULTS, OscIdBaseEnv
+from osc_env.envs.base import OscIdBaseEnv, with_shared_options
 from osc_env.plant.protocol import FACTOR_HIGH, FACTOR_LOW
 
 __all__ = ["FACTOR_HIGH", "FACTOR_LOW", "PAPER_NAMES", "OscIdEnv"]
@@ -22,7 +22,7 @@ PAPER_NAMES: dict[int, list[str]] = {
 }
 
 
-class OscIdEnv(OscIdBaseEnv):
+class OscIdEnv(OscIdBaseEnv[Experiment]):
     """Identify a chain's mass factors by minimising its natural oscillation.
 
     ## Description
@@ -149,6 +149,7 @@ class OscIdEnv(OscIdBaseEnv):
       delay, randomised robots).
     """
 
+    @with_shared_options
     def __init__(
         self,
         n_links: int = 3,
@@ -159,27 +160,9 @@ class OscIdEnv(OscIdBaseEnv):
         inertias: float | Sequence[float] | None = None,
         push: Sequence[float] | None = None,
         tip_impulse: Sequence[float] | None = None,
-        timestep: float = DEFAULTS.timestep,
-        steps: int = DEFAULTS.steps,
-        integrator: str = DEFAULTS.integrator,
-        fall_window: float = DEFAULTS.fall_window,
-        fall_penalty: float = DEFAULT_FALL_PENALTY,
-        damping: float = DEFAULTS.damping,
-        frictionloss: float = DEFAULTS.frictionloss,
-        torque_limit: float | None = DEFAULTS.torque_limit,
-        angle_noise: float = DEFAULTS.angle_noise,
-        rate_noise: float = DEFAULTS.rate_noise,
-        torque_noise: float = DEFAULTS.torque_noise,
-        delay: int = DEFAULTS.delay,
-        hysteresis: float = DEFAULTS.hysteresis,
-        engine: str = DEFAULTS.engine,
-        randomize: float = 0.0,
-        record: bool = False,
-        render_mode: str | None = None,
-        width: int = 480,
-        height: int = 480,
+        shared: Mapping[str, Any],
     ) -> None:
-        self._setup(locals())
+        self._setup(shared)
         self.nominal = ChainParams.make(n_links, lengths=lengths, masses=masses, coms=coms, inertias=inertias)
         self._rod_inertia = inertias is None
         self._push: Sequence[float] | None = push
@@ -194,13 +177,6 @@ class OscIdEnv(OscIdBaseEnv):
         exp = Experiment(params, self.config, push=self._push)
         if self._impulse is not None:
             exp.push = exp.tip_impulse_push(self._impulse)
-        return exp
-
-    @property
-    def experiment(self) -> Experiment:
-        """The experiment of the current true robot (`OscIdBaseEnv.experiment`); its `params` are the truth."""
-        exp = self._experiment
-        assert isinstance(exp, Experiment)
         return exp
 
     @property
