@@ -42,7 +42,6 @@ import numpy as np
 from mujoco.batch import Batch
 from timing import best_time  # benchmarks/timing.py
 
-from osc_env.chain import compiled
 from osc_env.chain.experiment import Experiment, ExperimentConfig
 from osc_env.chain.robot import ChainParams
 
@@ -72,12 +71,12 @@ FIRST_CALL_CHILD = """
 import time, numpy as np
 t0 = time.perf_counter()
 from osc_env.chain import compiled
-from osc_env.chain.experiment import Experiment
+from osc_env.chain.experiment import Experiment, ExperimentConfig
 from osc_env.chain.robot import ChainParams
-exp = Experiment(ChainParams.make(3))
+exp = Experiment(ChainParams.make(3), ExperimentConfig(engine="compiled"))
 f = np.ones((64, 5)); f[:, :3] = 1.1
-compiled.run_batch(exp, f[:1])
-compiled.run_batch(exp, f)
+exp.run_batch(f[:1])
+exp.run_batch(f)
 print(time.perf_counter() - t0)
 """
 
@@ -98,16 +97,16 @@ def first_call_s() -> tuple[float, float]:
 MEMORY_CHILD = """
 import json, sys, tracemalloc
 import numpy as np
-from osc_env.chain import compiled
 from osc_env.chain.experiment import Experiment, ExperimentConfig
 from osc_env.chain.robot import ChainParams
 engine, count, steps = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
 exp = Experiment(ChainParams.make(3), ExperimentConfig(steps=steps))
+fast = exp.with_engine("compiled")
 f = np.ones((count, 5)); f[:, :3] = 1.1
-compiled.run_batch(exp, f[:8])  # load the kernels before tracing
+fast.run_batch(f[:8])  # load the kernels before tracing
 tracemalloc.start()
 if engine == "compiled":
-    compiled.run_batch(exp, f)
+    fast.run_batch(f)
 else:
     exp.run_batch(f)
 print(json.dumps(tracemalloc.get_traced_memory()[1]))
@@ -133,11 +132,12 @@ def main() -> None:
     print(f"compiled_cache_load_s: {load_s:.2f}")
 
     exp3 = Experiment(ChainParams.make(3))
-    compiled.run_batch(exp3, factors_for(3, 8))  # warm: kernels loaded, threads started
+    fast3 = exp3.with_engine("compiled")
+    fast3.run_batch(factors_for(3, 8))  # warm: kernels loaded, threads started
     rates: dict[tuple[str, int], float] = {}
     for count in (1, 64, 1024):
         f = factors_for(3, count)
-        t_c = best_time(lambda: compiled.run_batch(exp3, f), max(repeats, 3 if count == 1 else 1))  # noqa: B023
+        t_c = best_time(lambda: fast3.run_batch(f), max(repeats, 3 if count == 1 else 1))  # noqa: B023
         t_m = best_time(lambda: mujoco_engine(exp3, f), repeats)  # noqa: B023
         rates["compiled", count], rates["mujoco", count] = count / t_c, count / t_m
         print(f"compiled_3dof_n{count}_exp_per_s: {count / t_c:.1f}")
@@ -152,21 +152,22 @@ def main() -> None:
     steps = exp3.config.steps
     for count in (1, 8, 64, 256, 1024) if not args.quick else (8, 256):
         f = factors_for(3, count)
-        t = best_time(lambda: compiled.run_batch(exp3, f), repeats)  # noqa: B023
+        t = best_time(lambda: fast3.run_batch(f), repeats)  # noqa: B023
         print(f"compiled_3dof_n{count}_us_per_sim_step: {1e6 * t / (count * steps):.4f}")
     for n in (1, 2, 3, 6):
         exp = Experiment(ChainParams.make(n))
         f_c, f_m = factors_for(n, 1024), factors_for(n, 64 if args.quick else 256)
-        compiled.run_batch(exp, f_c[:1])  # the kernel is compiled (or loaded) once per n: not part of the timing
-        t_c = best_time(lambda: compiled.run_batch(exp, f_c), repeats)  # noqa: B023
+        fast = exp.with_engine("compiled")
+        fast.run_batch(f_c[:1])  # the kernel is compiled (or loaded) once per n: not part of the timing
+        t_c = best_time(lambda: fast.run_batch(f_c), repeats)  # noqa: B023
         t_m = best_time(lambda: exp.run_batch(f_m), repeats)  # noqa: B023
         print(f"links_compiled_{n}dof_n1024_exp_per_s: {1024 / t_c:.1f}")
         print(f"links_mujoco_{n}dof_n{len(f_m)}_exp_per_s: {len(f_m) / t_m:.1f}")
         sys.stdout.flush()
     for steps_k in (500, 5000, 20000) if not args.quick else (500, 20000):
-        exp = Experiment(ChainParams.make(3), ExperimentConfig(steps=steps_k))
+        fast = Experiment(ChainParams.make(3), ExperimentConfig(steps=steps_k, engine="compiled"))
         f = factors_for(3, 64)
-        t = best_time(lambda: compiled.run_batch(exp, f), repeats)  # noqa: B023
+        t = best_time(lambda: fast.run_batch(f), repeats)  # noqa: B023
         print(f"compiled_3dof_n64_steps{steps_k}_us_per_sim_step: {1e6 * t / (64 * steps_k):.4f}")
 
     mem_steps = 500 if args.quick else 5000

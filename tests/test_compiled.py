@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from osc_env.chain import compiled, kernel
+from osc_env.chain import kernel
 from osc_env.chain.experiment import Experiment, ExperimentConfig, ExperimentResult
 from osc_env.chain.robot import ChainParams
 
@@ -71,7 +71,7 @@ def compare(exp: Experiment, f: np.ndarray, *, pushes=None, seeds=None) -> tuple
 
     Fails on any disagreement that is neither a knife edge nor confined to joints that never moved.
     """
-    got = compiled.run_batch(exp, f, pushes=pushes, seeds=seeds)
+    got = exp.with_engine("compiled").run_batch(f, pushes=pushes, seeds=seeds)
     ref = exp.run_batch(f, pushes=pushes, seeds=seeds)
     knives = still = 0
     for i, (a, b) in enumerate(zip(got, ref, strict=True)):
@@ -160,7 +160,7 @@ def test_trajectories_follow_mujoco() -> None:
     f = np.array([[1.2, 1.1, 1.3, 0.7, 1.4], [1.05, 1.5, 1.2, 1.3, 0.6]])
     pushes = np.array([[0.02, -0.01, 0.01], [0.01, 0.0, 0.0]])
     for a, b in zip(
-        compiled.run_batch(exp, f, pushes=pushes, record=True),
+        exp.with_engine("compiled").run_batch(f, pushes=pushes, record=True),
         exp.run_batch(f, pushes=pushes, record=True),
         strict=True,
     ):
@@ -176,9 +176,9 @@ def test_single_equals_batch_row_to_the_bit() -> None:
     exp = Experiment(random_robot(rng, 3), ExperimentConfig(steps=500, angle_noise=1e-4, delay=1))
     f = random_factors(rng, 3, 16)
     seeds = np.arange(16)
-    batch = compiled.run_batch(exp, f, seeds=seeds, nthread=0)
+    batch = exp.with_engine("compiled").run_batch(f, seeds=seeds, nthread=0)
     for i in (0, 5, 15):
-        assert compiled.run(exp, f[i], seed=int(seeds[i])).same_measurement(batch[i])
+        assert exp.with_engine("compiled").run(f[i], seed=int(seeds[i])).same_measurement(batch[i])
 
 
 @pytest.mark.parametrize("name", ["none", "damping", "delay", "everything"])
@@ -192,9 +192,9 @@ def test_generated_kernel_equals_generic_kernel_to_the_bit(name: str, monkeypatc
     f = random_factors(rng, 3, 10)
     seeds = np.arange(10) if exp.config.noisy else None
     pushes = rng.uniform(-0.05, 0.05, (10, 3))
-    fast = compiled.run_batch(exp, f, pushes=pushes, seeds=seeds, record=True)
+    fast = exp.with_engine("compiled").run_batch(f, pushes=pushes, seeds=seeds, record=True)
     monkeypatch.setattr(kernel, "block_kernel", lambda n: kernel._generic_block)
-    slow = compiled.run_batch(exp, f, pushes=pushes, seeds=seeds, record=True)
+    slow = exp.with_engine("compiled").run_batch(f, pushes=pushes, seeds=seeds, record=True)
     assert 0 < sum(r.fell for r in slow) < len(slow)
     for a, b in zip(fast, slow, strict=True):
         assert a.same_measurement(b) and np.array_equal(a.qpos, b.qpos) and np.array_equal(a.qvel, b.qvel)
@@ -202,23 +202,23 @@ def test_generated_kernel_equals_generic_kernel_to_the_bit(name: str, monkeypatc
 
 def test_refuses_what_it_does_not_reproduce() -> None:
     with pytest.raises(ValueError, match="frictionloss"):
-        compiled.run(Experiment(ChainParams.make(2), ExperimentConfig(frictionloss=0.01)), [1.1, 1.1, 1.0])
+        Experiment(ChainParams.make(2), ExperimentConfig(frictionloss=0.01)).with_engine("compiled")
     for integrator in ("rk4", "implicit"):
         with pytest.raises(ValueError, match="integrators"):
-            compiled.run(Experiment(ChainParams.make(2), ExperimentConfig(integrator=integrator)), [1.1, 1.1, 1.0])
+            Experiment(ChainParams.make(2), ExperimentConfig(integrator=integrator)).with_engine("compiled")
 
 
 def test_bad_inputs_are_one_line_errors() -> None:
     exp = Experiment(ChainParams.make(2), ExperimentConfig(steps=50))
     with pytest.raises(ValueError, match="shape"):
-        compiled.run_batch(exp, np.ones((4, 2)))
+        exp.with_engine("compiled").run_batch(np.ones((4, 2)))
     with pytest.raises(ValueError, match="finite"):
-        compiled.run(exp, [1.0, np.nan, 1.0])
+        exp.with_engine("compiled").run([1.0, np.nan, 1.0])
     with pytest.raises(ValueError, match="nthread"):
-        compiled.run_batch(exp, np.ones((2, 3)), nthread=-1)
+        exp.with_engine("compiled").run_batch(np.ones((2, 3)), nthread=-1)
     noisy = Experiment(ChainParams.make(2), ExperimentConfig(steps=50, angle_noise=1e-3))
     with pytest.raises(ValueError, match="seed"):
-        compiled.run(noisy, [1.1, 1.1, 1.0])
+        noisy.with_engine("compiled").run([1.1, 1.1, 1.0])
 
 
 @pytest.mark.slow
@@ -256,8 +256,8 @@ def test_engine_option_reaches_experiment_env_vector_env_and_objective() -> None
     exp = Experiment(ChainParams.make(2), cfg)
     ref = Experiment(ChainParams.make(2), ExperimentConfig(steps=600))
     f = np.array([[1.2, 1.1, 0.8], [0.96, 1.3, 1.0], [1.4, 1.05, 1.2]])
-    assert exp.run(f[0]).same_measurement(compiled.run(ref, f[0]))
-    for a, b in zip(exp.run_batch(f), compiled.run_batch(ref, f), strict=True):
+    assert exp.run(f[0]).same_measurement(ref.with_engine("compiled").run(f[0]))
+    for a, b in zip(exp.run_batch(f), ref.with_engine("compiled").run_batch(f), strict=True):
         assert a.same_measurement(b)
     env = gym.make("OscId-2dof", steps=600, engine="compiled")
     env.reset(seed=0)
@@ -332,7 +332,7 @@ def test_extreme_link_lengths_are_refused_where_mujoco_loses_the_short_links_ine
     assert abs(Fraction(float(exp.lumped.mass_matrix_upright()[1, 1])) / exact - 1) < 1e-15
     message = r"cannot follow the MuJoCo engine on a chain of lengths \[1000.0, 0.001\].*6.4e-06.*engine='mujoco'"
     with pytest.raises(ValueError, match=message):
-        compiled.run(exp, [1.2, 1.2, 1.0])
+        exp.with_engine("compiled").run([1.2, 1.2, 1.0])
     with pytest.raises(ValueError, match=message):
         gym.make("OscId-2dof", lengths=[1e3, 1e-3], engine="compiled")
     with pytest.raises(ValueError, match=message):

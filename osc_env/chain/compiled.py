@@ -42,7 +42,6 @@ range of blocks each (the kernel releases the GIL).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import nullcontext
 from typing import TYPE_CHECKING
@@ -53,7 +52,7 @@ import numpy as np
 
 from osc_env.chain import kernel
 from osc_env.chain.batch import MIN_BATCH
-from osc_env.chain.dynamics import check_factors, scaled_terms
+from osc_env.chain.dynamics import scaled_terms
 from osc_env.plant.config import check_compiled
 from osc_env.plant.protocol import CHUNK, NoiseStreams, sensor_streams, torque_streams
 from osc_env.plant.result import ExperimentResult, make_results
@@ -111,49 +110,46 @@ def _threads(nthread: int | None, count: int) -> int:
     return cpus if nthread == 0 else min(int(nthread), cpus)
 
 
-def run_batch(
-    exp: Experiment,
-    factors: np.ndarray,
-    *,
-    pushes: np.ndarray | None = None,
-    seeds: Sequence[int | None] | np.ndarray | None = None,
-    record: bool = False,
-    nthread: int | None = None,
+def run_checked(
+    exp: Experiment, factors: np.ndarray, pushes: np.ndarray, seeds: list[int | None], record: bool, nthread: int | None
 ) -> list[ExperimentResult]:
-    """Run N experiments of `exp` on the compiled engine; the interface of `Experiment.run_batch`.
+    """N experiments of `exp` on the compiled engine, on inputs `PlantExperiment.check_batch` has checked.
+
+    `exp.run_batch` calls it when `exp.config.engine == "compiled"`, and
+    `exp.run` with one experiment and one thread; to run a MuJoCo-engine
+    experiment here, take `exp.with_engine("compiled")`.
 
     Args:
         exp: the experiment (its robot, config and default push); its config
             must pass `config.check_compiled`.
         factors: (N, 2n - 1) one factor vector per experiment.
-        pushes: (N, n), (n,) or None (the default push).
-        seeds: (N,) noise seeds (required when noise is on).
+        pushes: (N, n) initial joint velocities.
+        seeds: N noise seeds (ints when noise is on).
         record: keep the (steps_run + 1, n) readings in each result.
         nthread: threads; None for all CPUs from `PARALLEL_FROM` simulations
             up and one below; 0 for all CPUs.
 
     Returns:
-        N results, equal to `Experiment.run_batch`'s up to the closed form's
+        N results, equal to the MuJoCo engine's up to the closed form's
         round-off (see the module docstring).
     """
     cfg, n = exp.config, exp.n
     check_compiled(cfg)
     check_reproducible(exp)
-    f_all, p_all, seed_list = exp.check_batch(factors, pushes, seeds, nthread, record)
-    count = f_all.shape[0]
+    count = factors.shape[0]
 
     steps = cfg.steps
     chunk = min(CHUNK, steps)
     lumped = exp.lumped
-    gphi, coupling = scaled_terms(lumped, f_all)
+    gphi, coupling = scaled_terms(lumped, factors)
     ps = np.ascontiguousarray(np.concatenate([gphi.T[:, None], coupling.transpose(2, 0, 1)], axis=1))
     mc = np.ascontiguousarray(np.vstack([lumped.g * lumped.phi, lumped.diag, lumped.coupling]))
 
     xs = np.zeros((count, n, kernel.N_FIELDS))
     fall = np.zeros(count, dtype=np.int64)
-    xs[:, :, kernel.V] = p_all
+    xs[:, :, kernel.V] = pushes
     sq, sv = cfg.angle_noise, cfg.rate_noise
-    sensor, torque = sensor_streams(cfg, seed_list, n), torque_streams(cfg, seed_list, n)
+    sensor, torque = sensor_streams(cfg, seeds, n), torque_streams(cfg, seeds, n)
     xs[:, :, kernel.QR], xs[:, :, kernel.VR] = xs[:, :, kernel.Q], xs[:, :, kernel.V]
     if sensor is not None:  # reading 0
         z0 = _draw(sensor, 1, fall == 0, ())[:, 0]
@@ -161,7 +157,7 @@ def run_batch(
         xs[:, :, kernel.VR] += sv * z0[:, 1]
     # The measurement's bands, per experiment: the noise band or the motion floor the push sets
     # (`ExperimentConfig.bands`, what `cfg.meter` gives the MuJoCo engine's `Meter`).
-    bands = np.ascontiguousarray(np.hstack([b[0][:, None] for b in cfg.bands(p_all.T)]))  # (N, 2)
+    bands = np.ascontiguousarray(np.hstack([b[0][:, None] for b in cfg.bands(pushes.T)]))  # (N, 2)
     # A `Meter` counts every sign change (its strict path) when all of its bands are zero. The MuJoCo
     # engine measures a batch of `MIN_BATCH` or more in one Meter and a smaller one experiment by
     # experiment (`Experiment.run`, a Meter each), so the same rule decides here.
@@ -210,19 +206,4 @@ def run_batch(
         freq = np.where(events > 0, np.pi * events / (2.0 * last), 0.0)
     measured = (count_q / 2.0, freq, count_q < 2, xs[:, :, kernel.AMP].copy())
     traj_q, traj_v = (traj[:, :, 0], traj[:, :, 1]) if record else (None, None)
-    return make_results(measured, f_all, p_all, fall, steps, traj_q, traj_v)
-
-
-def run(
-    exp: Experiment,
-    factors: Sequence[float] | np.ndarray,
-    *,
-    push: Sequence[float] | np.ndarray | None = None,
-    seed: int | None = None,
-    record: bool = False,
-) -> ExperimentResult:
-    """One experiment on the compiled engine (one thread); the interface of `Experiment.run`."""
-    f = check_factors(factors, exp.n)
-    p = exp.push if push is None else exp.check_push(push)
-    seeds = None if seed is None else [seed]
-    return run_batch(exp, f[None], pushes=p[None], seeds=seeds, record=record, nthread=1)[0]
+    return make_results(measured, factors, pushes, fall, steps, traj_q, traj_v)

@@ -16,6 +16,7 @@ the same inputs.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
 from collections.abc import Sequence
@@ -77,6 +78,10 @@ class Experiment(PlantExperiment):
 
             compiled.check_reproducible(self)  # a chain it cannot follow is refused here, before any run
 
+    def with_engine(self, engine: str) -> Experiment:
+        """The same experiment (robot, config, default push) on `engine` ("mujoco" or "compiled"): to compare them."""
+        return Experiment(self.params, dataclasses.replace(self.config, engine=engine), push=self.push)
+
     @property
     def space(self) -> FactorSpace:
         """The factor space: 2n - 1 factors of a planar n-link chain."""
@@ -115,7 +120,7 @@ class Experiment(PlantExperiment):
         if self.config.engine == "compiled":
             from osc_env.chain import compiled
 
-            return compiled.run(self, factors, push=push, seed=seed, record=record)
+            return compiled.run_checked(self, factors[None], push[None], [seed], record, 1)[0]
         f, p = factors, push
         cfg, n, m, d = self.config, self.n, self.model, self.data
         steps, window = cfg.steps, cfg.fall_window
@@ -200,5 +205,5 @@ class Experiment(PlantExperiment):
         if self.config.engine == "compiled":
             from osc_env.chain import compiled
 
-            return compiled.run_batch(self, factors, pushes=pushes, seeds=seeds, record=record, nthread=nthread)
+            return compiled.run_checked(self, factors, pushes, seeds, record, nthread)
         return run_checked(self, factors, pushes, seeds, record, nthread)
