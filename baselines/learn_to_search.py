@@ -166,7 +166,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _main(argv: list[str] | None) -> int:
-    from oscid.options import CliError
+    from oscid.options import CliError, check_out_folder
 
     if argv and argv[0] == "evaluate":
         from baselines.session_eval import evaluate_main
@@ -179,8 +179,8 @@ def _main(argv: list[str] | None) -> int:
     args = build_parser().parse_args(argv)
     if args.env not in osc_env.SEARCH_ENV_IDS:
         raise CliError(f"--env must be one of {sorted(osc_env.SEARCH_ENV_IDS)}, got {args.env!r}")
-    if args.save is not None and not Path(args.save).resolve().parent.is_dir():
-        raise CliError(f"--save {args.save!r}: folder {str(Path(args.save).resolve().parent)!r} does not exist")
+    if args.save is not None:
+        check_out_folder("--save", args.save)
     env_kwargs = {"session_length": args.session_length, "steps": args.steps, "fall_cost": args.fall_cost}
     gym.make(args.env, **env_kwargs)  # bad options fail here, in one line, before any training
     start = time.time()

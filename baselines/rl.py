@@ -315,7 +315,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _main(argv: list[str] | None) -> int:
-    from oscid.options import CliError
+    from oscid.options import CliError, check_out_folder
 
     args = build_parser().parse_args(argv)
     import osc_env
@@ -323,8 +323,8 @@ def _main(argv: list[str] | None) -> int:
     ids = osc_env.one_experiment_ids()
     if args.env not in ids:
         raise CliError(f"--env must be a one-experiment OscId env, one of {ids}, got {args.env!r}")
-    if args.save is not None and not Path(args.save).resolve().parent.is_dir():
-        raise CliError(f"--save {args.save!r}: folder {str(Path(args.save).resolve().parent)!r} does not exist")
+    if args.save is not None:
+        check_out_folder("--save", args.save)
     env_kwargs = {} if args.steps is None else {"steps": args.steps}
     objective = Objective(args.env, env_kwargs=env_kwargs)
     run = {"budget": args.budget, "seed": args.seed, "n_envs": args.n_envs, "verbose": args.verbose}

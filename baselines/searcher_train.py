@@ -29,7 +29,7 @@ import json
 import math
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -240,46 +240,31 @@ def build_parser() -> argparse.ArgumentParser:
     d = Settings()
     p = Parser(prog=PROG, description="train the learned searcher on simulated sessions (compiled engine)")
     p.add_argument("--env", default=d.env_id, help=f"learn-to-search env id (default {d.env_id})")
-    p.add_argument(
-        "--session-length",
-        type=int_at_least(1),
-        default=d.session_length,
-        help=f"experiments per session, K (default {d.session_length})",
-    )
-    p.add_argument(
-        "--experiments",
-        type=int_at_least(1),
-        default=d.experiments,
-        help=f"training experiments in all rounds (default {d.experiments})",
-    )
-    p.add_argument("--seed", type=int_at_least(0), default=d.seed, help="training seed (default 0)")
-    p.add_argument("--rounds", type=int_at_least(1), default=d.rounds, help=f"collection rounds (default {d.rounds})")
-    p.add_argument(
-        "--step-quantile",
-        type=finite_at_least(0.0),
-        default=d.step_quantile,
-        help=f"quantile of the cliff distance each step goes to, in (0, 0.5) (default {d.step_quantile})",
-    )
-    p.add_argument(
-        "--standoff",
-        type=finite_at_least(0.0),
-        default=d.standoff,
-        help=f"relative distance above the cliff the searcher aims at (default {d.standoff})",
-    )
+    # The numeric settings: each flag's dest is the `Settings` field of its name.
+    for flag, kind, text in (
+        ("--session-length", int_at_least(1), "experiments per session, K"),
+        ("--experiments", int_at_least(1), "training experiments in all rounds"),
+        ("--seed", int_at_least(0), "training seed"),
+        ("--rounds", int_at_least(1), "collection rounds"),
+        ("--step-quantile", finite_at_least(0.0), "quantile of the cliff distance each step goes to, in (0, 0.5)"),
+        ("--standoff", finite_at_least(0.0), "relative distance above the cliff the searcher aims at"),
+        ("--epochs", int_at_least(1), "epochs per round"),
+    ):
+        default = getattr(d, flag[2:].replace("-", "_"))
+        p.add_argument(flag, type=kind, default=default, help=f"{text} (default {default})")
     p.add_argument(
         "--reference",
         choices=("lowest-frequency", "last-standing"),
         default=d.reference,
         help=f"the standing experiment steps start from and the answer (default {d.reference})",
     )
-    p.add_argument("--epochs", type=int_at_least(1), default=d.epochs, help=f"epochs per round (default {d.epochs})")
     p.add_argument("--out", required=True, help="path of the searcher file (.npz); its folder must exist")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
 
 def _main(argv: list[str] | None) -> int:
-    from oscid.options import CliError
+    from oscid.options import CliError, check_out_folder
 
     args = build_parser().parse_args(argv)
     if args.env not in osc_env.SEARCH_ENV_IDS:
@@ -287,19 +272,9 @@ def _main(argv: list[str] | None) -> int:
     if not 0.0 < args.step_quantile < 0.5:
         raise CliError(f"--step-quantile must be in (0, 0.5), got {args.step_quantile!r}")
     out = Path(args.out)
-    if not out.resolve().parent.is_dir():
-        raise CliError(f"--out {args.out!r}: folder {str(out.resolve().parent)!r} does not exist")
-    settings = Settings(
-        env_id=args.env,
-        session_length=args.session_length,
-        experiments=args.experiments,
-        seed=args.seed,
-        rounds=args.rounds,
-        step_quantile=args.step_quantile,
-        standoff=args.standoff,
-        reference=args.reference,
-        epochs=args.epochs,
-    )
+    check_out_folder("--out", args.out)
+    names = {f.name for f in fields(Settings)}
+    settings = Settings(env_id=args.env, **{k: v for k, v in vars(args).items() if k in names})
     net = train(settings, progress=not args.no_progress)
     net.meta["command"] = " ".join([PROG, *(sys.argv[1:] if argv is None else argv)])
     net.save(out)

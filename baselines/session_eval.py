@@ -246,7 +246,7 @@ def build_parser() -> argparse.ArgumentParser:
 def evaluate_main(argv: list[str] | None) -> int:
     """`evaluate`: print one summary line, write the JSON report (a bad flag: `CliError`)."""
     from baselines.searcher import shipped_path
-    from oscid.options import CliError
+    from oscid.options import CliError, check_out_folder
 
     args = build_parser().parse_args(argv)
     if args.env not in osc_env.SEARCH_ENV_IDS:
@@ -256,8 +256,8 @@ def evaluate_main(argv: list[str] | None) -> int:
     bad = [m for m in methods if m not in known]
     if bad or not methods:
         raise CliError(f"--methods: unknown method {bad[0] if bad else args.methods!r}; choose from {known}")
-    if args.json is not None and not Path(args.json).resolve().parent.is_dir():
-        raise CliError(f"--json {args.json!r}: folder {str(Path(args.json).resolve().parent)!r} does not exist")
+    if args.json is not None:
+        check_out_folder("--json", args.json)
     path = Path(args.searcher) if args.searcher is not None else shipped_path(args.env)
     if "learned" in methods and not path.is_file():
         raise CliError(f"--searcher {str(path)!r}: no such file")
@@ -316,7 +316,7 @@ def plot_curves(env_ids: list[str], out: str | Path, reports: list[str | Path] |
 
 def curves_main(argv: list[str] | None) -> int:
     """`curves`: write the training-curve figure of the shipped searchers."""
-    from oscid.options import CliError, Parser
+    from oscid.options import Parser, check_out_folder
 
     p = Parser(
         prog="python -m baselines.learn_to_search curves", description="training curves of the shipped searchers"
@@ -325,7 +325,6 @@ def curves_main(argv: list[str] | None) -> int:
     p.add_argument("--json", nargs="*", default=[], help="evaluate reports whose bisection medians to draw")
     p.add_argument("--envs", default="OscIdSearch-1dof,OscIdSearch-3dof", help="comma-separated env ids")
     args = p.parse_args(argv)
-    if not Path(args.out).resolve().parent.is_dir():
-        raise CliError(f"--out {args.out!r}: folder {str(Path(args.out).resolve().parent)!r} does not exist")
+    check_out_folder("--out", args.out)
     print(plot_curves([e.strip() for e in args.envs.split(",")], args.out, args.json))
     return 0

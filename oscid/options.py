@@ -12,7 +12,10 @@ import json
 import math
 import sys
 from collections.abc import Callable
-from typing import Any
+from pathlib import Path
+from typing import Any, TypeVar
+
+N = TypeVar("N", int, float)
 
 
 class CliError(Exception):
@@ -28,34 +31,36 @@ class Parser(argparse.ArgumentParser):
 
 def int_at_least(low: int) -> Callable[[str], int]:
     """An argparse type: an integer >= `low` (a bad one is one `argument --x: ...` line)."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {text!r}") from None
-        if value < low:
-            raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {value}")
-        return value
-
-    parse.__name__ = f"integer >= {low}"
-    return parse
+    return _at_least(int, low, f"an integer >= {low}", f"integer >= {low}")
 
 
 def finite_at_least(low: float) -> Callable[[str], float]:
     """An argparse type: a finite number >= `low`."""
+    return _at_least(float, low, f"a finite number >= {low:g}", f"number >= {low:g}")
 
-    def parse(text: str) -> float:
+
+def _at_least(kind: Callable[[str], N], low: float, expected: str, name: str) -> Callable[[str], N]:
+    """An argparse type: `kind(text)`, refused unless finite and >= `low` ("expected `expected`, got ...")."""
+
+    def parse(text: str) -> N:
         try:
-            value = float(text)
+            value = kind(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a finite number >= {low:g}, got {text!r}") from None
-        if not (math.isfinite(value) and value >= low):
-            raise argparse.ArgumentTypeError(f"expected a finite number >= {low:g}, got {value!r}")
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}") from None
+        finite = not isinstance(value, float) or math.isfinite(value)  # an int is (math.isfinite overflows on 10**400)
+        if not (finite and value >= low):
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {value!r}")
         return value
 
-    parse.__name__ = f"number >= {low:g}"
+    parse.__name__ = name  # what argparse names the type in its messages
     return parse
+
+
+def check_out_folder(flag: str, path: str) -> None:
+    """Refuse, in one `CliError` line, an output path (`flag`'s value) whose folder does not exist."""
+    folder = Path(path).resolve().parent
+    if not folder.is_dir():
+        raise CliError(f"{flag} {path!r}: folder {str(folder)!r} does not exist")
 
 
 def run_cli(prog: str, body: Callable[[list[str] | None], int | None], argv: list[str] | None) -> int:
