@@ -61,10 +61,10 @@ from typing import Any
 
 import numpy as np
 
-from baselines.records import ExcitationReport, lowpass, noise_from
+from baselines.records import ExcitationIdentifier, lowpass
 from osc_env.chain.dynamics import Lumped, n_factors
 from osc_env.chain.excitation import ExcitationConfig, ExcitationData
-from search.base import Evaluation, Identifier, SearchResult
+from search.base import SearchResult
 
 
 def param_names(n: int) -> list[str]:
@@ -257,46 +257,29 @@ def identify(
     )
 
 
-class ExcitationStrategy(ExcitationReport, Identifier):
-    """Identification from one excitation experiment, as an `Identifier`: the shared accounting.
+class ExcitationStrategy(ExcitationIdentifier):
+    """Identification of a planar chain from one excitation experiment (`Objective.excite`), as an `Identifier`.
 
     Cost: 1 experiment (the excitation, `steps` plant steps, 83.3 s by
     default, run and counted by `Objective.excite`), plus 1 oscillation
     experiment with the estimated factors when the budget allows (`verify`),
     so the benchmark row has a measured value and fall flag like every other
-    strategy. Falls count only the oscillation check (the tracked excitation
-    never falls; if it would, it raises). Subclasses say how to identify
-    (`identify_from`) and may add excitation options (`excitation_options`).
-    Needs a planar chain (`space.chain`).
+    strategy (`ExcitationIdentifier`). Falls count only the oscillation check
+    (the tracked excitation never falls; if it would, it raises). Subclasses
+    say how to identify (`identify_from`) and may add excitation options
+    (`excitation_options`). Needs a planar chain (`space.chain`).
 
-    Options (keyword, after the standard ones):
-        angle_noise, rate_noise, torque_noise: std on recorded angles (rad),
-            rates (rad/s) and torques (N m); None: what the objective's
-            experiment declares, else 0.
-        steps: excitation length in plant steps (default 5000).
-        verify: run the oscillation check when budget >= 2 (default True).
+    Options: those of `baselines.records.ExcitationIdentifier` (noise levels, `steps`, `verify`).
     """
 
-    def __init__(
-        self,
-        *,
-        angle_noise: float | None = None,
-        rate_noise: float | None = None,
-        torque_noise: float | None = None,
-        steps: int = 5000,
-        verify: bool = True,
-        **kwargs: Any,
-    ) -> None:
+    def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         if self.space.chain is None:
             raise ValueError(f"{type(self).__name__} identifies a planar chain; this factor space has no chain")
-        self.noise = {"angle_noise": angle_noise, "rate_noise": rate_noise, "torque_noise": torque_noise}
-        self.steps = steps
-        self.verify = bool(verify)
         self.estimate: Any = None
         self.data: ExcitationData | None = None
         # Validate the excitation options now, not after a run.
-        ExcitationConfig(steps=steps, **self.excitation_options())
+        ExcitationConfig(steps=self.steps, **self.excitation_options())
 
     def excitation_options(self) -> dict[str, Any]:
         """Extra `ExcitationConfig` fields of this identification."""
@@ -310,18 +293,11 @@ class ExcitationStrategy(ExcitationReport, Identifier):
         """Excite the objective's plant, identify, and (budget allowing) check the estimate once."""
         if objective.space != self.space:
             raise ValueError(f"strategy built for factors {self.space.names}, objective has {objective.space.names}")
-        levels = {k: noise_from(objective, k) if v is None else v for k, v in self.noise.items()}
-        cfg = ExcitationConfig(steps=self.steps, **levels, **self.excitation_options())
+        cfg = ExcitationConfig(steps=self.steps, **self.noise_levels(objective), **self.excitation_options())
         self.data = objective.excite(cfg, self.rng)
         self.estimate = self.identify_from(self.data, objective)
         f = self.estimate.factors
-        # The excitation is one experiment; its "value" is not an oscillation measurement.
-        self.history.append(Evaluation(f.copy(), math.inf, False))
-        if self.verify and self.remaining > 0:
-            x = np.clip(f, self.low, self.high)[None]
-            out = objective.evaluate_batch(x)
-            self.history.append(Evaluation(x[0].copy(), float(out.values[0]), bool(out.fell[0])))
-        return self.result
+        return self.tell_estimate(objective, f, np.clip(f, self.low, self.high))
 
     def estimated_factors(self) -> np.ndarray | None:
         return None if self.estimate is None else np.asarray(self.estimate.factors)

@@ -33,8 +33,8 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from baselines.records import ExcitationReport, lowpass, noise_from
-from search.base import Evaluation, Identifier, SearchResult
+from baselines.records import ExcitationIdentifier, lowpass
+from search.base import SearchResult
 from search.response.arm_rows import RowBuilder, kinematics_of, true_parameters
 
 
@@ -75,14 +75,14 @@ def excite(exp: Any, rng: np.random.Generator, *, steps: int, amplitude: float, 
     return {"q": q, "v": v, "tau": tau}
 
 
-class ArmLeastSquares(ExcitationReport, Identifier):
+class ArmLeastSquares(ExcitationIdentifier):
     """`least-squares` on a serial arm (an arm's space is handed here by `LeastSquaresStrategy`).
 
-    Options (keyword, besides the standard ones): angle_noise, rate_noise,
-    torque_noise (None: the objective's), steps (5000), amplitude (0.6 rad),
-    omega0 (8 rad/s), filter_hz (None: 2 Hz with noise on, else none),
-    verify (True); the chain's consistent, derivatives and solver are
-    accepted and have no meaning here.
+    Options (keyword): those of `baselines.records.ExcitationIdentifier`
+    (angle_noise, rate_noise, torque_noise, steps, verify), amplitude (0.6
+    rad), omega0 (8 rad/s), filter_hz (None: 2 Hz with noise on, else none);
+    the chain's consistent, derivatives and solver are accepted and have no
+    meaning here.
     """
 
     name = "least-squares"  # the registry's name: the arm variant `LeastSquaresStrategy` hands an arm to
@@ -90,14 +90,9 @@ class ArmLeastSquares(ExcitationReport, Identifier):
     def __init__(
         self,
         *,
-        angle_noise: float | None = None,
-        rate_noise: float | None = None,
-        torque_noise: float | None = None,
-        steps: int = 5000,
         amplitude: float = 0.6,
         omega0: float = 8.0,
         filter_hz: float | None = None,
-        verify: bool = True,
         consistent: bool = True,
         derivatives: str = "auto",
         solver: str | None = None,
@@ -105,15 +100,13 @@ class ArmLeastSquares(ExcitationReport, Identifier):
     ) -> None:
         super().__init__(**kwargs)
         del consistent, derivatives, solver  # the chain's solve options
-        self.noise = {"angle_noise": angle_noise, "rate_noise": rate_noise, "torque_noise": torque_noise}
-        self.steps, self.amplitude, self.omega0 = int(steps), float(amplitude), float(omega0)
-        self.filter_hz, self.verify = filter_hz, bool(verify)
+        self.amplitude, self.omega0, self.filter_hz = float(amplitude), float(omega0), filter_hz
         self.factors: np.ndarray | None = None
 
     def identify(self, objective: Any) -> SearchResult:
         """Excite, fit the factors by least squares, and (budget allowing) check the estimate once."""
         exp = objective.experiment
-        levels = {k: noise_from(objective, k) if v is None else float(v) for k, v in self.noise.items()}
+        levels = self.noise_levels(objective)
         data = excite(exp, self.rng, steps=self.steps, amplitude=self.amplitude, omega0=self.omega0)
         objective.experiments += 1  # the excitation is one experiment on the plant
         q = data["q"] + levels["angle_noise"] * self.rng.standard_normal(data["q"].shape)
@@ -141,12 +134,7 @@ class ArmLeastSquares(ExcitationReport, Identifier):
         f = np.full(n, np.nan)
         f[seen] = np.linalg.lstsq(x[:, seen], y, rcond=None)[0]
         self.factors = f
-        self.history.append(Evaluation(f.copy(), math.inf, False))
-        if self.verify and self.remaining > 0:
-            probe = np.clip(np.where(np.isfinite(f), f, 1.0), self.low, self.high)[None]
-            out = objective.evaluate_batch(probe)
-            self.history.append(Evaluation(probe[0].copy(), float(out.values[0]), bool(out.fell[0])))
-        return self.result
+        return self.tell_estimate(objective, f, np.clip(np.where(np.isfinite(f), f, 1.0), self.low, self.high))
 
     def estimated_factors(self) -> np.ndarray | None:
         return self.factors

@@ -1,12 +1,14 @@
-"""What the excitation baselines share: the noise levels of their records, their low-pass, their report."""
+"""What the excitation baselines share: their options and report, the noise levels of their records, their low-pass."""
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
 
-from search.base import Evaluation, SearchResult
+from osc_env.core.checks import check_int, check_real
+from search.base import Evaluation, Identifier, SearchResult
 
 
 def lowpass(x: np.ndarray, cutoff: float, dt: float) -> np.ndarray:
@@ -33,14 +35,57 @@ def noise_from(objective: Any, name: str) -> float:
     return 0.0
 
 
-class ExcitationReport:
-    """`best_at` and `result` of an identifier whose history is [its estimate, the estimate's oscillation check].
+class ExcitationIdentifier(Identifier):
+    """An identifier from one excitation experiment: the options, noise levels and report of the chain's and the arm's.
 
-    Mix in before `search.base.Identifier`; the subclass says what it
-    estimated (`estimated_factors`, None before the excitation ran).
+    Its history is [its estimate, the estimate's oscillation check]: the
+    excitation counts as one experiment (value inf: not an oscillation
+    measurement), and the check, when the budget allows it (`verify`),
+    carries the measured value and whether the arm fell with the estimate.
+    The subclass says what it estimated (`estimated_factors`, None before the
+    excitation ran).
+
+    Options (keyword, besides the standard ones):
+        angle_noise, rate_noise, torque_noise: std on recorded angles (rad),
+            rates (rad/s) and torques (N m); None: what the objective's
+            experiment declares, else 0.
+        steps: excitation length in plant steps (default 5000).
+        verify: run the oscillation check when budget >= 2 (default True).
     """
 
-    history: list[Evaluation]
+    def __init__(
+        self,
+        *,
+        angle_noise: float | None = None,
+        rate_noise: float | None = None,
+        torque_noise: float | None = None,
+        steps: int = 5000,
+        verify: bool = True,
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(**kwargs)
+        given = {"angle_noise": angle_noise, "rate_noise": rate_noise, "torque_noise": torque_noise}
+        self.noise = {
+            k: None if v is None else check_real(k, v, low=0.0, constraint="None or a non-negative finite number")
+            for k, v in given.items()
+        }
+        self.steps = check_int("steps", steps, low=1)
+        self.verify = bool(verify)
+
+    def noise_levels(self, objective: Any) -> dict[str, float]:
+        """The records' noise levels: each option given, else the objective experiment's (`noise_from`)."""
+        return {k: noise_from(objective, k) if v is None else v for k, v in self.noise.items()}
+
+    def tell_estimate(self, objective: Any, factors: np.ndarray, probe: np.ndarray) -> SearchResult:
+        """Record the estimate `factors` and, budget allowing (`verify`), its oscillation check at `probe` (in the box).
+
+        Returns `result`.
+        """
+        self.history.append(Evaluation(factors.copy(), math.inf, False))
+        if self.verify and self.remaining > 0:
+            out = objective.evaluate_batch(probe[None])
+            self.history.append(Evaluation(probe.copy(), float(out.values[0]), bool(out.fell[0])))
+        return self.result
 
     def estimated_factors(self) -> np.ndarray | None:
         raise NotImplementedError
@@ -59,6 +104,6 @@ class ExcitationReport:
     def result(self) -> SearchResult:
         f = self.estimated_factors()
         if f is None:
-            return super().result  # type: ignore[misc,no-any-return]
+            return super().result
         falls = sum(e.fell for e in self.history)
         return SearchResult(f.copy(), self.history[-1].value, len(self.history), falls, list(self.history))
