@@ -43,23 +43,28 @@ from osc_env.envs.search import OscIdSearchEnv, result_entries
 PROG = "python -m baselines.searcher_train"
 
 
+def _flag(default: float, low: float, text: str) -> Any:
+    """A `Settings` field the command line sets: `--name-of-field`, a number >= `low` (an int when `default` is)."""
+    return field(default=default, metadata={"low": low, "help": text})
+
+
 @dataclass
 class Settings:
-    """What a training run does (all of it goes into the file's meta)."""
+    """What a training run does (all of it goes into the file's meta); `_flag` fields are the command's flags."""
 
     env_id: str = "OscIdSearch-1dof"
-    session_length: int = 12
+    session_length: int = _flag(12, 1, "experiments per session, K")
     steps: int = 5000
-    experiments: int = 200_000
-    seed: int = 0
-    rounds: int = 8
-    step_quantile: float = 0.2
-    standoff: float = 0.0
+    experiments: int = _flag(200_000, 1, "training experiments in all rounds")
+    seed: int = _flag(0, 0, "training seed")
+    rounds: int = _flag(8, 1, "collection rounds")
+    step_quantile: float = _flag(0.2, 0.0, "quantile of the cliff distance each step goes to, in (0, 0.5)")
+    standoff: float = _flag(0.0, 0.0, "relative distance above the cliff the searcher aims at")
     reference: str = "lowest-frequency"
     hidden: list[int] = field(default_factory=lambda: [128, 128])
     sessions_per_robot: int = 8
     robots_per_batch: int = 32
-    epochs: int = 4
+    epochs: int = _flag(4, 1, "epochs per round")
     lr: float = 1e-3
     boldness: float = 0.3
     jitter: float = 0.15
@@ -240,18 +245,16 @@ def build_parser() -> argparse.ArgumentParser:
     d = Settings()
     p = Parser(prog=PROG, description="train the learned searcher on simulated sessions (compiled engine)")
     p.add_argument("--env", default=d.env_id, help=f"learn-to-search env id (default {d.env_id})")
-    # The numeric settings: each flag's dest is the `Settings` field of its name.
-    for flag, kind, text in (
-        ("--session-length", int_at_least(1), "experiments per session, K"),
-        ("--experiments", int_at_least(1), "training experiments in all rounds"),
-        ("--seed", int_at_least(0), "training seed"),
-        ("--rounds", int_at_least(1), "collection rounds"),
-        ("--step-quantile", finite_at_least(0.0), "quantile of the cliff distance each step goes to, in (0, 0.5)"),
-        ("--standoff", finite_at_least(0.0), "relative distance above the cliff the searcher aims at"),
-        ("--epochs", int_at_least(1), "epochs per round"),
-    ):
-        default = getattr(d, flag[2:].replace("-", "_"))
-        p.add_argument(flag, type=kind, default=default, help=f"{text} (default {default})")
+    for f in fields(Settings):
+        if "help" in f.metadata:
+            low, default = f.metadata["low"], getattr(d, f.name)
+            kind = int_at_least(low) if isinstance(default, int) else finite_at_least(low)
+            p.add_argument(
+                f"--{f.name.replace('_', '-')}",
+                type=kind,
+                default=default,
+                help=f"{f.metadata['help']} (default {default})",
+            )
     p.add_argument(
         "--reference",
         choices=("lowest-frequency", "last-standing"),
