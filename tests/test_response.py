@@ -7,6 +7,8 @@ known per-factor ratios, so the optimum is known and NOT at 1.0.
 
 from __future__ import annotations
 
+import math
+
 import mujoco
 import numpy as np
 import pytest
@@ -160,6 +162,39 @@ def test_secant_finds_a_shifted_one_link_cliff_from_standing_probes() -> None:
     assert min(trace) <= 1e-5
     assert result.falls == 0
     assert abs(result.best_factors[0] - optimum[0]) <= 1e-5
+
+
+@pytest.mark.parametrize(
+    "config",
+    [
+        ExperimentConfig(frictionloss=1e-3),  # the arm stops before one period: stood, no frequency
+        ExperimentConfig(angle_noise=1e-3, rate_noise=1e-2, torque_noise=1e-1),  # --noise 1e-3: falls above the root
+    ],
+    ids=["frictionloss-1e-3", "noise-1e-3"],
+)
+def test_secant_answers_a_measured_bracket_where_its_root_is_unusable(config: ExperimentConfig) -> None:
+    """Secant on a shifted 1-DOF cliff (0.926) where the secant root is not usable: a finite, measured answer.
+
+    It used to answer NaN (a failed benchmark run): a standing probe without a period was
+    forgotten (the same probe was asked 16 times), and the fallback estimate, its lowest
+    standing probe, was reported with value NaN although that experiment ran.
+    """
+    from search.bench import draw_box
+
+    exp, optimum = shifted(1, config)
+    low, high = draw_box(1, 1)  # the benchmark's box of seed 1, scaled to the shifted optimum
+    space = FactorSpace.for_chain(1)
+    strategy = make_strategy("secant", space=space, low=low * optimum, high=high * optimum, budget=20, seed=1)
+    result = strategy.optimize(Objective(exp, seed=1))
+    standing = [e for e in result.history if not e.fell]
+    fell = [e.factors[0] for e in result.history if e.fell]
+    assert np.isfinite(result.best_value) and not math.isinf(result.best_value)
+    ran = [e for e in standing if np.array_equal(e.factors, result.best_factors)]
+    assert len(ran) == 1 and ran[0].value == result.best_value  # the answer is an experiment that stood
+    assert result.best_factors[0] == min(e.factors[0] for e in standing)
+    assert result.best_factors[0] > max(fell)  # a bracket: above the highest fall
+    assert abs(result.best_factors[0] - optimum[0]) < 5e-2  # under noise it fell at 1.017 x the cliff
+    assert len({float(e.factors[0]) for e in result.history}) == len(result.history)  # no probe asked twice
 
 
 def test_strategies_refuse_missing_inputs() -> None:

@@ -44,13 +44,18 @@ class Secant(Strategy):
        never aims past it. A probe that falls, or that saw less than one
        period, is not used for the secant; a fall doubles the factor's
        margin and puts a floor under its root (the cliff is above a fall).
-       A factor is done when the root moved less than `xtol`.
+       A probe that stood but saw less than one period (joint friction can
+       stop the oscillation) still puts a ceiling on it: the cliff is below
+       anything that stood. A factor is done when the root moved less than
+       `xtol`.
 
     When the secant root is not below the factor's lowest standing probe (the
     lowest per-joint frequency did not fall with the factor, as happens on 2-
     and 3-DOF where per-joint crossings mix modes), the factor keeps stepping
     down by `first_step` until a probe falls, then closes in on that fall from
-    above; the factor's estimate is then its lowest standing probe.
+    above; the factor's estimate is then its lowest standing probe. Where the
+    whole estimate is a probe that ran (always so on one link), the answer
+    carries that experiment's measured value, not NaN.
 
     The estimate is the vector of valid roots (Coriolis factors at the box
     centre: the frequencies do not depend on them). For one link every round is one
@@ -96,6 +101,7 @@ class Secant(Strategy):
         self.points: list[list[tuple[float, float]]] = [[] for _ in range(n)]
         self.roots = np.full(n, np.nan)
         self.fell_at = np.full(n, -np.inf)  # highest probe of each factor that fell: the cliff is above it
+        self.stood_at = np.full(n, np.inf)  # lowest probe of each factor that stood (with a period or not)
         self.done = np.zeros(n, dtype=bool)
         self._asked: list[int] = []  # factor each asked row probes (-1: the safe point)
         self._trace: list[np.ndarray | None] = []
@@ -157,18 +163,16 @@ class Secant(Strategy):
     def _valid_root(self, a: int) -> float | None:
         """Factor a's secant root if it lies between its highest fall and its lowest standing probe."""
         root = self.roots[a]
-        standing = [f for f, _ in self.points[a]]
-        if not np.isfinite(root) or not standing or root >= min(standing) or root <= self.fell_at[a]:
+        if not np.isfinite(root) or not np.isfinite(self.stood_at[a]) or root >= self.stood_at[a]:
             return None
-        return float(root)
+        return None if root <= self.fell_at[a] else float(root)
 
     def _reported(self, a: int) -> float | None:
         """Factor a's estimate: the valid secant root, else its lowest standing probe."""
         root = self._valid_root(a)
         if root is not None:
             return root
-        standing = [f for f, _ in self.points[a]]
-        return min(standing) if standing else None
+        return float(self.stood_at[a]) if np.isfinite(self.stood_at[a]) else None
 
     def _propose(self) -> np.ndarray:
         n = self.n_links
@@ -180,8 +184,7 @@ class Secant(Strategy):
             if self.done[a]:
                 continue
             x = self.safe.copy()
-            standing = [f for f, _ in self.points[a]]
-            lowest = min(standing) if standing else self.safe[a]
+            lowest = min(self.stood_at[a], self.safe[a])
             root = self._valid_root(a)
             if root is None:
                 # No secant root below the standing probes (the per-joint frequency did not fall with
@@ -216,6 +219,8 @@ class Secant(Strategy):
                     self.margin[a] *= 2.0
                     self.fell_at[a] = max(self.fell_at[a], float(row[a]))
                 continue
+            for b in targets:
+                self.stood_at[b] = min(self.stood_at[b], float(row[b]))
             w2 = self._omega2(fr, bl)
             if w2 is None:
                 continue
@@ -245,9 +250,17 @@ class Secant(Strategy):
         return super().stop() or bool(np.all(self.done))
 
     def best_at(self, k: int) -> Evaluation | None:
-        """The roots after the first `k` experiments (None before every factor has one)."""
+        """The roots after the first `k` experiments (None before every factor has one).
+
+        Value NaN for an estimate no experiment ran at; where it is one of the
+        first `k` probes (a factor's lowest standing probe, see the class), that
+        experiment itself, with its measured value.
+        """
         est = self._trace[k - 1] if 0 < k <= len(self._trace) else None
-        return None if est is None else Evaluation(est.copy(), float("nan"), False)
+        if est is None:
+            return None
+        ran = next((e for e in self.history[:k] if not e.fell and np.array_equal(e.factors, est)), None)
+        return Evaluation(est.copy(), float("nan"), False) if ran is None else ran
 
     def _answer(self) -> Evaluation | None:
         """The roots (`value` NaN: no experiment ran at them); before every factor has one, the base rule."""
