@@ -44,7 +44,7 @@ from scipy.signal import oaconvolve
 
 from search.base import Readings
 from search.response.regressor import closed_loop_rows, n_unknowns
-from search.response.stats import Moments, solve_moments
+from search.response.stats import WHITE_LAGS, Moments, solve_moments
 
 Recording = Readings  # the old name of the readings of one experiment (`search.base.Readings`)
 
@@ -149,13 +149,26 @@ def experiment_rows(
     Euler integrates damping implicitly) and Coulomb friction F_i times
     sign(v_{k+1, i}) (exact while the joint slides, not while it sticks).
     """
+    x, z = raw_rows(rec, kin, method=method, friction=friction)
+    return filtered(x, 1 if method == "naive" else length), None if z is None else filtered(z, length)
+
+
+def filtered(rows: np.ndarray, length: int) -> np.ndarray:
+    """Rows (K, n, p) low-pass filtered in time by the Hann kernel of `length`, 'valid' part only."""
+    kern = hann_kernel(length)
+    return rows if len(kern) == 1 else oaconvolve(rows, kern[:, None, None], mode="valid", axes=0)
+
+
+def raw_rows(
+    rec: Readings, kin: Kinematics, *, method: str, friction: bool = False
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """The per-step rows of `experiment_rows` before the filter: X (T - 1, n, p) and Z (or None)."""
     dt, g = kin.timestep, kin.gravity
     q, v = np.asarray(rec.qpos, float), np.asarray(rec.qvel, float)
     th, om = _abs(q), _abs(v)
     k = slice(1, len(q) - 1)
     alpha = (om[2:] - om[1:-1]) / dt
     x = closed_loop_rows(kin.lengths, g, rec.factors, th[k], om[k], alpha, th[k], om[k])
-    kern = hann_kernel(1 if method == "naive" else length)
     z = None
     if method == "iv":
         om_q = (th[1:-1] - th[:-2]) / dt  # true rate v_k = (q_k - q_{k-1}) / dt under semi-implicit Euler
@@ -169,10 +182,6 @@ def experiment_rows(
         if z is not None:
             vq_next = (q[2:] - q[1:-1]) / dt
             z = np.concatenate([z, eye * vq_next[:, None, :], eye * np.sign(vq_next)[:, None, :]], axis=2)
-    if len(kern) > 1:
-        x = oaconvolve(x, kern[:, None, None], mode="valid", axes=0)
-        if z is not None:
-            z = oaconvolve(z, kern[:, None, None], mode="valid", axes=0)
     return x, z
 
 
@@ -255,7 +264,9 @@ def accumulate(
     gram = np.zeros((pool.p, pool.p))
     for lo, hi in zip(bounds[:-1], bounds[1:], strict=True):
         part = Readings(rec.factors, rec.qpos[lo : hi + width + 1], rec.qvel[lo : hi + width + 1])
-        x, z = experiment_rows(part, kin, method=method, length=length, friction=True)
+        raw, z = raw_rows(part, kin, method=method, friction=True)
+        _lagged_sums(pool, raw, hi - lo, b)
+        x, z = filtered(raw, width), None if z is None else filtered(z, length)
         z = x if z is None else z
 
         done: dict[tuple[int, int], np.ndarray] = {}
@@ -279,6 +290,23 @@ def accumulate(
         gram += np.einsum("kip,kiq->pq", x, x)
     pool.add_totals(cross, gram, total * kin.n)
     return True
+
+
+def _lagged_sums(pool: Moments, raw: np.ndarray, owned: int, b: int) -> None:
+    """Add sum_k X_k^T (X_{k+2} + ... + X_{k+WHITE_LAGS}) of the per-step rows, in blocks of `b`, to `pool`.
+
+    Rows k < `owned` are this chunk's; their partners may lie in the rows after
+    (a pair that crosses into the next chunk is left out: at most WHITE_LAGS
+    per chunk). Under the model the per-step residual X_k theta is white
+    beyond lag 1 (`search.response.stats`).
+    """
+    total = np.concatenate([np.zeros((1, *raw.shape[1:])), np.cumsum(raw, axis=0)])
+    k = np.arange(min(owned, len(raw)))
+    if len(k) == 0:
+        return
+    ahead = total[np.minimum(k + WHITE_LAGS + 1, len(raw))] - total[np.minimum(k + 2, len(raw))]
+    for i, j in _edges(0, len(k), b):
+        pool.add_lagged(np.einsum("kip,kiq->pq", raw[i:j], ahead[i:j]))
 
 
 def fit(
