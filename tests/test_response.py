@@ -126,6 +126,7 @@ def test_noisy_fit_iv_beats_naive_and_its_std_covers_the_error() -> None:
     err_naive = np.abs(naive.factors[:3] - optimum[:3])
     assert err_iv.max() < 2e-3
     assert np.all(err_iv <= 4 * iv.std[:3])
+    assert "biased" not in iv.flags  # the checks (halves, whiteness, omitted friction) hold on a correct model
     assert err_naive.max() > 5 * err_iv.max()
 
 
@@ -261,27 +262,48 @@ def test_unmodelled_friction_widens_the_uncertainty_and_flags_the_fit(env: str, 
     assert covered_or_flagged(result, n)
 
 
-@pytest.mark.parametrize(
-    ("env", "options", "strategy"),
-    [
-        # A stuck joint: sign(v) is not the soft constraint's friction; the halves of the run disagree.
-        ("OscId-1dof", {"frictionloss": 0.01}, "response-fit-friction"),
-        pytest.param(
-            "OscId-1dof",
-            {"angle_noise": 0.1, "rate_noise": 1.0, "torque_noise": 10.0},
-            "response-fit",
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="angle noise of 0.1 rad sits in the instruments and the plant's gravity column alike "
-                "(errors in variables), the same along the run: not detected yet",
-            ),
-        ),
-    ],
-)
-def test_a_mismatch_along_the_run_is_flagged(env: str, options: dict, strategy: str) -> None:
-    result, _ = run_strategy(env, options, strategy, budget=20)
+STICKING = ("OscId-1dof", {"frictionloss": 0.01}, "response-fit-friction")  # sign(v) is not a stuck joint's friction
+STICKING_3 = ("OscId-3dof", {"frictionloss": 0.01}, "response-fit-friction")
+LOUD = ("OscId-1dof", {"angle_noise": 0.1, "rate_noise": 1.0, "torque_noise": 10.0}, "response-fit")  # noise >> motion
+
+
+def test_a_mismatch_along_the_run_is_flagged() -> None:
+    """A stuck joint: MuJoCo's soft friction constraint, not F sign(v); the halves of the run disagree."""
+    result, _ = run_strategy(*STICKING, budget=20)
+    assert "biased" in result.flags and "halves" in result.flags["biased"]
     assert covered_or_flagged(result, 1)
-    assert "biased" in result.flags
+
+
+def test_a_stuck_joint_fails_the_whiteness_check() -> None:
+    """Shifted 1-DOF cliff, frictionloss 0.01, noiseless, the friction model fitted: the joint sticks as the
+    motion decays, so MuJoCo's soft constraint, not F sign(v), holds it. The std understates the error
+    17-fold; the residual, the force the model lacks, is correlated over many steps."""
+    exp, optimum = shifted(1, ExperimentConfig(frictionloss=0.01, steps=3000))
+    res = exp.run_batch(optimum[None, :] + np.array([[0.05], [0.1], [0.2]]), record=True, nthread=1)
+    assert not any(r.fell for r in res)
+    est = fit([Readings(r.factors, r.qpos, r.qvel) for r in res], kinematics(exp), friction=True)
+    assert abs(est.factors[0] - optimum[0]) > 3 * est.std[0]  # not covered: it must be flagged
+    assert "biased" in est.flags and "not white" in est.flags["biased"]
+
+
+def test_noise_larger_than_the_motion_widens_the_std_by_the_jackknife() -> None:
+    """0.1 rad angle noise on 1-DOF: every experiment falls within a few hundred steps and one short one tells
+    truth from nominal; the batch-means sandwich claimed 0.013 for an error of 0.81 (63 std). The
+    delete-one-batch jackknife sees how much the fit leans on those few batches."""
+    result, strategy = run_strategy(*LOUD, budget=20)
+    est = strategy._current()
+    assert est is not None and result.uncertainty[0] > 100 * est.spread[0]  # the sandwich alone: est.spread
+    assert abs(result.best_factors[0] - 1.0) <= 3 * result.uncertainty[0]
+
+
+@pytest.mark.slow  # 9 runs of 20 experiments: about 40 s on 2 cores
+@pytest.mark.parametrize("case", [STICKING, STICKING_3, LOUD], ids=["sticking-1dof", "sticking-3dof", "loud-1dof"])
+def test_the_mismatch_cases_are_covered_or_flagged_over_seeds(case: tuple) -> None:
+    """Issue 20's remaining cases, seeds 0-2: every factor's |error| <= 3 std, or the result flagged biased."""
+    n = 1 if case[0] == "OscId-1dof" else 3
+    for seed in range(3):
+        result, _ = run_strategy(*case, budget=20, seed=seed)
+        assert covered_or_flagged(result, n), (seed, result.best_factors, result.uncertainty, result.flags)
 
 
 def test_a_correct_model_under_noise_is_not_flagged() -> None:
@@ -330,7 +352,7 @@ def test_a_streamed_recording_gives_the_fit_of_one_pass(monkeypatch: pytest.Monk
         estimator.accumulate(pool, r, kinematics(exp))
     streamed = estimator.solve(pool, 2)
     assert np.allclose(streamed.factors, whole.factors, rtol=0, atol=1e-9)
-    assert len(pool.batches.items) < 64 and all(len(b.items) < 64 for b in pool.half_batches)
+    assert len(pool.batches.items) < 64 and all(len(b.items) < 64 for b in (*pool.half_batches, pool.lagged))
     assert np.all(np.abs(streamed.std / whole.std - 1) < 0.5)  # longer batches, same variance
     assert not hasattr(
         make_strategy("response-fit", space=FactorSpace.for_chain(1), low=[0.6], high=[1.8], budget=2), "records"

@@ -28,8 +28,9 @@ The uncertainty is the sandwich covariance of the (IV or least-squares)
 estimate with a batch-means estimate of the residual correlation (blocks of
 several kernel spans, all joints together), carried to each factor by the
 delta method: f_g* = phi / psi, f_c* = kappa / kappa'. It models the noise
-from the residuals themselves; no noise level is given. Two checks of the
-model against the data widen it or flag the fit as biased
+from the residuals themselves; no noise level is given. The delete-one-batch
+jackknife widens it where the fit leans on few blocks, and three checks of
+the model against the data widen it or flag the fit as biased
 (`search.response.stats`). What a fit keeps of an experiment is the pooled
 sums of `Moments`, never the recording (`accumulate`).
 """
@@ -79,7 +80,8 @@ class Estimate:
         std: (2n - 1,) one standard deviation per factor (inf where the data
             cannot tell): the noise, a detected model shift and the solve's
             round-off floor (`search.response.stats`).
-        spread: `std` without the round-off floor (what a design steps by).
+        spread: `std` without the round-off floor and the jackknife's widening
+            (the sandwich and a detected model shift: what a design steps by).
         unknowns: (5n - 2,) the homogeneous unknowns scaled to J_1 = 1.
         rows: equations used.
         flags: why `std` may not cover the error, by code: "biased" (a check
