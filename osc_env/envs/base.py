@@ -37,8 +37,6 @@ from osc_env.plant.config import ExperimentConfig
 from osc_env.plant.protocol import FACTOR_HIGH, FACTOR_LOW, PlantExperiment, check_randomize, check_record
 from osc_env.plant.result import ExperimentResult
 
-#: The experiment options' defaults (`ExperimentConfig`'s, which the envs' signatures show).
-DEFAULTS = ExperimentConfig()
 #: The largest frame side (pixels): the models' offscreen buffers are 1024 x 1024.
 MAX_FRAME = 1024
 
@@ -106,7 +104,7 @@ def with_shared_options(init: Callable[..., None]) -> Callable[..., None]:
 
 
 def config_of(options: Mapping[str, Any]) -> ExperimentConfig:
-    """The `ExperimentConfig` of an env's options (its `__init__` arguments by name): every config field."""
+    """The `ExperimentConfig` of an env's shared options (by name, `SHARED_OPTIONS`): every config field."""
     return ExperimentConfig(**{f.name: options[f.name] for f in dataclasses.fields(ExperimentConfig)})
 
 

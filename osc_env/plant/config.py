@@ -1,9 +1,10 @@
 """The experiment's options: clock, fall rule and realism, with their defaults in one place.
 
-`ExperimentConfig`'s field defaults are the defaults of the experiment options
-every env exposes (`osc_env.envs.base.DEFAULTS`, which the chain and the arm
-envs' signatures read); the envs' own options (the plant, the fall penalty,
-rendering, `randomize`, `record`) have theirs in the env.
+`ExperimentConfig`'s fields, with their defaults, are the experiment options
+every env takes (`osc_env.envs.base.SHARED_OPTIONS` puts them in the chain's
+and the arm's signatures); the envs' other shared options (the fall penalty,
+rendering, `randomize`, `record`) are `osc_env.envs.base.EnvOptions`, and
+each env's own (its plant) are in its signature.
 """
 
 from __future__ import annotations
