@@ -23,7 +23,7 @@ from osc_env.arm.experiment import ArmExperiment
 from osc_env.chain.experiment import Experiment
 from osc_env.chain.robot import ChainParams
 from osc_env.envs.arm import OscIdArmEnv
-from osc_env.envs.base import OscIdBaseEnv
+from osc_env.envs.base import EnvOptions, OscIdBaseEnv
 from osc_env.envs.chain import OscIdEnv
 from osc_env.plant.config import ExperimentConfig
 from osc_env.plant.protocol import PlantExperiment, record_peak_bytes
@@ -47,6 +47,17 @@ def test_both_envs_share_one_base_and_both_plants_one_protocol() -> None:
 def test_explicit_signatures_without_kwargs(cls: type) -> None:
     kinds = {p.kind for p in inspect.signature(cls).parameters.values()}
     assert inspect.Parameter.VAR_KEYWORD not in kinds and inspect.Parameter.VAR_POSITIONAL not in kinds
+
+
+@pytest.mark.parametrize("cls", [OscIdEnv, OscIdArmEnv])
+def test_every_shared_option_is_in_the_signature_with_its_one_default(cls: type) -> None:
+    params = inspect.signature(cls).parameters
+    for holder in (ExperimentConfig(), EnvOptions()):
+        for name, default in vars(holder).items():
+            assert params[name].kind is inspect.Parameter.KEYWORD_ONLY and params[name].default == default, name
+    first = next(iter(params))  # n_links, model: bound as Python binds a call, before any plant is built
+    with pytest.raises(TypeError, match=rf"^{cls.__name__}.__init__\(\) multiple values for argument '{first}'$"):
+        cls(None, **{first: None})
 
 
 @pytest.mark.parametrize("env_id", ONE_EXPERIMENT_IDS)

@@ -89,6 +89,23 @@ def test_unknown_strategy_and_bad_options_raise() -> None:
         make_strategy("random", space=chain(1), low=low, high=high, budget=0)
 
 
+@pytest.mark.parametrize("chain_space", [True, False], ids=["chain", "arm"])
+def test_response_fit_options_are_checked_alike_on_chains_and_arms(chain_space: bool) -> None:
+    """One base (`search.strategies.response_design.ResponseDesign`) checks the design options for both plants."""
+    space = chain(2) if chain_space else FactorSpace(("a", "b", "c"), (True, True, True), (False, False, False))
+    box = {"space": space, "low": np.full(3, 0.7), "high": np.full(3, 1.9), "budget": 5}
+    for option, bad, message in [
+        ("margin", 0.0, "margin must be a finite number > 0, got 0.0"),
+        ("first_step", 1.0, "first_step must be a finite number > 0 and < 1, got 1.0"),
+        ("max_step", 1.5, "max_step must be a finite number > 0 and <= 1, got 1.5"),
+        ("ctol", "x", "ctol must be a finite number > 0, got 'x'"),
+        ("friction", 1, "friction must be True or False, got 1"),
+        ("kinematics", "x", "kinematics must be a (Arm)?Kinematics or None, got 'x'"),
+    ]:
+        with pytest.raises(ValueError, match=f"^{message}$"):
+            make_strategy("response-fit", **box, **{option: bad})
+
+
 @pytest.mark.parametrize("name", BUILT_IN)
 @pytest.mark.parametrize("budget", [1, 2, 3, 7, 40])
 def test_budget_is_respected_and_the_record_is_complete(name: str, budget: int) -> None:
