@@ -9,7 +9,6 @@ are this base class's.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from typing import Any, ClassVar
 
 import numpy as np
@@ -66,16 +65,20 @@ class ResponseDesign(Strategy):
 
     def _recorded(
         self, factors: np.ndarray, fell: np.ndarray, records: list[Readings] | None
-    ) -> Iterator[tuple[np.ndarray, Readings, bool]]:
-        """Each experiment of the batch told, as (factors, readings, fell), its readings checked for qpos and qvel."""
+    ) -> list[tuple[np.ndarray, Readings, bool]]:
+        """The batch told, as (factors, readings, fell) per experiment, once all of it is checked (before any is used).
+
+        Raises:
+            ValueError: no records, no kinematics, or readings without qpos and qvel.
+        """
         if records is None:
             raise ValueError("response-fit needs the recorded readings of its experiments (records=...)")
         if self.kinematics is None:
             raise ValueError(f"response-fit needs the plant's kinematics (a {self.kinematics_type.__name__})")
-        for x, r, f in zip(np.atleast_2d(factors), records, np.atleast_1d(fell), strict=True):
-            if r.qpos is None or r.qvel is None:
-                raise ValueError("response-fit needs qpos and qvel readings; run the objective with record=True")
-            yield np.array(x, dtype=float), r, bool(f)
+        told = list(zip(np.atleast_2d(factors), records, np.atleast_1d(fell), strict=True))
+        if any(r.qpos is None or r.qvel is None for _, r, _ in told):
+            raise ValueError("response-fit needs qpos and qvel readings; run the objective with record=True")
+        return [(np.array(x, dtype=float), r, bool(f)) for x, r, f in told]
 
     def _above_falls(self, x: np.ndarray) -> np.ndarray:
         """`x`, the design's leading factors, kept `margin` above the highest design that fell (factor by factor)."""
