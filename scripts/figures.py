@@ -244,6 +244,9 @@ CONDITIONS = (
 REALISM_ENVS = ("--envs", "OscId-1dof", "OscId-3dof")
 OSCILLATION = ("bisection", "grid", "least-squares")
 RESPONSE = ("response-fit", "response-fit-friction", "secant")
+#: baselines/README.md: least squares next to the oscillation method (`mujoco-sysid` is left out: an hour or more).
+BASELINES_NOISE = ["-m", "benchmarks.baselines_noise", "--envs", "OscId-1dof", "OscId-3dof", "--seeds", "3"]
+BASELINES_NOISE += ["--methods", "least-squares-plain", "least-squares-consistent", "bisection"]
 
 
 #: docs/realism/*.md: the whole bench.md of four of the oscillation strategies' conditions.
@@ -316,6 +319,13 @@ FIGURES: list[Figure] = [
         for (label, bench) in _realism(OSCILLATION)
         for slug, file in REALISM_FILES.items()
         if label == REALISM_LABELS[slug]
+    ),
+    Figure(
+        "baselines-noise",
+        "baselines/README.md",
+        "slow",
+        (" ".join(["python", *BASELINES_NOISE]),),
+        script_table(BASELINES_NOISE),
     ),
     Figure(
         "baselines",
