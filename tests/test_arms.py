@@ -333,3 +333,106 @@ def test_the_pose_comes_from_a_keyframe_when_the_model_has_one() -> None:
     xml = make_arm_model(params).replace("</mujoco>", f'<keyframe><key qpos="{qpos}"/></keyframe></mujoco>')
     arm = ArmModel(load_mjcf(xml))
     assert arm.pose.source == "keyframe" and np.array_equal(arm.pose.qpos, params["upright_pose"])
+
+
+def _schmitt_events(v: np.ndarray, band: float, dt: float) -> np.ndarray:
+    """Reference for `RateMeter`: the times of one signal's Schmitt-trigger zero crossings, one sample at a time
+    (an event is the last raw crossing before the signal leaves the band on the other side)."""
+    side, last_raw, events = (np.sign(v[0]) if abs(v[0]) > band else 0.0), 0.0, []
+    for k in range(1, len(v)):
+        a, b = v[k - 1], v[k]
+        if a * b < 0:
+            last_raw = (k - 1 + a / (a - b)) * dt
+        if abs(b) > band:
+            if side != 0 and np.sign(b) != side:
+                events.append(last_raw)
+            side = np.sign(b)
+    return np.array(events)
+
+
+def test_rate_meter_reads_first_to_last_event_in_any_chunking() -> None:
+    """A noisy sinusoid of no particular phase (the arm's centre need not be q*, so t = 0 need not be an event):
+    the meter's count and first and last events equal a sample-by-sample loop, whatever the chunks, and a fall
+    (invalid samples) ends the measurement."""
+    from osc_env.plant.measure import RateMeter
+
+    dt, steps, omega, band = 0.01, 3000, 1.7, 3e-3
+    rng = np.random.default_rng(0)
+    t = np.arange(steps + 1) * dt
+    v = np.stack([0.01 * np.cos(omega * t + 0.4) + 1e-3 * rng.standard_normal(steps + 1), 1e-4 * np.sin(t)], 1)
+    valid = np.ones((steps, 2), dtype=bool)
+    valid[2000:, 1] = False  # the second "experiment" fell at step 2001
+    sims = np.stack([v[:, 0], v[:, 0]], 1)[:, None, :]  # (T + 1, 1, 2): one joint, two experiments
+    got = []
+    for chunk in (steps, 7, 500):
+        meter = RateMeter(sims[0], dt, band=band)
+        for a in range(0, steps, chunk):
+            meter.update(sims[1 + a : 1 + a + chunk], a + 1, valid[a : a + chunk])
+        got.append(meter.results())
+    for other in got[1:]:
+        for x, y in zip(got[0], other, strict=True):
+            np.testing.assert_array_equal(x, y)
+    periods, freq, below = got[0]
+    for i, stop in enumerate((steps, 2000)):
+        ev = _schmitt_events(v[: stop + 1, 0], band, dt)
+        assert periods[i, 0] == len(ev) / 2 and not below[i, 0]
+        np.testing.assert_allclose(freq[i, 0], math.pi * (len(ev) - 1) / (ev[-1] - ev[0]), rtol=1e-12)
+    # against the sinusoid's own frequency, within 4 rho / (w span) (the tolerance of the arm test below)
+    rho = math.sqrt(2) * 1e-3 / 0.01
+    np.testing.assert_allclose(freq[0, 0], omega, rtol=4 * rho / (omega * (steps * dt - 1.5 * math.pi / omega)))
+    # a signal that never leaves the band counts nothing
+    quiet = RateMeter(v[:1, 1:], dt, band=band)
+    quiet.update(v[1:, 1:][:, :, None], 1, valid[:, :1])
+    assert quiet.results()[1][0, 0] == 0.0 and quiet.results()[2][0, 0]
+
+
+@pytest.mark.parametrize("name", SHIPPED_ARMS)
+def test_the_noisy_arm_measures_its_lowest_modes_frequency_as_without_noise(name: str) -> None:
+    """Each noise alone (angle 1e-4 rad, rate 1e-3 rad/s, torque 1e-4 N m) on a push along the lowest linear mode:
+    the frequency of its main joint equals the noiseless run's and the linear theory's within what the noise
+    allows (used to chatter to 15-40 rad/s, or halve under rate noise).
+
+    The tolerance: a rate off by e at a zero crossing moves the crossing by e / (A w) (amplitude A, frequency
+    w), and the estimate pi (J - 1) / (t_J - t_1) by the first and last crossings' shifts over the span. e is
+    the reading noise s_v at each crossing, plus the motion the torque noise (and the angle noise through the
+    compensation) drives: a random walk of s per step (`ArmModel.rate_jitter`) that the oscillation holds at
+    about s sqrt(N / 2) after N steps. So rho = sqrt(2 s_v^2 + s^2 N / 2) / A, and the relative error stays
+    within 4 rho / (w span), span >= T - 3 pi / (2 w). The levels are those where rho <= 0.2 (checked), so
+    that the noise-driven motion stays small beside the push's and cannot add crossings of its own.
+    """
+    steps = 3000
+    clean = _experiment(name, steps=steps)
+    f = np.full(clean.n, 1.1)
+    lam, shapes = clean.arm.linear_modes(f)
+    k = int(np.flatnonzero(lam > 1e-9 * lam.max())[0])
+    w_lin = math.sqrt(lam[k])
+    push = 0.01 * shapes[:, k] / np.abs(shapes[:, k]).max()
+    main = int(np.argmax(np.abs(push) * clean.arm.loaded))
+    (base,) = clean.run_batch(f[None], pushes=push[None])
+    dt = clean.config.timestep
+    span = steps * dt - 1.5 * math.pi / w_lin
+    for noise in ({"angle_noise": 1e-4}, {"rate_noise": 1e-3}, {"torque_noise": 1e-4}):
+        exp = _experiment(name, steps=steps, **noise)
+        (r,) = exp.run_batch(f[None], pushes=push[None], seeds=[7])
+        s = clean.arm.rate_jitter(
+            f, angle_noise=noise.get("angle_noise", 0.0), torque_noise=noise.get("torque_noise", 0.0), timestep=dt
+        )[0, main]
+        rho = math.sqrt(2 * noise.get("rate_noise", 0.0) ** 2 + s**2 * steps / 2) / abs(push[main])
+        assert rho <= 0.2, (noise, rho)
+        tol = 4 * rho / (w_lin * span)
+        assert not r.fell
+        np.testing.assert_allclose(r.frequency[main], base.frequency[main], rtol=tol, err_msg=str(noise))
+        np.testing.assert_allclose(r.frequency[main], w_lin, rtol=0.005 + tol, err_msg=str(noise))
+
+
+@pytest.mark.parametrize("name", SHIPPED_ARMS)
+def test_under_noise_the_reward_orders_the_factors(name: str) -> None:
+    """With angle_noise 1e-4, rate_noise 1e-3 and torque_noise 1e-2 together (the issue's levels), the env's
+    reward still ranks factors closer to the truth higher: 1.02 > 1.05 > 1.2 > 0.97 (fallen). Before, the
+    chattering step differences gave 1.2 the best reward of the three standing ones."""
+    from osc_env.core.scoring import reward
+
+    exp = _experiment(name, angle_noise=1e-4, rate_noise=1e-3, torque_noise=1e-2)
+    rows = np.array([np.full(exp.n, x) for x in (1.02, 1.05, 1.2, 0.97)])
+    got = [reward(r, steps=exp.config.steps) for r in exp.run_batch(rows, seeds=[11, 12, 13, 14])]
+    assert got[0] > got[1] > got[2] > got[3], got

@@ -12,7 +12,8 @@
    `delay` steps late (the compensation at q* at rest before that), plus
    `torque_noise`, clipped to `torque_limit`, as `qfrc_applied`, and step the plant;
 4. stop at a fall (below, on the true state); 5. measure each joint's rate
-   readings with `osc_env.plant.measure.Meter`, as the planar experiment does.
+   rate readings with `osc_env.plant.measure.RateMeter` (the chain's
+   Schmitt trigger, on the rates alone, first event to last).
 
 The noise streams are the chain's: experiment `seed` draws its (2, n)
 reading noise per step from `default_rng(seed)` and its (n,) torque noise
@@ -62,7 +63,7 @@ from osc_env.arm.steps import FALL_REASONS, bookkeep, gather_heights, stops
 from osc_env.chain.robot import INTEGRATORS
 from osc_env.core.space import FactorSpace
 from osc_env.plant.config import DEFAULT_PUSH, ExperimentConfig
-from osc_env.plant.measure import Meter, rate_bands
+from osc_env.plant.measure import RateMeter, rate_band
 from osc_env.plant.protocol import (
     CHUNK,
     PlantExperiment,
@@ -282,7 +283,6 @@ def _run(
 
     chunk = min(CHUNK, steps)
     buf_v = np.zeros((chunk, n, count))
-    buf_a = np.zeros((chunk, n, count))
     amplitude = np.zeros((count, n))
     valid = np.zeros((chunk, count), dtype=bool)
     fall_step = np.zeros(count, dtype=np.int64)
@@ -292,16 +292,14 @@ def _run(
     na = count
     readings.draw(1, everyone)  # reading 0, at t = 0; then one draw per chunk, as the chain's engines do
     read_q, read_v = readings.read(0, qpos, qvel, everyone)
-    # The meter reads the rates and their step differences (a quarter period
-    # apart, like q and qdot): a constant torque on a loaded joint shifts
-    # the centre of its oscillation away from q*, which would miscount
-    # crossings of q - q*, but not those of qdot and qddot. Their bands: the
-    # motion floor from the push, or the noise (`rate_bands`).
-    band_v, band_dv = rate_bands(
-        p_all.T, cfg.timestep, steps * cfg.timestep, rate_noise=cfg.rate_noise, hysteresis=cfg.hysteresis
+    # The meter reads the rates, which oscillate about zero wherever the
+    # centre of q lies (`RateMeter`). Their band: the motion floor from the
+    # push, or the reading noise and the rate jitter of noisy torques (`rate_band`).
+    jitter = exp.arm.rate_jitter(
+        f_all, angle_noise=cfg.angle_noise, torque_noise=cfg.torque_noise, timestep=cfg.timestep
     )
-    meter = Meter(read_v.T.copy(), np.zeros((n, count)), cfg.timestep, band_q=band_v, band_v=band_dv)
-    v_prev = read_v.copy()  # (count, n): each simulation's rate readings at its last standing step
+    band = rate_band(p_all.T, cfg.timestep, rate_noise=cfg.rate_noise, process=jitter.T, hysteresis=cfg.hysteresis)
+    meter = RateMeter(read_v.T.copy(), cfg.timestep, band=band)
     rows = steps + 1 if record else 0
     traj_q = np.zeros((count, rows, n))
     traj_v = np.zeros((count, rows, n))
@@ -343,22 +341,19 @@ def _run(
             np.matmul(z_buf[:na], masses, out=height[:na])  # BLAS, as `z @ masses` always was: the same bits
             flagged = batch.warning[alive, :, 1].any(axis=1) if len(warned) > n_warned else no_warning
             read_q, read_v = readings.read(j, qpos, qvel, alive)
-            # t = 0 is the acceleration's zero crossing (the arm starts at its
-            # equilibrium), as q = 0 is for the planar meter: the first step's
-            # change of rate is round-off or the push's second-order terms (bookkeep writes 0 at k = 1).
             na = bookkeep(
-                k, j, read_q, read_v, qpos, qvel, lo, hi, q_star, height, threshold, flagged, alive, v_prev,
-                buf_v, buf_a, valid, amplitude, fall_step, reason, record, traj_q, traj_v,
+                k, j, read_q, read_v, qpos, qvel, lo, hi, q_star, height, threshold, flagged, alive,
+                buf_v, valid, amplitude, fall_step, reason, record, traj_q, traj_v,
             )  # fmt: skip
             if j == chunk - 1 or k == steps or na == 0:
                 width = j + 1
-                meter.update(buf_v[:width], buf_a[:width], first, valid[:width])
+                meter.update(buf_v[:width], first, valid[:width])
                 valid[:] = False
                 first = k + 1
             if na == 0:
                 break
 
-    periods, freq, below, _ = meter.results()
+    periods, freq, below = meter.results()
     # Round-off wobble is not an oscillation, nor is the drift of a neutral joint.
     unseen = (amplitude <= STILL) | ~exp.arm.loaded
     measured = (np.where(unseen, 0.0, periods), np.where(unseen, 0.0, freq), below | unseen, amplitude)

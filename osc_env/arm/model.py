@@ -40,12 +40,14 @@ __all__ = ["ArmModel", "Pose", "check_serial_hinge_chain", "resolution"]
 
 
 def resolution(horizon: float) -> float:
-    """The smallest frequency change (rad/s) an experiment of `horizon` seconds resolves: a quarter period.
+    """The identifiability floor (rad/s) of an experiment of `horizon` seconds: a quarter period over it.
 
-    The meter counts quarter-period events, omega = pi J / (2 t_J)
-    (`osc_env.plant.measure`), so one event more or less over the horizon T
-    moves the estimate by pi / (2 T): 0.019 rad/s at the defaults (5000 steps
-    of 1/60 s).
+    pi / (2 T), 0.019 rad/s at the defaults (5000 steps of 1/60 s): a body
+    whose gravity stiffness alone gives less is unseen, however its
+    round-off compares. It is a floor, not the meter's reach: the arm's
+    meter reads a frequency between the first and the last zero crossing of
+    a rate (`osc_env.plant.measure.RateMeter`), which needs three quarters
+    of a period within the horizon (3 pi / (2 T)).
     """
     return math.pi / (2.0 * horizon)
 
@@ -79,8 +81,8 @@ class ArmModel:
             gives at factor 2 (its weight doubled): sqrt of the largest
             |eigenvalue| of M^-1 G_b.
         identifiable: (n,) bool, reach >= `resolution(horizon)`: a body whose
-            gravity stiffness moves the frequency by less than the experiment
-            resolves over its horizon cannot be seen, whatever its round-off.
+            gravity stiffness moves the frequency by less than a quarter
+            period over the horizon cannot be seen, whatever its round-off.
         loaded: (n,) bool, joints on which gravity acts as a spring at the
             pose: |H_jj| / M_jj above 1e-6 of the largest, H = sum_b G_b; the
             others are neutral: they drift, they do not oscillate.
@@ -224,6 +226,26 @@ class ArmModel:
     def stiffness(self, factors: np.ndarray) -> np.ndarray:
         """K(f) = -sum_b (f_b - 1) G_b at the pose, (n, n)."""
         return -np.einsum("b,bij->ij", np.asarray(factors, dtype=float) - 1.0, self.G)
+
+    def rate_jitter(
+        self, factors: np.ndarray, *, angle_noise: float, torque_noise: float, timestep: float
+    ) -> np.ndarray:
+        """The standard deviation (rad/s) of one step's change of each joint rate from noisy torques, (N, n).
+
+        For N factor vectors (N, n): the torque noise, and the angle noise
+        through the compensation's gravity stiffness sum_b f_b G_b (a reading
+        off by dq moves the estimate's gravity torque by that times dq), both
+        white per step, accelerate the arm by M^-1 of them for one step:
+        covariance dt^2 M^-1 (s_t^2 I + s_q^2 G G^T) M^-1 at the pose, with
+        M the arm's at f = 1 (the model the experimenter starts from). The
+        rate noise moves the compensation only through its Coriolis terms,
+        second order in the rates (0.01 rad/s): left out.
+        """
+        f = np.atleast_2d(np.asarray(factors, dtype=float))
+        mi = np.linalg.inv(self.mass_matrix())
+        g = np.einsum("kb,bij->kij", f, self.G)  # (N, n, n) the compensation's gravity stiffness
+        cov = torque_noise**2 * (mi @ mi.T)[None] + angle_noise**2 * (mi @ g @ np.transpose(g, (0, 2, 1)) @ mi.T)
+        return timestep * np.sqrt(np.diagonal(cov, axis1=1, axis2=2))
 
     def linear_modes(self, factors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Modes of M qddot = -K(f) (q - q*): squared frequencies (n,) ascending and shapes (n, n), one per column.

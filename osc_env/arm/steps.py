@@ -62,9 +62,7 @@ def bookkeep(
     threshold: float,
     warned: np.ndarray,
     alive: np.ndarray,
-    v_prev: np.ndarray,
     buf_v: np.ndarray,
-    buf_a: np.ndarray,
     valid: np.ndarray,
     amplitude: np.ndarray,
     fall_step: np.ndarray,
@@ -80,12 +78,12 @@ def bookkeep(
     `qvel`, or `warned` (na,) by MuJoCo), its reason's code into `reason`
     (N,) (`FALL_REASONS`); from the
     readings (read_q, read_v (N, n): the state, plus noise when it is on) the
-    chunk buffers' row `j` (buf_v, buf_a (chunk, n, N), valid (chunk, N)),
-    the running amplitude (N, n), the trajectories' row `k` (N, steps + 1, n)
-    if `record`, the previous rate readings v_prev (N, n); and `fall_step`
-    (N,); `alive` is compacted in place (order kept). The same operations,
-    element by element, as numpy's `read_q - q_star`, `v - v_prev`,
-    `np.maximum` (NaN propagates) and `np.where` (fallen rows 0). The
+    chunk buffers' row `j` (buf_v (chunk, n, N), valid (chunk, N)), the
+    running amplitude (N, n), the trajectories' row `k` (N, steps + 1, n) if
+    `record`; and `fall_step` (N,); `alive` is compacted in place (order
+    kept). The same operations, element by element, as numpy's
+    `read_q - q_star`, `np.maximum` (NaN propagates) and `np.where` (fallen
+    rows 0). The
     finiteness test sums each row left to right, numpy's order for n < 8; for
     longer chains a sum could overflow in one order and not the other only
     for rates near 1e307, far above MuJoCo's 1e10 warning level, whose
@@ -110,15 +108,12 @@ def bookkeep(
             v = read_v[i, c]
             q = read_q[i, c] - q_star[c]
             buf_v[j, c, i] = v
-            buf_a[j, c, i] = v - v_prev[i, c] if k > 1 else 0.0
             a = 0.0 if down else abs(q)
             old = amplitude[i, c]
             amplitude[i, c] = old if (old >= a or old != old) else a
             if record:
                 traj_q[i, k, c] = 0.0 if down else q
                 traj_v[i, k, c] = 0.0 if down else v
-            if not down:
-                v_prev[i, c] = v
         if down:
             fall_step[i] = k
             reason[i] = code

@@ -91,35 +91,43 @@ def motion_bands(
     return band_q, band_v
 
 
-def rate_bands(
-    push: np.ndarray, timestep: float, horizon: float, *, rate_noise: float, hysteresis: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """The bands of a meter that reads rates and their step differences (the arm's), set as `motion_bands` does.
+def rate_band(
+    push: np.ndarray, timestep: float, *, rate_noise: float, process: np.ndarray, hysteresis: float
+) -> np.ndarray:
+    """The crossing band of a `RateMeter` (the arm's) for N experiments: the noise band or the motion floor.
 
-    The rate channel's floor is the chain's for qdot, `MEASURABLE` |p|inf.
-    A step difference of the rate is about qddot dt, whose amplitude at
-    frequency omega is |p| omega dt; the slowest frequency the experiment
-    resolves over its horizon T is pi / (2 T) (one quarter period), so its
-    floor is `MEASURABLE` |p|inf dt pi / (2 T) (3.1e-9 rad/s at the defaults),
-    far above the round-off of a drifting rate (which read 2 pi / (4 dt)
-    without it). The noise bands are those of one rate reading and of the
-    difference of two (sqrt(2) wider).
+    The floor is the chain's for qdot, `MEASURABLE` |p|inf. The noise band
+    is `hysteresis` standard deviations of what moves a rate reading from
+    one step to the next besides the oscillation: the reading noise
+    `rate_noise`, and the process noise `process` (n, N), the standard
+    deviation of the rate change one step of noisy torque causes (torque
+    noise, and angle noise through the compensation: the arm really moves).
+    The chain's Meter needs only the reading noise: its angle channel
+    integrates the process noise twice.
+
+    Args:
+        push: (n, N) initial joint velocities (rad/s), the true ones.
+        timestep: seconds per step.
+        rate_noise: the rate readings' noise standard deviation (rad/s).
+        process: (n, N) per-step rate change from process noise (rad/s), 0 without.
+        hysteresis: the noise band in noise standard deviations.
 
     Returns:
-        band_v, band_dv: (1, N) half-widths for the rates and their step differences (rad/s).
+        (n, N) half-widths (rad/s).
     """
     scale = np.max(np.abs(np.asarray(push, dtype=float)), axis=0, keepdims=True)  # (1, N) |p|inf
-    band = hysteresis * rate_noise
-    band_v = np.maximum(band, MEASURABLE * scale)
-    band_dv = np.maximum(np.sqrt(2.0) * band, MEASURABLE * scale * timestep * np.pi / (2.0 * horizon))
-    return band_v, band_dv
+    noise = hysteresis * np.sqrt(rate_noise**2 + np.asarray(process, dtype=float) ** 2)
+    return np.maximum(noise, MEASURABLE * scale)
 
 
 class _Crossings:
     """Schmitt-trigger zero crossings of one signal, for (n, N) channels (joint, simulation)."""
 
-    def __init__(self, start: np.ndarray, band: float | np.ndarray) -> None:
+    def __init__(self, start: np.ndarray, band: float | np.ndarray, *, first: bool = False) -> None:
         self.prev = np.array(start, dtype=float)
+        # With `first`, also the time of the first event (0 until one is seen), for a frequency from
+        # the first event to the last (`RateMeter`).
+        self.first = first
         # A scalar or an array that broadcasts against (n, N); all zero: every sign change counts.
         self.band = np.asarray(band, dtype=float)
         self.strict = not np.any(self.band)
@@ -128,6 +136,7 @@ class _Crossings:
         self.last_raw = np.zeros(self.prev.shape)  # time of the last raw zero crossing
         self.count = np.zeros(self.prev.shape, dtype=np.int64)
         self.last_event = np.zeros(self.prev.shape)
+        self.first_event = np.zeros(self.prev.shape)
 
     def update(self, x: np.ndarray, mask: np.ndarray, t_prev: np.ndarray, dt: float) -> None:
         """x: (K, n, N) samples; mask: (K, 1, N) valid; t_prev: (K, 1, 1) time of each predecessor."""
@@ -140,6 +149,8 @@ class _Crossings:
         raw &= mask
         crossings, seen, t = self._last_crossing(x, raw, t_prev, dt)
         if self.strict:
+            if self.first:
+                self._first_raw(x, raw, t_prev, dt, seen & (self.count == 0))
             self.count += crossings
             self.last_event = np.where(seen, np.maximum(self.last_event, t), self.last_event)
             return
@@ -154,6 +165,8 @@ class _Crossings:
         inside_valid = outside if mask.all() else outside | ~mask  # an invalid sample never spoils a channel
         clean = inside_valid.all(axis=0) & start_clean & (not _FULL_TRIGGER)
         hit = clean & seen
+        if self.first:
+            self._first_raw(x, raw, t_prev, dt, hit & (self.count == 0))
         self.count += np.where(clean, crossings, 0)
         self.last_event = np.where(hit, np.maximum(self.last_event, t), self.last_event)
         self.last_raw = np.where(hit, np.maximum(self.last_raw, t), self.last_raw)
@@ -185,6 +198,10 @@ class _Crossings:
         side = np.where(code >= 0, np.where(code % 2 == 1, 1.0, -1.0), side0)
         side_before = np.concatenate([side0[None], side[:-1]], axis=0)
         event = exits & (side_before != 0.0) & (side != side_before)
+        if self.first:
+            fresh = (self.count[sel] == 0) & event.any(axis=0)
+            t_first = np.take_along_axis(t_last, np.argmax(event, axis=0)[None], axis=0)[0]
+            self.first_event[sel] = np.where(fresh, t_first, self.first_event[sel])
         self.count[sel] += event.sum(axis=0)
         self.last_event[sel] = np.maximum(self.last_event[sel], np.where(event, t_last, 0.0).max(axis=0))
         self.side[sel] = side[-1]
@@ -204,8 +221,28 @@ class _Crossings:
             t = t_prev[:, 0, 0][last] + dt * (before / (before - after))
         return raw.sum(axis=0), seen, t
 
+    def _first_raw(self, x: np.ndarray, raw: np.ndarray, t_prev: np.ndarray, dt: float, fresh: np.ndarray) -> None:
+        """Record, where `fresh` (n, N), the interpolated time of the chunk's first raw crossing as the first event."""
+        first = np.argmax(raw, axis=0)  # (n, N) index of the first crossing
+        after = np.take_along_axis(x, first[None], axis=0)[0]
+        before = np.where(first == 0, self.prev, np.take_along_axis(x, np.maximum(first - 1, 0)[None], axis=0)[0])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            t = t_prev[:, 0, 0][first] + dt * (before / (before - after))
+        self.first_event = np.where(fresh, t, self.first_event)
+
     def carry(self, x_last: np.ndarray, has: np.ndarray) -> None:
         self.prev = np.where(has[None, :], x_last, self.prev)
+
+
+def _chunk_times(first_step: int, k: int, dt: float) -> np.ndarray:
+    """(K, 1, 1) the time of each sample's predecessor: sample j of the chunk is step first_step + j."""
+    return (np.arange(first_step - 1, first_step - 1 + k, dtype=float) * dt)[:, None, None]
+
+
+def _last_valid(valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Of a (K, N) validity mask: whether each experiment has a valid sample, and the index of its last one."""
+    has: np.ndarray = np.asarray(valid.any(axis=0))
+    return has, np.where(has, valid.shape[0] - 1 - np.argmax(valid[::-1], axis=0), 0)
 
 
 class Meter:
@@ -251,15 +288,12 @@ class Meter:
         if k == 0:
             return
         mask = valid[:, None, :]
-        # Sample j of the chunk is step first_step + j; its predecessor sits
-        # one timestep earlier.
-        t_prev = (np.arange(first_step - 1, first_step - 1 + k, dtype=float) * self.dt)[:, None, None]
+        t_prev = _chunk_times(first_step, k, self.dt)
         self.q.update(q, mask, t_prev, self.dt)
         self.v.update(qdot, mask, t_prev, self.dt)
         self.amplitude = np.maximum(self.amplitude, np.where(mask, np.abs(q), 0.0).max(axis=0))
         # Carry the last valid sample of each experiment into the next chunk.
-        has: np.ndarray = np.asarray(valid.any(axis=0))
-        last = np.where(has, k - 1 - np.argmax(valid[::-1], axis=0), 0)
+        has, last = _last_valid(valid)
         sims = np.arange(q.shape[2])
         self.q.carry(q[last, :, sims].T, has)
         self.v.carry(qdot[last, :, sims].T, has)
@@ -280,3 +314,53 @@ class Meter:
         with np.errstate(invalid="ignore", divide="ignore"):
             freq = np.where(events > 0, np.pi * events / (2.0 * last), 0.0)
         return (self.q.count / 2.0).T, freq.T, (self.q.count < 2).T, self.amplitude.T.copy()
+
+
+class RateMeter:
+    """Running per-joint measurement of N experiments from their rate readings alone (the arm's meter).
+
+    An arm's oscillation need not be centred on q*: unequal factors leave a
+    constant torque at q* (its bodies' own gravity torques there only sum to
+    zero), so q oscillates about a shifted centre that the readings cannot
+    know in advance, and t = 0 need not be a quarter-period event. The rate
+    oscillates about zero whatever the centre, so its Schmitt-trigger zero
+    crossings (the chain's `Meter` trigger) are the events, one every half
+    period, and the frequency is read between the first and the last:
+    omega = pi (J - 1) / (t_J - t_1) from J >= 2 events, which needs no
+    time origin. The rate's step differences, a quarter period apart, would
+    double the events, but a difference takes the reading noise sqrt(2)
+    times and the torque noise whole, against a signal omega dt times the
+    rate's: at 1e-4 rad of angle noise they chattered to 15 rad/s on a
+    0.89 rad/s oscillation.
+
+    Args:
+        v0: (n, N) rate readings at t = 0 (the push).
+        timestep: seconds between samples.
+        band: Schmitt band half-width (rad/s), broadcasting against (n, N) (`rate_band`).
+    """
+
+    def __init__(self, v0: np.ndarray, timestep: float, *, band: float | np.ndarray) -> None:
+        self.dt = float(timestep)
+        self.v = _Crossings(v0, band, first=True)
+
+    def update(self, v: np.ndarray, first_step: int, valid: np.ndarray) -> None:
+        """Take rate readings v (K, n, N) of steps first_step .. first_step + K - 1, `valid` (K, N) as `Meter`'s."""
+        k = v.shape[0]
+        if k == 0:
+            return
+        self.v.update(v, valid[:, None, :], _chunk_times(first_step, k, self.dt), self.dt)
+        has, last = _last_valid(valid)
+        self.v.carry(v[last, :, np.arange(v.shape[2])].T, has)
+
+    def results(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per-joint measurement, each (N, n).
+
+        Returns:
+            periods: half the number of sign changes of the rate.
+            frequency: pi (J - 1) / (t_J - t_1) in rad/s from J >= 2 events, else 0.0.
+            below_one_period: fewer than two sign changes were seen.
+        """
+        events, span = self.v.count, self.v.last_event - self.v.first_event
+        with np.errstate(invalid="ignore", divide="ignore"):
+            freq = np.where((events > 1) & (span > 0), np.pi * (events - 1) / span, 0.0)
+        return (events / 2.0).T, freq.T, (events < 2).T

@@ -44,7 +44,9 @@ class ExperimentResult:
             arm: of each joint rate, see `osc_env.arm.experiment`), the
             paper's count of oscillation periods within the horizon.
         frequency: per-joint frequency (rad/s) from quarter-period events,
-            finer than whole periods; 0.0 if no event was seen.
+            finer than whole periods (on an arm: from the first to the last
+            zero crossing of the rate, `osc_env.plant.measure.RateMeter`);
+            0.0 if no event was seen (an arm: fewer than two).
         below_one_period: True where fewer than one full period was seen, so
             `frequency` rests on a fraction of a period.
         amplitude: per-joint peak |q - q*| (rad; q* = 0 for a chain).
