@@ -11,10 +11,12 @@ cases have none.
 
 from __future__ import annotations
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
 from osc_env.chain import compiled, kernel
+from osc_env.chain.batch import MIN_BATCH
 from osc_env.chain.experiment import Experiment, ExperimentConfig, ExperimentResult
 from osc_env.chain.robot import ChainParams
 
@@ -44,7 +46,7 @@ ROUNDOFF_AMP = 1e-12  # a joint that never moves past this is measuring round-of
 def agree(a: ExperimentResult, b: ExperimentResult) -> str:
     """'ok' for the agreement the issue asks for (a: compiled, b: MuJoCo), 'roundoff' when it holds except
     on joints whose amplitude stays below ROUNDOFF_AMP in both engines (their crossings are round-off), else 'no'."""
-    if (a.fell, a.fall_step, a.steps_run) != (b.fell, b.fall_step, b.steps_run):
+    if (a.fell, a.fall_step, a.steps_run, a.fall_reason) != (b.fell, b.fall_step, b.steps_run, b.fall_reason):
         return "no"
     if not np.all(np.abs(a.amplitude - b.amplitude) <= ABS_AMP):
         return "no"
@@ -198,6 +200,42 @@ def test_generated_kernel_equals_generic_kernel_to_the_bit(name: str, monkeypatc
     assert 0 < sum(r.fell for r in slow) < len(slow)
     for a, b in zip(fast, slow, strict=True):
         assert a.same_measurement(b) and np.array_equal(a.qpos, b.qpos) and np.array_equal(a.qvel, b.qvel)
+
+
+def test_fall_reasons_are_the_same_in_every_engine(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A window fall and two kinds of non-finite fall (a rate MuJoCo warns of at the first step; at a 1e-7 s
+    clock, Coriolis accelerations beyond 1e10 from a fast outer joint, its angles still inside the window) say
+    the same reason at the same step in the MuJoCo single and batch paths and in the compiled engine's
+    generated and generic kernels; a standing one says None."""
+    chain = ChainParams.make(3)
+    cases = {  # (config, factors, push on joints 1 and 3): the fall reason wanted in every engine
+        "stands": (ExperimentConfig(steps=400), 1.05, (0.01, 0.0), None),
+        "window": (ExperimentConfig(steps=400), 0.95, (0.01, 0.0), "window"),
+        "fast_rate": (ExperimentConfig(steps=400), 1.0, (1e11, 0.0), "nonfinite"),
+        "fast_outer_joint": (ExperimentConfig(steps=50, timestep=1e-7), 1.0, (0.0, 3e5), "nonfinite"),
+        "outer_joint_tips": (ExperimentConfig(steps=400), 1.0, (0.0, 1e3), "window"),
+    }
+    for name, (cfg, factor, (p1, p3), want) in cases.items():
+        exp = Experiment(chain, cfg)
+        # MIN_BATCH rows: the MuJoCo batch runs on `mujoco.batch.Batch`, not one by one
+        f, push = np.full((MIN_BATCH, 5), factor), np.tile([p1, 0.0, p3], (MIN_BATCH, 1))
+        engines = {
+            "single": [exp.run(f[0], push=push[0])],
+            "batch": exp.run_batch(f, pushes=push),
+            "compiled": compiled.run_batch(exp, f, pushes=push),
+        }
+        with monkeypatch.context() as m:
+            m.setattr(kernel, "block_kernel", lambda n: kernel._generic_block)
+            engines["generic"] = compiled.run_batch(exp, f, pushes=push)
+        steps = {r.fall_step for results in engines.values() for r in results}
+        assert len(steps) == 1, (name, steps)
+        for engine, results in engines.items():
+            assert {r.fall_reason for r in results} == {want}, (name, engine)
+    for engine in ("mujoco", "compiled"):  # and the env's info says it
+        env = gym.make("OscId-3dof", steps=400, engine=engine)
+        env.reset(seed=0)
+        assert env.step(np.full(5, 0.95))[4]["fall_reason"] == "window"
+        assert env.step(np.full(5, 1.05))[4]["fall_reason"] is None
 
 
 def test_refuses_what_it_does_not_reproduce() -> None:

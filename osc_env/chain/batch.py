@@ -26,6 +26,11 @@ if TYPE_CHECKING:
     from osc_env.chain.experiment import Experiment
 
 MIN_BATCH = 5  # smaller batches run one by one (same bits; Batch's per-step overhead costs more)
+#: A chain's fall reasons by code (0: stood), the same in every engine: "window", an absolute link angle
+#: left the fall window; "nonfinite", a non-finite rate or a MuJoCo warning (a value NaN or beyond 1e10,
+#: which MuJoCo answers by resetting the state), which wins when both hold at the same step.
+FALL_REASONS = (None, "window", "nonfinite")
+WINDOW, NONFINITE = 1, 2
 
 
 def cumulative(rows: np.ndarray) -> np.ndarray:
@@ -77,6 +82,7 @@ def run_checked(
     buf_v = np.zeros((chunk, n, count))
     valid = np.zeros((chunk, count), dtype=bool)
     fall_step = np.zeros(count, dtype=np.int64)  # 0: still standing
+    reason = np.zeros(count, dtype=np.int64)  # its code in FALL_REASONS
     alive = np.arange(count)
 
     # Reading 0: the state at t = 0 as the sensors see it.
@@ -132,9 +138,10 @@ def run_checked(
             # angle outside the window (NaN included), non-finite rates, or a
             # MuJoCo warning (a diverging simulation).
             theta = cumulative(q_t)
-            down = ~(np.abs(theta) <= window).all(axis=0) | ~np.isfinite(v_t.sum(axis=0))
+            bad = ~np.isfinite(v_t.sum(axis=0))
             if len(warned) > n_warned:
-                down |= batch.warning[alive, :, 1].any(axis=1)
+                bad |= batch.warning[alive, :, 1].any(axis=1)
+            down = ~(np.abs(theta) <= window).all(axis=0) | bad
             if z is not None:  # the controller and the meter see the readings
                 live_z = z[j] if everyone else z[j][..., alive]
                 q_t = q_t + sq * live_z[0]
@@ -151,6 +158,7 @@ def run_checked(
                 valid[j, alive] = ~down
             if down.any():
                 fall_step[alive[down]] = k
+                reason[alive[down]] = np.where(bad[down], NONFINITE, WINDOW)
                 keep = ~down
                 alive = alive[keep]
                 everyone = False
@@ -168,4 +176,5 @@ def run_checked(
             if len(alive) == 0:
                 break
 
-    return make_results(meter.results(), f_all, p_all, fall_step, steps, traj_q, traj_v)
+    reasons = [FALL_REASONS[c] for c in reason]
+    return make_results(meter.results(), f_all, p_all, fall_step, steps, traj_q, traj_v, reasons=reasons)

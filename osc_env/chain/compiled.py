@@ -52,7 +52,7 @@ import numba
 import numpy as np
 
 from osc_env.chain import kernel
-from osc_env.chain.batch import MIN_BATCH
+from osc_env.chain.batch import FALL_REASONS, MIN_BATCH
 from osc_env.chain.dynamics import check_factors, scaled_terms
 from osc_env.plant.config import check_compiled
 from osc_env.plant.protocol import CHUNK, NoiseStreams, sensor_streams, torque_streams
@@ -151,6 +151,7 @@ def run_batch(
 
     xs = np.zeros((count, n, kernel.N_FIELDS))
     fall = np.zeros(count, dtype=np.int64)
+    why = np.zeros(count, dtype=np.int64)  # the fall reason's code (`batch.FALL_REASONS`)
     xs[:, :, kernel.V] = p_all
     sq, sv = cfg.angle_noise, cfg.rate_noise
     sensor, torque = sensor_streams(cfg, seed_list, n), torque_streams(cfg, seed_list, n)
@@ -184,7 +185,7 @@ def run_batch(
     blocks = -(-count // block)
     edges = [min(count, block * (blocks * t // threads)) for t in range(threads + 1)]
     ranges = [(lo, hi) for lo, hi in zip(edges, edges[1:], strict=False) if lo < hi]  # whole blocks per thread
-    arrays = (opts, xs, fall, ps, mc, bands, strict, pending)
+    arrays = (opts, xs, fall, why, ps, mc, bands, strict, pending)
     # Without noise the whole horizon is one call; with noise, one call per drawn chunk.
     span = chunk if (sensor is not None or torque is not None) else steps
     with ThreadPoolExecutor(threads) if threads > 1 else nullcontext() as pool:
@@ -210,7 +211,7 @@ def run_batch(
         freq = np.where(events > 0, np.pi * events / (2.0 * last), 0.0)
     measured = (count_q / 2.0, freq, count_q < 2, xs[:, :, kernel.AMP].copy())
     traj_q, traj_v = (traj[:, :, 0], traj[:, :, 1]) if record else (None, None)
-    return make_results(measured, f_all, p_all, fall, steps, traj_q, traj_v)
+    return make_results(measured, f_all, p_all, fall, steps, traj_q, traj_v, reasons=[FALL_REASONS[c] for c in why])
 
 
 def run(

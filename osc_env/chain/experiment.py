@@ -24,7 +24,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from osc_env.chain.batch import run_checked
+from osc_env.chain.batch import FALL_REASONS, NONFINITE, WINDOW, run_checked
 from osc_env.chain.dynamics import Lumped, scalar_compensator, scaled_terms
 from osc_env.chain.robot import ChainParams, load_model
 from osc_env.core.checks import as_finite_array
@@ -137,7 +137,7 @@ class Experiment(PlantExperiment):
             v = [x + sv * e for x, e in zip(v, z[0, 1].tolist())]  # noqa: B905
         q_log, v_log = [q], [v]  # readings 0 .. last, as Python lists: cheaper than array rows
         pending: deque[Sequence[float]] = deque([(0.0,) * n] * cfg.delay)
-        fall_step = None
+        fall_step, reason = None, 0
         # Locals, not attribute look-ups, in the hot loop.
         isfinite, mj_step = math.isfinite, mujoco.mj_step
         qpos, qvel, ctrl, delay = d.qpos, d.qvel, d.ctrl, cfg.delay
@@ -160,8 +160,9 @@ class Experiment(PlantExperiment):
                 for qk in q:
                     th = th + qk
                     inside = inside and abs(th) <= window
-                if warned or not inside or not isfinite(sum(v)):
-                    fall_step = k
+                bad = bool(warned) or not isfinite(sum(v))
+                if bad or not inside:
+                    fall_step, reason = k, NONFINITE if bad else WINDOW
                     break
                 if z is not None:
                     q = [x + sq * e for x, e in zip(q, z[k, 0].tolist())]  # noqa: B905
@@ -172,7 +173,7 @@ class Experiment(PlantExperiment):
         vs = np.zeros((steps + 1, n))
         qs[: len(q_log)] = q_log
         vs[: len(v_log)] = v_log
-        return self._result(f, p, qs, vs, fall_step, record)
+        return self._result(f, p, qs, vs, fall_step, record, FALL_REASONS[reason])
 
     def _result(
         self,
@@ -182,6 +183,7 @@ class Experiment(PlantExperiment):
         vs: np.ndarray,
         fall_step: int | None,
         record: bool,
+        reason: str | None,
     ) -> ExperimentResult:
         steps = self.config.steps
         last = steps if fall_step is None else fall_step - 1  # last sample measured
@@ -189,8 +191,8 @@ class Experiment(PlantExperiment):
         valid = np.zeros((steps, 1), dtype=bool)
         valid[:last] = True
         meter.update(qs[1:, :, None], vs[1:, :, None], 1, valid)
-        traj = (qs[: last + 1], vs[: last + 1]) if record else (None, None)
-        return make_result(meter.results(), 0, f, p, fall_step, steps, *traj)
+        tq, tv = (qs[: last + 1], vs[: last + 1]) if record else (None, None)
+        return make_result(meter.results(), 0, f, p, fall_step, steps, tq, tv, fall_reason=reason)
 
     def run_checked(
         self, factors: np.ndarray, pushes: np.ndarray, seeds: list[int | None], record: bool, nthread: int | None

@@ -26,7 +26,8 @@ The arrays, N simulations of n joints:
   rate) the meter of `measure._Crossings` at `METER + 6 g` (confirmed side,
   last raw crossing, last event, the chunk's last crossing, event count,
   whether the chunk saw a crossing);
-- `fall` (N,) int: the step it fell at, 0 while it stands;
+- `fall` (N,) int: the step it fell at, 0 while it stands; `why` (N,) int
+  the reason's code in `FALL_REASONS` (0 while it stands);
 - `ps` (N, n + 1, n) float: the compensation's coefficients, row 0
   g f_g phi and rows 1.. f_c H (`dynamics.scaled_terms`);
 - `mc` (n + 2, n) float: the plant, row 0 g phi, row 1 J, rows 2.. H;
@@ -47,6 +48,8 @@ from functools import cache
 
 import numba
 import numpy as np
+
+from osc_env.chain.batch import NONFINITE, WINDOW  # the fall reasons' codes (`batch.FALL_REASONS`)
 
 MAX_VAL = 1e10  # MuJoCo's mjMAXVAL: beyond it (or NaN) a value is "bad" and MuJoCo warns
 UNROLLED = 6  # joints up to which the kernel is generated per n
@@ -107,7 +110,7 @@ def _flush(i, xs):  # type: ignore[no-untyped-def]  # numba kernel
 
 
 @jit
-def _generic_block(lo, hi, clock, opts, xs, fall, ps, mc, bands, strict, pending, zs, zt, traj):  # type: ignore[no-untyped-def]  # noqa: C901
+def _generic_block(lo, hi, clock, opts, xs, fall, why, ps, mc, bands, strict, pending, zs, zt, traj):  # type: ignore[no-untyped-def]  # noqa: C901
     """Any n: the operations of the generated kernel, in loops over small arrays."""
     first, rows, steps, chunk, block = clock[0], clock[1], clock[2], clock[3], clock[4]
     h, damping, limit, window, sq, sv, tn = opts[0], opts[1], opts[2], opts[3], opts[4], opts[5], opts[6]
@@ -186,15 +189,17 @@ def _generic_block(lo, hi, clock, opts, xs, fall, ps, mc, bands, strict, pending
                         x[r] = acc
                     for a in range(n):
                         ok = ok and (rep == 1 or _ok(x[a]))
-                t_abs, vsum = 0.0, 0.0  # semi-implicit Euler, then the fall rule on the true state
+                t_abs, vsum, inside = 0.0, 0.0, True  # semi-implicit Euler, then the fall rule on the true state
                 for a in range(n):
                     tau[a] = xs[i, a, V] + h * x[a]  # the new rate
                     x[a] = xs[i, a, Q] + h * tau[a]  # the new angle
                     t_abs = x[a] if a == 0 else t_abs + x[a]
-                    ok = ok and abs(t_abs) <= window
+                    inside = inside and abs(t_abs) <= window
                     vsum += tau[a]
-                if not (ok and math.isfinite(vsum)):
+                finite = ok and math.isfinite(vsum)
+                if not (finite and inside):
                     fall[i] = k
+                    why[i] = WINDOW if finite else NONFINITE
                     _flush(i, xs)
                     continue
                 for a in range(n):  # the readings, their measurement and the record
@@ -304,9 +309,10 @@ def _unrolled_source(n: int) -> str:  # noqa: C901
         # 4. Semi-implicit Euler, the fall rule on the true state, then the readings and their measurement.
         *(f"v{a} = v{a} + h * A{a}; q{a} = q{a} + h * v{a}" for a in J),
         *chain("t", "q"),
-        f"if not (ok and {' and '.join(f'abs(t{a}) <= window' for a in J)}"
-        f" and math.isfinite({' + '.join(f'v{a}' for a in J)})):",
+        f"finite = ok and math.isfinite({' + '.join(f'v{a}' for a in J)})",
+        f"if not (finite and {' and '.join(f'abs(t{a}) <= window' for a in J)}):",
         "    fall[i] = k",
+        "    why[i] = WINDOW if finite else NONFINITE",
         "    _flush(i, xs)",
         "    continue",
         *(f"xs[i, {a}, Q] = q{a}; xs[i, {a}, V] = v{a}" for a in J),
@@ -322,7 +328,7 @@ def _unrolled_source(n: int) -> str:  # noqa: C901
         *(f"    traj[i, k, 0, {a}] = q{a}; traj[i, k, 1, {a}] = v{a}" for a in J),
     ]
     head = [
-        f"def _block{n}(lo, hi, clock, opts, xs, fall, ps, mc, bands, strict, pending, zs, zt, traj):",
+        f"def _block{n}(lo, hi, clock, opts, xs, fall, why, ps, mc, bands, strict, pending, zs, zt, traj):",
         "    first, rows, steps, chunk, block = clock[0], clock[1], clock[2], clock[3], clock[4]",
         "    h, damping, limit, window, sq, sv, tn = opts[0], opts[1], opts[2], opts[3], opts[4], opts[5], opts[6]",
         "    nd = pending.shape[1]",

@@ -92,7 +92,13 @@ class OscIdEnv(OscIdBaseEnv):
     ## Episode End
 
     One step: `step(action)` runs the whole experiment and returns
-    `terminated=True`. `truncated` is always False.
+    `terminated=True`. `truncated` is always False. The chain has fallen
+    once an absolute link angle (the sum of the joint angles up to it)
+    leaves [-fall_window, fall_window] ("window"), or once a rate stops
+    being finite or MuJoCo warns of a value NaN or beyond 1e10
+    ("nonfinite", which wins when both hold at the same step), both read on
+    the true state; `info["fall_reason"]` says which, the same in every
+    engine (`osc_env.chain.batch.FALL_REASONS`).
 
     ## Info
 
@@ -101,7 +107,8 @@ class OscIdEnv(OscIdBaseEnv):
     either way, so that vector envs can batch it), `steps_run`, `factors`,
     `factor_error` (f - 1 per factor), `max_gravity_error` (max abs(f_g - 1)),
     `linear_frequency` (linear-theory modal frequencies for the action,
-    rad/s, 0 for unstable modes), `true_params`; with `record=True` also
+    rad/s, 0 for unstable modes), `true_params`, `fall_reason` ("window",
+    "nonfinite", or None when it stood); with `record=True` also
     `qpos` and `qvel`, the joint readings the sensors saw, (T + 1, n) up to
     the fall.
 

@@ -54,9 +54,10 @@ class ExperimentResult:
             the fall window; the arm: its fall rule) or the state went
             non-finite.
         fall_step: the step (1-based) at which it fell, or None.
-        fall_reason: why it fell, or None (stood, or an engine that does not
-            say): the arm's "energy", "limit" (a joint stop) or "nonfinite"
-            (`osc_env.arm.steps`).
+        fall_reason: why it fell, or None when it stood: the chain's
+            "window" or "nonfinite" (`osc_env.chain.batch.FALL_REASONS`, the
+            same in its three engines), the arm's "energy", "limit" (a joint
+            stop) or "nonfinite" (`osc_env.arm.steps`).
         steps_run: steps simulated (`fall_step` if it fell, else all steps);
             the measurement uses the samples before the fall.
         qpos: (T + 1, n) joint-angle readings of q - q* from t = 0 up to the
