@@ -17,7 +17,9 @@ semi-implicit Euler (`mj_step` with integrator Euler) in MuJoCo's order:
 MuJoCo's warnings (a value that is NaN or beyond 1e10 in qpos, qvel, the
 clamped ctrl or the explicit qacc M^-1 f) mark a fall at that step, as in the
 MuJoCo engine; so do the fall rule's absolute angles outside the window and a
-non-finite rate. The measurement is `osc_env.plant.measure.Meter` computed inline,
+non-finite rate. Each fall keeps its reason as both MuJoCo paths do
+(`batch.FALL_REASONS`: "nonfinite" for a warning or a non-finite rate, which
+wins, else "window"). The measurement is `osc_env.plant.measure.Meter` computed inline,
 sample by sample (the same floating-point operations and the same 256-step
 chunk boundaries as `osc_env.chain.batch`), with the same per-experiment bands
 (`ExperimentConfig.bands`: the noise band or the motion floor the push sets,
