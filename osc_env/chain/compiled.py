@@ -17,7 +17,9 @@ semi-implicit Euler (`mj_step` with integrator Euler) in MuJoCo's order:
 MuJoCo's warnings (a value that is NaN or beyond 1e10 in qpos, qvel, the
 clamped ctrl or the explicit qacc M^-1 f) mark a fall at that step, as in the
 MuJoCo engine; so do the fall rule's absolute angles outside the window and a
-non-finite rate. The measurement is `osc_env.plant.measure.Meter` computed inline,
+non-finite rate. Each fall keeps its reason as both MuJoCo paths do
+(`batch.FALL_REASONS`: "nonfinite" for a warning or a non-finite rate, which
+wins, else "window"). The measurement is `osc_env.plant.measure.Meter` computed inline,
 sample by sample (the same floating-point operations and the same 256-step
 chunk boundaries as `osc_env.chain.batch`), with the same per-experiment bands
 (`ExperimentConfig.bands`: the noise band or the motion floor the push sets,
@@ -51,7 +53,7 @@ import numba
 import numpy as np
 
 from osc_env.chain import kernel
-from osc_env.chain.batch import MIN_BATCH
+from osc_env.chain.batch import FALL_REASONS, MIN_BATCH
 from osc_env.chain.dynamics import scaled_terms
 from osc_env.plant.config import check_compiled
 from osc_env.plant.protocol import CHUNK, NoiseStreams, sensor_streams, torque_streams
@@ -147,6 +149,7 @@ def run_checked(
 
     xs = np.zeros((count, n, kernel.N_FIELDS))
     fall = np.zeros(count, dtype=np.int64)
+    why = np.zeros(count, dtype=np.int64)  # the fall reason's code (`batch.FALL_REASONS`)
     xs[:, :, kernel.V] = pushes
     sq, sv = cfg.angle_noise, cfg.rate_noise
     sensor, torque = sensor_streams(cfg, seeds, n), torque_streams(cfg, seeds, n)
@@ -180,7 +183,7 @@ def run_checked(
     blocks = -(-count // block)
     edges = [min(count, block * (blocks * t // threads)) for t in range(threads + 1)]
     ranges = [(lo, hi) for lo, hi in zip(edges, edges[1:], strict=False) if lo < hi]  # whole blocks per thread
-    arrays = (opts, xs, fall, ps, mc, bands, strict, pending)
+    arrays = (opts, xs, fall, why, ps, mc, bands, strict, pending)
     # Without noise the whole horizon is one call; with noise, one call per drawn chunk.
     span = chunk if (sensor is not None or torque is not None) else steps
     with ThreadPoolExecutor(threads) if threads > 1 else nullcontext() as pool:
@@ -206,4 +209,4 @@ def run_checked(
         freq = np.where(events > 0, np.pi * events / (2.0 * last), 0.0)
     measured = (count_q / 2.0, freq, count_q < 2, xs[:, :, kernel.AMP].copy())
     traj_q, traj_v = (traj[:, :, 0], traj[:, :, 1]) if record else (None, None)
-    return make_results(measured, factors, pushes, fall, steps, traj_q, traj_v)
+    return make_results(measured, factors, pushes, fall, steps, traj_q, traj_v, reasons=[FALL_REASONS[c] for c in why])
