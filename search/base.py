@@ -111,9 +111,13 @@ class SearchResult:
 
 
 class BatchObjective(Protocol):
-    """What `Strategy.optimize` needs: an `Outcome` for a batch of factor vectors."""
+    """What `Strategy.optimize` needs: an `Outcome` for a batch of factor vectors.
 
-    def evaluate_batch(self, factors: np.ndarray, *, record: bool = False) -> Outcome: ...
+    `steps` (only passed when a strategy's `horizon()` names one) shortens the
+    batch's experiments to that many steps (`search.objective.Objective.run_batch`).
+    """
+
+    def evaluate_batch(self, factors: np.ndarray, *, record: bool = False, steps: int | None = None) -> Outcome: ...
 
 
 class Searcher:
@@ -198,6 +202,8 @@ class Strategy(Searcher, ABC):
             None for the base rule (the lowest standing objective). A
             strategy that names its estimate sets `recommends = True`; its
             `result` and `best_at` then follow the estimates it named.
+        `horizon()`: the steps the experiments of the last `ask()` should
+            run, or None (the default) for the plant's own horizon.
 
     Set `wants_records = True` to be handed the sensor readings (`Readings`) of
     every experiment in `_update`.
@@ -249,6 +255,10 @@ class Strategy(Searcher, ABC):
         if index is not None and (not self._estimates or self._estimates[-1][1] != index):
             self._estimates.append((len(self.history), int(index)))
 
+    def horizon(self) -> int | None:
+        """Steps for the experiments of the last `ask()` (None: the plant's own); `optimize` passes it on."""
+        return None
+
     def stop(self) -> bool:
         """Whether the search is done; by default when the budget is spent."""
         return self.remaining <= 0
@@ -272,12 +282,16 @@ class Strategy(Searcher, ABC):
     def optimize(
         self, objective: BatchObjective, *, callback: Callable[[Strategy], None] | None = None
     ) -> SearchResult:
-        """Ask, evaluate in one batch, tell, until `stop()`."""
+        """Ask, evaluate in one batch (of `horizon()` steps when it names them), tell, until `stop()`."""
         while not self.stop():
             x = self.ask()
             if len(x) == 0:
                 break
-            out = objective.evaluate_batch(x, record=self.wants_records)
+            steps = self.horizon()
+            if steps is None:
+                out = objective.evaluate_batch(x, record=self.wants_records)
+            else:
+                out = objective.evaluate_batch(x, record=self.wants_records, steps=steps)
             self.tell(x, out.values, out.fell, out.records)
             if callback is not None:
                 callback(self)

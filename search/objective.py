@@ -113,9 +113,10 @@ class Objective:
             raise ValueError("kinematics are defined for a planar chain only (space.chain is None)")
         return Kinematics(np.array(exp.params.lengths, dtype=float), float(exp.config.timestep), float(exp.lumped.g))
 
-    def value(self, result: ExperimentResult) -> float:
-        """The objective value of one result."""
-        return objective(result, steps=self.experiment.config.steps, fall_penalty=self.fall_penalty)
+    def value(self, result: ExperimentResult, *, steps: int | None = None) -> float:
+        """The objective value of one result of an experiment of `steps` steps (None: the plant's own)."""
+        steps = self.experiment.config.steps if steps is None else steps
+        return objective(result, steps=steps, fall_penalty=self.fall_penalty)
 
     def __call__(self, factors: np.ndarray) -> float:
         """Objective of one factor vector, (dim,)."""
@@ -123,10 +124,18 @@ class Objective:
         self._count([result])
         return self.value(result)
 
-    def run_batch(self, factors: np.ndarray, *, record: bool = False) -> list[ExperimentResult]:
-        """Full results for a batch of factor vectors, (k, dim), counted."""
+    def run_batch(
+        self, factors: np.ndarray, *, record: bool = False, steps: int | None = None
+    ) -> list[ExperimentResult]:
+        """Full results for a batch of factor vectors, (k, dim), counted.
+
+        `steps` shortens every experiment of the batch to that many steps (at
+        most the plant's; None: the plant's own horizon): the plant's
+        `shortened` copy runs them, so an experiment ended there stood.
+        """
         x = np.atleast_2d(factors)
-        results = self.experiment.run_batch(x, seeds=self._next_seeds(len(x)), record=record, nthread=self.nthread)
+        exp = self.experiment if steps is None else self.experiment.shortened(steps)
+        results = exp.run_batch(x, seeds=self._next_seeds(len(x)), record=record, nthread=self.nthread)
         self._count(results)
         return list(results)
 
@@ -135,10 +144,13 @@ class Objective:
             return [None] * count
         return [int(s) for s in self._noise_seeds.integers(2**63 - 1, size=count)]
 
-    def evaluate_batch(self, factors: np.ndarray, *, record: bool = False) -> Outcome:
-        """Values (k,), falls (k,) and, with `record`, the sensor readings of a batch (k, dim)."""
-        results = self.run_batch(factors, record=record)
-        values = np.array([self.value(r) for r in results])
+    def evaluate_batch(self, factors: np.ndarray, *, record: bool = False, steps: int | None = None) -> Outcome:
+        """Values (k,), falls (k,) and, with `record`, the sensor readings of a batch (k, dim).
+
+        `steps`: as for `run_batch` (the values are those of experiments of that length).
+        """
+        results = self.run_batch(factors, record=record, steps=steps)
+        values = np.array([self.value(r, steps=steps) for r in results])
         fell = np.array([r.fell for r in results], dtype=bool)
         records = None
         if record:

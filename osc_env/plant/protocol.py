@@ -15,6 +15,8 @@ experiments never use are written here once for both.
 from __future__ import annotations
 
 import abc
+import copy
+import dataclasses
 from collections.abc import Sequence
 from typing import Any
 
@@ -230,6 +232,23 @@ class PlantExperiment(abc.ABC):
         p = self.push if push is None else self.check_push(push)
         seed = check_seed(int(seed) if isinstance(seed, np.integer) else seed, self.config.noisy)
         return self.run_one(f, p, seed, check_record(record, 1, self.config.steps, self.n))
+
+    def shortened(self, steps: int) -> PlantExperiment:
+        """This plant with experiments of `steps` steps, at most the config's: the experiment ends there standing
+        unless it fell before.
+
+        A shallow copy whose config has `steps` replaced (checked again, as
+        `ExperimentConfig` checks it); the model, the pose, the push and the
+        factor space are shared, so what is judged over the plant's own horizon
+        (an arm's identifiable bodies) stays as it is. The plant itself for
+        `steps` equal to its own.
+        """
+        steps = check_int("steps", steps, low=1, high=self.config.steps, unit=" steps (the plant's own horizon)")
+        if steps == self.config.steps:
+            return self
+        out = copy.copy(self)
+        out.config = dataclasses.replace(self.config, steps=steps)
+        return out
 
     def run_one(self, factors: np.ndarray, push: np.ndarray, seed: int | None, record: bool) -> ExperimentResult:
         """`run` on checked inputs; by default a batch of one (`run_checked`)."""

@@ -11,9 +11,10 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from osc_env.core.checks import check_real
+from osc_env.core.checks import check_int, check_real
 from search.base import Evaluation, Readings, SearchResult, Strategy
 from search.response.arm_fit import ArmEstimate, Pool, solve
+from search.response.arm_horizon import next_steps
 from search.response.arm_rows import MISSING_PIN, ArmKinematics, RowBuilder, kinematics_of
 
 
@@ -39,6 +40,13 @@ class ArmResponseFit(Strategy):
        small seeded jitter of 10% of the step so the designs stay affinely
        independent. Unidentified bodies keep the top of the box.
 
+    Each experiment is shortened (`horizon`) so that it ends before its
+    unstable modes tip the arm (`search.response.arm_horizon.next_steps`):
+    the first runs `probe` steps; each next one ends where the growth its
+    predecessor's readings show would take a joint `excursion` rad from q*,
+    at most twice as long as its predecessor and at most the plant's steps;
+    after a fall, half the fall step. It reads its own readings only.
+
     It stops once every identified factor's std is below `gtol`. The
     answer's unidentified bodies (nothing in the data depends on their
     factor: G_b = 0 and no Coriolis effect) are NaN with an uncertainty of
@@ -47,6 +55,9 @@ class ArmResponseFit(Strategy):
     Args:
         method: "naive" (exact rows from the rate readings; the only one for now).
         margin, sigmas, first_step, max_step: as for `ResponseFit`.
+        probe: steps of the first experiment (the plant's, if fewer).
+        excursion: rad from q* that the next experiment's extrapolated
+            readings may reach before it ends (see above).
         gtol: early-stop tolerance on the identified factors' std.
         ctol, friction: `ResponseFit`'s options; arms have no Coriolis
             factors, and friction is refused.
@@ -66,6 +77,9 @@ class ArmResponseFit(Strategy):
         sigmas: float = 4.0,
         first_step: float = 0.15,
         max_step: float = 0.7,
+        probe: int = 30,
+        excursion: float = 0.2,
+        reach: float = 1.0,
         gtol: float = 1e-7,
         ctol: float = 1e-7,
         friction: bool = False,
@@ -83,6 +97,9 @@ class ArmResponseFit(Strategy):
         self.sigmas = check_real("sigmas", sigmas, low=0, low_open=True)
         self.first_step = check_real("first_step", first_step, low=0, high=1, low_open=True, high_open=True)
         self.max_step = check_real("max_step", max_step, low=0, high=1, low_open=True)
+        self.probe = check_int("probe", probe, low=1, unit=" steps")
+        self.excursion = check_real("excursion", excursion, low=0, low_open=True, unit=" rad")
+        self.reach = check_real("reach", reach, low=0, low_open=True, unit=" rad")
         self.gtol = check_real("gtol", gtol, low=0, low_open=True)
         del ctol  # arms have no Coriolis factors
         if kinematics is not None and not isinstance(kinematics, ArmKinematics):
@@ -92,6 +109,8 @@ class ArmResponseFit(Strategy):
         self._builder: RowBuilder | None = None
         self._pool: Pool | None = None
         self.estimates: list[ArmEstimate | None] = []  # after each experiment
+        self.full_steps: int | None = None  # the plant's steps, from the objective (`optimize`)
+        self._last: Readings | None = None  # the last experiment's readings, for its successor's steps
 
     def optimize(self, objective: Any, *, callback: Any = None) -> SearchResult:
         """The base loop; the kinematics from the objective's experiment first (`kinematics_of`).
@@ -109,7 +128,22 @@ class ArmResponseFit(Strategy):
             )
         if self.kinematics is None:
             self.kinematics = kinematics_of(exp.model, exp.arm.body_ids, exp.arm.pose.qpos)
+        self.full_steps = int(cfg.steps)
         return super().optimize(objective, callback=callback)
+
+    def horizon(self) -> int | None:
+        """Steps of the next experiment (`search.response.arm_horizon.next_steps`; None before `optimize`)."""
+        if self.full_steps is None:
+            return None
+        last = self._last
+        return next_steps(
+            None if last is None else last.qpos,
+            None if last is None else last.fall_step,
+            full=self.full_steps,
+            probe=self.probe,
+            excursion=self.excursion,
+            reach=self.reach,
+        )
 
     # -- the loop ---------------------------------------------------------------
 
@@ -145,13 +179,14 @@ class ArmResponseFit(Strategy):
             raise ValueError("response-fit on an arm needs its kinematics (ArmKinematics)")
         if self._builder is None:
             self._builder = RowBuilder(self.kinematics)
-            self._pool = Pool(21 * self._builder.n)
+            self._pool = Pool(21 * self._builder.n, block=25)
         assert self._pool is not None
         for x, r, f in zip(np.atleast_2d(factors), records, np.atleast_1d(fell), strict=True):
             if r.qpos is None or r.qvel is None:
                 raise ValueError("response-fit needs qpos and qvel readings; run the objective with record=True")
             if len(r.qpos) >= 3:
                 self._pool.add(self._builder.record_rows(np.asarray(x, dtype=float), r.qpos, r.qvel, filtered=True))
+            self._last = r
             if f:
                 self.margin *= 2.0
             self.estimates.append(self._fit_arm())
