@@ -33,7 +33,8 @@ class Objective:
             experiment: any plant of the protocol
             (`osc_env.plant.protocol.PlantExperiment`: the chain's
             `Experiment`, the arm's `ArmExperiment`), or a wrapper of one
-            with its `config`, `space`, `run` and `run_batch`.
+            with its `config`, `space`, `run` and `run_batch` (and
+            `shortened`, for a strategy that shortens its experiments).
         env_kwargs: options for the env (as for `gym.make`) when `target` is
             an id.
         fall_penalty: P of the graded fall penalty; taken from the env's

@@ -64,6 +64,9 @@ class Shifted:
     def run_batch(self, factors: np.ndarray, **kwargs: Any) -> Any:
         return self.exp.run_batch(np.atleast_2d(factors) / self.scale, **kwargs)
 
+    def shortened(self, steps: int) -> Shifted:
+        return Shifted(self.exp.shortened(steps), self.scale, self.nominal)
+
 
 def pinocchio_with_inertias(exp: ArmExperiment) -> tuple[Any, Any]:
     kin = kinematics_of(exp.model, exp.arm.body_ids, exp.arm.pose.qpos)

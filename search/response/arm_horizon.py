@@ -1,30 +1,39 @@
 """How long an arm experiment may run before its unstable modes tip it: the steps of the next experiment, from the
 readings of the last one (docs/method.md section 12).
 
-On 3D arms, factors above the truth leave unstable modes (and joints that
+On 3D arms, factors above the truth leave unstable modes, and joints that
 gravity does not load can be spun up by the Coriolis mismatch until they
-reach a stop), so a design that stands for a while falls before the horizon.
+reach a stop, so a design that stands for a while falls before the horizon.
 An experiment that ends before the arm has gone far stands, and its rows are
 as exact as those of a long one. `next_steps` decides the length from what
-the searcher sees of its own last experiment, never from the truth:
+the searcher sees of its own last experiment (angle and rate readings),
+never from the truth:
 
-- the first experiment runs `probe` steps;
-- after a fall at step F, the next runs F // 2;
-- after an experiment that stood for T steps, take per joint j the running
-  maximum e_j(k) of its reading |q_j - q*_j| (its excursion so far) and the
-  growth rate the second half of the record shows,
-  rho_j = ln(e_j(T) / e_j(T // 2)) / (T - T // 2) per step; assume it goes on,
-  and end the next experiment where the first joint would reach `excursion`
-  rad: T + ln(excursion / e_j(T)) / rho_j. A record that already went past
-  `excursion` ends the next at the step it first did. A linear drift
-  (ratio 2) is extrapolated as if it were exponential, so it is cut early
-  rather than late; a bounded oscillation (ratio near 1) is not cut.
-- never more than `growth` times the last experiment (the extrapolation is
-  from one design to the next), nor more than the plant's steps, nor fewer
-  than `min_steps`.
+- the first experiment runs `probe` steps; after a fall at step F, the next
+  runs F // 2;
+- after an experiment that stood for T steps, per joint j: its excursion
+  e_j (the running maximum of |q_j - q*_j|), its rate r_j (the running
+  maximum of |qdot_j|) and the growth rate the rate shows over the record's
+  second half, g_j = ln(r_j(T) / r_j(T // 2)) / (T - T // 2), at least 0.
+  The rate of an unstable mode grows like exp(g t); a joint drifting at the
+  push's rate does not grow at all, and a bounded oscillation hardly. Carried
+  on for tau more steps, the excursion would be
 
-The readings are the same under noise (the excursion of noisy readings
-grows no faster than that of the state, so noise does not shorten them).
+      e_j(T) + r_j(T) tau + safety * r_j(T) (exp(g_j tau) - 1 - g_j tau) / g_j
+
+  (the drift at the current rate, plus `safety` times the exponential's
+  excess over it). The next experiment ends where the first joint's would
+  reach `reach` rad: with the defaults a pure drift may go to 1 rad (the
+  default push drifts 0.83 rad over the default horizon, inside the fall
+  window), an exponential's excess to 0.2 rad, a factor 5 (1.6 e-folds)
+  below it. A record that already went past `reach` ends the next at the
+  step where it first did.
+- never more than `growth` times the last experiment (the prediction is
+  carried from one design to the next), nor more than the plant's steps,
+  nor fewer than `min_steps`.
+
+Under sensor noise the running maxima start at the noise level and grow no
+faster than the state's, so noise does not shorten an experiment.
 """
 
 from __future__ import annotations
@@ -37,60 +46,46 @@ import numpy as np
 FLOOR = 1e-12
 
 
-def growth_fit(env: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(p, rho) per joint: the curve e(k) = c k^p exp(rho k) through each column of `env` (T + 1, n) at the steps
-    T // 4, T // 2 and T (T >= 4), with p, rho >= 0 (rho per step).
-
-    A negative rho is refitted as a power law through the last two points (p >= 0).
-    """
+def growth_rate(env: np.ndarray) -> np.ndarray:
+    """(n,) per step: ln(E(T) / E(T // 2)) / (T - T // 2) of each column of `env` (T + 1, n), at least 0."""
     steps = len(env) - 1
-    ks = np.array([steps // 4, steps // 2, steps], dtype=float)
-    a = np.column_stack([np.ones(3), np.log(ks), ks])
-    c, p, rho = np.linalg.solve(a, np.log(env[ks.astype(int)]))
-    del c
-    power = np.log(env[steps] / env[steps // 2]) / np.log(ks[2] / ks[1])
-    p = np.where(rho > 0, p, power)
-    return np.maximum(p, 0.0), np.maximum(rho, 0.0)
+    half = steps // 2
+    return np.maximum(np.log(env[steps] / env[half]) / (steps - half), 0.0)
 
 
-def reach_step(steps: int, p: float, rho: float, factor: float, full: int) -> float:
-    """The step t > `steps` at which (t / steps)^p exp(rho (t - steps)) = `factor` (> 1), or inf beyond `full`."""
-
-    def grown(t: float) -> float:
-        return p * math.log(t / steps) + rho * (t - steps)
-
-    target = math.log(factor)
-    if grown(full) < target:
-        return math.inf
-    lo, hi = float(steps), float(full)
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if grown(mid) < target else (lo, mid)
-    return lo
+def predicted(tau: float, angle: float, rate: float, growth: float, safety: float) -> float:
+    """The excursion `tau` steps on: `angle` plus the drift `rate` tau plus `safety` times the exponential's excess
+    over that drift, rate (exp(growth tau) - 1 - growth tau) / growth (rate per step, growth per step)."""
+    x = growth * tau
+    excess = rate * tau * tau * growth / 2 if x < 1e-6 else rate * (math.expm1(x) - x) / growth
+    return angle + rate * tau + safety * excess
 
 
 def next_steps(
     qpos: np.ndarray | None,
+    qvel: np.ndarray | None,
     fall_step: int | None,
     *,
     full: int,
     probe: int,
-    excursion: float,
-    reach: float,
+    timestep: float,
+    reach: float = 1.0,
+    safety: float = 5.0,
     growth: float = 4.0,
     min_steps: int = 10,
 ) -> int:
-    """The steps of the next experiment, from the last one's angle readings (None before any experiment).
+    """The steps of the next experiment, from the last one's readings (None before any experiment).
 
     Args:
-        qpos: (T + 1, n) the last experiment's readings of q - q* up to its
-            end or fall, or None for the first experiment.
+        qpos, qvel: (T + 1, n) the last experiment's readings of q - q* and
+            of the joint rates up to its end or fall, or None for the first
+            experiment.
         fall_step: the step (1-based) at which it fell, or None.
         full: the plant's own steps (the most an experiment may run).
         probe: steps of the first experiment.
-        excursion: how far (rad) from q* a joint whose growth is exponential
-            may be extrapolated to go.
-        reach: the same for a joint whose growth is a power of time (a drift).
+        timestep: seconds per step (the rates are per second).
+        reach: how far (rad) from q* a joint's predicted excursion may go.
+        safety: how many times the exponential part of the prediction counts.
         growth: the most the steps may grow from one experiment to the next.
         min_steps: the fewest steps an experiment runs.
     """
@@ -99,22 +94,29 @@ def next_steps(
     def clip(steps: float) -> int:
         return int(min(max(math.floor(steps), low), full))
 
-    if qpos is None:
+    if qpos is None or qvel is None:
         return clip(probe)
     if fall_step is not None:
         return clip(fall_step // 2)
     steps = len(qpos) - 1
-    if steps < 4:
+    if steps < 2:
         return clip(growth * max(steps, 1))
-    env = np.maximum.accumulate(np.maximum(np.abs(np.asarray(qpos, dtype=float)), FLOOR), axis=0)
-    p, rho = growth_fit(env)
-    exponential = rho * (steps - steps // 2) > p * math.log(2.0)
-    cap = np.where(exponential, excursion, reach)
+    angle = np.maximum.accumulate(np.abs(np.asarray(qpos, dtype=float)), axis=0)
+    rate = np.maximum.accumulate(np.maximum(np.abs(np.asarray(qvel, dtype=float)), FLOOR), axis=0) * timestep
+    rho = growth_rate(rate)
     limit = growth * steps
-    for j in range(env.shape[1]):
-        crossed = np.flatnonzero(env[:, j] >= cap[j])
+    for j in range(angle.shape[1]):
+        crossed = np.flatnonzero(angle[:, j] >= reach)
         if len(crossed):
             limit = min(limit, float(crossed[0]))
-        else:
-            limit = min(limit, reach_step(steps, float(p[j]), float(rho[j]), cap[j] / env[steps, j], full))
+            continue
+        args = (float(angle[steps, j]), float(rate[steps, j]), float(rho[j]), safety)
+        horizon = float(full - steps)
+        if predicted(horizon, *args) < reach:
+            continue
+        lo, hi = 0.0, horizon
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if predicted(mid, *args) < reach else (lo, mid)
+        limit = min(limit, steps + lo)
     return clip(limit)

@@ -43,8 +43,9 @@ class ArmResponseFit(Strategy):
     Each experiment is shortened (`horizon`) so that it ends before its
     unstable modes tip the arm (`search.response.arm_horizon.next_steps`):
     the first runs `probe` steps; each next one ends where the growth its
-    predecessor's readings show would take a joint `excursion` rad from q*,
-    at most twice as long as its predecessor and at most the plant's steps;
+    predecessor's rate readings show, carried on, would take a joint
+    `reach` rad from q* (its exponential part counted `safety` times), at
+    most 4 times as long as its predecessor and at most the plant's steps;
     after a fall, half the fall step. It reads its own readings only.
 
     It stops once every identified factor's std is below `gtol`. The
@@ -56,8 +57,9 @@ class ArmResponseFit(Strategy):
         method: "naive" (exact rows from the rate readings; the only one for now).
         margin, sigmas, first_step, max_step: as for `ResponseFit`.
         probe: steps of the first experiment (the plant's, if fewer).
-        excursion: rad from q* that the next experiment's extrapolated
-            readings may reach before it ends (see above).
+        reach, safety: how far (rad) from q* the next experiment's predicted
+            excursion may go, and how many times its exponential part counts
+            (`search.response.arm_horizon.next_steps`).
         gtol: early-stop tolerance on the identified factors' std.
         ctol, friction: `ResponseFit`'s options; arms have no Coriolis
             factors, and friction is refused.
@@ -78,8 +80,8 @@ class ArmResponseFit(Strategy):
         first_step: float = 0.15,
         max_step: float = 0.7,
         probe: int = 30,
-        excursion: float = 0.2,
         reach: float = 1.0,
+        safety: float = 5.0,
         gtol: float = 1e-7,
         ctol: float = 1e-7,
         friction: bool = False,
@@ -98,8 +100,8 @@ class ArmResponseFit(Strategy):
         self.first_step = check_real("first_step", first_step, low=0, high=1, low_open=True, high_open=True)
         self.max_step = check_real("max_step", max_step, low=0, high=1, low_open=True)
         self.probe = check_int("probe", probe, low=1, unit=" steps")
-        self.excursion = check_real("excursion", excursion, low=0, low_open=True, unit=" rad")
         self.reach = check_real("reach", reach, low=0, low_open=True, unit=" rad")
+        self.safety = check_real("safety", safety, low=1, unit="")
         self.gtol = check_real("gtol", gtol, low=0, low_open=True)
         del ctol  # arms have no Coriolis factors
         if kinematics is not None and not isinstance(kinematics, ArmKinematics):
@@ -136,13 +138,18 @@ class ArmResponseFit(Strategy):
         if self.full_steps is None:
             return None
         last = self._last
+        if last is None:
+            return next_steps(None, None, None, full=self.full_steps, probe=self.probe, timestep=1.0)
+        assert self.kinematics is not None
         return next_steps(
-            None if last is None else last.qpos,
-            None if last is None else last.fall_step,
+            last.qpos,
+            last.qvel,
+            last.fall_step,
             full=self.full_steps,
             probe=self.probe,
-            excursion=self.excursion,
+            timestep=self.kinematics.timestep if last.timestep is None else last.timestep,
             reach=self.reach,
+            safety=self.safety,
         )
 
     # -- the loop ---------------------------------------------------------------

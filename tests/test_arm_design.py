@@ -1,0 +1,136 @@
+"""Experiment design on arms: shortening an experiment before its unstable modes tip the arm.
+
+Independent answers: the same experiment run to the plant's own horizon (where
+it falls, and whose first steps the shortened one must repeat to the bit), and
+closed forms of the growth curves the extrapolation fits.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from test_any_arm import FINGERS, write_arm
+
+from osc_env.arm.experiment import ArmExperiment
+from osc_env.arm.load import load_mjcf
+from osc_env.plant.config import ExperimentConfig
+from search.objective import Objective
+from search.response.arm_horizon import growth_rate, next_steps, predicted
+
+#: Below the truth (1.0) the test arm's closed loop has a growing mode (1.5 /s at 0.9): it falls.
+LOW = np.full(3, 0.9)
+HORIZON = 2000
+
+
+@pytest.fixture(scope="module")
+def exp(tmp_path_factory: pytest.TempPathFactory) -> ArmExperiment:
+    path = write_arm(tmp_path_factory.mktemp("arm"))
+    return ArmExperiment(load_mjcf(path, lock=FINGERS), ExperimentConfig(steps=HORIZON))
+
+
+def test_a_shortened_experiment_repeats_the_long_ones_first_steps_and_stands(exp: ArmExperiment) -> None:
+    long = exp.run(LOW, record=True)
+    assert long.fell and long.fall_step is not None and 100 < long.fall_step < HORIZON
+    objective = Objective(exp)
+    short = objective.run_batch(LOW[None], record=True, steps=long.fall_step - 1)[0]
+    assert not short.fell and short.steps_run == long.fall_step - 1
+    assert short.qpos is not None and long.qpos is not None and short.qvel is not None and long.qvel is not None
+    assert np.array_equal(short.qpos, long.qpos[: long.fall_step])
+    assert np.array_equal(short.qvel, long.qvel[: long.fall_step])
+    assert objective.experiments == 1 and objective.falls == 0
+    # the plant itself is untouched: its next experiment runs to its own horizon again
+    assert exp.config.steps == HORIZON and exp.run(np.ones(3)).steps_run == HORIZON
+
+
+def test_the_steps_its_readings_allow_end_before_the_fall(exp: ArmExperiment) -> None:
+    """From a probe of the falling design, `next_steps` ends the next experiment before the fall the long run shows."""
+    fall = exp.run(LOW).fall_step
+    assert fall is not None
+    objective = Objective(exp)
+    probe = objective.run_batch(LOW[None], record=True, steps=60)[0]
+    steps = next_steps(probe.qpos, probe.qvel, None, full=HORIZON, probe=60, timestep=exp.config.timestep)
+    assert 60 < steps < fall
+    again = objective.run_batch(LOW[None], record=True, steps=steps)[0]
+    assert not again.fell and again.qpos is not None
+    assert 0.05 < np.abs(again.qpos).max() < 0.5  # it went as far as the rule allowed (0.2 rad), not to a fall
+
+
+@pytest.mark.slow  # 5 s on a quiet core (the fits); the two tests above keep the claim in the default run
+def test_response_fit_keeps_every_experiment_standing_where_the_full_horizon_falls(exp: ArmExperiment) -> None:
+    pytest.importorskip("pinocchio")
+    from search.registry import make_strategy
+
+    low, high = np.full(3, 0.6), np.full(3, 0.95)  # every design below the truth: each one falls when run long
+    strategy = make_strategy("response-fit", space=exp.space, low=low, high=high, budget=5, seed=0)
+    steps: list[int] = []
+    objective = Objective(exp)
+    run_batch = objective.run_batch
+
+    def counted(factors: np.ndarray, **kwargs: object) -> list:  # type: ignore[type-arg]
+        out = run_batch(factors, **kwargs)  # type: ignore[arg-type]
+        steps.extend(r.steps_run for r in out)
+        return out
+
+    objective.run_batch = counted  # type: ignore[method-assign]
+    result = strategy.optimize(objective)  # type: ignore[attr-defined]
+    assert result.experiments == 5 and result.falls == 0
+    designs = np.array([e.factors for e in result.history])
+    falls = [r.fall_step for r in exp.run_batch(designs)]
+    assert all(f is not None for f in falls)
+    assert all(s < f for s, f in zip(steps, falls, strict=True))  # type: ignore[operator]
+
+
+def test_the_growth_rate_of_a_rate_record() -> None:
+    """An exponential's rate of growth is read exactly; a constant rate (a drift) and an oscillation do not grow."""
+    k = np.arange(301, dtype=float)[:, None]
+    rates = np.hstack([1e-8 * np.exp(0.05 * k), np.full_like(k, 0.01), np.abs(np.sin(0.3 * k)) + 1e-3])
+    rate = np.maximum.accumulate(rates, axis=0)
+    np.testing.assert_allclose(growth_rate(rate), [0.05, 0.0, 0.0], atol=1e-12)
+
+
+def test_the_prediction_is_the_drift_plus_the_exponentials_excess() -> None:
+    assert predicted(100.0, 0.1, 0.002, 0.0, 5.0) == pytest.approx(0.3)  # no growth: a drift at the current rate
+    # growth g: the rate integrates to r (e^{g tau} - 1) / g; its excess over r tau counts `safety` times
+    r, g, tau = 1e-4, 0.03, 50.0
+    drift, excess = r * tau, r * (math.exp(g * tau) - 1) / g - r * tau
+    assert predicted(tau, 0.01, r, g, 5.0) == pytest.approx(0.01 + drift + 5 * excess)
+    assert predicted(tau, 0.01, r, 1e-9, 5.0) == pytest.approx(0.01 + drift, rel=1e-6)  # continuous at g -> 0
+
+
+def test_next_steps_probe_fall_crossing_drift_and_growth() -> None:
+    kw = {"full": 5000, "probe": 30, "timestep": 1 / 60}
+    assert next_steps(None, None, None, **kw) == 30  # type: ignore[arg-type]
+    assert next_steps(None, None, None, **{**kw, "full": 20}) == 20  # type: ignore[arg-type]
+    q = np.zeros((301, 2))
+    assert next_steps(q, q, 300, **kw) == 150  # type: ignore[arg-type]  # half the fall step
+    t = np.arange(301)[:, None] / 60
+    q = np.hstack([0.01 * t, 0.5 * t])  # the second joint passes 1 rad at t = 2 s, step 120
+    assert next_steps(q, np.gradient(q, axis=0) * 60, None, **kw) == 120  # type: ignore[arg-type]
+    drift = np.hstack([0.01 * t, np.zeros_like(t)])[:61]  # a drift at 0.01 rad/s: 4x longer, 240 steps
+    assert next_steps(drift, np.full_like(drift, 0.01), None, **kw) == 240  # type: ignore[arg-type]
+    # an unstable mode q = a sinh(g t) / g seen for 1 s: ends where the prediction reaches 1 rad, before 4x
+    g, a = 3.0, 1e-3
+    qs, vs = a * np.sinh(g * t[:61]) / g, a * np.cosh(g * t[:61])
+    steps = next_steps(qs, vs, None, **kw)  # type: ignore[arg-type]
+    assert 61 < steps < 240
+    true_at_end = a * np.sinh(g * steps / 60) / g
+    assert 0.02 < true_at_end < 0.5  # the mode itself is well short of a fall there
+
+
+def test_shortened_refuses_more_steps_than_the_plant_runs(exp: ArmExperiment) -> None:
+    with pytest.raises(ValueError, match=r"steps must be an integer in \[1, 2000\]"):
+        exp.shortened(2001)
+    with pytest.raises(ValueError, match="steps must be"):
+        Objective(exp).evaluate_batch(np.ones((1, 3)), steps=0)
+    assert exp.shortened(HORIZON) is exp
+
+
+def test_a_shortened_fall_is_graded_on_its_own_steps(exp: ArmExperiment) -> None:
+    objective = Objective(exp)
+    fall = exp.run(LOW).fall_step
+    assert fall is not None
+    out = objective.evaluate_batch(LOW[None], steps=fall + 10)
+    # the fall penalty is P (2 - fall_step / steps) with the experiment's own steps
+    assert out.fell[0] and out.values[0] == pytest.approx(objective.fall_penalty * (2 - fall / (fall + 10)))
