@@ -40,9 +40,7 @@ from search.registry import make_strategy
 
 ARMS = ("panda", "xarm7", "kinova3", "iiwa", "jaco", "sawyer", "ur5e", "spot_arm", "baxter")
 #: Options beyond the model path: baxter has two arms; its left one is held (benchmarks/any_arm.py).
-OPTIONS: dict[str, dict[str, Any]] = {
-    "baxter": {"lock": [f"left_{j}" for j in ("s0", "s1", "e0", "e1", "w0", "w1", "w2")]}
-}
+OPTIONS: dict[str, dict[str, Any]] = {"baxter": {"lock": BAXTER_LEFT}}
 HEADER = (
     "| arm (robosuite) | seed | n | unseen | max error (identifiable) | experiments | falls | steps per experiment "
     "| max std |\n|---|---|---|---|---|---|---|---|---|"
