@@ -12,13 +12,14 @@ from typing import Any, ClassVar
 import numpy as np
 
 from osc_env.core.checks import check_int, check_real
-from search.base import Evaluation, Readings, SearchResult, Strategy
+from search.base import Evaluation, Readings, SearchResult
 from search.response.arm_fit import ArmEstimate, Pool, solve
 from search.response.arm_horizon import next_steps
 from search.response.arm_rows import MISSING_PIN, ArmKinematics, RowBuilder, kinematics_of
+from search.strategies.response_design import ResponseDesign
 
 
-class ArmResponseFit(Strategy):
+class ArmResponseFit(ResponseDesign):
     """Fit the arm's closed-loop rows to the recorded readings of all experiments so far.
 
     It sees the readings (joint angles and rates, up to a fall) of its own
@@ -55,58 +56,36 @@ class ArmResponseFit(Strategy):
 
     Args:
         method: "naive" (exact rows from the rate readings; the only one for now).
-        margin, sigmas, first_step, max_step: as for `ResponseFit`.
+        margin, sigmas, first_step, max_step: as for
+            `search.strategies.response_design.ResponseDesign`.
         probe: steps of the first experiment (the plant's, if fewer).
         reach, safety: how far (rad) from q* the next experiment's predicted
             excursion may go, and how many times its exponential part counts
             (`search.response.arm_horizon.next_steps`).
         gtol: early-stop tolerance on the identified factors' std.
-        ctol, friction: `ResponseFit`'s options; arms have no Coriolis
-            factors, and friction is refused.
+        ctol, friction: `ResponseFit`'s options, checked alike; arms have no
+            Coriolis factors, and friction=True is refused.
         kinematics: an `ArmKinematics`; None to read it from the objective's experiment.
         **kwargs: as for `Strategy`.
     """
 
     name = "response-fit"  # the registry's name: the arm variant `ResponseFit` hands an arm's space to
 
-    wants_records: ClassVar[bool] = True
+    kinematics_type: ClassVar[type] = ArmKinematics
 
     def __init__(
-        self,
-        *,
-        method: str = "naive",
-        margin: float = 0.01,
-        sigmas: float = 4.0,
-        first_step: float = 0.15,
-        max_step: float = 0.7,
-        probe: int = 30,
-        reach: float = 1.0,
-        safety: float = 5.0,
-        gtol: float = 1e-7,
-        ctol: float = 1e-7,
-        friction: bool = False,
-        kinematics: ArmKinematics | None = None,
-        **kwargs: Any,
+        self, *, method: str = "naive", probe: int = 30, reach: float = 1.0, safety: float = 5.0, **kwargs: Any
     ) -> None:
         super().__init__(**kwargs)
         if importlib.util.find_spec("pinocchio") is None:
             raise ValueError(MISSING_PIN)
         if method != "naive":
             raise ValueError(f"response-fit on arms supports method='naive' only, got {method!r}")
-        if friction is not False:
-            raise ValueError(f"response-fit on arms does not fit joint friction, got friction={friction!r}")
-        self.margin = check_real("margin", margin, low=0, low_open=True)
-        self.sigmas = check_real("sigmas", sigmas, low=0, low_open=True)
-        self.first_step = check_real("first_step", first_step, low=0, high=1, low_open=True, high_open=True)
-        self.max_step = check_real("max_step", max_step, low=0, high=1, low_open=True)
+        if self.friction:
+            raise ValueError("response-fit on arms does not fit joint friction, got friction=True")
         self.probe = check_int("probe", probe, low=1, unit=" steps")
         self.reach = check_real("reach", reach, low=0, low_open=True, unit=" rad")
         self.safety = check_real("safety", safety, low=1, unit="")
-        self.gtol = check_real("gtol", gtol, low=0, low_open=True)
-        del ctol  # arms have no Coriolis factors
-        if kinematics is not None and not isinstance(kinematics, ArmKinematics):
-            raise ValueError(f"kinematics of an arm must be an ArmKinematics, got {kinematics!r}")
-        self.kinematics = kinematics
         self.seen = np.array(self.space.gravity, dtype=bool)
         self._builder: RowBuilder | None = None
         self._pool: Pool | None = None
@@ -171,10 +150,9 @@ class ArmResponseFit(Strategy):
                 ok = est.identified
                 target = np.where(ok, est.factors + self.margin + self.sigmas * np.where(ok, est.std, 0.0), x)
                 step = np.where(target < prev, self.max_step * (prev - target), 0.0)
-                x = np.where(target < prev, prev - step * self.rng.uniform(0.9, 1.0, self.dim), target)
-                fell = [e.factors for e in self.history if e.fell]
-                if fell:
-                    x = np.maximum(x, np.max(fell, axis=0) + self.margin)
+                x = self._above_falls(
+                    np.where(target < prev, prev - step * self.rng.uniform(0.9, 1.0, self.dim), target)
+                )
         return np.clip(x, self.low, self.high)[None, :]
 
     def _update(
