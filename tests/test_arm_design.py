@@ -97,6 +97,7 @@ def test_the_prediction_is_the_drift_plus_the_exponentials_excess() -> None:
     drift, excess = r * tau, r * (math.exp(g * tau) - 1) / g - r * tau
     assert predicted(tau, 0.01, r, g, 5.0) == pytest.approx(0.01 + drift + 5 * excess)
     assert predicted(tau, 0.01, r, 1e-9, 5.0) == pytest.approx(0.01 + drift, rel=1e-6)  # continuous at g -> 0
+    assert predicted(5000.0, 0.0, 1e-12, 1.0, 5.0) == math.inf  # a growth beyond a float's range is beyond any reach
 
 
 def test_next_steps_probe_fall_crossing_drift_and_growth() -> None:

@@ -57,6 +57,8 @@ def predicted(tau: float, angle: float, rate: float, growth: float, safety: floa
     """The excursion `tau` steps on: `angle` plus the drift `rate` tau plus `safety` times the exponential's excess
     over that drift, rate (exp(growth tau) - 1 - growth tau) / growth (rate per step, growth per step)."""
     x = growth * tau
+    if x > 700.0:  # exp(x) beyond a float: further than any reach
+        return math.inf
     excess = rate * tau * tau * growth / 2 if x < 1e-6 else rate * (math.expm1(x) - x) / growth
     return angle + rate * tau + safety * excess
 
