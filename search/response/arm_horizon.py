@@ -63,6 +63,15 @@ def predicted(tau: float, angle: float, rate: float, growth: float, safety: floa
     return angle + rate * tau + safety * excess
 
 
+def passed(qpos: np.ndarray, fall_step: int | None, reach: float) -> int | None:
+    """The step at which an experiment's readings of q - q* (T + 1, n) first went `reach` rad from q* (half the fall
+    step if it fell), or None if it did neither."""
+    if fall_step is not None:
+        return fall_step // 2
+    over = np.flatnonzero(np.any(np.abs(np.asarray(qpos, dtype=float)) >= reach, axis=1))
+    return int(over[0]) if len(over) else None
+
+
 def next_steps(
     qpos: np.ndarray | None,
     qvel: np.ndarray | None,
@@ -98,8 +107,9 @@ def next_steps(
 
     if qpos is None or qvel is None:
         return clip(probe)
-    if fall_step is not None:
-        return clip(fall_step // 2)
+    stop = passed(qpos, fall_step, reach)
+    if stop is not None:
+        return clip(stop)
     steps = len(qpos) - 1
     if steps < 2:
         return clip(growth * max(steps, 1))
@@ -108,10 +118,6 @@ def next_steps(
     rho = growth_rate(rate)
     limit = growth * steps
     for j in range(angle.shape[1]):
-        crossed = np.flatnonzero(angle[:, j] >= reach)
-        if len(crossed):
-            limit = min(limit, float(crossed[0]))
-            continue
         args = (float(angle[steps, j]), float(rate[steps, j]), float(rho[j]), safety)
         horizon = float(full - steps)
         if predicted(horizon, *args) < reach:

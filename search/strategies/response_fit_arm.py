@@ -14,7 +14,7 @@ import numpy as np
 from osc_env.core.checks import check_int, check_real
 from search.base import Evaluation, Readings, SearchResult
 from search.response.arm_fit import ArmEstimate, Pool, solve
-from search.response.arm_horizon import next_steps
+from search.response.arm_horizon import next_steps, passed
 from search.response.arm_rows import MISSING_PIN, ArmKinematics, RowBuilder, kinematics_of
 from search.strategies.response_design import ResponseDesign
 
@@ -47,7 +47,12 @@ class ArmResponseFit(ResponseDesign):
     predecessor's rate readings show, carried on, would take a joint
     `reach` rad from q* (its exponential part counted `safety` times), at
     most 4 times as long as its predecessor and at most the plant's steps;
-    after a fall, half the fall step. It reads its own readings only.
+    after a fall, half the fall step; and no longer than the step at which
+    any earlier experiment whose design lies within `first_step` of the box
+    of the next one went `reach / safety` rad from q* (or half its fall
+    step): nearby designs grow alike, give or take the push's share in each
+    mode.
+    It reads its own readings only.
 
     It stops once every identified factor's std is below `gtol`. The
     answer's unidentified bodies (nothing in the data depends on their
@@ -57,7 +62,9 @@ class ArmResponseFit(ResponseDesign):
     Args:
         method: "naive" (exact rows from the rate readings; the only one for now).
         margin, sigmas, first_step, max_step: as for
-            `search.strategies.response_design.ResponseDesign`.
+            `search.strategies.response_design.ResponseDesign`; on an arm
+            `max_step` defaults to 1 (straight to the target: an experiment
+            that would fall there is shortened instead).
         probe: steps of the first experiment (the plant's, if fewer).
         reach, safety: how far (rad) from q* the next experiment's predicted
             excursion may go, and how many times its exponential part counts
@@ -74,9 +81,16 @@ class ArmResponseFit(ResponseDesign):
     kinematics_type: ClassVar[type] = ArmKinematics
 
     def __init__(
-        self, *, method: str = "naive", probe: int = 30, reach: float = 1.0, safety: float = 5.0, **kwargs: Any
+        self,
+        *,
+        method: str = "naive",
+        max_step: float = 1.0,
+        probe: int = 30,
+        reach: float = 1.0,
+        safety: float = 5.0,
+        **kwargs: Any,
     ) -> None:
-        super().__init__(**kwargs)
+        super().__init__(max_step=max_step, **kwargs)
         if importlib.util.find_spec("pinocchio") is None:
             raise ValueError(MISSING_PIN)
         if method != "naive":
@@ -91,7 +105,8 @@ class ArmResponseFit(ResponseDesign):
         self._pool: Pool | None = None
         self.estimates: list[ArmEstimate | None] = []  # after each experiment
         self.full_steps: int | None = None  # the plant's steps, from the objective (`optimize`)
-        self._last: Readings | None = None  # the last experiment's readings, for its successor's steps
+        self._readings: list[Readings] = []  # every experiment's readings, for the steps of the next (`horizon`)
+        self._next: np.ndarray | None = None  # the design of the last `ask()`
 
     def optimize(self, objective: Any, *, callback: Any = None) -> SearchResult:
         """The base loop; the kinematics from the objective's experiment first (`kinematics_of`).
@@ -116,11 +131,11 @@ class ArmResponseFit(ResponseDesign):
         """Steps of the next experiment (`search.response.arm_horizon.next_steps`; None before `optimize`)."""
         if self.full_steps is None:
             return None
-        last = self._last
-        if last is None:
+        if not self._readings:
             return next_steps(None, None, None, full=self.full_steps, probe=self.probe, timestep=1.0)
         assert self.kinematics is not None
-        return next_steps(
+        last = self._readings[-1]
+        steps = next_steps(
             last.qpos,
             last.qvel,
             last.fall_step,
@@ -130,6 +145,14 @@ class ArmResponseFit(ResponseDesign):
             reach=self.reach,
             safety=self.safety,
         )
+        if self._next is None:
+            return steps
+        width = self.high - self.low
+        for r in self._readings[:-1]:
+            stop = passed(r.qpos, r.fall_step, self.reach / self.safety)
+            if stop is not None and np.max(np.abs(r.factors - self._next) / width) <= self.first_step:
+                steps = min(steps, max(stop, 1))
+        return steps
 
     # -- the loop ---------------------------------------------------------------
 
@@ -153,7 +176,8 @@ class ArmResponseFit(ResponseDesign):
                 x = self._above_falls(
                     np.where(target < prev, prev - step * self.rng.uniform(0.9, 1.0, self.dim), target)
                 )
-        return np.clip(x, self.low, self.high)[None, :]
+        self._next = np.clip(x, self.low, self.high)
+        return self._next[None, :]
 
     def _update(
         self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray, records: list[Readings] | None
@@ -171,7 +195,7 @@ class ArmResponseFit(ResponseDesign):
                 raise ValueError("response-fit needs qpos and qvel readings; run the objective with record=True")
             if len(r.qpos) >= 3:
                 self._pool.add(self._builder.record_rows(np.asarray(x, dtype=float), r.qpos, r.qvel, filtered=True))
-            self._last = r
+            self._readings.append(r)
             if f:
                 self.margin *= 2.0
             self.estimates.append(self._fit_arm())
