@@ -44,7 +44,9 @@ class ExperimentResult:
             arm: of each joint rate, see `osc_env.arm.experiment`), the
             paper's count of oscillation periods within the horizon.
         frequency: per-joint frequency (rad/s) from quarter-period events,
-            finer than whole periods; 0.0 if no event was seen.
+            finer than whole periods (on an arm: from the first to the last
+            zero crossing of the rate, `osc_env.plant.measure.RateMeter`);
+            0.0 if no event was seen (an arm: fewer than two).
         below_one_period: True where fewer than one full period was seen, so
             `frequency` rests on a fraction of a period.
         amplitude: per-joint peak |q - q*| (rad; q* = 0 for a chain).
@@ -52,9 +54,10 @@ class ExperimentResult:
             the fall window; the arm: its fall rule) or the state went
             non-finite.
         fall_step: the step (1-based) at which it fell, or None.
-        fall_reason: why it fell, or None (stood, or an engine that does not
-            say): the arm's "energy", "limit" (a joint stop) or "nonfinite"
-            (`osc_env.arm.steps`).
+        fall_reason: why it fell, or None when it stood: the chain's
+            "window" or "nonfinite" (`osc_env.chain.batch.FALL_REASONS`, the
+            same in its three engines), the arm's "energy", "limit" (a joint
+            stop) or "nonfinite" (`osc_env.arm.steps`).
         steps_run: steps simulated (`fall_step` if it fell, else all steps);
             the measurement uses the samples before the fall.
         qpos: (T + 1, n) joint-angle readings of q - q* from t = 0 up to the
