@@ -17,7 +17,7 @@ from osc_env.arm.experiment import ArmExperiment
 from osc_env.arm.load import load_mjcf
 from osc_env.plant.config import ExperimentConfig
 from search.objective import Objective
-from search.response.arm_horizon import growth_rate, next_steps, predicted
+from search.response.arm_horizon import growth_rate, next_steps, passed, predicted
 
 #: Below the truth (1.0) the test arm's closed loop has a growing mode (1.5 /s at 0.9): it falls.
 LOW = np.full(3, 0.9)
@@ -107,8 +107,15 @@ def test_next_steps_probe_fall_crossing_drift_and_growth() -> None:
     q = np.zeros((301, 2))
     assert next_steps(q, q, 300, **kw) == 150  # type: ignore[arg-type]  # half the fall step
     t = np.arange(301)[:, None] / 60
-    q = np.hstack([0.01 * t, 0.5 * t])  # the second joint passes 1 rad at t = 2 s, step 120
-    assert next_steps(q, np.gradient(q, axis=0) * 60, None, **kw) == 120  # type: ignore[arg-type]
+    q = np.hstack([0.01 * t, 0.5 * t])  # the second joint went on to 1 rad: the next ends where it was at 0.2 rad
+    assert next_steps(q, np.gradient(q, axis=0) * 60, None, **kw) == 24  # type: ignore[arg-type]
+    assert passed(q, None, 1.0, 5.0) == 24 and passed(q, 200, 1.0, 5.0) == 100
+    swing = 0.5 * np.sin(5 * t)  # a bounded swing of 0.5 rad neither went 1 rad nor kept growing: it bounds nothing
+    assert passed(swing, None, 1.0, 5.0) is None
+    grows = 1e-3 * np.exp(3 * t[:101])  # 0.02 rad at step 60, 0.15 at 100: past 0.2 only later, so nothing yet
+    assert passed(grows, None, 1.0, 5.0) is None
+    grows = 1e-3 * np.exp(3 * t[:121])  # 0.4 rad at step 120, grown 20-fold over its second half: bounded at 0.2 rad
+    assert passed(grows, None, 1.0, 5.0) == int(np.ceil(60 * np.log(200) / 3))
     drift = np.hstack([0.01 * t, np.zeros_like(t)])[:61]  # a drift at 0.01 rad/s: 4x longer, 240 steps
     assert next_steps(drift, np.full_like(drift, 0.01), None, **kw) == 240  # type: ignore[arg-type]
     # an unstable mode q = a sinh(g t) / g seen for 1 s: ends where the prediction reaches 1 rad, before 4x

@@ -26,8 +26,9 @@ never from the truth:
   reach `reach` rad: with the defaults a pure drift may go to 1 rad (the
   default push drifts 0.83 rad over the default horizon, inside the fall
   window), an exponential's excess to 0.2 rad, a factor 5 (1.6 e-folds)
-  below it. A record that already went past `reach` ends the next at the
-  step where it first did.
+  below it. A record in which a joint went past `reach / safety` and kept
+  growing (on to `reach`, or `GREW` times over the record's second half)
+  ends the next where such a joint had gone `reach / safety` (`passed`).
 - never more than `growth` times the last experiment (the prediction is
   carried from one design to the next), nor more than the plant's steps,
   nor fewer than `min_steps`.
@@ -63,13 +64,22 @@ def predicted(tau: float, angle: float, rate: float, growth: float, safety: floa
     return angle + rate * tau + safety * excess
 
 
-def passed(qpos: np.ndarray, fall_step: int | None, reach: float) -> int | None:
-    """The step at which an experiment's readings of q - q* (T + 1, n) first went `reach` rad from q* (half the fall
-    step if it fell), or None if it did neither."""
+#: A joint whose excursion grew this many times over a record's second half grew faster than any drift.
+GREW = 3.0
+
+
+def passed(qpos: np.ndarray, fall_step: int | None, reach: float, safety: float) -> int | None:
+    """What an experiment's readings of q - q* (T + 1, n) say of a like design: half its fall step if it fell; if a
+    joint went `reach / safety` rad from q* and then on to `reach`, or grew `GREW` times over the record's second
+    half, the step at which such a joint had gone `reach / safety`; else None (a bounded swing bounds nothing)."""
     if fall_step is not None:
         return fall_step // 2
-    over = np.flatnonzero(np.any(np.abs(np.asarray(qpos, dtype=float)) >= reach, axis=1))
-    return int(over[0]) if len(over) else None
+    q = np.abs(np.asarray(qpos, dtype=float))
+    top, mid = q.max(axis=0), np.maximum(q[: len(q) // 2 + 1].max(axis=0), FLOOR)
+    far = (top >= reach / safety) & ((top >= reach) | (top >= GREW * mid))
+    if not far.any():
+        return None
+    return int(np.flatnonzero(np.any(q[:, far] >= reach / safety, axis=1))[0])
 
 
 def next_steps(
@@ -107,7 +117,7 @@ def next_steps(
 
     if qpos is None or qvel is None:
         return clip(probe)
-    stop = passed(qpos, fall_step, reach)
+    stop = passed(qpos, fall_step, reach, safety)
     if stop is not None:
         return clip(stop)
     steps = len(qpos) - 1

@@ -49,9 +49,11 @@ class ArmResponseFit(ResponseDesign):
     most 4 times as long as its predecessor and at most the plant's steps;
     after a fall, half the fall step; and no longer than the step at which
     any earlier experiment whose design lies within 2 `first_step` of the
-    box of the next one (every factor) went `reach / safety` rad from q*
-    (or half its fall step): nearby designs grow alike, give or take the
-    push's share in each mode. It reads its own readings only.
+    box of the next one (every factor) had a joint at `reach / safety` rad
+    from q* that kept growing (`search.response.arm_horizon.passed`; or
+    half its fall step): nearby designs
+    grow alike, give or take the push's share in each mode. It reads its
+    own readings only.
 
     It stops once every identified factor's std is below `gtol`. The
     answer's unidentified bodies (nothing in the data depends on their
@@ -148,7 +150,7 @@ class ArmResponseFit(ResponseDesign):
             return steps
         width = self.high - self.low
         for r in self._readings[:-1]:
-            stop = passed(r.qpos, r.fall_step, self.reach / self.safety)
+            stop = passed(r.qpos, r.fall_step, self.reach, self.safety)
             if stop is not None and np.max(np.abs(r.factors - self._next) / width) <= 2 * self.first_step:
                 steps = min(steps, max(stop, 1))
         return steps
