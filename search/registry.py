@@ -155,4 +155,6 @@ def options_of(cls: type) -> set[str]:
         names |= {p.name for p in params if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD) and p.name != "self"}
         if not any(p.kind is p.VAR_KEYWORD for p in params):
             break
+    for other in getattr(cls, "variants", tuple)():  # e.g. `ResponseFit` hands an arm's space to `ArmResponseFit`
+        names |= options_of(other)
     return names

@@ -107,15 +107,16 @@ def test_next_steps_probe_fall_crossing_drift_and_growth() -> None:
     q = np.zeros((301, 2))
     assert next_steps(q, q, 300, **kw) == 150  # type: ignore[arg-type]  # half the fall step
     t = np.arange(301)[:, None] / 60
-    q = np.hstack([0.01 * t, 0.5 * t])  # the second joint went on to 1 rad: the next ends where it was at 0.2 rad
-    assert next_steps(q, np.gradient(q, axis=0) * 60, None, **kw) == 24  # type: ignore[arg-type]
-    assert passed(q, None, 1.0, 5.0) == 24 and passed(q, 200, 1.0, 5.0) == 100
-    swing = 0.5 * np.sin(5 * t)  # a bounded swing of 0.5 rad neither went 1 rad nor kept growing: it bounds nothing
-    assert passed(swing, None, 1.0, 5.0) is None
-    grows = 1e-3 * np.exp(3 * t[:101])  # 0.02 rad at step 60, 0.15 at 100: past 0.2 only later, so nothing yet
-    assert passed(grows, None, 1.0, 5.0) is None
-    grows = 1e-3 * np.exp(3 * t[:121])  # 0.4 rad at step 120, grown 20-fold over its second half: bounded at 0.2 rad
-    assert passed(grows, None, 1.0, 5.0) == int(np.ceil(60 * np.log(200) / 3))
+    q = np.hstack([0.01 * t, 0.5 * t])  # the second joint drifted past 1 rad: the next is no longer than this one
+    v = np.gradient(q, axis=0) * 60
+    assert next_steps(q, v, None, **kw) == 300  # type: ignore[arg-type]
+    assert passed(q, v, None, 1.0, 5.0) is None and passed(q, v, 200, 1.0, 5.0) == 100  # a drift bounds no other
+    swing = 0.5 * np.sin(5 * t)  # a bounded swing of 0.5 rad: its rate does not grow, it bounds nothing
+    assert passed(swing, 2.5 * np.cos(5 * t), None, 1.0, 5.0) is None
+    t2 = t[:121]  # an unstable mode seen for 2 s: 0.4 rad at its end, its rate grown 20-fold over the second half
+    grows, rate = 1e-3 * np.exp(3 * t2), 3e-3 * np.exp(3 * t2)
+    assert passed(grows, rate, None, 1.0, 5.0) == int(np.ceil(60 * np.log(200) / 3))  # where it was at 0.2 rad
+    assert passed(grows[:101], rate[:101], None, 1.0, 5.0) is None  # at 1.67 s it was still below 0.2 rad
     drift = np.hstack([0.01 * t, np.zeros_like(t)])[:61]  # a drift at 0.01 rad/s: 4x longer, 240 steps
     assert next_steps(drift, np.full_like(drift, 0.01), None, **kw) == 240  # type: ignore[arg-type]
     # an unstable mode q = a sinh(g t) / g seen for 1 s: ends where the prediction reaches 1 rad, before 4x
@@ -142,3 +143,15 @@ def test_a_shortened_fall_is_graded_on_its_own_steps(exp: ArmExperiment) -> None
     out = objective.evaluate_batch(LOW[None], steps=fall + 10)
     # the fall penalty is P (2 - fall_step / steps) with the experiment's own steps
     assert out.fell[0] and out.values[0] == pytest.approx(objective.fall_penalty * (2 - fall / (fall + 10)))
+
+
+def test_shorten_is_a_bool_and_off_runs_the_plants_steps(exp: ArmExperiment) -> None:
+    pytest.importorskip("pinocchio")
+    from search.registry import make_strategy
+
+    box = {"space": exp.space, "low": np.full(3, 0.6), "high": np.full(3, 0.95), "budget": 2}
+    with pytest.raises(ValueError, match="shorten must be True or False, got 'no'"):
+        make_strategy("response-fit", **box, shorten="no")
+    strategy = make_strategy("response-fit", **box, shorten=False)
+    strategy.full_steps = HORIZON  # as `optimize` sets it
+    assert strategy.horizon() is None

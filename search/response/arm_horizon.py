@@ -26,9 +26,11 @@ never from the truth:
   reach `reach` rad: with the defaults a pure drift may go to 1 rad (the
   default push drifts 0.83 rad over the default horizon, inside the fall
   window), an exponential's excess to 0.2 rad, a factor 5 (1.6 e-folds)
-  below it. A record in which a joint went past `reach / safety` and kept
-  growing (on to `reach`, or `GREW` times over the record's second half)
-  ends the next where such a joint had gone `reach / safety` (`passed`).
+  below it. A record in which a joint went past `reach / safety` while its
+  rate grew `GREW` times over the record's second half ends the next where
+  such a joint had gone `reach / safety` (`passed`); one already past
+  `reach` without such growth (a drift, or a random walk under torque
+  noise) is not extended.
 - never more than `growth` times the last experiment (the prediction is
   carried from one design to the next), nor more than the plant's steps,
   nor fewer than `min_steps`.
@@ -64,19 +66,20 @@ def predicted(tau: float, angle: float, rate: float, growth: float, safety: floa
     return angle + rate * tau + safety * excess
 
 
-#: A joint whose excursion grew this many times over a record's second half grew faster than any drift.
+#: A joint whose rate grew this many times over a record's second half is growing exponentially: a drift's rate
+#: stays, a swing's is bounded, a random walk's under torque noise grows like the square root of time.
 GREW = 3.0
 
 
-def passed(qpos: np.ndarray, fall_step: int | None, reach: float, safety: float) -> int | None:
-    """What an experiment's readings of q - q* (T + 1, n) say of a like design: half its fall step if it fell; if a
-    joint went `reach / safety` rad from q* and then on to `reach`, or grew `GREW` times over the record's second
-    half, the step at which such a joint had gone `reach / safety`; else None (a bounded swing bounds nothing)."""
+def passed(qpos: np.ndarray, qvel: np.ndarray, fall_step: int | None, reach: float, safety: float) -> int | None:
+    """What an experiment's readings (T + 1, n) of q - q* and of the rates say of a like design: half its fall step
+    if it fell; if a joint went `reach / safety` rad from q* while its rate grew `GREW` times over the record's second
+    half, the step at which such a joint had gone `reach / safety`; else None."""
     if fall_step is not None:
         return fall_step // 2
     q = np.abs(np.asarray(qpos, dtype=float))
-    top, mid = q.max(axis=0), np.maximum(q[: len(q) // 2 + 1].max(axis=0), FLOOR)
-    far = (top >= reach / safety) & ((top >= reach) | (top >= GREW * mid))
+    v = np.maximum.accumulate(np.maximum(np.abs(np.asarray(qvel, dtype=float)), FLOOR), axis=0)
+    far = (q.max(axis=0) >= reach / safety) & (v[-1] >= GREW * v[(len(v) - 1) // 2])
     if not far.any():
         return None
     return int(np.flatnonzero(np.any(q[:, far] >= reach / safety, axis=1))[0])
@@ -117,7 +120,7 @@ def next_steps(
 
     if qpos is None or qvel is None:
         return clip(probe)
-    stop = passed(qpos, fall_step, reach, safety)
+    stop = passed(qpos, qvel, fall_step, reach, safety)
     if stop is not None:
         return clip(stop)
     steps = len(qpos) - 1

@@ -71,6 +71,13 @@ class ResponseFit(ResponseDesign):
 
         return ArmResponseFit(**kwargs)  # not a ResponseFit: Python does not initialise it again
 
+    @classmethod
+    def variants(cls) -> tuple[type, ...]:
+        """The classes `__new__` may hand a space to, whose options `make_strategy` accepts too."""
+        from search.strategies.response_fit_arm import ArmResponseFit
+
+        return (ArmResponseFit,) if cls is ResponseFit else ()
+
     def __init__(self, *, method: str = "iv", gtol: float = 1e-10, **kwargs: Any) -> None:
         super().__init__(gtol=gtol, **kwargs)
         if self.space.chain is None:

@@ -50,7 +50,7 @@ class ArmResponseFit(ResponseDesign):
     after a fall, half the fall step; and no longer than the step at which
     any earlier experiment whose design lies within 2 `first_step` of the
     box of the next one (every factor) had a joint at `reach / safety` rad
-    from q* that kept growing (`search.response.arm_horizon.passed`; or
+    from q* while its rate grew fast (`search.response.arm_horizon.passed`; or
     half its fall step): nearby designs
     grow alike, give or take the push's share in each mode. It reads its
     own readings only.
@@ -66,6 +66,8 @@ class ArmResponseFit(ResponseDesign):
             `search.strategies.response_design.ResponseDesign`; on an arm
             `max_step` defaults to 1 (straight to the target: an experiment
             that would fall there is shortened instead).
+        shorten: shorten the experiments as above (False: every one runs the
+            plant's steps).
         probe: steps of the first experiment (the plant's, if fewer).
         reach, safety: how far (rad) from q* the next experiment's predicted
             excursion may go, and how many times its exponential part counts
@@ -86,6 +88,7 @@ class ArmResponseFit(ResponseDesign):
         *,
         method: str = "naive",
         max_step: float = 1.0,
+        shorten: bool = True,
         probe: int = 30,
         reach: float = 1.0,
         safety: float = 5.0,
@@ -98,6 +101,9 @@ class ArmResponseFit(ResponseDesign):
             raise ValueError(f"response-fit on arms supports method='naive' only, got {method!r}")
         if self.friction:
             raise ValueError("response-fit on arms does not fit joint friction, got friction=True")
+        if not isinstance(shorten, bool):
+            raise ValueError(f"shorten must be True or False, got {shorten!r}")
+        self.shorten = shorten
         self.probe = check_int("probe", probe, low=1, unit=" steps")
         self.reach = check_real("reach", reach, low=0, low_open=True, unit=" rad")
         self.safety = check_real("safety", safety, low=1, unit="")
@@ -129,8 +135,9 @@ class ArmResponseFit(ResponseDesign):
         return super().optimize(objective, callback=callback)
 
     def horizon(self) -> int | None:
-        """Steps of the next experiment (`search.response.arm_horizon.next_steps`; None before `optimize`)."""
-        if self.full_steps is None:
+        """Steps of the next experiment (`search.response.arm_horizon.next_steps`; None before `optimize` or
+        with `shorten` off: the plant's own)."""
+        if self.full_steps is None or not self.shorten:
             return None
         if not self._readings:
             return next_steps(None, None, None, full=self.full_steps, probe=self.probe, timestep=1.0)
@@ -150,7 +157,7 @@ class ArmResponseFit(ResponseDesign):
             return steps
         width = self.high - self.low
         for r in self._readings[:-1]:
-            stop = passed(r.qpos, r.fall_step, self.reach, self.safety)
+            stop = passed(r.qpos, r.qvel, r.fall_step, self.reach, self.safety)
             if stop is not None and np.max(np.abs(r.factors - self._next) / width) <= 2 * self.first_step:
                 steps = min(steps, max(stop, 1))
         return steps
