@@ -47,7 +47,7 @@ SLOW = {
     "python benchmarks/any_arm.py",
     "python benchmarks/response_estimators.py OscId-3dof --noise 1e-4 --budget 10",
     "python -m search.bench --strategies bisection grid cmaes random --envs OscId-ur5e OscId-iiwa14"
-    " --budget 100 --seeds 3 --workers 2",
+    " --budget 100 --seeds 3",
     "oscid bench --strategies response-fit response-fit-friction secant --envs OscId-1dof OscId-3dof",
     "python -m search.bench --strategies response-fit least-squares --envs OscId-ur5e OscId-iiwa14"
     " --seeds 3 --budget 12",
