@@ -183,19 +183,14 @@ class ArmResponseFit(ResponseDesign):
     def _update(
         self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray, records: list[Readings] | None
     ) -> None:
-        if records is None:
-            raise ValueError("response-fit needs the recorded readings of its experiments (records=...)")
-        if self.kinematics is None:
-            raise ValueError("response-fit on an arm needs its kinematics (ArmKinematics)")
+        told = self._recorded(factors, fell, records)  # checked: records, kinematics, qpos and qvel
         if self._builder is None:
             self._builder = RowBuilder(self.kinematics)
             self._pool = Pool(21 * self._builder.n, block=25)
         assert self._pool is not None
-        for x, r, f in zip(np.atleast_2d(factors), records, np.atleast_1d(fell), strict=True):
-            if r.qpos is None or r.qvel is None:
-                raise ValueError("response-fit needs qpos and qvel readings; run the objective with record=True")
+        for x, r, f in told:
             if len(r.qpos) >= 3:
-                rows = self._builder.record_rows(np.asarray(x, dtype=float), r.qpos, r.qvel, filtered=True)
+                rows = self._builder.record_rows(x, r.qpos, r.qvel, filtered=True)
                 self._pool.add(rows, lag=self._builder.lag(r.qpos))
             self._readings.append(r)
             if f:
