@@ -306,7 +306,9 @@ def _lagged_sums(pool: Moments, raw: np.ndarray, owned: int, b: int) -> None:
     k = np.arange(min(owned, len(raw)))
     if len(k) == 0:
         return
-    ahead = total[np.minimum(k + WHITE_LAGS + 1, len(raw))] - total[np.minimum(k + 2, len(raw))]
+    ahead = total[np.minimum(k + WHITE_LAGS + 1, len(raw))]
+    ahead -= total[np.minimum(k + 2, len(raw))]
+    del total  # a chunk-sized array fewer while the blocks are summed
     for i, j in _edges(0, len(k), b):
         pool.add_lagged(np.einsum("kip,kiq->pq", raw[i:j], ahead[i:j]))
 
