@@ -11,8 +11,10 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from osc_env.core.checks import check_int, check_real
 from search.base import Evaluation, Readings, SearchResult
 from search.response.arm_fit import ArmEstimate, Pool, solve
+from search.response.arm_horizon import next_steps, passed
 from search.response.arm_rows import MISSING_PIN, ArmKinematics, RowBuilder, kinematics_of
 from search.strategies.response_design import ResponseDesign
 
@@ -39,6 +41,20 @@ class ArmResponseFit(ResponseDesign):
        small seeded jitter of 10% of the step so the designs stay affinely
        independent. Unidentified bodies keep the top of the box.
 
+    Each experiment is shortened (`horizon`) so that it ends before its
+    unstable modes tip the arm (`search.response.arm_horizon.next_steps`):
+    the first runs `probe` steps; each next one ends where the growth its
+    predecessor's rate readings show, carried on, would take a joint
+    `reach` rad from q* (its exponential part counted `safety` times), at
+    most 4 times as long as its predecessor and at most the plant's steps;
+    after a fall, half the fall step; and no longer than the step at which
+    any earlier experiment whose design lies within 2 `first_step` of the
+    box of the next one (every factor) had a joint at `reach / safety` rad
+    from q* that kept growing (`search.response.arm_horizon.passed`; or
+    half its fall step): nearby designs
+    grow alike, give or take the push's share in each mode. It reads its
+    own readings only.
+
     It stops once every identified factor's std is below `gtol`. The
     answer's unidentified bodies (nothing in the data depends on their
     factor: G_b = 0 and no Coriolis effect) are NaN with an uncertainty of
@@ -47,7 +63,13 @@ class ArmResponseFit(ResponseDesign):
     Args:
         method: "naive" (exact rows from the rate readings; the only one for now).
         margin, sigmas, first_step, max_step: as for
-            `search.strategies.response_design.ResponseDesign`.
+            `search.strategies.response_design.ResponseDesign`; on an arm
+            `max_step` defaults to 1 (straight to the target: an experiment
+            that would fall there is shortened instead).
+        probe: steps of the first experiment (the plant's, if fewer).
+        reach, safety: how far (rad) from q* the next experiment's predicted
+            excursion may go, and how many times its exponential part counts
+            (`search.response.arm_horizon.next_steps`).
         gtol: early-stop tolerance on the identified factors' std.
         ctol, friction: `ResponseFit`'s options, checked alike; arms have no
             Coriolis factors, and friction=True is refused.
@@ -59,18 +81,33 @@ class ArmResponseFit(ResponseDesign):
 
     kinematics_type: ClassVar[type] = ArmKinematics
 
-    def __init__(self, *, method: str = "naive", **kwargs: Any) -> None:
-        super().__init__(**kwargs)
+    def __init__(
+        self,
+        *,
+        method: str = "naive",
+        max_step: float = 1.0,
+        probe: int = 30,
+        reach: float = 1.0,
+        safety: float = 5.0,
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(max_step=max_step, **kwargs)
         if importlib.util.find_spec("pinocchio") is None:
             raise ValueError(MISSING_PIN)
         if method != "naive":
             raise ValueError(f"response-fit on arms supports method='naive' only, got {method!r}")
         if self.friction:
             raise ValueError("response-fit on arms does not fit joint friction, got friction=True")
+        self.probe = check_int("probe", probe, low=1, unit=" steps")
+        self.reach = check_real("reach", reach, low=0, low_open=True, unit=" rad")
+        self.safety = check_real("safety", safety, low=1, unit="")
         self.seen = np.array(self.space.gravity, dtype=bool)
         self._builder: RowBuilder | None = None
         self._pool: Pool | None = None
         self.estimates: list[ArmEstimate | None] = []  # after each experiment
+        self.full_steps: int | None = None  # the plant's steps, from the objective (`optimize`)
+        self._readings: list[Readings] = []  # every experiment's readings, for the steps of the next (`horizon`)
+        self._next: np.ndarray | None = None  # the design of the last `ask()`
 
     def optimize(self, objective: Any, *, callback: Any = None) -> SearchResult:
         """The base loop; the kinematics from the objective's experiment first (`kinematics_of`).
@@ -88,7 +125,35 @@ class ArmResponseFit(ResponseDesign):
             )
         if self.kinematics is None:
             self.kinematics = kinematics_of(exp.model, exp.arm.body_ids, exp.arm.pose.qpos)
+        self.full_steps = int(cfg.steps)
         return super().optimize(objective, callback=callback)
+
+    def horizon(self) -> int | None:
+        """Steps of the next experiment (`search.response.arm_horizon.next_steps`; None before `optimize`)."""
+        if self.full_steps is None:
+            return None
+        if not self._readings:
+            return next_steps(None, None, None, full=self.full_steps, probe=self.probe, timestep=1.0)
+        assert self.kinematics is not None
+        last = self._readings[-1]
+        steps = next_steps(
+            last.qpos,
+            last.qvel,
+            last.fall_step,
+            full=self.full_steps,
+            probe=self.probe,
+            timestep=self.kinematics.timestep if last.timestep is None else last.timestep,
+            reach=self.reach,
+            safety=self.safety,
+        )
+        if self._next is None:
+            return steps
+        width = self.high - self.low
+        for r in self._readings[:-1]:
+            stop = passed(r.qpos, r.fall_step, self.reach, self.safety)
+            if stop is not None and np.max(np.abs(r.factors - self._next) / width) <= 2 * self.first_step:
+                steps = min(steps, max(stop, 1))
+        return steps
 
     # -- the loop ---------------------------------------------------------------
 
@@ -109,11 +174,11 @@ class ArmResponseFit(ResponseDesign):
                 ok = est.identified
                 target = np.where(ok, est.factors + self.margin + self.sigmas * np.where(ok, est.std, 0.0), x)
                 step = np.where(target < prev, self.max_step * (prev - target), 0.0)
-                x = np.where(target < prev, prev - step * self.rng.uniform(0.9, 1.0, self.dim), target)
-                fell = [e.factors for e in self.history if e.fell]
-                if fell:
-                    x = np.maximum(x, np.max(fell, axis=0) + self.margin)
-        return np.clip(x, self.low, self.high)[None, :]
+                x = self._above_falls(
+                    np.where(target < prev, prev - step * self.rng.uniform(0.9, 1.0, self.dim), target)
+                )
+        self._next = np.clip(x, self.low, self.high)
+        return self._next[None, :]
 
     def _update(
         self, factors: np.ndarray, values: np.ndarray, fell: np.ndarray, records: list[Readings] | None
@@ -124,7 +189,7 @@ class ArmResponseFit(ResponseDesign):
             raise ValueError("response-fit on an arm needs its kinematics (ArmKinematics)")
         if self._builder is None:
             self._builder = RowBuilder(self.kinematics)
-            self._pool = Pool(21 * self._builder.n)
+            self._pool = Pool(21 * self._builder.n, block=25)
         assert self._pool is not None
         for x, r, f in zip(np.atleast_2d(factors), records, np.atleast_1d(fell), strict=True):
             if r.qpos is None or r.qvel is None:
@@ -132,6 +197,7 @@ class ArmResponseFit(ResponseDesign):
             if len(r.qpos) >= 3:
                 rows = self._builder.record_rows(np.asarray(x, dtype=float), r.qpos, r.qvel, filtered=True)
                 self._pool.add(rows, lag=self._builder.lag(r.qpos))
+            self._readings.append(r)
             if f:
                 self.margin *= 2.0
             self.estimates.append(self._fit_arm())
