@@ -155,3 +155,25 @@ def test_shorten_is_a_bool_and_off_runs_the_plants_steps(exp: ArmExperiment) -> 
     strategy = make_strategy("response-fit", **box, shorten=False)
     strategy.full_steps = HORIZON  # as `optimize` sets it
     assert strategy.horizon() is None
+
+
+@pytest.mark.parametrize(
+    "engine",
+    ["mujoco", pytest.param("compiled", marks=pytest.mark.slow)],  # compiled: 6 s, its kernel's compilation
+)
+def test_the_chains_shortened_experiment_repeats_its_long_ones_first_steps(engine: str) -> None:
+    """One mechanism for every plant: a planar chain below its cliff, both engines, batch and single paths alike."""
+    from osc_env.chain.experiment import Experiment
+    from osc_env.chain.robot import ChainParams
+
+    exp = Experiment(ChainParams.make(2), ExperimentConfig(steps=600, engine=engine))
+    f = np.array([0.9, 0.9, 1.0])
+    long = exp.run(f, record=True)
+    assert long.fell and long.fall_step is not None and long.qpos is not None
+    k = long.fall_step - 1
+    for short in (
+        exp.shortened(k).run(f, record=True),
+        *Objective(exp).run_batch(np.tile(f, (2, 1)), record=True, steps=k),
+    ):
+        assert not short.fell and short.steps_run == k and short.qpos is not None
+        assert np.array_equal(short.qpos, long.qpos[: k + 1])
