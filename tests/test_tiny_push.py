@@ -112,6 +112,6 @@ def test_bench_never_reports_an_infinite_best_value(monkeypatch: pytest.MonkeyPa
     from search.bench.run import run_one
     from search.objective import Objective
 
-    monkeypatch.setattr(Objective, "value", lambda self, result: math.inf)
+    monkeypatch.setattr(Objective, "value", lambda self, result, *, steps=None: math.inf)
     row, _ = run_one(RunSpec("random", "OscId-1dof", 0, 3, {"steps": 100}))
     assert row.failed and "objective value is inf, not a measurement" in row.error
