@@ -106,6 +106,14 @@ def test_response_fit_options_are_checked_alike_on_chains_and_arms(chain_space: 
             make_strategy("response-fit", **box, **{option: bad})
 
 
+@pytest.mark.parametrize("option", ["shorten", "probe", "reach", "safety"])
+def test_an_arm_only_response_fit_option_on_a_chain_is_refused_by_name(option: str) -> None:
+    """The arm variant's own options (shortening) on a chain's space: one line naming them, not a TypeError."""
+    box = {"space": chain(2), "low": np.full(2, 0.7), "high": np.full(2, 1.9), "budget": 5}
+    with pytest.raises(ValueError, match=rf"^option\(s\) \['{option}'\] of response-fit apply on a serial arm's space"):
+        make_strategy("response-fit", **box, **{option: 1})
+
+
 @pytest.mark.parametrize("name", BUILT_IN)
 @pytest.mark.parametrize("budget", [1, 2, 3, 7, 40])
 def test_budget_is_respected_and_the_record_is_complete(name: str, budget: int) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 from typing import Any, ClassVar
 
 import numpy as np
@@ -9,6 +10,16 @@ import numpy as np
 from search.base import Evaluation, Readings, SearchResult
 from search.response.estimator import METHODS, Estimate, Kinematics, accumulate, new_moments, solve
 from search.strategies.response_design import ResponseDesign
+
+
+def _arm_only_options() -> set[str]:
+    """The options only the arm's variant takes (its `__init__`'s, less the shared design's and `method`)."""
+    from search.strategies.response_fit_arm import ArmResponseFit
+
+    def names(init: Any) -> set[str]:
+        return {p.name for p in inspect.signature(init).parameters.values() if p.kind is p.KEYWORD_ONLY}
+
+    return names(ArmResponseFit.__init__) - names(ResponseDesign.__init__) - {"method"}
 
 
 class ResponseFit(ResponseDesign):
@@ -79,6 +90,9 @@ class ResponseFit(ResponseDesign):
         return (ArmResponseFit,) if cls is ResponseFit else ()
 
     def __init__(self, *, method: str = "iv", gtol: float = 1e-10, **kwargs: Any) -> None:
+        arm_only = sorted(set(kwargs) & _arm_only_options())
+        if arm_only:
+            raise ValueError(f"option(s) {arm_only} of response-fit apply on a serial arm's space, not a planar chain")
         super().__init__(gtol=gtol, **kwargs)
         if self.space.chain is None:
             raise ValueError("response-fit needs a planar chain (space.chain), got a general arm")
