@@ -8,6 +8,7 @@ closed forms of the growth curves the extrapolation fits.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -17,7 +18,7 @@ from osc_env.arm.experiment import ArmExperiment
 from osc_env.arm.load import load_mjcf
 from osc_env.plant.config import ExperimentConfig
 from search.objective import Objective
-from search.response.arm_horizon import growth_rate, next_steps, passed, predicted
+from search.response.arm_horizon import growth_rate, next_steps, passed, predicted, sensor_noise
 
 #: Below the truth (1.0) the test arm's closed loop has a growing mode (1.5 /s at 0.9): it falls.
 LOW = np.full(3, 0.9)
@@ -25,9 +26,13 @@ HORIZON = 2000
 
 
 @pytest.fixture(scope="module")
-def exp(tmp_path_factory: pytest.TempPathFactory) -> ArmExperiment:
-    path = write_arm(tmp_path_factory.mktemp("arm"))
-    return ArmExperiment(load_mjcf(path, lock=FINGERS), ExperimentConfig(steps=HORIZON))
+def loaded(tmp_path_factory: pytest.TempPathFactory) -> Any:
+    return load_mjcf(write_arm(tmp_path_factory.mktemp("arm")), lock=FINGERS)
+
+
+@pytest.fixture(scope="module")
+def exp(loaded: Any) -> ArmExperiment:
+    return ArmExperiment(loaded, ExperimentConfig(steps=HORIZON))
 
 
 def test_a_shortened_experiment_repeats_the_long_ones_first_steps_and_stands(exp: ArmExperiment) -> None:
@@ -177,3 +182,38 @@ def test_the_chains_shortened_experiment_repeats_its_long_ones_first_steps(engin
     ):
         assert not short.fell and short.steps_run == k and short.qpos is not None
         assert np.array_equal(short.qpos, long.qpos[: k + 1])
+
+
+def test_sensor_noise_is_read_from_the_euler_identity_that_noiseless_readings_keep(
+    exp: ArmExperiment, loaded: Any
+) -> None:
+    """MuJoCo's semi-implicit Euler keeps q_{k+1} = q_k + h qdot_{k+1}; angle or rate noise breaks it, torques not."""
+    h = exp.config.timestep
+    for options, noisy in [
+        ({}, False),
+        ({"torque_noise": 1e-2}, False),  # process noise: the readings are still the integrator's own
+        ({"angle_noise": 1e-8}, True),
+        ({"rate_noise": 1e-8}, True),
+    ]:
+        plant = ArmExperiment(loaded, ExperimentConfig(steps=200, **options))
+        r = plant.run_batch(np.ones((1, 3)), record=True, seeds=[3])[0]
+        assert r.qpos is not None and r.qvel is not None
+        assert sensor_noise(r.qpos, r.qvel, h) is noisy, options
+
+
+def test_after_a_noisy_experiment_that_stood_the_next_runs_the_whole_horizon(loaded: Any) -> None:
+    """Noisy rows: every step counts (only a fall shortens); noiseless readings keep the growth rule's length."""
+    from search.registry import make_strategy
+
+    for options, full in [({"angle_noise": 1e-6, "rate_noise": 1e-5}, True), ({}, False)]:
+        objective = Objective(ArmExperiment(loaded, ExperimentConfig(steps=HORIZON, **options)))
+        s = make_strategy("response-fit", space=objective.space, low=np.full(3, 0.8), high=np.full(3, 1.3), budget=2)
+        lengths: list[int | None] = []
+
+        def recorded(original: Any = s.horizon, lengths: list[int | None] = lengths) -> int | None:
+            lengths.append(original())
+            return lengths[-1]
+
+        s.horizon = recorded  # type: ignore[method-assign]
+        s.optimize(objective)
+        assert lengths[0] == s.probe and (lengths[1] == HORIZON) is full, (options, lengths)

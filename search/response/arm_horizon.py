@@ -37,6 +37,15 @@ never from the truth:
 
 Under sensor noise the running maxima start at the noise level and grow no
 faster than the state's, so noise does not shorten an experiment.
+
+Under sensor noise (`sensor_noise`: the readings break MuJoCo's
+semi-implicit Euler identity q_{k+1} = q_k + h qdot_{k+1}, which noiseless
+readings keep to round-off, 2e-18 rad on the iiwa) the rows carry noise and
+every step counts: an experiment after one that stood runs the plant's whole
+horizon, and only a fall shortens the next (to F // 2). Shortened noisy
+experiments starved the fit (`--noise 1e-4`, budget 30: the 30 experiments
+held 12 000 steps instead of 150 000). Torque noise alone keeps the identity
+and is not detected by it.
 """
 
 from __future__ import annotations
@@ -47,6 +56,19 @@ import numpy as np
 
 #: Excursions below this (rad) are round-off, not motion: they are counted as this much.
 FLOOR = 1e-12
+
+
+#: Readings whose Euler residual |q_{k+1} - q_k - h qdot_{k+1}| exceeds this times (1 + max |q|) carry sensor noise.
+EULER_RTOL = 1e-12
+
+
+def sensor_noise(qpos: np.ndarray, qvel: np.ndarray, timestep: float) -> bool:
+    """Whether readings (T + 1, n) break the semi-implicit Euler identity beyond round-off (angle or rate noise)."""
+    q, v = np.asarray(qpos, dtype=float), np.asarray(qvel, dtype=float)
+    if len(q) < 2:
+        return False
+    residual = np.abs(np.diff(q, axis=0) - timestep * v[1:])
+    return bool(np.max(residual) > EULER_RTOL * (1.0 + np.max(np.abs(q))))
 
 
 def growth_rate(env: np.ndarray) -> np.ndarray:

@@ -14,7 +14,7 @@ import numpy as np
 from osc_env.core.checks import check_int, check_real
 from search.base import Evaluation, Readings, SearchResult
 from search.response.arm_fit import ArmEstimate, Pool, solve
-from search.response.arm_horizon import next_steps, passed
+from search.response.arm_horizon import next_steps, passed, sensor_noise
 from search.response.arm_rows import MISSING_PIN, ArmKinematics, RowBuilder, kinematics_of
 from search.strategies.response_design import ResponseDesign
 
@@ -143,13 +143,16 @@ class ArmResponseFit(ResponseDesign):
             return next_steps(None, None, None, full=self.full_steps, probe=self.probe, timestep=1.0)
         assert self.kinematics is not None
         last = self._readings[-1]
+        timestep = self.kinematics.timestep if last.timestep is None else last.timestep
+        if last.fall_step is None and sensor_noise(last.qpos, last.qvel, timestep):
+            return self.full_steps  # noisy rows: every step counts, only a fall shortens the next
         steps = next_steps(
             last.qpos,
             last.qvel,
             last.fall_step,
             full=self.full_steps,
             probe=self.probe,
-            timestep=self.kinematics.timestep if last.timestep is None else last.timestep,
+            timestep=timestep,
             reach=self.reach,
             safety=self.safety,
         )
