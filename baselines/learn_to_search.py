@@ -35,6 +35,7 @@ from gymnasium.wrappers import RescaleAction
 import osc_env  # noqa: F401  (registers the ids)
 from baselines.session_eval import EVAL_SEED_BASE, SessionObjective, SessionScore, run_bisection
 from osc_env.envs.search import OscIdSearchEnv
+from search.bench.store import atomic_write
 
 if TYPE_CHECKING:
     from stable_baselines3 import PPO
@@ -207,7 +208,7 @@ def _main(argv: list[str] | None) -> int:
     text = json.dumps({k: v for k, v in out.items() if k != "rows"}, indent=2)
     print(text)
     if args.save is not None:
-        Path(args.save).with_suffix(".json").write_text(json.dumps(out, indent=2))
+        atomic_write(Path(args.save).with_suffix(".json"), lambda fh: json.dump(out, fh, indent=2))
     return 0
 
 

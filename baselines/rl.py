@@ -44,6 +44,7 @@ from osc_env.core.scoring import max_gravity_error
 from osc_env.core.space import FactorSpace
 from osc_env.plant.protocol import FACTOR_HIGH, FACTOR_LOW
 from search.base import Evaluation, Identifier, SearchResult
+from search.bench.store import atomic_write
 from search.objective import Objective
 
 __all__ = ["BanditVecEnv", "BudgetExceeded", "PPOStrategy", "SACStrategy", "TrainResult", "main", "train"]
@@ -215,7 +216,7 @@ def save(result: TrainResult, path: str | Path, *, algo: str, seed: int, budget:
     path.parent.mkdir(parents=True, exist_ok=True)
     result.model.save(path)
     summary = {**result.summary(algo=algo, seed=seed, budget=budget), "curve": result.curve.tolist()}
-    path.with_suffix(".json").write_text(json.dumps(summary, indent=2))
+    atomic_write(path.with_suffix(".json"), lambda fh: json.dump(summary, fh, indent=2))
     return path.with_suffix(".zip")
 
 

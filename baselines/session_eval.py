@@ -34,6 +34,7 @@ import osc_env
 from osc_env.core.space import FactorSpace
 from osc_env.envs.search import OscIdSearchEnv
 from search.base import Outcome, run_search
+from search.bench.store import atomic_write
 
 PROG = "python -m baselines.learn_to_search evaluate"
 #: The default first seed of the evaluation robots.
@@ -271,7 +272,7 @@ def evaluate_main(argv: list[str] | None) -> int:
         methods=tuple(methods),
     )
     if args.json is not None:
-        Path(args.json).write_text(json.dumps(out, indent=2))
+        atomic_write(Path(args.json), lambda fh: json.dump(out, fh, indent=2))
     print(summary_line(out, methods))
     return 0
 

@@ -143,6 +143,7 @@ def test_evaluate_writes_every_method(tmp_path) -> None:
         str(out),
     ]
     assert main(argv) == 0
+    assert [p.name for p in tmp_path.iterdir()] == ["out.json"]  # written whole: no temporary file left beside it
     data = json.loads(out.read_text())
     for m in ("learned", "bisection", "secant", "response-fit"):
         assert {"median_error", "worst_error", "falls_per_session", "errors"} <= set(data[m])
