@@ -76,8 +76,8 @@ BLOCK = 250
 #: Above this misfit (sigma_min / sigma_max of the structured rows at the estimate) the rows carry noise,
 #: and the estimate is refined on the instrumented rows.
 NOISE_MISFIT = 1e-10
-#: Instrument directions with Z^T Z eigenvalues below this fraction of the largest are left out.
-ZTOL = 1e-14
+#: Instrument directions with singular values of Z below this fraction of the largest are left out.
+ZTOL = 1e-11
 
 
 @dataclass(frozen=True)
@@ -114,8 +114,8 @@ class Pool:
         self.block = block
         self.total = np.zeros((0, p))
         self.groups = [np.zeros((0, p)) for _ in range(groups)]
-        self.cross = np.zeros((groups, p, p))  # per group: Z^T X of the lagged instruments
-        self.inst = np.zeros((groups, p, p))  # per group: Z^T Z
+        # per group: the R factor of the stacked [Z X] (instruments, rows): Q_Z^T X without squaring anything
+        self.paired = [np.zeros((0, 2 * p)) for _ in range(groups)]
         self.blocks = 0
         self.rows = 0
 
@@ -133,6 +133,7 @@ class Pool:
         if lag is not None and (int(lag) != lag or lag < 1):
             raise ValueError(f"lag must be a positive integer, got {lag!r}")
         fresh: list[list[np.ndarray]] = [[] for _ in range(len(self.groups))]
+        pairs: list[list[np.ndarray]] = [[] for _ in range(len(self.groups))]
         for start in range(0, len(rows), self.block):
             g = self.blocks % len(self.groups)
             stop = min(start + self.block, len(rows))
@@ -141,13 +142,14 @@ class Pool:
             lo = max(start, int(lag or 0))
             if lag is not None and lo < stop:
                 x, z = rows[lo:stop].reshape(-1, self.p), rows[lo - lag : stop - lag].reshape(-1, self.p)
-                self.cross[g] += z.T @ x
-                self.inst[g] += z.T @ z
+                pairs[g].append(np.hstack([z, x]))
             self.blocks += 1
             self.rows += len(chunk)
         for i, new in enumerate(fresh):
             if new:
                 self.groups[i] = _stack([self.groups[i], *new])
+            if pairs[i]:
+                self.paired[i] = _stack([self.paired[i], *pairs[i]])
         self.total = _stack([g for g in self.groups if len(g)])  # the stack of the groups: every block once
 
 
@@ -280,32 +282,52 @@ def _estimate(
     return theta, ident, gap, misfit
 
 
-def _instrumented(cross: np.ndarray, inst: np.ndarray) -> np.ndarray:
-    """The whitened instrumental-variables matrix (Z^T Z)^(-1/2) Z^T X on the instruments' seen directions.
+def _instrumented(paired: Sequence[np.ndarray], p: int) -> np.ndarray:
+    """The instrumented rows from the R factor of the stacked [Z X]: the rows' coordinates in the instruments' span.
 
-    |A x|^2 is the power of the rows' projection on the instruments (two-stage least squares).
+    With [Z X] = Q [[R_zz, R_zx], [0, R_xx]], Q_Z^T X = R_zx; on the
+    directions Z sees (the left singular vectors U_k of R_zz above `ZTOL`
+    of the largest) the projection of X on the span of Z has coordinates
+    U_k^T R_zx, and |A x|^2 is the power of the rows' projection on the
+    instruments (two-stage least squares). Nothing is squared, so directions
+    near 1e-9 of the strongest survive.
     """
-    ev, vec = np.linalg.eigh(inst)
-    keep = ev > ZTOL * max(float(ev[-1]), 0.0)
-    return np.asarray((vec[:, keep] / np.sqrt(ev[keep])).T @ cross)
+    r = _stack([m for m in paired if len(m)])
+    top = np.zeros((p, 2 * p))
+    top[: min(p, len(r))] = r[:p]
+    u, sv, _ = np.linalg.svd(top[:, :p])
+    keep = sv > ZTOL * max(float(sv[0]), 0.0)
+    return np.asarray(u[:, keep].T @ top[:, p:])
 
 
 def _iv(
-    cross: np.ndarray,
-    inst: np.ndarray,
+    paired: Sequence[np.ndarray],
     n: int,
-    theta: np.ndarray,
+    starts: Sequence[np.ndarray],
     ident: np.ndarray,
     box: tuple[np.ndarray, np.ndarray],
-) -> np.ndarray:
-    """Step 4 on the instrumented rows from `theta`: theta (NaN where unidentified)."""
-    a = _instrumented(cross, inst)
+) -> tuple[np.ndarray, int]:
+    """Step 4 on the instrumented rows from each of `starts`: the theta of least misfit (NaN where unidentified)
+    and the index of its start.
+
+    The criterion has local minima along the directions the data sees
+    least: at `--noise 1e-4` on the iiwa, from the total-least-squares
+    result the refinement stopped at a misfit of 1.4e-7 (errors 0.06-0.64),
+    from the previous experiment's estimate at 2.1e-8 (errors below 7e-3).
+    """
+    a = _instrumented(paired, 21 * n)
     tol = RTOL * float(np.max(np.linalg.norm(a, axis=0)))
-    return np.where(ident, _refine(a, n, tol, theta, ident, box)[0], np.nan)
+    fits = [_refine(a, n, tol, t, ident, box) for t in starts]
+    best = int(np.argmin([m for _, m in fits]))
+    return np.where(ident, fits[best][0], np.nan), best
 
 
 def solve(
-    pool: Pool, n: int, box: tuple[np.ndarray, np.ndarray] | None = None, mask: np.ndarray | None = None
+    pool: Pool,
+    n: int,
+    box: tuple[np.ndarray, np.ndarray] | None = None,
+    mask: np.ndarray | None = None,
+    starts: Sequence[np.ndarray] = (),
 ) -> ArmEstimate:
     """The estimate from the pooled rows of all experiments, with its grouped-jackknife std.
 
@@ -314,6 +336,9 @@ def solve(
         n: bodies.
         box: (low, high) bounds of theta for the refinement (default (0, inf)).
         mask: (n,) the bodies the experiment can see (default all).
+        starts: more (n,) starting points of the instrumented refinement
+            under noise (e.g. earlier estimates; NaN entries take the
+            total-least-squares value); the least misfit wins.
     """
     nan = ArmEstimate(np.full(n, np.nan), np.full(n, np.inf), np.zeros(n, dtype=bool), 1.0)
     if pool.rows == 0:
@@ -324,14 +349,16 @@ def solve(
     theta, ident, gap, misfit = _estimate(r, n, tol, bounds)
     if mask is not None:
         ident &= np.asarray(mask, dtype=bool)
-    live = [i for i in range(len(pool.groups)) if np.any(pool.inst[i])]
+    live = [m for m in pool.paired if len(m)]
     loo = None
     noisy = misfit > NOISE_MISFIT
     if ident.any() and noisy and len(live) >= 2:  # noise: refine on the instrumented rows
-        cross, inst = pool.cross.sum(axis=0), pool.inst.sum(axis=0)
-        start, theta = theta, _iv(cross, inst, n, theta, ident, bounds)
-        # each leave-one-out fit from the same start as the full one: the spread includes where the refinement goes
-        loo = np.array([_iv(cross - pool.cross[i], inst - pool.inst[i], n, start, ident, bounds) for i in live])
+        tried = [theta] + [np.where(np.isfinite(t), t, theta) for t in (np.asarray(t, dtype=float) for t in starts)]
+        theta = _iv(live, n, tried, ident, bounds)[0]
+        # each leave-one-out fit from every start and from the full fit's result, its own least misfit kept: along
+        # a direction the data hardly sees the minima of the parts lie apart, and so does the spread
+        tried.append(np.where(ident, theta, tried[0]))
+        loo = np.array([_iv(live[:i] + live[i + 1 :], n, tried, ident, bounds)[0] for i in range(len(live))])
     elif ident.any():
         parts = [g for g in pool.groups if len(g)]
         if len(parts) >= 2:

@@ -169,10 +169,20 @@ class RowBuilder:
 
     Args:
         kin: the `ArmKinematics`.
+        min_span: the shortest low-pass kernel of `record_rows(..., filtered=True)`,
+            in seconds (0: the band-limit rule alone). Under sensor noise a
+            fast record (a fall, the wrists spun up) gets a kernel of a few
+            steps from the band-limit rule, whose rows keep most of the
+            differenced rate noise (at `--noise 1e-4` on the UR5e, 0.03-0.1 N m
+            against 2e-3 N m for the other records) and outweigh every other
+            record in the pooled fit; the floor keeps every record's noise
+            alike. A record too short for it gets the longest kernel that
+            leaves half its rows.
     """
 
-    def __init__(self, kin: ArmKinematics) -> None:
+    def __init__(self, kin: ArmKinematics, *, min_span: float = 0.0) -> None:
         self.kin = kin
+        self.min_span = float(min_span)
         self.n = kin.n
         self._pin = require_pinocchio()
         self._model = kin.pinocchio_model()
@@ -252,5 +262,9 @@ class RowBuilder:
         q = np.asarray(qpos, dtype=float)
         # kernel_length reads absolute angles of a planar chain (cumulative sums): give it differences
         # whose cumulative sums are these joint angles.
-        kern = hann_kernel(kernel_length(np.diff(q, axis=1, prepend=0.0), self.kin.timestep))
+        length = kernel_length(np.diff(q, axis=1, prepend=0.0), self.kin.timestep)
+        floor = int(round(self.min_span / self.kin.timestep))
+        if floor > length:
+            length = max(length, min(floor, (len(q) - 1) // 2))
+        kern = hann_kernel(length)
         return np.ones(1) if len(kern) > len(q) - 1 else kern

@@ -19,6 +19,10 @@ from search.response.arm_rows import MISSING_PIN, ArmKinematics, RowBuilder, kin
 from search.strategies.response_design import ResponseDesign
 
 
+#: Under sensor noise, the shortest low-pass kernel of the rows, s (`search.response.arm_rows.RowBuilder`).
+NOISY_SPAN = 0.1
+
+
 class ArmResponseFit(ResponseDesign):
     """Fit the arm's closed-loop rows to the recorded readings of all experiments so far.
 
@@ -34,12 +38,19 @@ class ArmResponseFit(ResponseDesign):
        independent factor vectors, which the fit needs): every factor at
        the top of the box, then each body the space marks as seen
        (`space.gravity`) lowered alone by `first_step` of the box width.
-    2. Then every factor at the running estimate plus `margin + sigmas * std`,
-       at most `max_step` of the way down from the last design at once
-       (straight up when the target rose above it), never below `margin`
-       above the highest design that fell (a fall doubles `margin`), with a
-       small seeded jitter of 10% of the step so the designs stay affinely
-       independent. Unidentified bodies keep the top of the box.
+    2. Then each identified factor at the running estimate plus
+       `margin + sigmas * std`, but at least halfway down from the last
+       design to the estimate plus `margin` (an std that stays large, inf
+       at the box's edge or on bodies whose gravity loads are nearly alike,
+       must not hold the design where the data says little), at most
+       `max_step` of the way down at once (straight up when the target rose
+       above it), never below `margin` above the highest design that fell
+       (a fall doubles `margin`), with a seeded jitter of 10% of the step.
+       Then, by a seeded coin per body, half the identified bodies are
+       raised by `spread` times U(0.5, 1): designs that stay apart body by
+       body keep separating each plant body from its unknown nominal (30
+       designs at one point add nothing to that). Unidentified bodies keep
+       the top of the box.
 
     Each experiment is shortened (`horizon`) so that it ends before its
     unstable modes tip the arm (`search.response.arm_horizon.next_steps`):
@@ -64,8 +75,12 @@ class ArmResponseFit(ResponseDesign):
         method: "naive" (exact rows from the rate readings; the only one for now).
         margin, sigmas, first_step, max_step: as for
             `search.strategies.response_design.ResponseDesign`; on an arm
-            `max_step` defaults to 1 (straight to the target: an experiment
-            that would fall there is shortened instead).
+            `margin` defaults to 1e-3 and `first_step` to 0.4 (at `--noise
+            1e-4` on the iiwa, 0.01 and 0.15 left link2 at 2e-3 to 5e-3
+            after 30, 1e-3 and 0.4 at 2e-3 to 4.4e-3), and `max_step` to 1
+            (straight to the target: an experiment that would fall there
+            is shortened instead).
+        spread: how far the coin raises a body above the design (factor units).
         shorten: shorten the experiments as above (False: every one runs the
             plant's steps).
         probe: steps of the first experiment (the plant's, if fewer).
@@ -87,14 +102,18 @@ class ArmResponseFit(ResponseDesign):
         self,
         *,
         method: str = "naive",
+        margin: float = 1e-3,
+        first_step: float = 0.4,
         max_step: float = 1.0,
         shorten: bool = True,
         probe: int = 30,
         reach: float = 1.0,
         safety: float = 5.0,
+        spread: float = 0.3,
         **kwargs: Any,
     ) -> None:
-        super().__init__(max_step=max_step, **kwargs)
+        super().__init__(margin=margin, first_step=first_step, max_step=max_step, **kwargs)
+        self.spread = check_real("spread", spread, low=0, unit="")
         if importlib.util.find_spec("pinocchio") is None:
             raise ValueError(MISSING_PIN)
         if method != "naive":
@@ -114,6 +133,7 @@ class ArmResponseFit(ResponseDesign):
         self.full_steps: int | None = None  # the plant's steps, from the objective (`optimize`)
         self._readings: list[Readings] = []  # every experiment's readings, for the steps of the next (`horizon`)
         self._next: np.ndarray | None = None  # the design of the last `ask()`
+        self._base: np.ndarray | None = None  # the last design before its spread
 
     def optimize(self, objective: Any, *, callback: Any = None) -> SearchResult:
         """The base loop; the kinematics from the objective's experiment first (`kinematics_of`).
@@ -177,16 +197,26 @@ class ArmResponseFit(ResponseDesign):
             x[seen_ids[k - 1]] -= self.first_step * width[seen_ids[k - 1]]
         else:
             est = self.estimates[-1] if self.estimates else None
-            prev = self.history[-1].factors
+            prev = self.history[-1].factors if self._base is None else self._base
             if est is None:
                 x = self.high - self.first_step * width * self.rng.uniform(0.0, 1.0, self.dim)
             else:
                 ok = est.identified
-                target = np.where(ok, est.factors + self.margin + self.sigmas * np.where(ok, est.std, 0.0), x)
+                guess = np.where(ok, est.factors, x)
+                # at least halfway down to the estimate: an uncertainty that stays large (inf at the box's edge,
+                # or bodies whose gravity loads are nearly alike) must not hold the design where the data says
+                # little; never closer than `margin` above the estimate
+                above = guess + self.margin + self.sigmas * np.where(ok, est.std, 0.0)
+                target = np.where(ok, np.maximum(np.minimum(above, (prev + guess) / 2.0), guess + self.margin), x)
                 step = np.where(target < prev, self.max_step * (prev - target), 0.0)
                 x = self._above_falls(
                     np.where(target < prev, prev - step * self.rng.uniform(0.9, 1.0, self.dim), target)
                 )
+                self._base = x.copy()
+                # each identified body, by a coin, raised by spread * U(0.5, 1): designs that stay apart body by
+                # body keep separating each plant body from its nominal (designs all at one point do not)
+                lift = self.rng.uniform(0.5, 1.0, self.dim) * (self.rng.uniform(size=self.dim) < 0.5)
+                x = np.where(ok, x + self.spread * lift, x)
         self._next = np.clip(x, self.low, self.high)
         return self._next[None, :]
 
@@ -199,6 +229,8 @@ class ArmResponseFit(ResponseDesign):
             self._pool = Pool(21 * self._builder.n, block=25)
         assert self._pool is not None
         for x, r, f in told:
+            noisy = len(r.qpos) >= 2 and sensor_noise(r.qpos, r.qvel, self.kinematics.timestep)
+            self._builder.min_span = NOISY_SPAN if noisy else 0.0
             if len(r.qpos) >= 3:
                 rows = self._builder.record_rows(x, r.qpos, r.qvel, filtered=True)
                 self._pool.add(rows, lag=self._builder.lag(r.qpos))
@@ -210,7 +242,9 @@ class ArmResponseFit(ResponseDesign):
     def _fit_arm(self) -> ArmEstimate | None:
         if self._pool is None or len(self.history) < int(self.seen.sum()) + 1:
             return None
-        est = solve(self._pool, self.dim, (self.low, self.high), self.seen)
+        # earlier estimates start the refinement too (its criterion has local minima under noise)
+        starts = [e.factors for e in self.estimates[-3:] if e is not None]
+        est = solve(self._pool, self.dim, (self.low, self.high), self.seen, starts=starts)
         return est if est.identified.any() else None
 
     def stop(self) -> bool:
