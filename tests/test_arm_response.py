@@ -192,13 +192,6 @@ def test_least_squares_on_an_arm_recovers_a_shifted_optimum() -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "measured: on all 3 seeds a UR5e factor ends at the box's edge, which (under noise) makes every std inf, so "
-        "there is no finite ratio; counting only the bodies not at the edge, the mean |error| / std is 2.57 over 9"
-    ),
-)
 def test_arm_uncertainty_covers_the_error_under_noise() -> None:
     """Under --noise 1e-4 (sensor and actuator noise) the reported std covers the error: mean |error| / std <= 2."""
     ratios = []

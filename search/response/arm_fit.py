@@ -40,22 +40,32 @@ its estimate is biased, and its jackknife spread is often inf (the
 refinement at the box's edge). So when the rows do not fit to round-off
 (the misfit sigma_min / sigma_max of step 4 above `NOISE_MISFIT`; 4e-16
 noiseless on both shipped arms, 1e-6 at `--noise 1e-4`), step 4 is run
-again, from its total-least-squares result, on the instrumented rows
-(two-stage least squares): the instrument of each filtered row is the row
-of the same experiment `lag` steps earlier (`RowBuilder.lag`: beyond the
-filter's span), whose readings and whose torque noise are independent of
-the noise in the row, so its correlation with the row's error is zero in
-expectation and the criterion is consistent. What is kept of it is two
-(p, p) sums per jackknife group, Z^T X and Z^T Z (bounded memory). The
-sums are squared, so this path is for noisy rows only (noiseless, the
-total-least-squares path is exact and unchanged).
+again on the instrumented rows (two-stage least squares): the instrument
+of each filtered row is the row of the same experiment `lag` steps earlier
+(`RowBuilder.lag`: beyond the filter's span), whose readings and whose
+torque noise are independent of the noise in the row, so its correlation
+with the row's error is zero in expectation and the criterion is
+consistent. What is kept of it is the R factor of the stacked [Z X] per
+jackknife group ((2p, 2p), bounded memory); its top-right block is Q_Z^T X,
+so the instrumented rows come without squaring anything (the sums Z^T X and
+Z^T Z kept before lost the directions near 1e-8 of the strongest, which on
+the UR5e are the ones that separate the heavy bodies). The refinement's
+criterion has local minima under noise, so it starts from the
+total-least-squares result and from each earlier estimate the caller
+passes (`solve(..., starts=)`), and keeps the least misfit; each
+leave-one-out fit of the jackknife starts from all of those and from the
+full fit's result, and keeps its own least misfit.
 
 What the data can tell at these amplitudes: the joints move by 5e-3 to
 0.3 rad, so the rows see each body's gravity stiffness about q* and the
 mass matrix there, little else; on the UR5e the forearm and wrist_1 load
 the shoulder and the elbow almost alike (wrist_1's own joint carries the
-wrist bodies' load mostly), and their split is what the noise blurs most
-(the README's arm section gives the measured errors).
+wrist bodies' load mostly), and their split is what the noise blurs most:
+along a line near (upper_arm, forearm, wrist_1) = 1 + t (-0.04, 0.14,
+-0.13) the arm moves almost alike, and under any one of the three noises
+of `--noise 1e-4` alone (torque noise too, whose rows have exact columns)
+the criterion's minimum lies at t near 1, where the same designs without
+noise give 1e-9 (docs/method.md section 12).
 """
 
 from __future__ import annotations

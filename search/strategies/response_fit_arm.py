@@ -18,9 +18,8 @@ from search.response.arm_horizon import next_steps, passed, sensor_noise
 from search.response.arm_rows import MISSING_PIN, ArmKinematics, RowBuilder, kinematics_of
 from search.strategies.response_design import ResponseDesign
 
-
 #: Under sensor noise, the shortest low-pass kernel of the rows, s (`search.response.arm_rows.RowBuilder`).
-NOISY_SPAN = 0.1
+NOISY_SPAN = 0.5
 
 
 class ArmResponseFit(ResponseDesign):
@@ -46,7 +45,7 @@ class ArmResponseFit(ResponseDesign):
        `max_step` of the way down at once (straight up when the target rose
        above it), never below `margin` above the highest design that fell
        (a fall doubles `margin`), with a seeded jitter of 10% of the step.
-       Then, by a seeded coin per body, half the identified bodies are
+       Under sensor noise, by a seeded coin per body, half the identified bodies are
        raised by `spread` times U(0.5, 1): designs that stay apart body by
        body keep separating each plant body from its unknown nominal (30
        designs at one point add nothing to that). Unidentified bodies keep
@@ -75,12 +74,14 @@ class ArmResponseFit(ResponseDesign):
         method: "naive" (exact rows from the rate readings; the only one for now).
         margin, sigmas, first_step, max_step: as for
             `search.strategies.response_design.ResponseDesign`; on an arm
-            `margin` defaults to 1e-3 and `first_step` to 0.4 (at `--noise
-            1e-4` on the iiwa, 0.01 and 0.15 left link2 at 2e-3 to 5e-3
-            after 30, 1e-3 and 0.4 at 2e-3 to 4.4e-3), and `max_step` to 1
-            (straight to the target: an experiment that would fall there
-            is shortened instead).
-        spread: how far the coin raises a body above the design (factor units).
+            `max_step` defaults to 1 (straight to the target: an experiment
+            that would fall there is shortened instead).
+        spread: how far the coin raises a body above the design (factor
+            units), under sensor noise only (the last experiment's readings
+            break the Euler identity, `search.response.arm_horizon.sensor_noise`):
+            noiseless, the rows are exact and a raised body only brings the
+            unstable modes on sooner (kinova3, seed 2: 6e-4 after 12 with
+            it, 4.5e-6 without).
         shorten: shorten the experiments as above (False: every one runs the
             plant's steps).
         probe: steps of the first experiment (the plant's, if fewer).
@@ -102,8 +103,6 @@ class ArmResponseFit(ResponseDesign):
         self,
         *,
         method: str = "naive",
-        margin: float = 1e-3,
-        first_step: float = 0.4,
         max_step: float = 1.0,
         shorten: bool = True,
         probe: int = 30,
@@ -112,7 +111,7 @@ class ArmResponseFit(ResponseDesign):
         spread: float = 0.3,
         **kwargs: Any,
     ) -> None:
-        super().__init__(margin=margin, first_step=first_step, max_step=max_step, **kwargs)
+        super().__init__(max_step=max_step, **kwargs)
         self.spread = check_real("spread", spread, low=0, unit="")
         if importlib.util.find_spec("pinocchio") is None:
             raise ValueError(MISSING_PIN)
@@ -134,6 +133,7 @@ class ArmResponseFit(ResponseDesign):
         self._readings: list[Readings] = []  # every experiment's readings, for the steps of the next (`horizon`)
         self._next: np.ndarray | None = None  # the design of the last `ask()`
         self._base: np.ndarray | None = None  # the last design before its spread
+        self._noisy = False  # whether the last experiment's readings carry sensor noise
 
     def optimize(self, objective: Any, *, callback: Any = None) -> SearchResult:
         """The base loop; the kinematics from the objective's experiment first (`kinematics_of`).
@@ -216,7 +216,7 @@ class ArmResponseFit(ResponseDesign):
                 # each identified body, by a coin, raised by spread * U(0.5, 1): designs that stay apart body by
                 # body keep separating each plant body from its nominal (designs all at one point do not)
                 lift = self.rng.uniform(0.5, 1.0, self.dim) * (self.rng.uniform(size=self.dim) < 0.5)
-                x = np.where(ok, x + self.spread * lift, x)
+                x = np.where(ok & self._noisy, x + self.spread * lift, x)
         self._next = np.clip(x, self.low, self.high)
         return self._next[None, :]
 
@@ -231,6 +231,7 @@ class ArmResponseFit(ResponseDesign):
         for x, r, f in told:
             noisy = len(r.qpos) >= 2 and sensor_noise(r.qpos, r.qvel, self.kinematics.timestep)
             self._builder.min_span = NOISY_SPAN if noisy else 0.0
+            self._noisy = noisy
             if len(r.qpos) >= 3:
                 rows = self._builder.record_rows(x, r.qpos, r.qvel, filtered=True)
                 self._pool.add(rows, lag=self._builder.lag(r.qpos))
