@@ -44,7 +44,9 @@ class ArmResponseFit(ResponseDesign):
        must not hold the design where the data says little), at most
        `max_step` of the way down at once (straight up when the target rose
        above it), never below `margin` above the highest design that fell
-       (a fall doubles `margin`), with a seeded jitter of 10% of the step.
+       (a fall doubles `margin`), with a seeded jitter of 10% of the step;
+       a factor whose estimate the refinement holds at the top of the box
+       (it says nothing) steps down by `first_step` of the box instead.
        Under sensor noise, by a seeded coin per body, half the identified bodies are
        raised by `spread` times U(0.5, 1): designs that stay apart body by
        body keep separating each plant body from its unknown nominal (30
@@ -208,6 +210,9 @@ class ArmResponseFit(ResponseDesign):
                 # little; never closer than `margin` above the estimate
                 above = guess + self.margin + self.sigmas * np.where(ok, est.std, 0.0)
                 target = np.where(ok, np.maximum(np.minimum(above, (prev + guess) / 2.0), guess + self.margin), x)
+                # an estimate the refinement holds at the top of the box says nothing: probe down by `first_step`
+                pinned = ok & (guess >= self.high - 1e-9 * width)
+                target = np.where(pinned, prev - self.first_step * width, target)
                 step = np.where(target < prev, self.max_step * (prev - target), 0.0)
                 x = self._above_falls(
                     np.where(target < prev, prev - step * self.rng.uniform(0.9, 1.0, self.dim), target)
