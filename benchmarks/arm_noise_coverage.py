@@ -49,7 +49,8 @@ def main() -> None:
             ratios += list(err[finite] / std[finite])
             unknown += int(np.sum(~finite))
             shown = " ".join("inf" if not np.isfinite(s) else f"{e / s:.2g}" for e, s in zip(err, std, strict=True))
-            print(f"| {env} | {seed} | {np.nanmax(err):.3g} | {result.falls} | {result.experiments} | {shown} |", flush=True)
+            line = f"| {env} | {seed} | {np.nanmax(err):.3g} | {result.falls} | {result.experiments} | {shown} |"
+            print(line, flush=True)
     r = np.array(ratios)
     print(
         f"\nbodies with a finite std: {len(r)} (std inf: {unknown}); mean |error| / std {np.mean(r):.2f}; "
