@@ -51,8 +51,9 @@ SLOW = {
     "oscid bench --strategies response-fit response-fit-friction secant --envs OscId-1dof OscId-3dof",
     "python -m search.bench --strategies response-fit least-squares --envs OscId-ur5e OscId-iiwa14"
     " --seeds 3 --budget 12",
-    "python -m search.bench --strategies response-fit --envs OscId-ur5e OscId-iiwa14"
-    " --seeds 3 --budget 30 --noise 1e-4 --workers 2",
+    "python -m search.bench --strategies response-fit bisection --envs OscId-ur5e OscId-iiwa14"
+    " --seeds 3 --budget 30 --noise 1e-4",
+    "python benchmarks/arm_noise_coverage.py",
     "python benchmarks/arm_curves.py --seeds 3 --budget 30",
     "python benchmarks/arm_third_party.py",
     "python -m baselines.searcher_train --env OscIdSearch-1dof --session-length 12 --experiments 100000 --rounds 8"
