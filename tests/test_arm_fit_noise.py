@@ -70,12 +70,11 @@ def test_instrumented_refinement_keeps_the_start_of_least_misfit() -> None:
     box = (np.full(n, 0.5), np.full(n, 2.0))
     ident = np.ones(n, dtype=bool)
     starts = [np.array([0.6, 1.9]), np.array([1.8, 0.7]), np.array([1.2, 1.2])]
-    theta, best = _iv(parts, n, starts, ident, box)
+    theta = _iv(parts, n, starts, ident, box)
     a = _instrumented(parts, p)
     tol = 1e-11 * float(np.max(np.linalg.norm(a, axis=0)))
     fits = [_refine(a, n, tol, s, ident, box) for s in starts]
-    assert best == int(np.argmin([m for _, m in fits]))
-    assert np.array_equal(theta, fits[best][0])
+    assert np.array_equal(theta, fits[int(np.argmin([m for _, m in fits]))][0])
 
 
 def test_pool_refuses_rows_of_the_wrong_width() -> None:

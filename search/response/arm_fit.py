@@ -130,7 +130,7 @@ class Pool:
         self.rows = 0
 
     def add(self, rows: np.ndarray, lag: int | None = None) -> None:
-        """Add one experiment's rows (T, n, p); with `lag`, the instrumental-variables sums too.
+        """Add one experiment's rows (T, n, p); with `lag`, each row paired with its instrument too (`paired`).
 
         The instrument of row k is row k - lag of the same experiment
         (`search.response.arm_rows.RowBuilder.lag`: beyond the filter's span,
@@ -316,9 +316,8 @@ def _iv(
     starts: Sequence[np.ndarray],
     ident: np.ndarray,
     box: tuple[np.ndarray, np.ndarray],
-) -> tuple[np.ndarray, int]:
-    """Step 4 on the instrumented rows from each of `starts`: the theta of least misfit (NaN where unidentified)
-    and the index of its start.
+) -> np.ndarray:
+    """Step 4 on the instrumented rows from each of `starts`: the theta of least misfit (NaN where unidentified).
 
     The criterion has local minima along the directions the data sees
     least: at `--noise 1e-4` on the iiwa, from the total-least-squares
@@ -329,7 +328,7 @@ def _iv(
     tol = RTOL * float(np.max(np.linalg.norm(a, axis=0)))
     fits = [_refine(a, n, tol, t, ident, box) for t in starts]
     best = int(np.argmin([m for _, m in fits]))
-    return np.where(ident, fits[best][0], np.nan), best
+    return np.where(ident, fits[best][0], np.nan)
 
 
 def solve(
@@ -364,11 +363,11 @@ def solve(
     noisy = misfit > NOISE_MISFIT
     if ident.any() and noisy and len(live) >= 2:  # noise: refine on the instrumented rows
         tried = [theta] + [np.where(np.isfinite(t), t, theta) for t in (np.asarray(t, dtype=float) for t in starts)]
-        theta = _iv(live, n, tried, ident, bounds)[0]
+        theta = _iv(live, n, tried, ident, bounds)
         # each leave-one-out fit from every start and from the full fit's result, its own least misfit kept: along
         # a direction the data hardly sees the minima of the parts lie apart, and so does the spread
         tried.append(np.where(ident, theta, tried[0]))
-        loo = np.array([_iv(live[:i] + live[i + 1 :], n, tried, ident, bounds)[0] for i in range(len(live))])
+        loo = np.array([_iv(live[:i] + live[i + 1 :], n, tried, ident, bounds) for i in range(len(live))])
     elif ident.any():
         parts = [g for g in pool.groups if len(g)]
         if len(parts) >= 2:

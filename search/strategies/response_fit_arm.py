@@ -135,7 +135,7 @@ class ArmResponseFit(ResponseDesign):
         self._readings: list[Readings] = []  # every experiment's readings, for the steps of the next (`horizon`)
         self._next: np.ndarray | None = None  # the design of the last `ask()`
         self._base: np.ndarray | None = None  # the last design before its spread
-        self._noisy = False  # whether the last experiment's readings carry sensor noise
+        self._noisy = False  # whether the last experiment's readings carry sensor noise (`_update`)
 
     def optimize(self, objective: Any, *, callback: Any = None) -> SearchResult:
         """The base loop; the kinematics from the objective's experiment first (`kinematics_of`).
@@ -166,7 +166,7 @@ class ArmResponseFit(ResponseDesign):
         assert self.kinematics is not None
         last = self._readings[-1]
         timestep = self.kinematics.timestep if last.timestep is None else last.timestep
-        if last.fall_step is None and sensor_noise(last.qpos, last.qvel, timestep):
+        if last.fall_step is None and self._noisy:
             return self.full_steps  # noisy rows: every step counts, only a fall shortens the next
         steps = next_steps(
             last.qpos,
@@ -234,9 +234,10 @@ class ArmResponseFit(ResponseDesign):
             self._pool = Pool(21 * self._builder.n, block=25)
         assert self._pool is not None
         for x, r, f in told:
-            noisy = len(r.qpos) >= 2 and sensor_noise(r.qpos, r.qvel, self.kinematics.timestep)
-            self._builder.min_span = NOISY_SPAN if noisy else 0.0
-            self._noisy = noisy
+            # sensor noise (the readings break the Euler identity): a floor on the rows' kernel, the spread in the
+            # next design, and full-length experiments (`horizon`)
+            self._noisy = sensor_noise(r.qpos, r.qvel, self.kinematics.timestep)
+            self._builder.min_span = NOISY_SPAN if self._noisy else 0.0
             if len(r.qpos) >= 3:
                 rows = self._builder.record_rows(x, r.qpos, r.qvel, filtered=True)
                 self._pool.add(rows, lag=self._builder.lag(r.qpos))
