@@ -19,6 +19,7 @@ import numpy as np
 
 from search.bench.box import draw_box
 from search.bench.plan import noise_options
+from search.bench.store import BenchError
 from search.objective import Objective
 from search.registry import make_strategy
 
@@ -31,16 +32,21 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--budget", type=int, default=30)
     args = ap.parse_args()
+    if args.seeds < 1:
+        ap.error(f"--seeds must be at least 1, got {args.seeds}")
     ratios: list[float] = []
     unknown = 0
     print("| env | seed | max error | falls | experiments | per body: abs(error) / std |")
     print("|---|---|---|---|---|---|")
     for env in ENVS:
         for seed in range(args.seeds):
-            objective = Objective(env, env_kwargs=noise_options(args.noise, {}), nthread=1, seed=seed)
-            space = objective.space
-            low, high = draw_box(seed, space.dim)
-            strategy = make_strategy("response-fit", space=space, low=low, high=high, budget=args.budget, seed=seed)
+            try:
+                objective = Objective(env, env_kwargs=noise_options(args.noise, {}), nthread=1, seed=seed)
+                space = objective.space
+                low, high = draw_box(seed, space.dim)
+                strategy = make_strategy("response-fit", space=space, low=low, high=high, budget=args.budget, seed=seed)
+            except (ValueError, BenchError) as exc:
+                ap.error(str(exc))
             result = strategy.optimize(objective)
             seen = np.array(space.gravity, dtype=bool)
             err = np.abs(result.best_factors[seen] - 1.0)
