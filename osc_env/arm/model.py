@@ -206,6 +206,55 @@ class ArmModel:
         out = upper + np.transpose(upper, (0, 2, 1)) * (i != j)
         return out * (m.body_mass[self.body_ids] * g)[:, None, None]
 
+    def body_gravity_torques(self, q: np.ndarray) -> np.ndarray:
+        """Each moving body's own gravity torque at q, tau_b = -J_b^T m_b g (J_b its COM Jacobian), (n bodies, n).
+
+        Their sum is MuJoCo's gravity torque (`gravity_torque`); a factor f_b
+        scales body b's row, so the arm's gravity torque with factors f is
+        f @ body_gravity_torques(q).
+        """
+        m, d, n = self.model, self.data, self.n
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        jac = np.zeros((3, m.nv))
+        out = np.zeros((n, n))
+        for k, b in enumerate(self.body_ids):
+            mujoco.mj_jacBodyCom(m, d, jac, None, int(b))
+            out[k] = -float(m.body_mass[b]) * (jac[:, :n].T @ m.opt.gravity)
+        return out
+
+    def gravity_blind(self, samples: int = 64, seed: int = 0) -> np.ndarray:
+        """Factor directions along which no gravity torque changes at any angle: an orthonormal basis, (k, n).
+
+        The gravity torque with factors f is f @ T(q) (`body_gravity_torques`),
+        so a direction d with d @ T(q) = 0 at every q leaves it unchanged
+        everywhere: no experiment that reads gravity alone (the oscillation's
+        frequency at any pose, a static fit) can tell f from f + t d, only
+        the inertia and Coriolis terms can. Single bodies with no gravity
+        stiffness (a body turned only by a vertical axis) are such directions;
+        so is a combination when three bodies move in one plane about parallel
+        axes and one's COM lies on its own axis (its weight then acts as a
+        point mass at its parent's tip): the UR5e's upper_arm, forearm and
+        wrist_1 (docs/method.md section 12). Sampled at the pose and at
+        `samples` angle vectors drawn uniformly within each joint's range
+        (+-pi where unlimited) from a generator seeded by `seed`; the
+        directions whose singular value of the stacked T is below 1e-9 of the
+        largest.
+        """
+        samples = int(samples)
+        if samples < 1:
+            raise ValueError(f"samples must be a positive integer, got {samples!r}")
+        rng = np.random.default_rng(seed)
+        limited = self.model.jnt_limited[: self.n].astype(bool)
+        lo = np.where(limited, self.model.jnt_range[: self.n, 0], -math.pi)
+        hi = np.where(limited, self.model.jnt_range[: self.n, 1], math.pi)
+        qs = [self.pose.qpos, *rng.uniform(lo, hi, size=(samples, self.n))]
+        t = np.hstack([self.body_gravity_torques(q) for q in qs])  # (n bodies, n * (samples + 1))
+        _, sv, vt = np.linalg.svd(t.T, full_matrices=True)
+        sv = np.concatenate([sv, np.zeros(self.n - len(sv))])
+        return np.asarray(vt[sv <= 1e-9 * sv[0]])
+
     def stands_up(self, q: np.ndarray) -> bool:
         """Whether the moving bodies' mass centre is above the first joint's anchor at q."""
         d = self.data

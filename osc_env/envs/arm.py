@@ -224,6 +224,11 @@ class OscIdArmEnv(OscIdBaseEnv[ArmExperiment]):
         return self.experiment.identifiable.copy()
 
     @property
+    def gravity_blind(self) -> np.ndarray:
+        """(k, n) orthonormal factor directions no gravity torque sees at any angle (`ArmModel.gravity_blind`)."""
+        return self.experiment.arm.gravity_blind()
+
+    @property
     def loaded(self) -> np.ndarray:
         """(n,) bool: the joints gravity loads at the pose (the others are neutral: they drift)."""
         return self.experiment.arm.loaded.copy()

@@ -1,0 +1,110 @@
+"""Factor directions no gravity torque sees (`ArmModel.gravity_blind`), against MuJoCo and the published parameters."""
+
+import copy
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pytest
+
+import osc_env  # noqa: F401  (registers the ids)
+from osc_env.arm.build import SHIPPED_ARMS, load_arm_params, make_arm_model
+from osc_env.arm.load import load_mjcf
+from osc_env.arm.model import ArmModel
+
+
+def _arm(name: str) -> ArmModel:
+    p = load_arm_params(name)
+    return ArmModel(load_mjcf(make_arm_model(p)), pose=p.get("upright_pose"), start=p.get("upright_start"))
+
+
+def _projector(basis: np.ndarray) -> np.ndarray:
+    q, _ = np.linalg.qr(np.asarray(basis, dtype=float).T)
+    return q @ q.T
+
+
+def _scaled_gravity(model: mujoco.MjModel, body_ids: np.ndarray, factors: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """MuJoCo's qfrc_bias at zero velocity of a copy of the model with each body's mass and inertia scaled."""
+    m = copy.copy(model)
+    for b, f in zip(body_ids, factors, strict=True):
+        m.body_mass[b] *= f
+        m.body_inertia[b] *= f
+    d = mujoco.MjData(m)
+    d.qpos[: len(q)] = q
+    mujoco.mj_forward(m, d)
+    return np.array(d.qfrc_bias[: len(q)])
+
+
+@pytest.mark.parametrize("name", SHIPPED_ARMS)
+def test_body_gravity_torques_add_up_to_mujocos_gravity(name: str) -> None:
+    arm = _arm(name)
+    rng = np.random.default_rng(3)
+    for q in rng.uniform(-3, 3, size=(5, arm.n)):
+        per_body = arm.body_gravity_torques(q)
+        assert per_body.shape == (arm.n, arm.n)
+        np.testing.assert_allclose(
+            per_body.sum(axis=0), arm.gravity_torque(q), rtol=0, atol=1e-12 * arm.gravity_scale()
+        )
+        # a factor scales its body's row: MuJoCo's bias of the model with that body scaled
+        f = rng.uniform(0.5, 2.0, arm.n)
+        np.testing.assert_allclose(
+            f @ per_body, _scaled_gravity(arm.model, arm.body_ids, f, q), rtol=0, atol=1e-12 * arm.gravity_scale()
+        )
+
+
+def test_the_ur5e_upper_arm_forearm_and_wrist_1_share_one_gravity_blind_direction() -> None:
+    """From the published numbers alone: wrist_1's COM lies on its own axis, so its weight acts as a point mass at the
+    forearm's tip, and in the plane of the three parallel axes three bodies' weights give two first moments."""
+    p = load_arm_params("ur5e")
+    bodies = {b["name"]: b for b in p["bodies"]}
+    up, fo, w1 = bodies["upper_arm_link"], bodies["forearm_link"], bodies["wrist_1_link"]
+    assert np.allclose(np.cross(w1["com"], w1["joint"]["axis"]), 0)  # on its axis
+    l_up, l_fo = fo["pos"][2], w1["pos"][2]  # the elbow's height on the upper arm, wrist_1's on the forearm
+    c_up, c_fo = up["com"][2], fo["com"][2]
+    m_up, m_fo, m_w1 = up["mass"], fo["mass"], w1["mass"]
+    # first moments about the elbow (m c) and the shoulder (l_up * mass beyond the elbow + m_up c_up) unchanged:
+    beta, gamma = 1.0, -m_fo * c_fo / (l_fo * m_w1)
+    alpha = -l_up * (beta * m_fo + gamma * m_w1) / (m_up * c_up)
+    arm = _arm("ur5e")
+    names = arm.factor_names
+    d = np.zeros(arm.n)
+    d[[names.index("upper_arm_link"), names.index("forearm_link"), names.index("wrist_1_link")]] = alpha, beta, gamma
+    shoulder = np.eye(arm.n)[names.index("shoulder_link")]  # turned by the vertical pan axis alone
+    blind = arm.gravity_blind()
+    assert blind.shape == (2, arm.n)
+    np.testing.assert_allclose(_projector(blind), _projector(np.array([d, shoulder])), rtol=0, atol=1e-9)
+    # MuJoCo's own gravity of the arm so scaled, at angles far from the pose: unchanged to round-off
+    rng = np.random.default_rng(5)
+    for q in rng.uniform(-3, 3, size=(4, arm.n)):
+        f = 1.0 + 0.3 * d / np.linalg.norm(d)
+        np.testing.assert_allclose(
+            _scaled_gravity(arm.model, arm.body_ids, f, q),
+            arm.gravity_torque(q),
+            rtol=0,
+            atol=1e-12 * arm.gravity_scale(),
+        )
+
+
+def test_the_iiwa_is_gravity_blind_only_to_its_first_link() -> None:
+    arm = _arm("iiwa14")
+    blind = arm.gravity_blind()
+    np.testing.assert_allclose(np.abs(blind), np.eye(arm.n)[:1], rtol=0, atol=1e-9)
+
+
+def test_on_the_ur5e_the_oscillation_ties_the_optimum_along_the_blind_direction() -> None:
+    """Along the blind direction the compensation's gravity is the plant's at every angle: the arm only drifts, as at
+    the optimum, and the reward ties with 1.0's; the same step off it (forearm alone) oscillates."""
+    env = gym.make("OscId-ur5e").unwrapped
+    env.reset(seed=0)
+    d = env.gravity_blind[0]
+    assert env.step(np.ones(len(d)))[1] == 0.0
+    _, reward, _, _, info = env.step(1.0 + 0.3 * d)
+    assert reward == 0.0 and not info["fell"] and info["max_identifiable_error"] > 0.2
+    off = np.ones(len(d))
+    off[env.factor_names.index("forearm_link")] += 0.3 * np.max(np.abs(d))
+    assert env.step(off)[1] < -0.1
+
+
+def test_gravity_blind_refuses_a_bad_sample_count() -> None:
+    with pytest.raises(ValueError, match="samples must be a positive integer, got 0"):
+        _arm("iiwa14").gravity_blind(samples=0)
