@@ -14,9 +14,11 @@ share within 2 std.
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
 import numpy as np
 
+from search.base import SearchResult
 from search.bench.box import draw_box
 from search.bench.plan import noise_options
 from search.bench.store import BenchError
@@ -24,6 +26,15 @@ from search.objective import Objective
 from search.registry import make_strategy
 
 ENVS = ("OscId-ur5e", "OscId-iiwa14")
+
+
+def fit(env: str, options: dict[str, Any], seed: int, budget: int) -> tuple[Objective, SearchResult]:
+    """One `response-fit` run on `env` with `options`, as `python -m search.bench` runs it (the seed's box)."""
+    objective = Objective(env, env_kwargs=options, nthread=1, seed=seed)
+    space = objective.space
+    low, high = draw_box(seed, space.dim)
+    strategy = make_strategy("response-fit", space=space, low=low, high=high, budget=budget, seed=seed)
+    return objective, strategy.optimize(objective)  # type: ignore[attr-defined]
 
 
 def main() -> None:
@@ -41,14 +52,10 @@ def main() -> None:
     for env in ENVS:
         for seed in range(args.seeds):
             try:
-                objective = Objective(env, env_kwargs=noise_options(args.noise, {}), nthread=1, seed=seed)
-                space = objective.space
-                low, high = draw_box(seed, space.dim)
-                strategy = make_strategy("response-fit", space=space, low=low, high=high, budget=args.budget, seed=seed)
+                objective, result = fit(env, noise_options(args.noise, {}), seed, args.budget)
             except (ValueError, BenchError) as exc:
                 ap.error(str(exc))
-            result = strategy.optimize(objective)
-            seen = np.array(space.gravity, dtype=bool)
+            seen = np.array(objective.space.gravity, dtype=bool)
             err = np.abs(result.best_factors[seen] - 1.0)
             std = np.asarray(result.uncertainty)[seen]
             finite = np.isfinite(std)

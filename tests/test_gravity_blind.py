@@ -108,3 +108,28 @@ def test_on_the_ur5e_the_oscillation_ties_the_optimum_along_the_blind_direction(
 def test_gravity_blind_refuses_a_bad_sample_count() -> None:
     with pytest.raises(ValueError, match="samples must be a positive integer, got 0"):
         _arm("iiwa14").gravity_blind(samples=0)
+
+
+@pytest.mark.parametrize(
+    ("args", "match"),
+    [
+        (["--seeds", "0"], "--seeds and --budget must be at least 1, got 0 and 30"),
+        (["--envs", "OscId-3dof"], "--envs takes arms; 'OscId-3dof' is a planar chain"),
+    ],
+)
+def test_the_sensitivity_benchmark_refuses_bad_arguments_in_one_line(args: list, match: str) -> None:
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run(
+        [sys.executable, str(root / "benchmarks" / "arm_noise_sensitivity.py"), *args],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(root)},
+        timeout=120,
+    )
+    assert out.returncode == 2 and out.stderr.strip().splitlines()[-1].endswith(match), out.stderr
+    assert "Traceback" not in out.stderr

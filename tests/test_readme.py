@@ -54,6 +54,7 @@ SLOW = {
     "python -m search.bench --strategies response-fit bisection --envs OscId-ur5e OscId-iiwa14"
     " --seeds 3 --budget 30 --noise 1e-4",
     "python benchmarks/arm_noise_coverage.py",
+    "python benchmarks/arm_noise_sensitivity.py",
     "python benchmarks/arm_curves.py --seeds 3 --budget 30",
     "python benchmarks/arm_third_party.py",
     "python -m baselines.searcher_train --env OscIdSearch-1dof --session-length 12 --experiments 100000 --rounds 8"

@@ -54,8 +54,13 @@ class OscIdArmEnv(OscIdBaseEnv[ArmExperiment]):
     that only a vertical joint axis turns, like the UR5e's shoulder_link and
     the iiwa's link1) adds no stiffness: its factor changes neither the
     frequency nor the fall, so no experiment of this kind can identify it;
-    it is searched but not scored. Actions outside the box, of the wrong
-    shape or not finite raise ValueError.
+    it is searched but not scored. Bodies can also be blind together:
+    `env.unwrapped.gravity_blind` (k, n) lists the factor directions along
+    which no gravity torque changes at any angle (the UR5e's upper_arm,
+    forearm and wrist_1 share one, d = (0.194, -0.717, 0.669)). Along such a
+    direction the arm only drifts, as at the optimum, and the reward ties
+    with 1.0's (docs/method.md section 12). Actions outside the box, of the
+    wrong shape or not finite raise ValueError.
 
     ## Observation Space
 
