@@ -217,3 +217,24 @@ def test_after_a_noisy_experiment_that_stood_the_next_runs_the_whole_horizon(loa
         s.horizon = recorded  # type: ignore[method-assign]
         s.optimize(objective)
         assert lengths[0] == s.probe and (lengths[1] == HORIZON) is full, (options, lengths)
+
+
+def test_under_noise_a_design_near_an_earlier_fall_runs_at_most_half_its_fall_step(exp: ArmExperiment) -> None:
+    """A noisy experiment that stood does not lift the bound a nearby earlier fall set (the iiwa at --noise 1e-3 fell
+    13 times in 30 when every standing experiment sent the next back to the full horizon); a far fall does not bound."""
+    from search.base import Readings
+    from search.registry import make_strategy
+    from search.response.arm_rows import kinematics_of
+
+    objective = Objective(exp)
+    low, high = np.full(3, 0.8), np.full(3, 1.3)
+    s = make_strategy("response-fit", space=objective.space, low=low, high=high, budget=5)
+    s.kinematics = kinematics_of(exp.model, exp.arm.body_ids, exp.arm.pose.qpos)
+    s.full_steps, s._noisy = HORIZON, True
+    h = exp.config.timestep
+    design = np.full(3, 1.25)
+    quiet = np.zeros((11, 3))
+    for fallen_at, expected in [(design, 300), (low, HORIZON)]:
+        s._readings = [Readings(fallen_at, quiet, quiet, 600, h), Readings(design, quiet, quiet, None, h)]
+        s._next = design
+        assert s.horizon() == expected

@@ -64,8 +64,11 @@ class ArmResponseFit(ResponseDesign):
     box of the next one (every factor) had a joint at `reach / safety` rad
     from q* while its rate grew fast (`search.response.arm_horizon.passed`; or
     half its fall step): nearby designs
-    grow alike, give or take the push's share in each mode. It reads its
-    own readings only.
+    grow alike, give or take the push's share in each mode. Under sensor
+    noise an experiment after one that stood runs the plant's steps (every
+    step counts, and a rate's growth is the noise's), but no longer than half
+    the fall step of an earlier nearby design that fell. It reads its own
+    readings only.
 
     It stops once every identified factor's std is below `gtol`. The
     answer's unidentified bodies (nothing in the data depends on their
@@ -167,21 +170,24 @@ class ArmResponseFit(ResponseDesign):
         last = self._readings[-1]
         timestep = self.kinematics.timestep if last.timestep is None else last.timestep
         if last.fall_step is None and self._noisy:
-            return self.full_steps  # noisy rows: every step counts, only a fall shortens the next
-        steps = next_steps(
-            last.qpos,
-            last.qvel,
-            last.fall_step,
-            full=self.full_steps,
-            probe=self.probe,
-            timestep=timestep,
-            reach=self.reach,
-            safety=self.safety,
-        )
+            steps = self.full_steps  # noisy rows: every step counts, only falls shorten the next
+        else:
+            steps = next_steps(
+                last.qpos,
+                last.qvel,
+                last.fall_step,
+                full=self.full_steps,
+                probe=self.probe,
+                timestep=timestep,
+                reach=self.reach,
+                safety=self.safety,
+            )
         if self._next is None:
             return steps
         width = self.high - self.low
         for r in self._readings[:-1]:
+            if self._noisy and r.fall_step is None:
+                continue  # under noise a standing record's rate growth is the noise's; a nearby fall still bounds
             stop = passed(r.qpos, r.qvel, r.fall_step, self.reach, self.safety)
             if stop is not None and np.max(np.abs(r.factors - self._next) / width) <= 2 * self.first_step:
                 steps = min(steps, max(stop, 1))
