@@ -105,9 +105,17 @@ def test_on_the_ur5e_the_oscillation_ties_the_optimum_along_the_blind_direction(
     assert env.step(off)[1] < -0.1
 
 
-def test_gravity_blind_refuses_a_bad_sample_count() -> None:
-    with pytest.raises(ValueError, match="samples must be a positive integer, got 0"):
-        _arm("iiwa14").gravity_blind(samples=0)
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"samples": 0}, r"samples must be an integer in \[1, 100000\], got 0"),
+        ({"samples": 2.5}, r"samples must be an integer in \[1, 100000\], got 2.5"),
+        ({"seed": -1}, "seed must be a non-negative integer, got -1"),
+    ],
+)
+def test_gravity_blind_refuses_a_bad_sample_count_or_seed(kwargs: dict, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        _arm("iiwa14").gravity_blind(**kwargs)
 
 
 @pytest.mark.parametrize(

@@ -34,6 +34,7 @@ import numpy as np
 
 from osc_env.arm.load import MAX_JOINTS, describe
 from osc_env.arm.pose import Pose, check_angles, find_upright
+from osc_env.core.checks import check_int
 from osc_env.plant.config import ExperimentConfig
 
 __all__ = ["ArmModel", "Pose", "check_serial_hinge_chain", "resolution"]
@@ -242,10 +243,8 @@ class ArmModel:
         directions whose singular value of the stacked T is below 1e-9 of the
         largest.
         """
-        samples = int(samples)
-        if samples < 1:
-            raise ValueError(f"samples must be a positive integer, got {samples!r}")
-        rng = np.random.default_rng(seed)
+        samples = check_int("samples", samples, low=1, high=100_000)
+        rng = np.random.default_rng(check_int("seed", seed))
         limited = self.model.jnt_limited[: self.n].astype(bool)
         lo = np.where(limited, self.model.jnt_range[: self.n, 0], -math.pi)
         hi = np.where(limited, self.model.jnt_range[: self.n, 1], math.pi)
