@@ -141,3 +141,33 @@ def test_the_sensitivity_benchmark_refuses_bad_arguments_in_one_line(args: list,
     )
     assert out.returncode == 2 and out.stderr.strip().splitlines()[-1].endswith(match), out.stderr
     assert "Traceback" not in out.stderr
+
+
+def test_along_the_ur5e_blind_direction_the_rotational_inertias_can_absorb_all_the_rest_of_the_dynamics() -> None:
+    """Why the response fit sees the blind direction only through the compensation's velocity terms: the change of
+    the whole rigid-body dynamics along it (mass matrix and Coriolis, at any q, v, qdd; Pinocchio's regressor) is a
+    change of the bodies' rotational inertias, which the searcher does not know either (to round-off here; a
+    direction that is not blind is not absorbed)."""
+    pytest.importorskip("pinocchio")
+    from search.response.arm_rows import RowBuilder, kinematics_of, true_parameters
+
+    exp = gym.make("OscId-ur5e").unwrapped.experiment
+    arm, n = exp.arm, exp.arm.n
+    rows = RowBuilder(kinematics_of(exp.model, arm.body_ids, arm.pose.qpos))
+    pi = true_parameters(exp.model, arm.body_ids)
+    rng = np.random.default_rng(0)
+    samples = []
+    for _ in range(60):
+        q, v, a = arm.pose.qpos + rng.uniform(-1.5, 1.5, n), rng.normal(size=n), rng.normal(size=n)
+        samples.append(rows.regressor(q, v, a))
+    y = np.vstack(samples)  # (60 n, 10 n)
+    inertia = np.hstack([y[:, 10 * b + 4 : 10 * b + 10] for b in range(n)])  # Pinocchio's order: m, m c, I
+
+    def unabsorbed(direction: np.ndarray) -> float:
+        change = sum(direction[b] * y[:, 10 * b : 10 * b + 10] @ pi[10 * b : 10 * b + 10] for b in range(n))
+        fit = np.linalg.lstsq(inertia, change, rcond=None)[0]
+        return float(np.linalg.norm(change - inertia @ fit) / np.linalg.norm(change))
+
+    assert unabsorbed(arm.gravity_blind()[0]) < 1e-12
+    forearm = np.eye(n)[arm.factor_names.index("forearm_link")]
+    assert unabsorbed(forearm) > 1e-2
