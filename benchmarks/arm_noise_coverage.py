@@ -5,8 +5,9 @@
 Runs `response-fit` on OscId-ur5e and OscId-iiwa14 as `python -m search.bench
 --noise L` does (the same per-seed box and env options), one run after
 another, printing each as it ends: the max |f - 1| over the identifiable
-bodies, the falls, and per body |f - 1| / std (inf std: the fit says it does
-not know). Then, over the bodies with a finite std: their number, the mean
+bodies, its max off the arm's gravity-blind span (`split_error`), the
+falls, and per body |f - 1| / std (inf std: the fit says it does not
+know). Then, over the bodies with a finite std: their number, the mean
 of |f - 1| / std (about 0.8 for a normal error whose std is right), and the
 share within 2 std.
 """
@@ -37,6 +38,19 @@ def fit(env: str, options: dict[str, Any], seed: int, budget: int) -> tuple[Obje
     return objective, strategy.optimize(objective)  # type: ignore[attr-defined]
 
 
+def split_error(objective: Objective, result: SearchResult) -> tuple[float, float]:
+    """The identifiable bodies' error's length along the arm's gravity-blind span and its max |f - 1| off it.
+
+    The span is `osc_env.arm.model.ArmModel.gravity_blind` (the answer key's
+    masses: a benchmark's, never the searcher's).
+    """
+    seen = np.array(objective.space.gravity, dtype=bool)
+    err = np.where(seen, result.best_factors - 1.0, 0.0)
+    blind = objective.experiment.arm.gravity_blind()  # type: ignore[attr-defined]
+    along = blind.T @ (blind @ err)
+    return float(np.linalg.norm(along)), float(np.max(np.abs(err - along)[seen]))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--noise", type=float, default=1e-4)
@@ -47,8 +61,10 @@ def main() -> None:
         ap.error(f"--seeds must be at least 1, got {args.seeds}")
     ratios: list[float] = []
     unknown = 0
-    print("| env | seed | max error | falls | experiments | per body: abs(error) / std |")
-    print("|---|---|---|---|---|---|")
+    print(
+        "| env | seed | max error | max error off the blind span | falls | experiments | per body: abs(error) / std |"
+    )
+    print("|---|---|---|---|---|---|---|")
     for env in ENVS:
         for seed in range(args.seeds):
             try:
@@ -62,7 +78,9 @@ def main() -> None:
             ratios += list(err[finite] / std[finite])
             unknown += int(np.sum(~finite))
             shown = " ".join("inf" if not np.isfinite(s) else f"{e / s:.2g}" for e, s in zip(err, std, strict=True))
-            line = f"| {env} | {seed} | {np.nanmax(err):.3g} | {result.falls} | {result.experiments} | {shown} |"
+            off = split_error(objective, result)[1]
+            line = f"| {env} | {seed} | {np.nanmax(err):.3g} | {off:.3g} | {result.falls} | {result.experiments} "
+            line += f"| {shown} |"
             print(line, flush=True)
     r = np.array(ratios)
     print(

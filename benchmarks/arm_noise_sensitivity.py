@@ -19,7 +19,7 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
-from arm_noise_coverage import fit
+from arm_noise_coverage import fit, split_error
 
 from search.bench.plan import noise_options
 from search.bench.store import BenchError
@@ -56,13 +56,10 @@ def main() -> None:
                 except (ValueError, BenchError) as exc:
                     ap.error(str(exc))
                 seen = np.array(objective.space.gravity, dtype=bool)
-                err = np.where(seen, result.best_factors - 1.0, 0.0)
-                blind = objective.experiment.arm.gravity_blind()  # type: ignore[attr-defined]
-                along = blind.T @ (blind @ err)
-                off = np.max(np.abs(err - along)[seen])
-                worst = np.max(np.abs(err[seen]))
+                worst = float(np.max(np.abs(result.best_factors[seen] - 1.0)))
+                along, off = split_error(objective, result)
                 print(
-                    f"| {env} | {seed} | {label} | {worst:.3g} | {np.linalg.norm(along):.3g} | {off:.3g} "
+                    f"| {env} | {seed} | {label} | {worst:.3g} | {along:.3g} | {off:.3g} "
                     f"| {worst / options['torque_noise']:.3g} | {result.falls} |",
                     flush=True,
                 )
