@@ -8,8 +8,9 @@ installed is said so and skipped): every one that `benchmarks/any_arm.py`
 loads as a serial arm, baxter with its left arm held (`lock`, as there).
 Each runs as `gym.make("OscId-arm", model=<its path>)` with no other option,
 in the benchmark's per-seed box (`search.bench.box.draw_box`). Printed per
-arm and seed: the max |f - 1| over the identifiable bodies, the
-experiments, the falls, the steps the experiments ran (shortest and
+arm and seed: the factor combinations no gravity torque sees
+(`blind_combinations`: beyond the unseen bodies), the max |f - 1| over the
+identifiable bodies, the experiments, the falls, the steps the experiments ran (shortest and
 longest: the strategy shortens them before unstable modes tip the arm) and
 the fit's largest reported std; a body the experiment cannot see is NaN by
 design and not scored.
@@ -42,8 +43,8 @@ ARMS = ("panda", "xarm7", "kinova3", "iiwa", "jaco", "sawyer", "ur5e", "spot_arm
 #: Options beyond the model path: baxter has two arms; its left one is held (benchmarks/any_arm.py).
 OPTIONS: dict[str, dict[str, Any]] = {"baxter": {"lock": BAXTER_LEFT}}
 HEADER = (
-    "| arm (robosuite) | seed | n | unseen | max error (identifiable) | experiments | falls | steps per experiment "
-    "| max std |\n|---|---|---|---|---|---|---|---|---|"
+    "| arm (robosuite) | seed | n | unseen | gravity-blind combination | max error (identifiable) | experiments "
+    "| falls | steps per experiment | max std |\n|---|---|---|---|---|---|---|---|---|---|"
 )
 
 
@@ -78,6 +79,7 @@ def run_one(path: Path, name: str, seed: int, budget: int) -> dict[str, Any]:
     return {
         "n": space.dim,
         "unseen": ",".join(n for n, s in zip(space.names, seen, strict=True) if not s) or "-",
+        "blind": blind_combinations(objective.experiment.arm.gravity_blind(), space.names),  # type: ignore[attr-defined]
         "error": float(np.max(np.abs(result.best_factors[seen] - 1.0))),
         "experiments": result.experiments,
         "falls": result.falls,
@@ -86,12 +88,23 @@ def run_one(path: Path, name: str, seed: int, budget: int) -> dict[str, Any]:
     }
 
 
+def blind_combinations(blind: np.ndarray, names: tuple[str, ...]) -> str:
+    """The gravity-blind directions (`ArmModel.gravity_blind`) that combine bodies, as text; "-" if none."""
+    parts = []
+    for d in blind:
+        if np.max(np.abs(d)) < 1 - 1e-9:  # a single body's own direction is the unseen column's
+            d = d * np.sign(d[np.flatnonzero(np.abs(d) > 1e-6)[0]])  # first term positive
+            parts.append(" ".join(f"{c:+.2f} {n}" for c, n in zip(d, names, strict=True) if abs(c) > 1e-6))
+    return "; ".join(parts) or "-"
+
+
 def row(name: str, seed: int, r: dict[str, Any]) -> str:
     if "refused" in r:
-        return f"| {name} | {seed} | - | - | refused: {r['refused']} | - | - | - | - |"
+        return f"| {name} | {seed} | - | - | - | refused: {r['refused']} | - | - | - | - |"
     lo, hi = r["steps"]
     return (
-        f"| {name} | {seed} | {r['n']} | {r['unseen']} | {r['error']:.2e} | {r['experiments']} | {r['falls']} "
+        f"| {name} | {seed} | {r['n']} | {r['unseen']} | {r['blind']} | {r['error']:.2e} | {r['experiments']} "
+        f"| {r['falls']} "
         f"| {lo}-{hi} | {r['std']:.1e} |"
     )
 
