@@ -30,3 +30,17 @@ def mujoco_batch(exp, factors, *, seeds=None, record=False, pushes=None):  # noq
 
     f, p, s = exp.check_batch(factors, pushes, seeds, None, record)
     return run_checked(exp, f, p, s, record, None, min_batch=1)
+
+
+def scaled_model(model, body_ids, factors):  # noqa: ANN001, ANN201
+    """A copy of `model` with each of `body_ids`' mass and rotational inertia scaled by its factor (its COM stays):
+    MuJoCo's own model of the bodies as a factor vector scales them, for tests to compare against."""
+    import copy
+
+    import numpy as np
+
+    ids, f = np.asarray(body_ids, dtype=int), np.asarray(factors, dtype=float)
+    scaled = copy.deepcopy(model)
+    scaled.body_mass[ids] *= f
+    scaled.body_inertia[ids] *= f[:, None]
+    return scaled

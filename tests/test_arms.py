@@ -7,7 +7,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
-from conftest import oscid_ids, spec_kwargs
+from conftest import oscid_ids, scaled_model, spec_kwargs
 from gymnasium.utils.env_checker import check_env
 
 import osc_env  # noqa: F401  (registers the ids)
@@ -93,9 +93,7 @@ def test_compensation_is_mujocos_bias_of_the_scaled_model(name: str, arms: dict)
         # f = 1: MuJoCo's bias to the bit.
         assert np.array_equal(estimate_bias(m, d, ids, np.ones(exp.n)), d.qfrc_bias)
         f = rng.uniform(0.5, 2.0, exp.n)
-        scaled = copy.deepcopy(m)
-        scaled.body_mass[ids] *= f
-        scaled.body_inertia[ids] *= f[:, None]
+        scaled = scaled_model(m, ids, f)
         d2 = mujoco.MjData(scaled)
         d2.qpos[:], d2.qvel[:] = d.qpos, d.qvel
         mujoco.mj_forward(scaled, d2)
@@ -113,9 +111,7 @@ def test_engine_equals_a_loop_over_the_estimate_models_inverse_dynamics(name: st
     results = exp.run_batch(factors, record=True)
     m, ids = exp.model, exp.arm.body_ids
     for f, r in zip(factors, results, strict=True):
-        est = copy.deepcopy(m)
-        est.body_mass[ids] *= f
-        est.body_inertia[ids] *= f[:, None]
+        est = scaled_model(m, ids, f)
         d, de = mujoco.MjData(m), mujoco.MjData(est)
         d.qpos[:], d.qvel[:] = exp.arm.pose.qpos, exp.push
         qs = [np.zeros(exp.n)]

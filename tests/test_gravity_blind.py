@@ -1,11 +1,10 @@
 """Factor directions no gravity torque sees (`ArmModel.gravity_blind`), against MuJoCo and the published parameters."""
 
-import copy
-
 import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
+from conftest import scaled_model
 
 import osc_env  # noqa: F401  (registers the ids)
 from osc_env.arm.build import SHIPPED_ARMS, load_arm_params, make_arm_model
@@ -25,10 +24,7 @@ def _projector(basis: np.ndarray) -> np.ndarray:
 
 def _scaled_gravity(model: mujoco.MjModel, body_ids: np.ndarray, factors: np.ndarray, q: np.ndarray) -> np.ndarray:
     """MuJoCo's qfrc_bias at zero velocity of a copy of the model with each body's mass and inertia scaled."""
-    m = copy.copy(model)
-    for b, f in zip(body_ids, factors, strict=True):
-        m.body_mass[b] *= f
-        m.body_inertia[b] *= f
+    m = scaled_model(model, body_ids, factors)
     d = mujoco.MjData(m)
     d.qpos[: len(q)] = q
     mujoco.mj_forward(m, d)

@@ -7,7 +7,6 @@ checked against an independent loop over MuJoCo's own inverse dynamics.
 
 from __future__ import annotations
 
-import copy
 import inspect
 import tracemalloc
 from collections import deque
@@ -16,7 +15,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
-from conftest import oscid_ids
+from conftest import oscid_ids, scaled_model
 
 from osc_env.arm.build import load_arm_params, make_arm_model
 from osc_env.arm.experiment import ArmExperiment
@@ -168,9 +167,7 @@ def _reference_run(exp: ArmExperiment, f: np.ndarray, seed: int, steps_run: int)
     """q - q* readings of one experiment from MuJoCo's inverse dynamics of the scaled model, at the readings."""
     cfg, m, ids, n = exp.config, exp.model, exp.arm.body_ids, exp.n
     q_star = exp.arm.pose.qpos
-    est = copy.deepcopy(m)
-    est.body_mass[ids] *= f
-    est.body_inertia[ids] *= f[:, None]
+    est = scaled_model(m, ids, f)
     d, de = mujoco.MjData(m), mujoco.MjData(est)
     z = np.random.default_rng(seed).standard_normal((cfg.steps + 1, 2, n))
     zt = cfg.torque_noise * np.random.default_rng([seed, 1]).standard_normal((cfg.steps, n))
