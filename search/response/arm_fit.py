@@ -58,14 +58,14 @@ full fit's result, and keeps its own least misfit.
 
 What the data can tell at these amplitudes: the joints move by 5e-3 to
 0.3 rad, so the rows see each body's gravity stiffness about q* and the
-mass matrix there, little else; on the UR5e the forearm and wrist_1 load
-the shoulder and the elbow almost alike (wrist_1's own joint carries the
-wrist bodies' load mostly), and their split is what the noise blurs most:
-along a line near (upper_arm, forearm, wrist_1) = 1 + t (-0.04, 0.14,
--0.13) the arm moves almost alike, and under any one of the three noises
-of `--noise 1e-4` alone (torque noise too, whose rows have exact columns)
-the criterion's minimum lies at t near 1, where the same designs without
-noise give 1e-9 (docs/method.md section 12).
+mass matrix there, little else. Where factor directions are gravity-blind
+(`osc_env.arm.model.ArmModel.gravity_blind`: on the UR5e, d =
+(upper_arm, forearm, wrist_1) = (0.194, -0.717, 0.669), because wrist_1's
+COM lies on its own axis), the rest of the dynamics along them is a change
+of rotational inertias, which the unknown nominal absorbs. Only the
+compensation's velocity terms are left to see them, so under noise the fit
+wanders along d (about 1e6 per N m of torque noise, docs/method.md section
+12) while the rest of the estimate stays within the noise.
 """
 
 from __future__ import annotations
