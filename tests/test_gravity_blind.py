@@ -167,3 +167,11 @@ def test_along_the_ur5e_blind_direction_the_rotational_inertias_can_absorb_all_t
     assert unabsorbed(arm.gravity_blind()[0]) < 1e-12
     forearm = np.eye(n)[arm.factor_names.index("forearm_link")]
     assert unabsorbed(forearm) > 1e-2
+
+
+@pytest.mark.parametrize(
+    ("q", "match"), [(np.zeros(6), "q must be 7 finite joint angles"), ([np.nan] * 7, "q must be 7 finite")]
+)
+def test_body_gravity_torques_refuse_angles_of_the_wrong_shape_or_not_finite(q: object, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        _arm("iiwa14").body_gravity_torques(q)  # type: ignore[arg-type]

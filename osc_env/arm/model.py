@@ -212,10 +212,11 @@ class ArmModel:
 
         Their sum is MuJoCo's gravity torque (`gravity_torque`); a factor f_b
         scales body b's row, so the arm's gravity torque with factors f is
-        f @ body_gravity_torques(q).
+        f @ body_gravity_torques(q). `q` other than n finite angles is a
+        ValueError naming it.
         """
         m, d, n = self.model, self.data, self.n
-        d.qpos[:] = q
+        d.qpos[:] = check_angles(q, n, "q")
         mujoco.mj_kinematics(m, d)
         mujoco.mj_comPos(m, d)
         jac = np.zeros((3, m.nv))
