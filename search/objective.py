@@ -126,17 +126,26 @@ class Objective:
         return self.value(result)
 
     def run_batch(
-        self, factors: np.ndarray, *, record: bool = False, steps: int | None = None
+        self,
+        factors: np.ndarray,
+        *,
+        record: bool = False,
+        steps: int | None = None,
+        push: np.ndarray | None = None,
     ) -> list[ExperimentResult]:
         """Full results for a batch of factor vectors, (k, dim), counted.
 
         `steps` shortens every experiment of the batch to that many steps (at
         most the plant's; None: the plant's own horizon): the plant's
         `shortened` copy runs them, so an experiment ended there stood.
+        `push` is each experiment's initial joint velocities, (k, n), or (n,)
+        for all (None: the plant's default push); the plant checks it
+        (`PlantExperiment.check_push`: finite and resolved; on an arm also
+        `ArmExperiment.max_push_energy`) and refuses it in one ValueError.
         """
         x = np.atleast_2d(factors)
         exp = self.experiment if steps is None else self.experiment.shortened(steps)
-        results = exp.run_batch(x, seeds=self._next_seeds(len(x)), record=record, nthread=self.nthread)
+        results = exp.run_batch(x, pushes=push, seeds=self._next_seeds(len(x)), record=record, nthread=self.nthread)
         self._count(results)
         return list(results)
 
@@ -145,12 +154,19 @@ class Objective:
             return [None] * count
         return [int(s) for s in self._noise_seeds.integers(2**63 - 1, size=count)]
 
-    def evaluate_batch(self, factors: np.ndarray, *, record: bool = False, steps: int | None = None) -> Outcome:
+    def evaluate_batch(
+        self,
+        factors: np.ndarray,
+        *,
+        record: bool = False,
+        steps: int | None = None,
+        push: np.ndarray | None = None,
+    ) -> Outcome:
         """Values (k,), falls (k,) and, with `record`, the sensor readings of a batch (k, dim).
 
-        `steps`: as for `run_batch` (the values are those of experiments of that length).
+        `steps` and `push`: as for `run_batch` (the values are those of experiments of that length and push).
         """
-        results = self.run_batch(factors, record=record, steps=steps)
+        results = self.run_batch(factors, record=record, steps=steps, push=push)
         values = np.array([self.value(r, steps=steps) for r in results])
         fell = np.array([r.fell for r in results], dtype=bool)
         records = None

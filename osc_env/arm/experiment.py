@@ -61,8 +61,9 @@ from osc_env.arm.kernels import compensate
 from osc_env.arm.model import ArmModel
 from osc_env.arm.steps import FALL_REASONS, bookkeep, gather_heights, stops
 from osc_env.chain.robot import INTEGRATORS
+from osc_env.core.checks import show
 from osc_env.core.space import FactorSpace
-from osc_env.plant.config import DEFAULT_PUSH, ExperimentConfig
+from osc_env.plant.config import DEFAULT_PUSH, ExperimentConfig, check_joint_values, joint_array
 from osc_env.plant.measure import RateMeter, rate_band
 from osc_env.plant.protocol import (
     CHUNK,
@@ -77,6 +78,9 @@ from osc_env.plant.result import ExperimentResult, make_results, quiet_mujoco
 
 #: A joint whose |q - q*| never exceeds this (rad) did not move measurably: frequency 0, no periods.
 STILL = 1e-9
+#: A push may give the arm at most this share of the potential energy its fall releases (`fall_window`'s drop):
+#: what keeps a strong push, chosen to escape static friction, from carrying the arm out of its reach by itself.
+PUSH_ENERGY_SHARE = 0.5
 #: The kinematics `compensate` reads (with `qfrc_bias`), bound from a batch.
 KINEMATICS = ("cinert", "cvel", "cdof", "cdof_dot")
 
@@ -101,8 +105,9 @@ class ArmExperiment(PlantExperiment):
 
     Args:
         model: the true arm: an MJCF path, MJCF text or an `MjModel` (copied).
-            The config's timestep, integrator, damping and friction replace the
-            model's (the oscillation experiment runs undamped by default); its
+            The config's timestep and integrator replace the model's; its joint
+            damping and friction loss are the model's own unless the config
+            sets them (`ExperimentConfig.damping`, `frictionloss`); its
             actuators, contacts, springs, equality constraints and sensors are
             switched off (the compensation, applied as `qfrc_applied`, is the
             only input).
@@ -120,6 +125,8 @@ class ArmExperiment(PlantExperiment):
             With limits on, a joint reaching its stop is a fall ("limit",
             `osc_env.arm.steps`).
         lock, assets: for an MJCF path or text, see `osc_env.arm.load.load_mjcf`.
+        armature: joint armature (kg m^2), one number or one per joint,
+            replacing the model's; None (default) keeps the model's own.
     """
 
     def __init__(
@@ -133,35 +140,40 @@ class ArmExperiment(PlantExperiment):
         joint_limits: str = "refuse",
         lock: Sequence[str] = (),
         assets: str | Path | None = None,
+        armature: float | Sequence[float] | np.ndarray | None = None,
     ) -> None:
         self.config = cfg = config or ExperimentConfig()
         if cfg.engine != "mujoco":
             raise ValueError(f"the compiled engine runs planar chains only, got engine={cfg.engine!r} for an arm")
         self.source = load_mjcf(model, lock=lock, assets=assets)  # the arm as given, for drawing randomised ones
-        self._options = {"push": push, "joint_limits": joint_limits}
+        self._options = {"push": push, "joint_limits": joint_limits, "armature": armature}
         m = copy.deepcopy(self.source)
+        if armature is not None:
+            m.dof_armature[:] = joint_array(
+                "armature", check_joint_values("armature", armature, unit=" kg m^2"), m.dof_armature
+            )
         m.opt.timestep = cfg.timestep
         m.opt.integrator = INTEGRATORS[cfg.integrator]
-        m.dof_damping[:] = cfg.damping
-        m.dof_frictionloss[:] = cfg.frictionloss
+        m.dof_damping[:] = cfg.joint_values("damping", self.source.dof_damping)
+        m.dof_frictionloss[:] = cfg.joint_values("frictionloss", self.source.dof_frictionloss)
         m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_ACTUATION) | int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
         self.arm = ArmModel(m, pose=pose, start=start, joint_limits=joint_limits, horizon=cfg.steps * cfg.timestep)
         m.opt.disableflags |= unused_stages(
-            damping=cfg.damping,
-            frictionloss=cfg.frictionloss,
+            damping=float(np.max(m.dof_damping, initial=0.0)),
+            frictionloss=float(np.max(m.dof_frictionloss, initial=0.0)),
             clamp=False,  # the torque limit is applied to `qfrc_applied` here, not by MuJoCo
             limits=self.arm.limits_active,
             constraints=m.neq > 0 or m.ntendon > 0,
         )
         self.model = m
+        # What the batch steps: the same model at timestep / substeps (`model` keeps the control period, which the
+        # searchers' kinematics read).
+        self.stepped = m
+        if cfg.substeps > 1:
+            self.stepped = copy.deepcopy(m)
+            self.stepped.opt.timestep = cfg.timestep / cfg.substeps
         self.n = self.arm.n
         self.identifiable = self.arm.identifiable.copy()
-        if push is None:
-            push = np.zeros(self.n)
-            lo, hi = stops(m, self.arm.limits_active)
-            q = self.arm.pose.qpos[self.arm.pivot]
-            push[self.arm.pivot] = DEFAULT_PUSH if hi[self.arm.pivot] - q >= q - lo[self.arm.pivot] else -DEFAULT_PUSH
-        self.push = self.check_push(push)
         d = mujoco.MjData(m)
         d.qpos[:] = self.arm.pose.qpos
         mujoco.mj_kinematics(m, d)
@@ -170,6 +182,42 @@ class ArmExperiment(PlantExperiment):
         pivot_z = float(d.xanchor[self.arm.pivot, 2])
         self.lever = float(self.masses @ np.maximum(d.xipos[self.arm.body_ids, 2] - pivot_z, 0.0))
         self.fall_drop = (1.0 - math.cos(cfg.fall_window)) * self.lever  # kg m of sum m_b z_b
+        #: The largest kinetic energy (J) a push may give at q*: `PUSH_ENERGY_SHARE` of what a fall releases.
+        self.max_push_energy = PUSH_ENERGY_SHARE * float(np.linalg.norm(m.opt.gravity)) * self.fall_drop
+        self._pose_mass = self.arm.mass_matrix()
+        if push is None:
+            push = np.zeros(self.n)
+            lo, hi = stops(m, self.arm.limits_active)
+            q = self.arm.pose.qpos[self.arm.pivot]
+            push[self.arm.pivot] = DEFAULT_PUSH if hi[self.arm.pivot] - q >= q - lo[self.arm.pivot] else -DEFAULT_PUSH
+        self.push = self.check_push(push)
+
+    def push_energy(self, push: np.ndarray) -> float:
+        """The kinetic energy (J) of the (n,) joint velocities `push` at q*: 0.5 push^T M(q*) push."""
+        return 0.5 * float(push @ self._pose_mass @ push)
+
+    def check_push(self, push: Sequence[float] | np.ndarray) -> np.ndarray:
+        """A push (n,) as `PlantExperiment.check_push` takes it, whose kinetic energy at q* is at most
+        `max_push_energy` (`PUSH_ENERGY_SHARE` of the potential energy a fall releases), or a ValueError."""
+        p = super().check_push(push)
+        energy = self.push_energy(p)
+        if energy > self.max_push_energy:
+            raise ValueError(
+                f"push {show(p)} gives the arm {energy:.3g} J at the pose, above the bound "
+                f"{self.max_push_energy:.3g} J ({PUSH_ENERGY_SHARE:g} of the potential energy a fall releases); "
+                "give a smaller push"
+            )
+        return p
+
+    def joints(self) -> dict[str, np.ndarray]:
+        """The plant's joints as it runs them, (n,) each: `damping` (N m s / rad), `frictionloss` (N m) and
+        `armature` (kg m^2): the model's own unless an option replaced them."""
+        m = self.model
+        return {
+            "damping": m.dof_damping.copy(),
+            "frictionloss": m.dof_frictionloss.copy(),
+            "armature": m.dof_armature.copy(),
+        }
 
     @property
     def space(self) -> FactorSpace:
@@ -258,7 +306,8 @@ def _run(
     gravity = np.array(m.opt.gravity)
     vel = int(mujoco.mjtStage.mjSTAGE_VEL)
 
-    batch = Batch(m, nsim=count, nthread=nthread, persistent=True)
+    batch = Batch(exp.stepped, nsim=count, nthread=nthread, persistent=True)
+    substeps = cfg.substeps
     qpos, qvel, applied = batch.bind("qpos"), batch.bind("qvel"), batch.bind("qfrc_applied")
     fields = [batch.bind(x) for x in KINEMATICS]
     bias, xipos = batch.bind("qfrc_bias"), batch.bind("xipos")
@@ -333,10 +382,10 @@ def _run(
             n_warned = len(warned)
             if na == count:
                 applied[:] = out
-                batch.step(stage=vel)
+                batch.step(stage=vel, nstep=substeps)
             else:
                 applied[alive] = out[alive]
-                batch.step(ids=alive, stage=vel)
+                batch.step(ids=alive, stage=vel, nstep=substeps)
             gather_heights(xipos, body_ids, alive, z_buf)
             np.matmul(z_buf[:na], masses, out=height[:na])  # BLAS, as `z @ masses` always was: the same bits
             flagged = batch.warning[alive, :, 1].any(axis=1) if len(warned) > n_warned else no_warning

@@ -175,7 +175,7 @@ def run_checked(
     pending = np.zeros((count, cfg.delay, n))
     limit = math.inf if cfg.torque_limit is None else float(cfg.torque_limit)
     h = exp.model.opt.timestep
-    opts = np.array([h, cfg.damping, limit, cfg.fall_window, sq, sv, cfg.torque_noise])
+    opts = np.array([h, cfg.uniform("damping"), limit, cfg.fall_window, sq, sv, cfg.torque_noise])
 
     kern = kernel.block_kernel(n)
     threads = _threads(nthread, count)

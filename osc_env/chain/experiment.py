@@ -58,11 +58,13 @@ class Experiment(PlantExperiment):
         self.params = params
         self.config = config or ExperimentConfig()
         self.n = params.n
-        self.model = load_model(params, **self.config.model_options())
         c = self.config
+        if c.substeps != 1:
+            raise ValueError(f"substeps is for the arm envs; the planar chain steps once per reading, got {c.substeps}")
+        self.model = load_model(params, **c.model_options())
         self.model.opt.disableflags |= unused_stages(
-            damping=c.damping,
-            frictionloss=c.frictionloss,
+            damping=c.uniform("damping"),
+            frictionloss=c.uniform("frictionloss"),
             clamp=c.torque_limit is not None,
             limits=False,
             constraints=False,

@@ -12,7 +12,7 @@ import numpy as np
 from osc_env.arm.build import load_arm_params, make_arm_model
 from osc_env.arm.experiment import ArmExperiment
 from osc_env.arm.view import ArmView, camera_id
-from osc_env.core.checks import as_real_array, check_choice, check_real
+from osc_env.core.checks import as_real_array, check_choice, check_real, is_real
 from osc_env.envs.base import OscIdBaseEnv, with_shared_options
 from osc_env.plant.result import ExperimentResult
 
@@ -119,9 +119,11 @@ class OscIdArmEnv(OscIdBaseEnv[ArmExperiment]):
     `fall_reason` (None when it stood); the arm's own:
     `max_identifiable_error` (the same number as `max_gravity_error`),
     `identifiable` and `linear_growth` (every linear mode's growth rate at the
-    action, 1/s, 0 for the stable ones: `linear_growth`); with `record=True` also `qpos`
+    action, 1/s, 0 for the stable ones: `linear_growth`), `joints` (the plant's
+    per-joint `damping`, `frictionloss` and `armature` as it runs them: the
+    model's own unless an option replaced them); with `record=True` also `qpos`
     (readings of q - q*) and `qvel`, (T + 1, n) up to the fall. `reset`'s
-    info holds `pose` (q*) and `true_params`.
+    info holds `pose` (q*), `joints` and `true_params`.
 
     ## Arguments
 
@@ -141,14 +143,14 @@ class OscIdArmEnv(OscIdBaseEnv[ArmExperiment]):
     | start         | None       | first start of the pose search (default: the arm's note)    |
     | push          | None       | initial joint velocities (n,) (rad/s)                       |
     | joint_limits  | "refuse"   | "refuse": q* outside a joint range is a ValueError; "disable": run without limits |
-    | armature      | None       | joint armature for `arm` (default: the parameters')        |
+    | armature      | None       | joint armature (kg m^2), one or per joint; None: the model's own |
     | timestep      | 1/60       | seconds per step                                            |
     | steps         | 5000       | steps per experiment                                        |
     | integrator    | "euler"    | "euler", "rk4", "implicit", "implicitfast"                  |
     | fall_window   | pi / 2     | fall when the potential energy lost exceeds a rigid tip by this angle |
     | fall_penalty  | 100.0      | P in the fall reward                                        |
-    | damping       | 0.0        | viscous joint damping (N m s / rad), replaces the model's  |
-    | frictionloss  | 0.0        | Coulomb joint friction (N m), replaces the model's         |
+    | damping       | None       | viscous joint damping (N m s / rad), one or per joint; None: the model's own |
+    | frictionloss  | None       | Coulomb joint friction (N m), one or per joint; None: the model's own |
     | torque_limit  | None       | limit on every applied joint torque (N m); None: unlimited  |
     | angle_noise   | 0.0        | std of joint-angle reading noise (rad), seeded              |
     | rate_noise    | 0.0        | std of joint-rate reading noise (rad/s), seeded             |
@@ -156,6 +158,7 @@ class OscIdArmEnv(OscIdBaseEnv[ArmExperiment]):
     | delay         | 0          | control delay (steps, < steps, <= 1000)                     |
     | hysteresis    | 3.0        | crossing band in noise std                                  |
     | engine        | "mujoco"   | "mujoco" only (the compiled engine runs planar chains)      |
+    | substeps      | 1          | plant steps of timestep / substeps per reading and control update |
     | randomize     | 0.0        | r: each reset draws every body's mass, first moment, inertia within +-r |
     | record        | False      | put the readings `qpos`, `qvel` ((T+1, n), up to the fall) in `step`'s info |
     | render_mode   | None       | "rgb_array" for MuJoCo frames ("human" is refused)          |
@@ -180,7 +183,7 @@ class OscIdArmEnv(OscIdBaseEnv[ArmExperiment]):
         lock: Sequence[str] = (),
         assets: str | Path | None = None,
         camera: str | None = None,
-        armature: float | None = None,
+        armature: float | Sequence[float] | None = None,
         shared: Mapping[str, Any],
     ) -> None:
         self._setup(shared)
@@ -196,15 +199,17 @@ class OscIdArmEnv(OscIdBaseEnv[ArmExperiment]):
             params = load_arm_params(arm)
             if q_pose is None and q_start is None:
                 q_pose, q_start = params.get("upright_pose"), params.get("upright_start")
-            if armature is not None:
+            if armature is not None and is_real(armature):
+                # one number: the parameters' model is built with it; per joint: the experiment replaces it
                 armature = check_real("armature", armature, low=0.0, unit=" kg m^2 (or None)")
             model = make_arm_model(
-                params, timestep=self.config.timestep, integrator=self.config.integrator, armature=armature
+                params,
+                timestep=self.config.timestep,
+                integrator=self.config.integrator,
+                armature=armature if isinstance(armature, float) else None,
             )
             self.arm_name = str(params.get("name", arm))
         else:
-            if armature is not None:
-                raise ValueError("armature applies to `arm`; set it in the MJCF for `model`")
             self.arm_name = Path(str(model)).stem if not str(model).lstrip().startswith("<") else "arm"
         self.nominal = ArmExperiment(
             model,
@@ -215,6 +220,7 @@ class OscIdArmEnv(OscIdBaseEnv[ArmExperiment]):
             joint_limits=joint_limits,
             lock=lock,
             assets=assets,
+            armature=armature,
         )
         if camera is not None:
             camera_id(self.nominal.model, camera)  # refused now, not at the first frame
@@ -247,7 +253,7 @@ class OscIdArmEnv(OscIdBaseEnv[ArmExperiment]):
         return self.experiment.arm.pose.qpos.copy()
 
     def reset_info(self) -> dict[str, Any]:
-        return {"pose": self.rest_qpos(), **super().reset_info()}
+        return {"pose": self.rest_qpos(), "joints": self.experiment.joints(), **super().reset_info()}
 
     def linear_growth(self, factors: Sequence[float] | np.ndarray) -> np.ndarray:
         """Every linear mode's growth rate (1/s) at the factors (n,), 0 for stable and neutral modes: the linear
@@ -263,6 +269,7 @@ class OscIdArmEnv(OscIdBaseEnv[ArmExperiment]):
             "max_identifiable_error": float(np.max(np.abs(err[self.experiment.identifiable]))),
             "identifiable": self.identifiable,
             "linear_growth": self.experiment.arm.linear_growth(result.factors),
+            "joints": self.experiment.joints(),
         }
 
     def render_camera(self, data: mujoco.MjData) -> mujoco.MjvCamera | int:

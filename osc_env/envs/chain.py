@@ -135,8 +135,8 @@ class OscIdEnv(OscIdBaseEnv[Experiment]):
     | push          | [0.01, 0, ...]  | initial joint velocities (rad/s)                      |
     | tip_impulse   | None            | (x, z) impulse at the tip (N s), instead of `push`     |
     | fall_penalty  | 100.0           | P in the fall reward                                  |
-    | damping       | 0.0             | viscous joint damping (N m s / rad)                   |
-    | frictionloss  | 0.0             | Coulomb joint friction (N m)                          |
+    | damping       | None            | viscous joint damping (N m s / rad), one number; None: 0 |
+    | frictionloss  | None            | Coulomb joint friction (N m), one number; None: 0     |
     | torque_limit  | None            | motor torque limit (N m); None: unlimited             |
     | angle_noise   | 0.0             | std of joint-angle reading noise (rad), seeded        |
     | rate_noise    | 0.0             | std of joint-rate reading noise (rad/s), seeded       |
@@ -144,6 +144,7 @@ class OscIdEnv(OscIdBaseEnv[Experiment]):
     | delay         | 0               | control delay (steps, < steps, <= 1000); see docs/method.md section 6 |
     | hysteresis    | 3.0             | crossing band in noise std (at least the motion floor, `plant.measure`) |
     | engine        | "mujoco"        | "mujoco" (the reference) or "compiled" (`osc_env.chain.compiled`, faster) |
+    | substeps      | 1               | 1 only: the chain steps once per reading (the arm envs take more) |
     | randomize     | 0.0             | r: each reset draws masses, lengths, coms within +-r of nominal |
     | record        | False           | put the readings `qpos`, `qvel` ((T+1, n), up to the fall) in `step`'s info |
     | render_mode   | None            | "rgb_array" for MuJoCo frames ("human" is refused)    |

@@ -10,6 +10,7 @@ each env's own (its plant) are in its signature.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,6 +27,8 @@ COMPILED_INTEGRATORS = ("euler", "implicitfast")
 #: (steps + 1) x n angles and rates), and a batch holds `delay` x n x N pending torques.
 MAX_STEPS = 1_000_000
 MAX_DELAY = 1000
+#: Plant steps per control update at most (`substeps`): each costs a MuJoCo step.
+MAX_SUBSTEPS = 1000
 #: Noise seeds are integers below 2**128 (what a SeedSequence takes in at full entropy).
 MAX_SEED = 2**128 - 1
 
@@ -45,8 +48,17 @@ class ExperimentConfig:
         fall_window: the arm has fallen when any absolute link angle leaves
             [-fall_window, fall_window] (rad, default pi / 2, at most pi).
             The rule reads the true state, not the noisy sensors.
-        damping: viscous joint damping (N m s / rad), MuJoCo `damping`.
-        frictionloss: Coulomb joint friction (N m), MuJoCo `frictionloss`.
+        damping: viscous joint damping (N m s / rad), MuJoCo `damping`: one
+            number for every joint, a sequence of one per joint (the arm envs
+            only), or None (default) for the model's own (the arm's MJCF or
+            URDF values; the planar chain's model has none, so 0).
+        frictionloss: Coulomb joint friction (N m), MuJoCo `frictionloss`, in
+            the same three forms as `damping`.
+        substeps: plant steps per reading and control update (default 1):
+            the plant runs `substeps` MuJoCo steps of `timestep / substeps`
+            each with the compensation held (zero-order hold) between
+            updates, the readings, the fall rule and the meter at every
+            `timestep` (the arm envs only).
         torque_limit: motor torque limit (N m), or None for unlimited.
         angle_noise: standard deviation of Gaussian noise on every joint-angle
             reading (rad). The controller and the measurement see the
@@ -74,8 +86,8 @@ class ExperimentConfig:
     steps: int = 5000
     integrator: str = "euler"
     fall_window: float = math.pi / 2
-    damping: float = 0.0
-    frictionloss: float = 0.0
+    damping: float | tuple[float, ...] | None = None
+    frictionloss: float | tuple[float, ...] | None = None
     torque_limit: float | None = None
     angle_noise: float = 0.0
     rate_noise: float = 0.0
@@ -83,6 +95,7 @@ class ExperimentConfig:
     delay: int = 0
     hysteresis: float = 3.0
     engine: str = "mujoco"
+    substeps: int = 1
 
     def __post_init__(self) -> None:
         # Each number is kept as the Python int or float its check returns: a numpy scalar
@@ -100,8 +113,9 @@ class ExperimentConfig:
                 "fall_window", self.fall_window, low=0.0, low_open=True, high=math.pi, constraint="in (0, pi] rad"
             ),
         )
-        keep("damping", check_real("damping", self.damping, low=0.0, unit=" N m s/rad"))
-        keep("frictionloss", check_real("frictionloss", self.frictionloss, low=0.0, unit=" N m"))
+        keep("damping", check_joint_values("damping", self.damping, unit=" N m s/rad"))
+        keep("frictionloss", check_joint_values("frictionloss", self.frictionloss, unit=" N m"))
+        keep("substeps", check_int("substeps", self.substeps, low=1, high=MAX_SUBSTEPS))
         if self.torque_limit is not None:
             keep(
                 "torque_limit",
@@ -116,6 +130,28 @@ class ExperimentConfig:
             raise ValueError(f"unknown engine {show(self.engine)}; choose one of {list(ENGINES)}")
         if self.engine == "compiled":
             check_compiled(self)
+
+    def joint_values(self, name: str, own: np.ndarray) -> np.ndarray:
+        """The plant's (n,) per-joint `name` ("damping" or "frictionloss"): the option, or `own` (the model's) when
+        it is None.
+
+        Raises:
+            ValueError: a per-joint sequence whose length is not n.
+        """
+        return joint_array(name, getattr(self, name), own)
+
+    def uniform(self, name: str) -> float:
+        """`name` ("damping" or "frictionloss") as the one number a planar chain takes: None is 0.
+
+        Raises:
+            ValueError: a per-joint sequence (the arm envs take those).
+        """
+        value = getattr(self, name)
+        if isinstance(value, tuple):
+            raise ValueError(
+                f"{name} per joint is for the arm envs; give the planar chain one number, got {show(value)}"
+            )
+        return 0.0 if value is None else float(value)
 
     @property
     def sensor_noisy(self) -> bool:
@@ -153,10 +189,34 @@ class ExperimentConfig:
         return {
             "timestep": self.timestep,
             "integrator": self.integrator,
-            "damping": self.damping,
-            "frictionloss": self.frictionloss,
+            "damping": self.uniform("damping"),
+            "frictionloss": self.uniform("frictionloss"),
             "torque_limit": self.torque_limit,
         }
+
+
+def joint_array(name: str, value: float | tuple[float, ...] | None, own: np.ndarray) -> np.ndarray:
+    """(n,) values of a checked `check_joint_values` value: `own` (the model's, (n,)) for None, one number for all
+    joints, or the sequence, whose length must be n (a one-line ValueError otherwise)."""
+    own = np.asarray(own, dtype=float)
+    if value is None:
+        return own.copy()
+    if isinstance(value, tuple):
+        if len(value) != len(own):
+            raise ValueError(f"{name} must be one number or {len(own)} (one per joint), got {len(value)} numbers")
+        return np.array(value, dtype=float)
+    return np.full(len(own), float(value))
+
+
+def check_joint_values(name: str, value: object, *, unit: str) -> float | tuple[float, ...] | None:
+    """None, one finite number >= 0 (a float) or a non-empty sequence of them (a tuple), or a one-line ValueError."""
+    if value is None:
+        return None
+    if isinstance(value, (Sequence, np.ndarray)) and not isinstance(value, (str, bytes)) and np.ndim(value) == 1:
+        if len(value) == 0:
+            raise ValueError(f"{name} must be one finite number >= 0{unit} or one per joint, got an empty sequence")
+        return tuple(check_real(f"{name}[{i}]", v, low=0.0, unit=unit) for i, v in enumerate(list(value)))
+    return check_real(name, value, low=0.0, unit=unit)
 
 
 def check_compiled(config: ExperimentConfig) -> None:
@@ -166,10 +226,11 @@ def check_compiled(config: ExperimentConfig) -> None:
             f"the compiled engine reproduces integrators {list(COMPILED_INTEGRATORS)} only, got "
             f"{config.integrator!r}; use engine='mujoco'"
         )
-    if config.frictionloss > 0:
+    friction = config.frictionloss
+    if friction is not None and np.any(np.asarray(friction) > 0):
         raise ValueError(
             "the compiled engine does not reproduce frictionloss (MuJoCo's constraint solver), got "
-            f"{config.frictionloss!r}; use engine='mujoco'"
+            f"{show(friction)}; use engine='mujoco'"
         )
 
 
