@@ -47,6 +47,7 @@ exponentially and crosses it within seconds (measured, see README).
 from __future__ import annotations
 
 import copy
+import functools
 import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -191,6 +192,13 @@ class ArmExperiment(PlantExperiment):
             q = self.arm.pose.qpos[self.arm.pivot]
             push[self.arm.pivot] = DEFAULT_PUSH if hi[self.arm.pivot] - q >= q - lo[self.arm.pivot] else -DEFAULT_PUSH
         self.push = self.check_push(push)
+
+    @functools.cached_property
+    def workspace_torques(self) -> np.ndarray:
+        """Each body's gravity torque over the arm's default workspace (`ArmModel.workspace_torques`), computed once:
+        what the compensation error (`osc_env.core.scoring.max_compensation_error`) is judged on. Privileged (the
+        truth's masses): for scoring only."""
+        return self.arm.workspace_torques()
 
     def push_energy(self, push: np.ndarray) -> float:
         """The kinetic energy (J) of the (n,) joint velocities `push` at q*: 0.5 push^T M(q*) push."""

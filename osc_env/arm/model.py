@@ -255,6 +255,22 @@ class ArmModel:
         sv = np.concatenate([sv, np.zeros(self.n - len(sv))])
         return np.asarray(vt[sv <= 1e-9 * sv[0]])
 
+    def workspace(self, samples: int = 64, seed: int = 0) -> np.ndarray:
+        """The workspace the compensation error is judged over, ((samples + 1), n): the pose, then `samples`
+        angle vectors drawn uniformly within each joint's range (+-pi where unlimited) from a generator seeded by
+        `seed`. A ValueError names a bad `samples` (an integer in [1, 100000]) or `seed`."""
+        samples = check_int("samples", samples, low=1, high=100_000)
+        rng = np.random.default_rng(check_int("seed", seed))
+        limited = self.model.jnt_limited[: self.n].astype(bool)
+        lo = np.where(limited, self.model.jnt_range[: self.n, 0], -math.pi)
+        hi = np.where(limited, self.model.jnt_range[: self.n, 1], math.pi)
+        return np.vstack([self.pose.qpos[None], rng.uniform(lo, hi, size=(samples, self.n))])
+
+    def workspace_torques(self, samples: int = 64, seed: int = 0) -> np.ndarray:
+        """Each body's gravity torque over the `workspace` (`body_gravity_torques` side by side), (n bodies,
+        n * (samples + 1)): what `osc_env.core.scoring.max_compensation_error` reads."""
+        return np.hstack([self.body_gravity_torques(q) for q in self.workspace(samples, seed)])
+
     def stands_up(self, q: np.ndarray) -> bool:
         """Whether the moving bodies' mass centre is above the first joint's anchor at q."""
         d = self.data

@@ -80,3 +80,33 @@ def max_gravity_error(factors: np.ndarray, space: FactorSpace, optimum: float = 
 def max_coriolis_error(factors: np.ndarray, space: FactorSpace, optimum: float = 1.0) -> float:
     """Max over Coriolis factors of |f - optimum| (reported, not scored); NaN when there are none."""
     return _max_error(factors, space.coriolis, optimum)
+
+
+def max_compensation_error(factors: np.ndarray, body_torques: np.ndarray, optimum: float | np.ndarray = 1.0) -> float:
+    """What a user of the answer feels: the worst gravity-torque error of the answer over the workspace, relative
+    to the largest gravity torque there (docs/method.md section 12).
+
+    With factors f the gravity torque at a sample is f @ T (T a body's row of
+    torques), so the error is max |(f - optimum) @ T| / max |optimum @ T|
+    over every sampled angle and joint. A direction no gravity torque sees
+    (a body only a vertical axis turns, a gravity-blind combination) costs
+    nothing.
+
+    Args:
+        factors: (n,) a factor vector, one per body.
+        body_torques: (n, m) each body's gravity torque at m (sample, joint) pairs, as
+            `osc_env.arm.model.ArmModel.workspace_torques` stacks them.
+        optimum: the true factors, one number or (n,) (1.0: factors relative to the truth).
+
+    Raises:
+        ValueError: factors whose shape is not (n,), or torques that are all zero.
+    """
+    t = np.asarray(body_torques, dtype=float)
+    f = np.asarray(factors, dtype=float)
+    if t.ndim != 2 or f.shape != (t.shape[0],):
+        raise ValueError(f"factors must have shape ({t.shape[0]},) for these body torques, got shape {f.shape}")
+    truth = np.broadcast_to(np.asarray(optimum, dtype=float), f.shape)
+    scale = float(np.max(np.abs(truth @ t)))
+    if not scale > 0:
+        raise ValueError("the arm's gravity torques are all zero at every sample: no compensation error is defined")
+    return float(np.max(np.abs((f - truth) @ t))) / scale

@@ -13,6 +13,7 @@ from osc_env.arm.build import load_arm_params, make_arm_model
 from osc_env.arm.experiment import ArmExperiment
 from osc_env.arm.view import ArmView, camera_id
 from osc_env.core.checks import as_real_array, check_choice, check_real, is_real
+from osc_env.core.scoring import max_compensation_error
 from osc_env.envs.base import OscIdBaseEnv, with_shared_options
 from osc_env.plant.result import ExperimentResult
 
@@ -118,6 +119,11 @@ class OscIdArmEnv(OscIdBaseEnv[ArmExperiment]):
     frequencies, rad/s, 0 for unstable and neutral modes), `true_params`;
     `fall_reason` (None when it stood); the arm's own:
     `max_identifiable_error` (the same number as `max_gravity_error`),
+    `max_compensation_error` (what a user of the answer feels: the worst
+    gravity-torque error of the factors over the pose and 64 seeded angle
+    vectors in the joint ranges, relative to the largest gravity torque
+    there, `osc_env.core.scoring.max_compensation_error`; gravity-blind
+    directions cost nothing),
     `identifiable` and `linear_growth` (every linear mode's growth rate at the
     action, 1/s, 0 for the stable ones: `linear_growth`), `joints` (the plant's
     per-joint `damping`, `frictionloss` and `armature` as it runs them: the
@@ -267,6 +273,7 @@ class OscIdArmEnv(OscIdBaseEnv[ArmExperiment]):
         err = result.factors - 1.0
         return {
             "max_identifiable_error": float(np.max(np.abs(err[self.experiment.identifiable]))),
+            "max_compensation_error": max_compensation_error(result.factors, self.experiment.workspace_torques),
             "identifiable": self.identifiable,
             "linear_growth": self.experiment.arm.linear_growth(result.factors),
             "joints": self.experiment.joints(),
