@@ -27,6 +27,7 @@ examples:
   oscid sweep --env OscId-ur5e 1.05 1.0      the UR5e arm: one factor per moving body
   oscid bench                                the search benchmark on its defaults (results/bench.csv)
   oscid bench --envs OscId-1dof --seeds 1 --budget 10
+  oscid identify arm.urdf --out result.json  identify your own arm (MJCF or URDF): a table per body
 
 `oscid sweep --help` and `oscid bench --help` list each command's options."""
 
@@ -124,6 +125,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=sweep)
     sub.add_parser("bench", help="the search benchmark (see `oscid bench --help`)", add_help=False)
+    sub.add_parser(
+        "identify",
+        help="identify an arm's mass factors from its MJCF or URDF (see `oscid identify --help`)",
+        add_help=False,
+    )
     return parser
 
 
@@ -133,6 +139,10 @@ def main(argv: list[str] | None = None) -> int:
         from search.bench.cli import main as bench_main
 
         return bench_main(argv[1:])
+    if argv and argv[0] == "identify":
+        from oscid.identify import main as identify_main
+
+        return identify_main(argv[1:])
     try:
         args = build_parser().parse_args(argv)
         return args.func(args)

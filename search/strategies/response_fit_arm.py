@@ -294,7 +294,12 @@ class ArmResponseFit(ResponseDesign):
     @property
     def uncertainty(self) -> np.ndarray:
         """(n,) standard deviation of each factor of the current estimate (inf where unidentified, or before one)."""
-        est = self._estimate(len(self.history))
+        return self.uncertainty_at(len(self.history))
+
+    def uncertainty_at(self, k: int) -> np.ndarray:
+        """(n,) the standard deviation of each factor of the estimate after the first `k` experiments (inf where
+        unidentified, or before there is one): the std that goes with `best_at(k)`."""
+        est = self._estimate(k)
         return np.full(self.dim, np.inf) if est is None else est.std.copy()
 
     def _estimate(self, k: int) -> ArmEstimate | None:
