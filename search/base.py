@@ -113,11 +113,14 @@ class SearchResult:
 class BatchObjective(Protocol):
     """What `Strategy.optimize` needs: an `Outcome` for a batch of factor vectors.
 
+    `push` (only passed when a strategy's `push()` names one) is the experiments' initial joint velocities;
     `steps` (only passed when a strategy's `horizon()` names one) shortens the
     batch's experiments to that many steps (`search.objective.Objective.run_batch`).
     """
 
-    def evaluate_batch(self, factors: np.ndarray, *, record: bool = False, steps: int | None = None) -> Outcome: ...
+    def evaluate_batch(
+        self, factors: np.ndarray, *, record: bool = False, steps: int | None = None, push: np.ndarray | None = None
+    ) -> Outcome: ...
 
 
 class Searcher:
@@ -259,6 +262,11 @@ class Strategy(Searcher, ABC):
         """Steps for the experiments of the last `ask()` (None: the plant's own); `optimize` passes it on."""
         return None
 
+    def push(self) -> np.ndarray | None:
+        """The (n,) initial joint velocities of the experiments of the last `ask()` (None: the plant's default
+        push); `optimize` passes it on."""
+        return None
+
     def stop(self) -> bool:
         """Whether the search is done; by default when the budget is spent."""
         return self.remaining <= 0
@@ -287,11 +295,13 @@ class Strategy(Searcher, ABC):
             x = self.ask()
             if len(x) == 0:
                 break
-            steps = self.horizon()
-            if steps is None:
+            steps, push = self.horizon(), self.push()
+            if steps is None and push is None:
                 out = objective.evaluate_batch(x, record=self.wants_records)
-            else:
+            elif push is None:
                 out = objective.evaluate_batch(x, record=self.wants_records, steps=steps)
+            else:
+                out = objective.evaluate_batch(x, record=self.wants_records, steps=steps, push=push)
             self.tell(x, out.values, out.fell, out.records)
             if callback is not None:
                 callback(self)

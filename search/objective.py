@@ -141,7 +141,7 @@ class Objective:
         `push` is each experiment's initial joint velocities, (k, n), or (n,)
         for all (None: the plant's default push); the plant checks it
         (`PlantExperiment.check_push`: finite and resolved; on an arm also
-        `ArmExperiment.max_push_energy`) and refuses it in one ValueError.
+        `ArmExperiment.max_push`) and refuses it in one ValueError.
         """
         x = np.atleast_2d(factors)
         exp = self.experiment if steps is None else self.experiment.shortened(steps)

@@ -7,7 +7,7 @@ import pytest
 
 from search.objective import Objective
 from search.response.arm_fit import Pool, _instrumented, _iv, _refine
-from search.response.arm_rows import RowBuilder, kinematics_of
+from search.response.arm_rows import RowBuilder, kinematics_of, n_unknowns
 
 
 def _projection_gram(z: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -63,7 +63,8 @@ def test_kernel_floor_under_sensor_noise() -> None:
 def test_instrumented_refinement_keeps_the_start_of_least_misfit() -> None:
     """`_iv` returns the refinement, over its starts, whose misfit is least (each start refined on its own)."""
     rng = np.random.default_rng(2)
-    n, p = 2, 42
+    n = 2
+    p = n_unknowns(n)
     z = rng.normal(size=(600, p))
     x = z @ rng.normal(size=(p, p)) + 0.1 * rng.normal(size=(600, p))
     parts = [np.linalg.qr(np.hstack([z, x]), mode="r")]

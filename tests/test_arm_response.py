@@ -23,15 +23,22 @@ from search.registry import make_strategy
 
 pin = pytest.importorskip("pinocchio")
 
-from search.response.arm_rows import RowBuilder, kinematics_of, true_parameters, unknown_slices  # noqa: E402
+from search.response.arm_rows import (  # noqa: E402
+    RowBuilder,
+    kinematics_of,
+    n_unknowns,
+    true_parameters,
+    unknown_slices,
+)
 
 ARMS = ("ur5e", "iiwa14")
 #: The plant's bodies are the nominal's times these (the optimum factors), per arm.
 SCALES = {"ur5e": [1.05, 0.93, 1.08, 0.96, 1.02, 0.95], "iiwa14": [0.97, 1.08, 0.93, 1.04, 0.95, 1.06, 0.99]}
 
 
-def arm_experiment(name: str, steps: int, scale: np.ndarray | None = None) -> ArmExperiment:
-    """The shipped arm (its bodies' mass and inertia times `scale`) with `steps` per experiment."""
+def arm_experiment(name: str, steps: int, scale: np.ndarray | None = None, **config: Any) -> ArmExperiment:
+    """The shipped arm (its bodies' mass and inertia times `scale`) with `steps` per experiment (and `config`'s
+    other `ExperimentConfig` options)."""
     params = copy.deepcopy(load_arm_params(name))
     if scale is not None:
         for body, s in zip(params["bodies"], scale, strict=True):
@@ -39,7 +46,7 @@ def arm_experiment(name: str, steps: int, scale: np.ndarray | None = None) -> Ar
             body["diag"] = [float(s) * d for d in body["diag"]]
     return ArmExperiment(
         make_arm_model(params),
-        ExperimentConfig(steps=steps),
+        ExperimentConfig(steps=steps, **config),
         pose=params.get("upright_pose"),
         start=params.get("upright_start"),
     )
@@ -109,7 +116,7 @@ def test_rows_times_the_true_unknowns_vanish_on_mujoco_steps(name: str) -> None:
     rec = Shifted(exp, scale).run(f, record=True)
     rows = RowBuilder(kinematics_of(exp.model, exp.arm.body_ids, exp.arm.pose.qpos)).record_rows(f, rec.qpos, rec.qvel)
     s = unknown_slices(exp.n)
-    x = np.zeros(21 * exp.n)
+    x = np.zeros(n_unknowns(exp.n))
     pis = true_parameters(exp.model, exp.arm.body_ids)
     x[s["pi"]], x[s["armature"]], x[s["psi"]] = pis, exp.model.dof_armature, pis / np.repeat(scale, 10)
     torque = np.abs(rows[:, :, s["pi"]] @ pis).max()
@@ -118,6 +125,39 @@ def test_rows_times_the_true_unknowns_vanish_on_mujoco_steps(name: str) -> None:
     wrong = x.copy()
     wrong[s["psi"]] *= 1.001  # a nominal off by 0.1% leaves a residual far above round-off
     assert np.abs(rows @ wrong).max() >= 1e-5 * torque
+
+
+@pytest.mark.parametrize("name", ARMS)
+def test_friction_rows_hold_on_mujoco_steps_where_the_joints_slide(name: str) -> None:
+    """With joint damping and Coulomb friction in the plant, x with the true viscous and Coulomb coefficients
+    satisfies every row where the joint slides to round-off (MuJoCo's Euler step integrates damping implicitly,
+    and a sliding joint's friction force is its frictionloss); where static friction holds a joint, the row
+    misses by at most 2 F (the held force lies anywhere in [-F, F])."""
+    scale = np.array(SCALES[name])
+    damping, friction = 0.4, 0.05
+    exp = arm_experiment(name, 400, scale, damping=damping, frictionloss=friction)
+    f = scale * np.linspace(1.1, 1.4, exp.n)
+    push = np.zeros(exp.n)
+    push[exp.arm.pivot] = 0.3
+    rec = Shifted(exp, scale).run(f, record=True, push=push)
+    assert not rec.fell
+    rows = RowBuilder(kinematics_of(exp.model, exp.arm.body_ids, exp.arm.pose.qpos)).record_rows(f, rec.qpos, rec.qvel)
+    s = unknown_slices(exp.n)
+    x = np.zeros(n_unknowns(exp.n))
+    pis = true_parameters(exp.model, exp.arm.body_ids)
+    x[s["pi"]], x[s["armature"]], x[s["psi"]] = pis, exp.model.dof_armature, pis / np.repeat(scale, 10)
+    x[s["viscous"]], x[s["coulomb"]] = damping, friction
+    torque = np.abs(rows[:, :, s["pi"]] @ pis).max()
+    resid = np.abs(rows @ x)  # (T, n)
+    after = rec.qvel[1:]
+    sliding = np.abs(after) > 1e-3  # rad/s: clearly moving after the step
+    held = ~sliding
+    assert sliding.sum() > 0.2 * sliding.size  # the push keeps most joints moving through most steps
+    assert resid[sliding].max() <= 1e-9 * torque
+    assert resid[held].max() <= 2 * friction * (1 + 1e-9)
+    without = x.copy()
+    without[s["viscous"]] = 0.0  # the damping's own column carries it: leaving it out leaves a residual
+    assert np.abs(rows @ without)[sliding].max() >= 1e-3 * damping
 
 
 def test_the_searcher_sees_kinematics_only() -> None:
@@ -160,9 +200,9 @@ def test_instruments_lie_beyond_the_filter_and_bad_lags_are_refused() -> None:
     span = len(hann_kernel(kernel_length(np.diff(qpos, axis=1, prepend=0.0), 1 / 60.0)))
     assert span > 1 and builder.lag(qpos) == span + 1
     assert builder.lag(qpos[:3]) == 2  # too short to filter: raw rows read two steps each
-    pool = Pool(21 * 6)
+    pool = Pool(n_unknowns(6))
     with pytest.raises(ValueError, match="lag must be a positive integer, got 0"):
-        pool.add(np.zeros((10, 6, 126)), lag=0)
+        pool.add(np.zeros((10, 6, n_unknowns(6))), lag=0)
 
 
 def test_arm_response_fit_refusals(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -79,7 +79,7 @@ def test_the_shipped_arms_still_run_undamped_by_default():
         ({"armature": [0.1, float("nan"), 0.1]}, r"armature\[1\] must be a finite number >= 0 kg m\^2, got nan"),
         ({"substeps": 0}, "substeps must be"),
         ({"substeps": 2.5}, "substeps must be"),
-        ({"push": [0.0, 30.0, 0.0]}, "above the bound .* J .*give a smaller push"),
+        ({"push": [0.0, 30.0, 0.0]}, "above the bound 1.57 rad/s .*give a smaller push"),
     ],
 )
 def test_bad_joint_options_are_one_line_errors(kwargs, message):
@@ -153,9 +153,9 @@ def test_a_push_per_experiment_reaches_the_plant_and_is_bounded():
     direct = exp.run_batch(x, pushes=pushes)
     np.testing.assert_array_equal(out.values, [obj.value(r) for r in direct])
     assert obj.experiments == 2
-    too_strong = np.sqrt(2.5 * exp.max_push_energy / exp.arm.mass_matrix()[1, 1])  # 1.25x the bound's energy
-    with pytest.raises(ValueError, match="above the bound"):
-        obj.evaluate_batch(x[:1], push=np.array([0.0, too_strong, 0.0]))
+    assert exp.max_push == pytest.approx(np.pi / 2)  # fall_window / 1 s
+    with pytest.raises(ValueError, match=r"joint rate of 1.6 rad/s, above the bound 1.57 rad/s"):
+        obj.evaluate_batch(x[:1], push=np.array([0.0, -1.6, 0.0]))
     assert obj.experiments == 2  # a refused batch runs and counts nothing
 
 

@@ -79,9 +79,10 @@ from osc_env.plant.result import ExperimentResult, make_results, quiet_mujoco
 
 #: A joint whose |q - q*| never exceeds this (rad) did not move measurably: frequency 0, no periods.
 STILL = 1e-9
-#: A push may give the arm at most this share of the potential energy its fall releases (`fall_window`'s drop):
-#: what keeps a strong push, chosen to escape static friction, from carrying the arm out of its reach by itself.
-PUSH_ENERGY_SHARE = 0.5
+#: A push may carry no joint across the fall window in less than this (s): |push_j| <= fall_window / PUSH_SECONDS.
+#: What keeps a strong push, chosen to escape static friction, from throwing the arm out of its reach by itself; a
+#: bound in the kinematics alone, so a searcher knows it.
+PUSH_SECONDS = 1.0
 #: The kinematics `compensate` reads (with `qfrc_bias`), bound from a batch.
 KINEMATICS = ("cinert", "cvel", "cdof", "cdof_dot")
 
@@ -183,9 +184,8 @@ class ArmExperiment(PlantExperiment):
         pivot_z = float(d.xanchor[self.arm.pivot, 2])
         self.lever = float(self.masses @ np.maximum(d.xipos[self.arm.body_ids, 2] - pivot_z, 0.0))
         self.fall_drop = (1.0 - math.cos(cfg.fall_window)) * self.lever  # kg m of sum m_b z_b
-        #: The largest kinetic energy (J) a push may give at q*: `PUSH_ENERGY_SHARE` of what a fall releases.
-        self.max_push_energy = PUSH_ENERGY_SHARE * float(np.linalg.norm(m.opt.gravity)) * self.fall_drop
-        self._pose_mass = self.arm.mass_matrix()
+        #: The largest |push| on any joint (rad/s): `fall_window / PUSH_SECONDS`.
+        self.max_push = cfg.fall_window / PUSH_SECONDS
         if push is None:
             push = np.zeros(self.n)
             lo, hi = stops(m, self.arm.limits_active)
@@ -200,20 +200,15 @@ class ArmExperiment(PlantExperiment):
         truth's masses): for scoring only."""
         return self.arm.workspace_torques()
 
-    def push_energy(self, push: np.ndarray) -> float:
-        """The kinetic energy (J) of the (n,) joint velocities `push` at q*: 0.5 push^T M(q*) push."""
-        return 0.5 * float(push @ self._pose_mass @ push)
-
     def check_push(self, push: Sequence[float] | np.ndarray) -> np.ndarray:
-        """A push (n,) as `PlantExperiment.check_push` takes it, whose kinetic energy at q* is at most
-        `max_push_energy` (`PUSH_ENERGY_SHARE` of the potential energy a fall releases), or a ValueError."""
+        """A push (n,) as `PlantExperiment.check_push` takes it, each joint's rate at most `max_push` in size, or a
+        ValueError."""
         p = super().check_push(push)
-        energy = self.push_energy(p)
-        if energy > self.max_push_energy:
+        top = float(np.max(np.abs(p)))
+        if top > self.max_push:
             raise ValueError(
-                f"push {show(p)} gives the arm {energy:.3g} J at the pose, above the bound "
-                f"{self.max_push_energy:.3g} J ({PUSH_ENERGY_SHARE:g} of the potential energy a fall releases); "
-                "give a smaller push"
+                f"push {show(p)} has a joint rate of {top:.3g} rad/s, above the bound {self.max_push:.3g} rad/s "
+                f"(fall_window / {PUSH_SECONDS:g} s); give a smaller push"
             )
         return p
 

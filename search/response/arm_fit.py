@@ -3,7 +3,7 @@
 The rows (`search.response.arm_rows`) are X x = w in x = [pi, a, psi] with
 the structure pi_b = theta_b psi_b; theta_b is the optimum factor of body b.
 Every experiment's rows are compressed at once into square-root form: the R
-factor of a QR of each time block's rows, (p, p) with p = 21 n, so that
+factor of a QR of each time block's rows, (p, p) with p = 23 n, so that
 memory stays bounded and nothing is squared (the weakest directions the data
 sees sit near 1e-9 of the strongest; a Gram matrix would lose them to
 round-off). The fit (`solve`), on the stacked R of all blocks:
@@ -15,7 +15,7 @@ round-off). The fit (`solve`), on the stacked R of all blocks:
    the null space N_b it never sees. A body with nothing seen (G_b = 0 and
    no Coriolis terms: e.g. a body turned only by a vertical axis) is
    unidentified: NaN, std inf.
-2. The plant's columns (pi and the armature) span what any plant could do;
+2. The plant's columns (pi, the armature and the joints' friction) span what any plant could do;
    removing their span from the seen nominal columns leaves the part only
    the right nominal explains: its null vector is psi on S (up to scale).
    This needs factor vectors that separate the bodies (n + 1 affinely
@@ -75,7 +75,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from search.response.arm_rows import unknown_slices
+from search.response.arm_rows import n_unknowns, unknown_slices
 
 #: Singular values below this fraction of the largest count as directions the data never sees.
 RTOL = 1e-11
@@ -113,7 +113,7 @@ class Pool:
     """The compressed rows of all experiments so far: a running R and one R per jackknife group (bounded memory).
 
     Args:
-        p: unknowns (21 n).
+        p: unknowns (23 n).
         groups: jackknife groups; time blocks are dealt to them in turn, so
             every group spans every experiment.
         block: steps per block.
@@ -193,7 +193,7 @@ def _point(r: np.ndarray, n: int, tol: float) -> tuple[np.ndarray, np.ndarray, f
     s = unknown_slices(n)
     psi_cols, pi_cols = r[:, s["psi"]], r[:, s["pi"]]
     seen, unseen = _split(r, n, tol)
-    q = _orth(r[:, : s["armature"].stop], tol)
+    q = _orth(r[:, : s["joints"].stop], tol)
     nom = np.hstack([psi_cols[:, 10 * b : 10 * b + 10] @ seen[b] for b in range(n)])
     theta = np.full(n, np.nan)
     ident = np.zeros(n, dtype=bool)
@@ -205,7 +205,7 @@ def _point(r: np.ndarray, n: int, tol: float) -> tuple[np.ndarray, np.ndarray, f
     psi = _unpack(vt[-1], seen, n)
     has = [b for b in range(n) if seen[b].shape[1] > 0]
     theta_cols = [pi_cols[:, 10 * b : 10 * b + 10] @ psi[10 * b : 10 * b + 10] for b in has]
-    nuisance = np.hstack([pi_cols[:, 10 * b : 10 * b + 10] @ unseen[b] for b in range(n)] + [r[:, s["armature"]]])
+    nuisance = np.hstack([pi_cols[:, 10 * b : 10 * b + 10] @ unseen[b] for b in range(n)] + [r[:, s["joints"]]])
     design = np.column_stack([*theta_cols, nuisance])
     sol = np.linalg.lstsq(design, -psi_cols @ psi, rcond=None)[0]
     theta[has], ident[has] = sol[: len(has)], True
@@ -227,7 +227,7 @@ def _refine(
 ) -> tuple[np.ndarray, float]:
     """theta minimising the smallest singular value of the rows with pi_b = theta_b psi_b imposed (step 4).
 
-    With the unseen parts of pi (and the armature) projected out, the rows
+    With the unseen parts of pi (and the joints: armature, friction) projected out, the rows
     are M(theta) w = sum_b (theta_b A_b + B_b) w_b in the seen nominal w;
     J(theta) = sigma_min(M)^2 is zero at the truth without noise and its
     gradient is 2 sigma u^T A_b w_b (u, w the singular vectors). L-BFGS-B
@@ -241,7 +241,7 @@ def _refine(
     s = unknown_slices(n)
     pi_cols, psi_cols = r[:, s["pi"]], r[:, s["psi"]]
     seen, unseen = _split(r, n, tol)
-    nuisance = np.hstack([pi_cols[:, 10 * b : 10 * b + 10] @ unseen[b] for b in range(n)] + [r[:, s["armature"]]])
+    nuisance = np.hstack([pi_cols[:, 10 * b : 10 * b + 10] @ unseen[b] for b in range(n)] + [r[:, s["joints"]]])
     q = _orth(nuisance, tol)
     a = [pi_cols[:, 10 * b : 10 * b + 10] @ seen[b] for b in range(n)]
     a = [m - q @ (q.T @ m) for m in a]
@@ -324,7 +324,7 @@ def _iv(
     result the refinement stopped at a misfit of 1.4e-7 (errors 0.06-0.64),
     from the previous experiment's estimate at 2.1e-8 (errors below 7e-3).
     """
-    a = _instrumented(paired, 21 * n)
+    a = _instrumented(paired, n_unknowns(n))
     tol = RTOL * float(np.max(np.linalg.norm(a, axis=0)))
     fits = [_refine(a, n, tol, t, ident, box) for t in starts]
     best = int(np.argmin([m for _, m in fits]))

@@ -11,7 +11,8 @@ body, so every recorded step gives n rows
 
     Y(q_k, qd_k, qdd_k) pi + a * qdd_k - sum_b f_b Y_b(q_k, qd_k, 0) psi_b = 0
 
-in the unknown vector x = [pi (10 n), a (n), psi (10 n)] (`unknown_slices`):
+in the unknown vector x = [pi (10 n), a (n), d (n), c (n), psi (10 n)] (`unknown_slices`;
+with d and c the joints' viscous and Coulomb friction, d_i qd_i + c_i sign(qd_i) on the left):
 the plant's inertial parameters, its joint armature (unknown: a rotor's
 inertia is a plant property like any other) and the nominal. The optimum
 factor of body b is the scale theta_b with pi_b = theta_b psi_b (the
@@ -50,9 +51,27 @@ def require_pinocchio() -> Any:
     return pinocchio
 
 
+#: Unknowns per joint: the body's ten inertial parameters, the joint's armature, viscous and Coulomb friction, and
+#: the nominal's ten.
+UNKNOWNS_PER_JOINT = 23
+
+
+def n_unknowns(n: int) -> int:
+    """The length of x for an arm of n joints (`unknown_slices`)."""
+    return UNKNOWNS_PER_JOINT * n
+
+
 def unknown_slices(n: int) -> dict[str, slice]:
-    """Where the plant's parameters (`pi`), armature (`armature`) and the nominal (`psi`) sit in x."""
-    return {"pi": slice(0, 10 * n), "armature": slice(10 * n, 11 * n), "psi": slice(11 * n, 21 * n)}
+    """Where the unknowns sit in x: the plant's parameters (`pi`), its joints' armature (`armature`), viscous
+    (`viscous`, N m s / rad) and Coulomb (`coulomb`, N m) friction, together `joints`, and the nominal (`psi`)."""
+    return {
+        "pi": slice(0, 10 * n),
+        "armature": slice(10 * n, 11 * n),
+        "viscous": slice(11 * n, 12 * n),
+        "coulomb": slice(12 * n, 13 * n),
+        "joints": slice(10 * n, 13 * n),
+        "psi": slice(13 * n, 23 * n),
+    }
 
 
 def _rot(quat: np.ndarray) -> np.ndarray:
@@ -195,7 +214,13 @@ class RowBuilder:
     def rows(
         self, factors: np.ndarray, q: np.ndarray, v: np.ndarray, a: np.ndarray, q_read: np.ndarray, v_read: np.ndarray
     ) -> np.ndarray:
-        """The rows of T steps, (T, n, 21 n): row (k, i) times x is joint i's actuator noise at step k.
+        """The rows of T steps, (T, n, 23 n): row (k, i) times x is joint i's actuator noise at step k.
+
+        The joints' friction acts on the rate after the step, v + h a (MuJoCo's
+        Euler step integrates damping implicitly: exact there): the viscous
+        column is that rate, the Coulomb column its sign (exact while the
+        joint slides; a joint held by static friction has a force anywhere in
+        [-F, F], which the row misses by at most 2 F: docs/method.md section 13).
 
         Args:
             factors: (n,) the experiment's factors.
@@ -207,18 +232,22 @@ class RowBuilder:
         s = unknown_slices(n)
         zero = np.zeros(n)
         weights = np.repeat(np.asarray(factors, dtype=float), 10)
-        out = np.zeros((len(q), n, 21 * n))
+        out = np.zeros((len(q), n, n_unknowns(n)))
         for k in range(len(q)):
             out[k, :, s["pi"]] = self.regressor(q[k], v[k], a[k])
             out[k, :, s["psi"]] = -self.regressor(q_read[k], v_read[k], zero) * weights
         idx = np.arange(n)
+        after = np.asarray(v) + self.kin.timestep * np.asarray(a)
         out[:, idx, s["armature"].start + idx] = a
+        out[:, idx, s["viscous"].start + idx] = after
+        out[:, idx, s["coulomb"].start + idx] = np.sign(after)
         return out
 
     def record_rows(
         self, factors: np.ndarray, qpos: np.ndarray, qvel: np.ndarray, *, filtered: bool = False
     ) -> np.ndarray:
-        """The rows of one recording, (T, n, 21 n), T = len(qpos) - 1 (exact without noise).
+        """The rows of one recording, (T, n, 23 n), T = len(qpos) - 1 (exact without noise, and while every joint
+        slides).
 
         With `filtered`, the rows are low-pass filtered in time (a Hann FIR
         kernel whose first spectral zero sits at 3x the readings' band limit,

@@ -15,11 +15,16 @@ from osc_env.core.checks import check_int, check_real
 from search.base import Evaluation, Readings, SearchResult
 from search.response.arm_fit import ArmEstimate, Pool, solve
 from search.response.arm_horizon import next_steps, passed, sensor_noise
-from search.response.arm_rows import MISSING_PIN, ArmKinematics, RowBuilder, kinematics_of
+from search.response.arm_rows import MISSING_PIN, ArmKinematics, RowBuilder, kinematics_of, n_unknowns
 from search.strategies.response_design import ResponseDesign
 
 #: Under sensor noise, the shortest low-pass kernel of the rows, s (`search.response.arm_rows.RowBuilder`).
 NOISY_SPAN = 0.5
+#: A standing record whose rates over its second half are below this share of the push (beyond their noise) was
+#: held: static friction or damping took the push's motion. The next push is `PUSH_GROWTH` times larger, up to the
+#: plant's bound (`osc_env.arm.experiment.ArmExperiment.max_push`).
+HELD_SHARE = 0.1
+PUSH_GROWTH = 4.0
 
 
 class ArmResponseFit(ResponseDesign):
@@ -139,6 +144,9 @@ class ArmResponseFit(ResponseDesign):
         self._next: np.ndarray | None = None  # the design of the last `ask()`
         self._base: np.ndarray | None = None  # the last design before its spread
         self._noisy = False  # whether the last experiment's readings carry sensor noise (`_update`)
+        self._push_base: np.ndarray | None = None  # the plant's default push (`optimize`)
+        self._push_cap = np.inf  # the plant's bound on a joint's push rate
+        self._push_now: np.ndarray | None = None  # the next experiments' push (None: the plant's default)
 
     def optimize(self, objective: Any, *, callback: Any = None) -> SearchResult:
         """The base loop; the kinematics from the objective's experiment first (`kinematics_of`).
@@ -157,6 +165,9 @@ class ArmResponseFit(ResponseDesign):
         if self.kinematics is None:
             self.kinematics = kinematics_of(exp.model, exp.arm.body_ids, exp.arm.pose.qpos)
         self.full_steps = int(cfg.steps)
+        default = getattr(exp, "push", None)  # a wrapper of a plant may not say; then the push stays its own
+        self._push_base = None if default is None else np.asarray(default, dtype=float)
+        self._push_cap = float(getattr(exp, "max_push", np.inf))
         return super().optimize(objective, callback=callback)
 
     def horizon(self) -> int | None:
@@ -192,6 +203,11 @@ class ArmResponseFit(ResponseDesign):
             if stop is not None and np.max(np.abs(r.factors - self._next) / width) <= 2 * self.first_step:
                 steps = min(steps, max(stop, 1))
         return steps
+
+    def push(self) -> np.ndarray | None:
+        """The next experiments' push: the plant's default until a standing record shows it held (`held`), then
+        `PUSH_GROWTH` times the last, within the plant's bound."""
+        return self._push_now
 
     # -- the loop ---------------------------------------------------------------
 
@@ -237,7 +253,7 @@ class ArmResponseFit(ResponseDesign):
         told = self._recorded(factors, fell, records)  # checked: records, kinematics, qpos and qvel
         if self._builder is None:
             self._builder = RowBuilder(self.kinematics)
-            self._pool = Pool(21 * self._builder.n, block=25)
+            self._pool = Pool(n_unknowns(self._builder.n), block=25)
         assert self._pool is not None
         for x, r, f in told:
             # sensor noise (the readings break the Euler identity): a floor on the rows' kernel, the spread in the
@@ -248,6 +264,11 @@ class ArmResponseFit(ResponseDesign):
                 rows = self._builder.record_rows(x, r.qpos, r.qvel, filtered=True)
                 self._pool.add(rows, lag=self._builder.lag(r.qpos))
             self._readings.append(r)
+            if not f and held(r.qvel) and self._push_base is not None:
+                last = self._push_base if self._push_now is None else self._push_now
+                grown = last * PUSH_GROWTH
+                top = float(np.max(np.abs(grown)))
+                self._push_now = grown * min(1.0, self._push_cap / top) if top > 0 else None
             if f:
                 self.margin *= 2.0
             self.estimates.append(self._fit_arm())
@@ -305,3 +326,19 @@ class ArmResponseFit(ResponseDesign):
     def _estimate(self, k: int) -> ArmEstimate | None:
         """The last estimate after the first `k` experiments."""
         return next((e for e in reversed(self.estimates[: max(k, 0)]) if e is not None), None)
+
+
+def held(qvel: np.ndarray) -> bool:
+    """Whether a record's motion died: the rates' RMS over its second half at most `HELD_SHARE` of the push (the
+    largest first rate) plus three times their noise (estimated from the rates' first differences, as white noise
+    on a smooth signal gives them).
+
+    Args:
+        qvel: (T + 1, n) the record's rate readings.
+    """
+    v = np.asarray(qvel, dtype=float)
+    if len(v) < 8:
+        return False
+    noise = float(np.sqrt(np.mean(np.diff(v, axis=0) ** 2) / 2.0))
+    late = float(np.sqrt(np.mean(v[len(v) // 2 :] ** 2)))
+    return late <= HELD_SHARE * float(np.max(np.abs(v[0]))) + 3.0 * noise
