@@ -279,37 +279,37 @@ def _commands(benches: Sequence[Bench]) -> tuple[str, ...]:
 FIGURES: list[Figure] = [
     Figure(
         "response-fit-noiseless",
-        "README.md",
+        "docs/results.md",
         "cheap",
         _commands([RESPONSE_NOISELESS]),
         bench_tables(RESPONSE_NOISELESS),
     ),
-    Figure("bench-default", "README.md", "slow", _commands([DEFAULT]), bench_tables(DEFAULT)),
-    Figure("bench-arms", "README.md", "slow", _commands([ARMS]), bench_tables(ARMS)),
-    Figure("bench-arms-ur5e-bodies", "README.md", "slow", _commands([ARMS]), per_factor(ARMS, "OscId-ur5e", "UR5e")),
+    Figure("bench-default", "docs/results.md", "slow", _commands([DEFAULT]), bench_tables(DEFAULT)),
+    Figure("bench-arms", "docs/arms.md", "slow", _commands([ARMS]), bench_tables(ARMS)),
+    Figure("bench-arms-ur5e-bodies", "docs/arms.md", "slow", _commands([ARMS]), per_factor(ARMS, "OscId-ur5e", "UR5e")),
     Figure(
-        "bench-arms-iiwa-bodies", "README.md", "slow", _commands([ARMS]), per_factor(ARMS, "OscId-iiwa14", "iiwa 14")
+        "bench-arms-iiwa-bodies", "docs/arms.md", "slow", _commands([ARMS]), per_factor(ARMS, "OscId-iiwa14", "iiwa 14")
     ),
     Figure("bench-arms-md", "docs/bench_arms.md", "slow", _commands([ARMS]), bench_markdown(ARMS)),
-    Figure("bench-long", "README.md", "slow", _commands([LONG]), bench_tables(LONG)),
+    Figure("bench-long", "docs/speed.md", "slow", _commands([LONG]), bench_tables(LONG)),
     Figure("bench-long-md", "docs/bench_long.md", "slow", _commands([LONG]), bench_markdown(LONG)),
     Figure(
         "friction-boundary",
-        "README.md",
+        "docs/realism.md",
         "slow",
         ("python benchmarks/friction_boundary.py",),
         script_table(["benchmarks/friction_boundary.py"]),
     ),
     Figure(
         "realism-oscillation",
-        "README.md",
+        "docs/realism.md",
         "slow",
         _commands([b for _, b in _realism(OSCILLATION)]),
         condition_table(_realism(OSCILLATION), _columns(OSCILLATION)),
     ),
     Figure(
         "realism-response",
-        "README.md",
+        "docs/realism.md",
         "slow",
         _commands([b for _, b in _realism(RESPONSE)]),
         condition_table(_realism(RESPONSE), _columns(RESPONSE), falls=True),
@@ -329,7 +329,7 @@ FIGURES: list[Figure] = [
     ),
     Figure(
         "baselines",
-        "README.md",
+        "docs/baselines.md",
         "long",
         _commands([BASELINES, BASELINES_NOISY]),
         lambda r: (
