@@ -106,8 +106,14 @@ def test_the_readme_links_to_every_docs_page() -> None:
             "serial-arms-ur5e-and-kuka-lbr-iiwa-14-the-papers-future-work",
         ),
         ("10. Beyond the paper: any serial arm", "10-beyond-the-paper-any-serial-arm"),
-        ("Long budget: 10^4 experiments per run (compiled engine)", "long-budget-104-experiments-per-run-compiled-engine"),
-        ("noiseless: OscId-1dof, budget 100 experiments per run", "noiseless-oscid-1dof-budget-100-experiments-per-run"),
+        (
+            "Long budget: 10^4 experiments per run (compiled engine)",
+            "long-budget-104-experiments-per-run-compiled-engine",
+        ),
+        (
+            "noiseless: OscId-1dof, budget 100 experiments per run",
+            "noiseless-oscid-1dof-budget-100-experiments-per-run",
+        ),
         ("--noise 1e-4: OscId-2dof", "--noise-1e-4-oscid-2dof"),
         ("The **bold** and [linked](x.md) words", "the-bold-and-linked-words"),
         ("snake_case stays", "snake_case-stays"),

@@ -1,13 +1,16 @@
-"""Every command and Python block in the README runs as written.
+"""Every command and Python block in the README and the docs pages its measurements moved to runs as written.
 
-The README's fenced ```bash and ```python blocks and its inline commands
+The documents' fenced ```bash and ```python blocks and their inline commands
 (code spans starting with `oscid`, `python`, `bash` or `pip`) are extracted;
-`test_every_readme_command_has_a_test` fails when one is added without a line
-in FAST or SLOW below. FAST commands and the Python blocks run in the default
-suite, in a scratch folder; SLOW ones (full benchmarks, installs, the scripts
-that set up `.venv` from nothing) run as written under `-m slow`, each in a
-fresh copy of the repository. `oscid bench` also runs in the default suite
-with a tiny budget, through its documented flags.
+`test_every_readme_command_has_a_test` fails when the README's commands and
+README_FAST | README_SLOW below differ, `test_every_docs_command_has_a_test`
+the same for the pages (`PAGES`) and DOCS_SLOW. FAST commands and the Python
+blocks run in the default suite, in a scratch folder (holding a copy of
+`examples/` when the command names it); SLOW ones (full benchmarks, installs,
+the scripts that set up `.venv` from nothing) run as written under
+`-m slow`, each in a fresh copy of the repository. `oscid bench` also runs in
+the default suite with a tiny budget, through its documented flags. The
+README is at most `MAX_README_LINES` lines.
 """
 
 from __future__ import annotations
@@ -24,16 +27,29 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
+#: The pages the README's measurements and long explanations live in (their commands run too).
+PAGES = tuple(ROOT / "docs" / f"{name}.md" for name in ("results", "arms", "baselines", "realism", "speed", "envs"))
+DOCUMENTS = (README, *PAGES)
 PROGRAMS = ("oscid", "python", "bash", "pip")
+MAX_README_LINES = 300
+IDENTIFY = "oscid identify examples/arm.xml --budget 12 --out result.json"
 
-#: Commands run as written in the default suite.
-FAST = {"oscid sweep --env OscId-1dof 1.2 1.1 1.01 0.99", "oscid --version"}
-#: Commands run as written under -m slow (minutes to an hour each).
-SLOW = {
+#: The README's commands run as written in the default suite.
+README_FAST = {"oscid sweep --env OscId-1dof 1.2 1.1 1.01 0.99", "oscid --version", IDENTIFY}
+#: The README's commands run as written under -m slow (seconds to an hour each).
+README_SLOW = {
     "bash scripts/bench.sh",
     "bash scripts/test.sh",
     "bash scripts/test.sh -m slow",
     "oscid bench",
+    "python scripts/figures.py --list",  # seconds, but from the repository's root (tests/test_figures.py runs it)
+    "oscid identify examples/arm.xml --budget 12 --env-option randomize=0.2 --seed 3",
+    "pip install -e .",
+    'pip install -c constraints.txt -e ".[rl,ls]"',
+    'pip install -c constraints.txt -e ".[all]"',
+}
+#: The pages' commands not in the README, run as written under -m slow (minutes to an hour each).
+DOCS_SLOW = {
     "oscid bench --strategies grid bisection cmaes random least-squares mujoco-sysid rl-ppo rl-sac",
     "oscid bench --strategies bisection grid least-squares --envs OscId-1dof OscId-3dof",
     "python benchmarks/throughput.py --quick",
@@ -41,7 +57,6 @@ SLOW = {
     "oscid bench --engine compiled",
     "python -m search.bench --strategies grid cmaes random --envs OscId-3dof --budget 10000 --engine compiled",
     "python benchmarks/friction_boundary.py",
-    "python scripts/figures.py --list",  # seconds, but from the repository's root (tests/test_figures.py runs it)
     "python benchmarks/random_actions.py",
     "python benchmarks/arm_fall_rule.py",
     "python benchmarks/any_arm.py",
@@ -68,10 +83,9 @@ SLOW = {
     " --eval-seed-base 1000000 --engine compiled --json out.json",
     "python -m baselines.learn_to_search curves --out docs/searcher_training.png --json"
     " docs/searchers/eval_1dof_1000000.json docs/searchers/eval_3dof_compiled_1000000.json",
-    "pip install -e .",
-    'pip install -c constraints.txt -e ".[rl,ls]"',
-    'pip install -c constraints.txt -e ".[all]"',
 }
+FAST = README_FAST
+SLOW = README_SLOW | DOCS_SLOW
 PIP = sorted(c for c in SLOW if c.startswith("pip "))
 
 
@@ -79,13 +93,18 @@ def _fences(text: str, lang: str) -> list[str]:
     return re.findall(rf"^```{lang}\n(.*?)^```", text, flags=re.S | re.M)
 
 
-def python_blocks() -> list[str]:
-    return _fences(README.read_text(), "python")
+def python_blocks() -> list[tuple[str, str]]:
+    """(where, code) of every Python block of the documents, `where` as `docs/arms.md:1` (the block's index)."""
+    return [
+        (f"{doc.relative_to(ROOT)}:{i}", code)
+        for doc in DOCUMENTS
+        for i, code in enumerate(_fences(doc.read_text(encoding="utf-8"), "python"))
+    ]
 
 
-def commands() -> list[str]:
-    """The README's commands, in order, without duplicates or trailing comments."""
-    text = README.read_text()
+def commands(document: Path = README) -> list[str]:
+    """A document's commands, in order, without duplicates or trailing comments."""
+    text = document.read_text(encoding="utf-8")
     found = []
     for block in _fences(text, "bash"):
         for line in block.splitlines():
@@ -134,39 +153,82 @@ def figure_commands() -> set[str]:
     return named | {f"python scripts/figures.py --only {f.name}" for f in module.FIGURES}
 
 
-def test_every_readme_command_has_a_test() -> None:
-    found = commands()
+def _untested_and_gone(found: list[str], listed: set[str]) -> dict[str, list[str]]:
     figures = figure_commands() & set(found)
-    found = [c for c in found if c not in figures or c in FAST | SLOW]
-    untested, gone = sorted(set(found) - FAST - SLOW), sorted((FAST | SLOW) - set(found))
-    assert not untested and not gone, {"untested": untested, "gone": gone}
-    assert len(python_blocks()) == 3
+    found = [c for c in found if c not in figures or c in listed]
+    return {"untested": sorted(set(found) - listed), "gone": sorted(listed - set(found))}
 
 
-# Block 1 renders and writes a 60-frame GIF (about 10 s): under -m slow, to keep the default suite under 3 minutes.
-@pytest.mark.parametrize("index", [0, pytest.param(1, marks=pytest.mark.slow), 2])
-def test_python_block_runs_as_written(index: int, tmp_path: Path) -> None:
-    code = python_blocks()[index]
+def test_every_readme_command_has_a_test() -> None:
+    assert _untested_and_gone(commands(README), README_FAST | README_SLOW) == {"untested": [], "gone": []}
+
+
+def test_every_docs_command_has_a_test() -> None:
+    """The pages' commands are the README's or DOCS_SLOW's; each of DOCS_SLOW is on a page."""
+    found = [c for page in PAGES for c in commands(page) if c not in README_FAST | README_SLOW]
+    assert _untested_and_gone(found, DOCS_SLOW) == {"untested": [], "gone": []}
+
+
+def test_the_readme_is_at_most_300_lines() -> None:
+    assert len(README.read_text(encoding="utf-8").splitlines()) <= MAX_README_LINES
+
+
+def test_the_python_blocks_are_the_known_ones() -> None:
+    assert [where for where, _ in python_blocks()] == [
+        "README.md:0",
+        "docs/arms.md:0",
+        "docs/envs.md:0",
+        "docs/envs.md:1",
+    ]
+
+
+# The frames block renders and writes a 60-frame GIF (about 10 s): under -m slow, to keep the default suite short.
+@pytest.mark.parametrize(
+    ("where", "code"),
+    [
+        pytest.param(where, code, id=where, marks=[pytest.mark.slow] if "save_animation" in code else [])
+        for where, code in python_blocks()
+    ],
+)
+def test_python_block_runs_as_written(where: str, code: str, tmp_path: Path) -> None:
     proc = subprocess.run(
         [sys.executable, "-c", code], cwd=tmp_path, env=shell_env(), capture_output=True, text=True, timeout=300
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
-    if index == 0:
+    if "save_animation" in code:
+        assert (tmp_path / "run.gif").stat().st_size > 1000 and (tmp_path / "run.png").stat().st_size > 10_000
+    elif "hangs at q = 0" in code:  # the arm that hangs at q = 0 stands up from the stretched-up start
+        assert proc.stdout.startswith("least squares from stretched up") and "[3.141593, 0.0]" in proc.stdout
+    else:  # a standing experiment, then one that falls: the reward is the graded fall penalty
         standing, fallen = proc.stdout.strip().splitlines()
         reward, fall_step = fallen.split()
         assert float(reward) == pytest.approx(-100 * (2 - int(fall_step) / 5000)), fallen
-    elif index == 2:  # the arm that hangs at q = 0 stands up from the stretched-up start
-        assert proc.stdout.startswith("least squares from stretched up") and "[3.141593, 0.0]" in proc.stdout
-    else:
-        assert (tmp_path / "run.gif").stat().st_size > 1000 and (tmp_path / "run.png").stat().st_size > 10_000
+
+
+def _mask_exponents(text: str) -> str:
+    """Numbers in e-notation (the stds and errors at round-off) as `*`; everything else as printed."""
+    return re.sub(r"-?\d\.\d+e[+-]\d+", "*", text)
+
+
+def readme_output_of(command: str) -> str:
+    """The ```text block the README shows as `command`'s output: the one after the bash block naming it."""
+    text = README.read_text(encoding="utf-8")
+    after = text[text.index(command) :]
+    blocks = re.findall(r"^```text\n(.*?)^```", after, flags=re.S | re.M)
+    return blocks[0]
 
 
 @pytest.mark.parametrize("command", sorted(FAST))
 def test_fast_command_runs_as_written(command: str, tmp_path: Path) -> None:
+    if "examples/" in command:
+        shutil.copytree(ROOT / "examples", tmp_path / "examples")
     proc = run(command, tmp_path, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     if "sweep" in command:
         assert len(proc.stdout.strip().splitlines()) >= 5  # a header and one row per factor vector
+    elif command == IDENTIFY:  # the output the README shows, round-off aside; the result and its figure written
+        assert _mask_exponents(proc.stdout) == _mask_exponents(readme_output_of(IDENTIFY)), proc.stdout
+        assert (tmp_path / "result.json").stat().st_size > 100 and (tmp_path / "result.png").stat().st_size > 1000
     else:
         assert proc.stdout.startswith("oscid 0.")
 
