@@ -100,7 +100,7 @@ def read_spec(model: str | Path, assets: str | Path | None = None) -> tuple[mujo
 
 
 def load_mjcf(
-    model: str | Path | mujoco.MjModel, *, lock: Iterable[str] = (), assets: str | Path | None = None
+    model: str | Path | mujoco.MjModel, *, lock: Iterable[str] | None = (), assets: str | Path | None = None
 ) -> mujoco.MjModel:
     """The serial hinge chain of an MJCF path or text (module docstring), or a model as is.
 
@@ -108,10 +108,13 @@ def load_mjcf(
         model: an MJCF file path, MJCF text, or a compiled `MjModel` (returned
             unchanged: it cannot be fused or locked, `check_serial_hinge_chain`
             judges it).
-        lock: names of joints to hold at their reference (side branches).
+        lock: names of joints to hold at their reference (side branches); None locks none.
         assets: for MJCF text, the folder its relative asset paths start from.
     """
-    locks = [lock] if isinstance(lock, str) else list(lock)
+    try:
+        locks = [] if lock is None else [lock] if isinstance(lock, str) else list(lock)
+    except TypeError:
+        raise ValueError(f"lock must be a joint name or a list of joint names (or None: none), got {lock!r}") from None
     if isinstance(model, mujoco.MjModel):
         if locks or assets is not None:
             raise ValueError("lock and assets need the MJCF path or text, not a compiled MjModel")

@@ -108,6 +108,7 @@ class OscIdVectorEnv(VectorEnv):
         for s in seeds:
             if s is not None and not is_integer(s, 0):
                 raise ValueError(f"seeds must be non-negative integers or None, got {s!r}")
+        seeds = [None if s is None else int(s) for s in seeds]  # numpy integers as Python ints (Gymnasium's rule)
         super().reset(seed=seeds[0])
         obs, info = self.env.reset(seed=seeds[0], options=options)
         # One generator per sub-env, seeded as a single env's `np_random` would be.

@@ -16,7 +16,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from search.bench.record import RunSpec
+from search.bench.inputs import inputs_digest
+from search.bench.record import RunSpec, factor_name_clash
 from search.bench.store import BenchError, check_out
 from search.registry import STRATEGIES, install_hint, load, missing_extra, names
 
@@ -153,6 +154,7 @@ def make_plan(args: argparse.Namespace) -> Plan:
     known_ids = ", ".join(sorted([*osc_env.ENV_IDS, *osc_env.ARM_ENV_IDS]))
     arm_factors: list[str] = []
     spaces: dict[str, Any] = {}
+    inputs: dict[str, str] = {}
     for e in envs:
         if e not in gym.registry:
             raise BenchError(f"unknown env {e!r}; registered OscId envs: {known_ids}")
@@ -162,8 +164,22 @@ def make_plan(args: argparse.Namespace) -> Plan:
         except (ValueError, TypeError) as exc:
             raise BenchError(f"env {e!r} rejects --env-option {options}: {exc}") from exc
         u = env.unwrapped
+        inputs[e] = ""
         if isinstance(u, OscIdArmEnv):
+            for name in u.factor_names:
+                clash = factor_name_clash(name)
+                if clash:
+                    env.close()
+                    raise BenchError(
+                        f"env {e!r}: the arm's body {name!r} cannot name a results column ({clash}); "
+                        f"rename the body in the model (e.g. {'body_' + name!r})"
+                    )
             arm_factors.extend(u.factor_names)
+            try:
+                inputs[e] = inputs_digest(options)
+            except (ValueError, OSError) as exc:
+                env.close()
+                raise BenchError(f"env {e!r}: cannot read the files of --env-option {options}: {exc}") from exc
         elif isinstance(u, OscIdEnv):
             max_links = max(max_links, int(u.n_links))
         else:
@@ -178,7 +194,7 @@ def make_plan(args: argparse.Namespace) -> Plan:
         if why:
             print(f"oscid bench: {s} does not apply to {e}, skipped: {why}", file=sys.stderr)
     specs = [
-        RunSpec(s, e, seed, args.budget, options)
+        RunSpec(s, e, seed, args.budget, options, inputs[e])
         for e in envs
         for s in strategies
         if not applies[s, e]

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -34,15 +35,59 @@ RUN_COLUMNS = (
 
 Key = tuple[str, str, str, str, str]
 
+#: The key, in the `env_options` cell, of the digest of the files an env reads (`search.bench.inputs`): not an
+#: env option (no env takes it), written only for an env that reads files, so the other cells stay as they were.
+INPUTS_KEY = "inputs_sha256"
+#: The columns every results file has besides the factor columns (a factor may not be named like one).
+FIXED_COLUMNS = (*KEY_COLUMNS, *RUN_COLUMNS, "wall_s")
+#: The names of the planar chains' factor columns (`f_g1`, `f_c2`, ...).
+CHAIN_FACTOR = re.compile(r"f_[gc][0-9]+")
+
 
 def target_column(target: float) -> str:
     """The CSV column of experiments until `target` was met, e.g. `experiments_to_1e-2`."""
     return f"experiments_to_{target:.0e}".replace("e-0", "e-")
 
 
-def options_json(options: Mapping[str, Any]) -> str:
-    """Env options as the canonical JSON of the `env_options` column."""
-    return json.dumps(dict(options), sort_keys=True, separators=(",", ":"))
+def options_json(options: Mapping[str, Any], inputs: str = "") -> str:
+    """Env options as the canonical JSON of the `env_options` column, with the digest of the files the env
+    reads (`inputs`, under `INPUTS_KEY`) when there is one."""
+    cell = dict(options)
+    if inputs:
+        cell[INPUTS_KEY] = inputs
+    return json.dumps(cell, sort_keys=True, separators=(",", ":"))
+
+
+def parse_options(text: str) -> tuple[dict[str, Any], str]:
+    """The env options and the inputs digest of an `env_options` cell (the inverse of `options_json`).
+
+    Raises:
+        ValueError: the cell is not a JSON object, or its digest is not a string.
+    """
+    options = json.loads(text)
+    if not isinstance(options, dict):
+        raise ValueError(f"env_options must be a JSON object of env options, got a {type(options).__name__}")
+    inputs = options.pop(INPUTS_KEY, "")
+    if not isinstance(inputs, str):
+        raise ValueError(f"env_options' {INPUTS_KEY} must be a string, got {inputs!r}")
+    return options, inputs
+
+
+def factor_name_clash(name: str) -> str:
+    """Why an arm's factor (body) name cannot be a results column, "" when it can.
+
+    Its columns are `name` and `err_name`: a name equal to a fixed column (`seed`, `error`, ...), a chain
+    factor's (`f_g1`) or one that starts with `err_` would share or mimic another column.
+    """
+    if name in FIXED_COLUMNS:
+        return f"it is the results column {name!r}"
+    if CHAIN_FACTOR.fullmatch(name):
+        return f"it is the planar chains' factor column {name!r}"
+    if name.startswith("err_"):
+        return "names that start with 'err_' are the error columns"
+    if name == "":
+        return "it is empty"
+    return ""
 
 
 @dataclass(frozen=True)
@@ -54,10 +99,13 @@ class RunSpec:
     seed: int
     budget: int
     env_options: dict[str, Any] = field(default_factory=dict)
+    #: The digest of the files the env reads (its model, the files that includes, its assets), "" for none:
+    #: part of the key, so that a resumed run is the same model, not the same path (`search.bench.inputs`).
+    inputs: str = ""
 
     @property
     def options_json(self) -> str:
-        return options_json(self.env_options)
+        return options_json(self.env_options, self.inputs)
 
     @property
     def key(self) -> Key:
@@ -172,8 +220,8 @@ class RunRow:
     @classmethod
     def from_row(cls, row: Mapping[str, str]) -> RunRow:
         """Read a row written by `to_row` back (unknown columns are ignored)."""
-        options = json.loads(row["env_options"])
-        spec = RunSpec(row["strategy"], row["env"], int(row["seed"]), int(row["budget"]), options)
+        options, inputs = parse_options(row["env_options"])
+        spec = RunSpec(row["strategy"], row["env"], int(row["seed"]), int(row["budget"]), options, inputs)
         names = [c[len("err_") :] for c in row if c.startswith("err_") and row[c] is not None]
         present = [n for n in names if row.get(n, "") != "" or row.get(f"err_{n}", "") != ""]
         return cls(

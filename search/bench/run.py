@@ -12,6 +12,7 @@ import numpy as np
 from osc_env.core.scoring import max_coriolis_error, max_gravity_error
 from search.base import Searcher, SearchResult, run_search
 from search.bench.box import draw_box
+from search.bench.inputs import inputs_digest
 from search.bench.record import TARGETS, RunRow, RunSpec
 
 
@@ -64,6 +65,8 @@ def run_one(spec: RunSpec, nthread: int | None = 1) -> tuple[RunRow, dict[str, A
     t0 = time.perf_counter()
     common = {"spec": spec, "box_low": [float(v) for v in low], "box_high": [float(v) for v in high]}
     try:
+        if spec.inputs and inputs_digest(spec.env_options) != spec.inputs:
+            raise ValueError("the model's files changed after the benchmark was planned; rerun to measure them")
         result = run_search(searcher, objective)
         if math.isinf(result.best_value) or (math.isnan(result.best_value) and not _estimate(result)):
             raise ValueError(f"the answer's objective value is {result.best_value}, not a measurement")

@@ -16,7 +16,11 @@ The results file is sacred (`check_out`, `OutLock`, `atomic_write`):
   parses (a torn last line, from a killed run, is dropped); a malformed value
   is one error line naming the line and column, and the file is left as it is;
 - one benchmark at a time per `--out`: the first holds an `fcntl` lock on
-  `<out>.lock` for its whole run, a second one is refused (exit code 2);
+  `<out>.lock` for its whole run (and removes it when done), a second one is
+  refused (exit code 2);
+- a header that lacks a column its rows need (a factor's `err_` twin, a
+  chain factor, a fixed column) or names one twice is refused, never
+  rewritten with empty cells; a replaced file keeps its permissions;
 - every file is replaced atomically (a temporary file in the same folder,
   fsynced, then `os.replace`), and a row appended as a run finishes is
   truncated away again if the write fails, so a full disk, a name too long or
@@ -36,7 +40,7 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import IO, Any
 
-from search.bench.record import KEY_COLUMNS, Key, RunRow
+from search.bench.record import CHAIN_FACTOR, FIXED_COLUMNS, KEY_COLUMNS, Key, RunRow, chain_factor_names
 
 
 class BenchError(Exception):
@@ -142,6 +146,8 @@ def load_records(out: Path) -> tuple[list[str] | None, dict[Key, RunRow]]:
         raise BenchError(f"--out {str(out)!r} exists and is not a benchmark results file ({exc})") from exc
     if header and (header[: len(KEY_COLUMNS)] != list(KEY_COLUMNS) or header[-1] != "wall_s"):
         raise BenchError(f"--out {str(out)!r} exists and is not a benchmark results file (header {header[:5]}...)")
+    if header:
+        _check_header(out, header)
     records: dict[Key, RunRow] = {}
     try:
         for row in reader:
@@ -165,6 +171,29 @@ def load_records(out: Path) -> tuple[list[str] | None, dict[Key, RunRow]]:
     return header or None, records
 
 
+def _check_header(out: Path, header: list[str]) -> None:
+    """Refuse a header that lacks a column its rows need: a rewrite would write those cells empty.
+
+    Every fixed column (`record.FIXED_COLUMNS`) once; each factor column with its `err_` twin; the planar
+    chains' factor columns complete up to the largest chain (`f_g1` .. `f_gN`, `f_c2` .. `f_cN`).
+    """
+    where = f"--out {str(out)!r}"
+    keep = "; restore it or give another --out (the file was left as it is)"
+    twice = next((c for i, c in enumerate(header) if c in header[:i]), None)
+    if twice is not None:
+        raise BenchError(f"{where} has the column {twice!r} twice; a results file names each column once{keep}")
+    missing = [c for c in FIXED_COLUMNS if c not in header]
+    factors = [c for c in header if c not in FIXED_COLUMNS]
+    missing += [f"err_{c}" for c in factors if not c.startswith("err_") and f"err_{c}" not in header]
+    missing += [c[len("err_") :] for c in factors if c.startswith("err_") and c[len("err_") :] not in header]
+    chain = [c for c in factors if CHAIN_FACTOR.fullmatch(c)]
+    if chain and not missing:
+        links = max(int(c[3:]) for c in chain)
+        missing = [c for c in chain_factor_names(links) if c not in header]
+    if missing:
+        raise BenchError(f"{where} lacks the column {missing[0]!r}, which its rows need{keep}")
+
+
 def _bad_column(row: dict[str, str]) -> str | None:
     """The first column whose value alone fails to parse, to name it in the error."""
     probes: dict[str, Callable[[str], Any]] = {
@@ -178,7 +207,7 @@ def _bad_column(row: dict[str, str]) -> str | None:
         "wall_s": float,
         "box_low": lambda t: [float(v) for v in json.loads(t)],
         "box_high": lambda t: [float(v) for v in json.loads(t)],
-        "env_options": json.loads,
+        "env_options": _options_cell,
     }
     for column, parse in probes.items():
         if column in row:
@@ -187,6 +216,12 @@ def _bad_column(row: dict[str, str]) -> str | None:
             except (ValueError, TypeError, RecursionError):
                 return column
     return None
+
+
+def _options_cell(text: str) -> None:
+    from search.bench.record import parse_options
+
+    parse_options(text)
 
 
 def load_traces(path: Path) -> dict[Key, list[float]]:
@@ -264,7 +299,8 @@ def write_canonical(
 @contextlib.contextmanager
 def atomic_path(path: Path) -> Iterator[Path]:
     """A temporary path beside `path` (same suffix, so writers that infer the format from it work)
-    that replaces `path` when the block succeeds and is removed when it fails."""
+    that replaces `path` when the block succeeds (with `path`'s permissions, when it exists) and is removed
+    when it fails."""
     tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
     try:
         yield tmp
@@ -273,6 +309,8 @@ def atomic_path(path: Path) -> Iterator[Path]:
             os.fsync(fd)
         finally:
             os.close(fd)
+        with contextlib.suppress(FileNotFoundError):  # a file replaced keeps its permissions (a 600 stays 600)
+            os.chmod(tmp, stat.S_IMODE(os.lstat(path).st_mode))
         os.replace(tmp, path)
     finally:
         with contextlib.suppress(FileNotFoundError):
@@ -316,7 +354,11 @@ def _append(path: Path, text: str) -> None:
 
 
 class OutLock:
-    """An exclusive `fcntl` lock on `<out>.lock` for one benchmark's whole run.
+    """An exclusive `fcntl` lock on `<out>.lock` for one benchmark's whole run; the lock file is removed at the end.
+
+    The holder removes the file while it still holds the lock, so a second benchmark that opened the file
+    before the removal finds, once it holds its lock, that the path no longer names the file it locked, and
+    opens it again (the lock is on the file, not on its name).
 
     Raises:
         BenchError: another benchmark holds the lock (on entry).
@@ -332,22 +374,39 @@ class OutLock:
             import fcntl
         except ImportError:  # no fcntl (Windows): no lock
             return self
-        try:
-            self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o644)
-        except OSError as exc:
-            raise os_error(exc, str(self.path)) from exc
-        try:
-            fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError as exc:
-            os.close(self.fd)
-            self.fd = None
-            raise BenchError(
-                f"--out {str(self.out)!r} is in use by another oscid bench (it holds {self.path.name}); "
-                "wait for it to finish or give another --out"
-            ) from exc
+        while self.fd is None:
+            try:
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o644)
+            except OSError as exc:
+                raise os_error(exc, str(self.path)) from exc
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError as exc:
+                os.close(fd)
+                raise BenchError(
+                    f"--out {str(self.out)!r} is in use by another oscid bench (it holds {self.path.name}); "
+                    "wait for it to finish or give another --out"
+                ) from exc
+            if _same_file(fd, self.path):
+                self.fd = fd
+            else:  # its holder finished and removed it between our open and our lock: open the new one
+                os.close(fd)
         return self
 
     def __exit__(self, *exc: object) -> None:
         if self.fd is not None:
-            os.close(self.fd)  # closing releases the lock; the lock file stays (removing it would race)
+            with contextlib.suppress(OSError):
+                if _same_file(self.fd, self.path):
+                    os.unlink(self.path)  # while locked: no one else holds a lock on it now
+            os.close(self.fd)  # closing releases the lock
             self.fd = None
+
+
+def _same_file(fd: int, path: Path) -> bool:
+    """Whether `path` still names the open file `fd`."""
+    try:
+        st = os.lstat(path)
+    except OSError:
+        return False
+    here = os.fstat(fd)
+    return (st.st_dev, st.st_ino) == (here.st_dev, here.st_ino)

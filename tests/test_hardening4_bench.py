@@ -1,0 +1,270 @@
+"""Issue 28 (hardening, fourth round): results files, resume, searcher files, figures, the vector env's seeds.
+
+Each test names its item. The benchmarks here are tiny (300-step experiments, budgets of 2): they test the
+bookkeeping, not the physics.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+import stat
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from search.bench import main, sidecar_paths
+
+#: A two-link arm (the README's) with body names given by the test.
+ARM = """<mujoco><worldbody><body name="base" pos="0 0 1">
+  <body name="{a}"><joint name="shoulder" axis="0 1 0"/>
+    <inertial pos="0 0 -0.2" mass="{mass}" diaginertia="0.03 0.03 0.002"/>
+    <body name="{b}" pos="0 0 -0.4"><joint name="elbow" axis="0 1 0"/>
+      <inertial pos="0 0 -0.15" mass="1" diaginertia="0.01 0.01 0.001"/></body></body>
+</body></worldbody></mujoco>"""
+
+
+def arm_xml(a: str = "upper", b: str = "lower", mass: float = 2.0) -> str:
+    return ARM.format(a=a, b=b, mass=mass)
+
+
+def arm_bench(model: str, out: Path, *extra: str) -> int:
+    """One random run of budget 2 on OscId-arm with `model` (a path, as the command line gives it)."""
+    flags = ["--envs", "OscId-arm", "--env-option", f"model={model}", "--env-option", "steps=300"]
+    flags += ["--strategies", "random", "--seeds", "1", "--budget", "2", "--out", str(out), "--no-plots", "--quiet"]
+    return main([*flags, *extra])
+
+
+CHAIN = ["--strategies", "random", "--envs", "OscId-3dof", "--seeds", "1", "--budget", "2"]
+CHAIN += ["--env-option", "steps=300", "--no-plots", "--quiet"]
+
+
+def one_error_line(capsys: pytest.CaptureFixture[str]) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    return err[0]
+
+
+def read(path: Path) -> tuple[list[str], list[dict[str, str]]]:
+    with path.open(newline="") as fh:
+        reader = csv.DictReader(fh)
+        return list(reader.fieldnames or []), list(reader)
+
+
+@pytest.fixture(scope="module")
+def chain_csv(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A finished 3-DOF results file (has the Coriolis columns f_c2, f_c3)."""
+    out = tmp_path_factory.mktemp("chain") / "bench.csv"
+    assert main([*CHAIN, "--out", str(out)]) == 0
+    return out
+
+
+def test_item2_body_named_like_a_results_column_is_refused(tmp_path: Path, capsys) -> None:  # noqa: ANN001
+    """Item 2: an arm whose bodies are named `seed` and `error` is refused, naming the body and the rename; before,
+    the header had `seed` and `error` twice and the rerun refused its own file."""
+    out = tmp_path / "bench.csv"
+    for a, b, shown in [("seed", "error", "'seed'"), ("upper", "err_x", "'err_x'"), ("f_g1", "lower", "'f_g1'")]:
+        model = tmp_path / "arm.xml"
+        model.write_text(arm_xml(a, b))
+        assert arm_bench(str(model), out) == 2
+        line = one_error_line(capsys)
+        assert f"body {shown}" in line and "rename the body" in line, line
+        assert not out.exists() and not sidecar_paths(out)["lock"].exists()
+
+
+def test_item2_ordinary_body_names_keep_their_columns(tmp_path: Path) -> None:
+    """Item 2: the other body names keep their columns as before (no prefix), and a rerun reads its own file."""
+    model = tmp_path / "arm.xml"
+    model.write_text(arm_xml("upper", "lower"))
+    out = tmp_path / "bench.csv"
+    assert arm_bench(str(model), out) == 0
+    header, rows = read(out)
+    assert {"upper", "lower", "err_upper", "err_lower"} <= set(header) and len(header) == len(set(header))
+    assert rows[0]["seed"] == "0" and rows[0]["error"] == ""
+    assert arm_bench(str(model), out) == 0
+
+
+def test_item3_resume_keys_on_the_model_content_not_its_path(tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
+    """Item 3: the same `model=arm.xml` from two folders holding different arms, and the same file edited in place,
+    each run again (before: "1 already done", the first arm's result kept); the same bytes elsewhere do not."""
+    out = tmp_path / "bench.csv"
+    one, two, same = tmp_path / "one", tmp_path / "two", tmp_path / "same"
+    for folder, mass in ((one, 2.0), (two, 2.5), (same, 2.0)):
+        folder.mkdir()
+        (folder / "arm.xml").write_text(arm_xml(mass=mass))
+    monkeypatch.chdir(one)
+    assert arm_bench("arm.xml", out) == 0
+    monkeypatch.chdir(two)
+    assert arm_bench("arm.xml", out) == 0
+    _, rows = read(out)
+    assert len(rows) == 2 and len({r["env_options"] for r in rows}) == 2
+    digests = [json.loads(r["env_options"])["inputs_sha256"] for r in rows]
+    assert all(len(d) == 64 for d in digests) and digests[0] != digests[1]
+    monkeypatch.chdir(same)  # the first arm's bytes in another folder: the same model, already done
+    assert arm_bench("arm.xml", out) == 0
+    assert len(read(out)[1]) == 2
+    (same / "arm.xml").write_text(arm_xml(mass=3.0))  # edited in place
+    assert arm_bench("arm.xml", out) == 0
+    assert len(read(out)[1]) == 3
+
+
+def test_item3_an_included_file_or_mesh_is_part_of_the_model(tmp_path: Path) -> None:
+    """Item 3: the digest covers the files the model includes and the assets it loads, not their folder."""
+    from search.bench.inputs import inputs_digest
+
+    folder = tmp_path / "a"
+    (folder / "sub").mkdir(parents=True)
+    (folder / "meshes").mkdir()
+    (folder / "meshes" / "m.obj").write_text("v 0 0 0\nv 0.1 0 0\nv 0 0.1 0\nv 0 0 0.1\nf 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\n")
+    (folder / "sub" / "lower.xml").write_text(
+        '<mujoco><body name="lower" pos="0 0 -0.4"><joint name="elbow" axis="0 1 0"/>'
+        '<inertial pos="0 0 -0.15" mass="1" diaginertia="0.01 0.01 0.001"/><geom type="mesh" mesh="m"/></body></mujoco>'
+    )
+    (folder / "arm.xml").write_text(
+        '<mujoco><compiler meshdir="meshes"/><asset><mesh name="m" file="m.obj"/></asset><worldbody>'
+        '<body name="base" pos="0 0 1"><body name="upper"><joint name="shoulder" axis="0 1 0"/>'
+        '<inertial pos="0 0 -0.2" mass="2" diaginertia="0.03 0.03 0.002"/><include file="sub/lower.xml"/>'
+        "</body></body></worldbody></mujoco>"
+    )
+    first = inputs_digest({"model": str(folder / "arm.xml")})
+    copy = shutil.copytree(folder, tmp_path / "b")
+    assert inputs_digest({"model": str(copy / "arm.xml")}) == first
+    (copy / "sub" / "lower.xml").write_text((copy / "sub" / "lower.xml").read_text().replace('mass="1"', 'mass="1.1"'))
+    second = inputs_digest({"model": str(copy / "arm.xml")})
+    assert second != first
+    with (copy / "meshes" / "m.obj").open("a") as fh:
+        fh.write("v 0 0 0.2\n")
+    assert inputs_digest({"model": str(copy / "arm.xml")}) not in (first, second)
+    assert inputs_digest({}) == inputs_digest({"arm": "ur5e"}) == inputs_digest({"model": arm_xml()}) == ""
+
+
+def test_item3_chain_cells_are_unchanged(chain_csv: Path) -> None:
+    """Item 3: envs that read no file have no digest: the env_options cell is what it was."""
+    _, rows = read(chain_csv)
+    assert [json.loads(r["env_options"]) for r in rows] == [{"steps": 300}]
+
+
+def test_item4_a_missing_column_is_refused_untouched(chain_csv: Path, tmp_path: Path, capsys) -> None:  # noqa: ANN001
+    """Item 4: deleting only `err_f_c2` (before: the f_c2 answers were rewritten empty, exit 0), or f_c2 with its
+    twin, or a fixed column, or duplicating one, is refused in one line and the file is left byte for byte."""
+    header, rows = read(chain_csv)
+    cases = {
+        "err_f_c2": [c for c in header if c != "err_f_c2"],
+        "f_c2": [c for c in header if c not in ("f_c2", "err_f_c2")],
+        "max_coriolis_error": [c for c in header if c != "max_coriolis_error"],
+        "twice": [*header[:-1], "seed", "wall_s"],
+    }
+    for name, columns in cases.items():
+        out = tmp_path / name / "bench.csv"
+        out.parent.mkdir()
+        with out.open("w", newline="") as fh:
+            writer = csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore", lineterminator="\n")
+            writer.writeheader()
+            writer.writerows(rows)
+        before = out.read_bytes()
+        assert main([*CHAIN, "--out", str(out)]) == 2, name
+        line = one_error_line(capsys)
+        assert ("lacks the column" in line or "twice" in line) and "left as it is" in line, line
+        assert out.read_bytes() == before and sorted(p.name for p in out.parent.iterdir()) == ["bench.csv"]
+
+
+@pytest.mark.parametrize("cell", ['["steps", 300]', '"steps=300"', "3", '{"steps": 300, "inputs_sha256": 5}'])
+def test_item9_env_options_that_are_not_an_object(chain_csv: Path, tmp_path: Path, capsys, cell: str) -> None:  # noqa: ANN001
+    """Item 9: a JSON list or string in the env_options cell was a TypeError traceback (exit 1): now one line
+    naming the line and the column, the file left as it is."""
+    out = tmp_path / "bench.csv"
+    header, rows = read(chain_csv)
+    rows[0]["env_options"] = cell
+    with out.open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=header, lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(rows)
+    before = out.read_bytes()
+    assert main([*CHAIN, "--out", str(out)]) == 2
+    line = one_error_line(capsys)
+    assert "line 2" in line and "column 'env_options'" in line, line
+    assert out.read_bytes() == before
+
+
+def test_item19_a_resume_keeps_the_permissions(chain_csv: Path, tmp_path: Path) -> None:
+    """Item 19: a 600 results file (and its traces) stays 600 after a resume (before: 644)."""
+    out = tmp_path / "bench.csv"
+    shutil.copy(chain_csv, out)
+    traces = sidecar_paths(out)["traces"]
+    shutil.copy(sidecar_paths(chain_csv)["traces"], traces)
+    os.chmod(out, 0o600)
+    os.chmod(traces, 0o640)
+    assert main([*CHAIN, "--out", str(out)]) == 0
+    assert stat.S_IMODE(out.stat().st_mode) == 0o600 and stat.S_IMODE(traces.stat().st_mode) == 0o640
+
+
+def test_item22_no_lock_file_after_a_run(chain_csv: Path) -> None:
+    """Item 22: `bench.csv.lock` is removed when the run ends (it was left behind)."""
+    assert chain_csv.exists() and not sidecar_paths(chain_csv)["lock"].exists()
+
+
+def test_item22_the_lock_still_excludes_and_survives_a_removal(tmp_path: Path) -> None:
+    """Item 22: while one holds the lock a second is refused; a lock taken on a file its holder then removed is
+    given up for the new file, so two benchmarks never both hold one."""
+    from search.bench.store import BenchError, OutLock
+
+    out = tmp_path / "bench.csv"
+    lock = sidecar_paths(out)["lock"]
+    with OutLock(out):
+        assert lock.exists()
+        with pytest.raises(BenchError, match="in use by another oscid bench"), OutLock(out):
+            pass
+    assert not lock.exists()
+    stale = OutLock(out)
+    real_open = os.open
+    calls: list[int] = []
+
+    def open_then_lose_it(path, flags, mode=0o777):  # noqa: ANN001, ANN202
+        fd = real_open(path, flags, mode)
+        if not calls:  # the first file opened is removed (its holder finished) before it is locked
+            os.unlink(path)
+        calls.append(fd)
+        return fd
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(os, "open", open_then_lose_it)
+        with stale:
+            assert len(calls) == 2 and lock.exists() and os.fstat(stale.fd).st_ino == lock.stat().st_ino  # type: ignore[arg-type]
+    assert not lock.exists()
+
+
+def test_item11_vector_reset_takes_numpy_integer_seeds() -> None:
+    """Item 11: `make_vec(...).reset(seed=[np.int64(1), np.int64(2)])` passed the project's check and then
+    Gymnasium raised; the seeds are taken as the ints they are, the same as `[1, 2]`."""
+    import gymnasium as gym
+
+    import osc_env  # noqa: F401
+
+    env = gym.make_vec("OscId-1dof", num_envs=2, steps=300, angle_noise=1e-4)
+    obs_a, _ = env.reset(seed=[np.int64(1), np.int64(2)])
+    a = env.step(np.full((2, 1), 1.05))
+    obs_b, _ = env.reset(seed=[1, 2])
+    b = env.step(np.full((2, 1), 1.05))
+    np.testing.assert_array_equal(obs_a, obs_b)
+    np.testing.assert_array_equal(a[1], b[1])
+    with pytest.raises(ValueError, match="non-negative integers"):
+        env.reset(seed=[np.float64(1.5), 2])
+    env.close()
+
+
+def test_item11_lock_none_locks_nothing(tmp_path: Path) -> None:
+    """Item 11: `lock=None` was a TypeError ('NoneType' object is not iterable): it locks no joint, as the default
+    does; a lock that is not a name or a list of names is one ValueError line."""
+    import gymnasium as gym
+
+    import osc_env  # noqa: F401
+
+    model = tmp_path / "arm.xml"
+    model.write_text(arm_xml())
+    env = gym.make("OscId-arm", model=str(model), lock=None, steps=300).unwrapped
+    assert env.factor_names == gym.make("OscId-arm", model=str(model), steps=300).unwrapped.factor_names
+    with pytest.raises(ValueError, match="lock must be a joint name or a list of joint names"):
+        gym.make("OscId-arm", model=str(model), lock=3, steps=300)
