@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import json
 import math
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -144,15 +145,32 @@ class QuantileNet:
     """The MLP in numpy float64: ReLU hidden layers, output (n, len(quantiles)) of log10 distances."""
 
     def __init__(self, weights: list[np.ndarray], meta: dict[str, Any]) -> None:
+        """Takes the weights `w0, b0, w1, b1, ...` and the meta (`n_links`, `quantiles`, `step_quantile`, ...).
+
+        Raises:
+            ValueError: the meta lacks what the searcher reads or the weights are not an MLP of its sizes.
+        """
+        if not isinstance(meta, dict):
+            raise ValueError(f"its meta must be a JSON object, got a {type(meta).__name__}")
+        missing = [k for k in ("n_links", "quantiles", "step_quantile") if k not in meta]
+        if missing:
+            raise ValueError(f"its meta lacks {missing[0]!r} (a searcher file has n_links, quantiles, step_quantile)")
+        n, quantiles, step = meta["n_links"], meta["quantiles"], meta["step_quantile"]
+        if not (isinstance(n, int) and not isinstance(n, bool) and n >= 1):
+            raise ValueError(f"its meta's n_links must be an integer >= 1, got {n!r}")
+        if not (
+            isinstance(quantiles, list)
+            and quantiles
+            and all(isinstance(q, (int, float)) and not isinstance(q, bool) and 0 < q < 1 for q in quantiles)
+        ):
+            raise ValueError(f"its meta's quantiles must be a list of numbers in (0, 1), got {quantiles!r}")
+        if step not in quantiles:
+            raise ValueError(f"its meta's step_quantile {step!r} is not one of its quantiles {quantiles}")
         self.weights = [np.asarray(w, dtype=np.float64) for w in weights]
         self.meta = meta
-        self.n = int(meta["n_links"])
-        self.quantiles = [float(x) for x in meta["quantiles"]]
-        if self.weights[0].shape[0] != feature_size(self.n):
-            raise ValueError(
-                f"searcher expects {self.weights[0].shape[0]} features, this code makes "
-                f"{feature_size(self.n)} for {self.n} links"
-            )
+        self.n = n
+        self.quantiles = [float(x) for x in quantiles]
+        _check_layers(self.weights, feature_size(n), n * len(quantiles), n)
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """(B, n, Q) log10 distances for features x of shape (B, feature_size(n))."""
@@ -175,12 +193,18 @@ class QuantileNet:
         """Read a file written by `save`; a ValueError naming the path when it is not one."""
         try:
             with np.load(path, allow_pickle=False) as z:
+                if "meta" not in z.files:
+                    raise ValueError("it has no meta")
                 meta = json.loads(str(z["meta"]))
                 count = len([k for k in z.files if k.startswith("w")])
                 weights = [z[f"w{i}"] for i in range(count)]
+            return cls(weights, meta)
+        except EOFError:
+            raise ValueError(f"not a searcher file: {str(path)!r} (it is empty)") from None
+        except zipfile.BadZipFile as exc:
+            raise ValueError(f"not a searcher file: {str(path)!r} (not a whole .npz: {exc}; truncated?)") from None
         except (OSError, KeyError, ValueError) as exc:
-            raise ValueError(f"not a searcher file: {str(path)!r} ({exc})") from None
-        return cls(weights, meta)
+            raise ValueError(f"not a searcher file: {str(path)!r} ({' '.join(str(exc).split())})") from None
 
 
 class LearnedSearcher:
@@ -221,6 +245,25 @@ class LearnedSearcher:
         med = self.net.quantiles.index(0.5) if 0.5 in self.net.quantiles else self.q_index
         out = self.net(self.history.features()[None])[0, :, med]
         return self.history.reference * np.exp(-(10.0**out))
+
+
+def _check_layers(weights: list[np.ndarray], inputs: int, outputs: int, n: int) -> None:
+    """Refuse weights that are not an MLP from `inputs` features to `outputs` numbers (n links x quantiles)."""
+    if len(weights) < 2 or len(weights) % 2:
+        raise ValueError(f"its weights must be pairs w0, b0, w1, b1, ...; got {len(weights)} arrays")
+    width = inputs
+    for i in range(0, len(weights), 2):
+        w, b = weights[i], weights[i + 1]
+        if i == 0 and (w.ndim != 2 or w.shape[0] != width):
+            raise ValueError(f"its network takes {w.shape[:1]} features, this code makes {width} for {n} links")
+        if w.ndim != 2 or w.shape[0] != width or b.shape != (w.shape[1],):
+            expected = f"({width}, k) and (k,)"
+            raise ValueError(f"its layer {i // 2} has shapes {w.shape} and {b.shape}, expected {expected}")
+        if not (np.all(np.isfinite(w)) and np.all(np.isfinite(b))):
+            raise ValueError(f"its layer {i // 2} has weights that are not finite")
+        width = w.shape[1]
+    if width != outputs:
+        raise ValueError(f"its network outputs {width} numbers; {n} links x its quantiles need {outputs}")
 
 
 def propose(reference: np.ndarray, log10_distance: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:

@@ -55,7 +55,12 @@ class Settings:
     env_id: str = "OscIdSearch-1dof"
     session_length: int = _flag(12, 1, "experiments per session, K")
     steps: int = 5000
-    experiments: int = _flag(200_000, 1, "training experiments in all rounds")
+    experiments: int = _flag(
+        200_000,
+        1,
+        "training experiments of the whole run, all rounds together (each round rounds its share up to whole "
+        "robots of sessions_per_robot x K experiments)",
+    )
     seed: int = _flag(0, 0, "training seed")
     rounds: int = _flag(8, 1, "collection rounds")
     step_quantile: float = _flag(0.2, 0.0, "quantile of the cliff distance each step goes to, in (0, 0.5)")
@@ -163,7 +168,23 @@ def _export(model: Any, settings: Settings, meta: dict[str, Any]) -> QuantileNet
 
 
 def train(settings: Settings, *, progress: bool = True) -> QuantileNet:
-    """Train a searcher; returns it with its meta (settings, training curve, wall time)."""
+    """Train a searcher; returns it with its meta (settings, training curve, wall time).
+
+    `settings.experiments` is the budget of the whole run: round r collects its share, experiments / rounds,
+    rounded up to whole robots (`sessions_per_robot` sessions of K experiments each), so the run trains at
+    most `rounds` robots' sessions more than asked.
+
+    Raises:
+        ValueError: the budget is smaller than one robot's sessions per round (the run would train more than
+            asked by a factor, not a rounding).
+    """
+    session = settings.session_length * settings.sessions_per_robot  # experiments per robot
+    if settings.experiments < settings.rounds * session:
+        raise ValueError(
+            f"--experiments {settings.experiments} is less than {settings.rounds} rounds x one robot's "
+            f"{settings.sessions_per_robot} sessions of {settings.session_length} experiments "
+            f"({settings.rounds * session}); give --experiments >= {settings.rounds * session} or fewer --rounds"
+        )
     import torch
     from tqdm import tqdm
 
@@ -198,7 +219,6 @@ def train(settings: Settings, *, progress: bool = True) -> QuantileNet:
     ts: list[np.ndarray] = []
     net: QuantileNet | None = None
     done, start = 0, time.time()
-    session = k * settings.sessions_per_robot  # experiments per robot
     total = settings.rounds * math.ceil(per_round / session) * session  # what the rounds below run
     bar = tqdm(total=total, unit="exp", disable=not progress, file=sys.stderr, dynamic_ncols=True)
     for rnd in range(settings.rounds):

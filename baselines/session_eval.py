@@ -185,10 +185,10 @@ def evaluate(
         start = time.time()
         if name == "learned":
             net = QuantileNet.load(path)
-            if net.meta.get("env_id") != env_id or int(net.meta["session_length"]) != session_length:
+            if net.meta.get("env_id") != env_id or net.meta.get("session_length") != session_length:
                 raise ValueError(
                     f"searcher {str(path)!r} was trained on {net.meta.get('env_id')} with "
-                    f"K={net.meta['session_length']}, not {env_id} with K={session_length}"
+                    f"K={net.meta.get('session_length')}, not {env_id} with K={session_length}"
                 )
             searcher = LearnedSearcher(net, env.low, env.high, session_length)
             scores = [run_learned(env, searcher, s) for s in seeds]
@@ -292,15 +292,21 @@ def plot_curves(env_ids: list[str], out: str | Path, reports: list[str | Path] |
 
     lines = {}
     for r in reports or []:
-        data = json.loads(Path(r).read_text())
-        lines.setdefault(data["env"], data["bisection"]["median_error"])
+        env_id, median = _report_line(Path(r))
+        lines.setdefault(env_id, median)
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
     for env_id, colour in zip(env_ids, ("C0", "C1", "C2"), strict=False):
-        meta = QuantileNet.load(shipped_path(env_id)).meta
-        curve = meta["curve"]
-        k = meta["session_length"]
-        x = [c["experiments"] for c in curve]
-        ax.plot(x, [c["median_error"] for c in curve], "o-", color=colour, label=f"{env_id}, K={k}: learned")
+        if env_id not in osc_env.SEARCH_ENV_IDS:
+            raise ValueError(f"--envs: {env_id!r} is not a learn-to-search env; choose from {sorted(osc_env.SEARCH_ENV_IDS)}")
+        path = shipped_path(env_id)
+        meta = QuantileNet.load(path).meta
+        try:
+            curve, k = meta["curve"], meta["session_length"]
+            x = [float(c["experiments"]) for c in curve]
+            y = [float(c["median_error"]) for c in curve]
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"searcher {str(path)!r} has no training curve in its meta ({exc!r})") from None
+        ax.plot(x, y, "o-", color=colour, label=f"{env_id}, K={k}: learned")
         if env_id in lines:
             ax.axhline(lines[env_id], color=colour, ls="--", label=f"{env_id}: bisection (evaluation robots)")
     ax.set_xscale("log")
@@ -313,6 +319,24 @@ def plot_curves(env_ids: list[str], out: str | Path, reports: list[str | Path] |
     fig.savefig(out, dpi=120)
     plt.close(fig)
     return Path(out)
+
+
+def _report_line(path: Path) -> tuple[str, float]:
+    """(env id, bisection median error) of a report written by `evaluate`; a one-line ValueError naming the file
+    when it is missing, not JSON or not such a report."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ValueError(f"--json {str(path)!r}: no such file") from None
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise ValueError(f"--json {str(path)!r} is not a JSON report: {' '.join(str(exc).split())}") from None
+    try:
+        return str(data["env"]), float(data["bisection"]["median_error"])
+    except (KeyError, TypeError, ValueError):
+        raise ValueError(
+            f"--json {str(path)!r} is not an evaluate report (it needs env and bisection.median_error; "
+            "write one with python -m baselines.learn_to_search evaluate --methods ...,bisection --json)"
+        ) from None
 
 
 def curves_main(argv: list[str] | None) -> int:

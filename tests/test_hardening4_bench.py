@@ -268,3 +268,79 @@ def test_item11_lock_none_locks_nothing(tmp_path: Path) -> None:
     assert env.factor_names == gym.make("OscId-arm", model=str(model), steps=300).unwrapped.factor_names
     with pytest.raises(ValueError, match="lock must be a joint name or a list of joint names"):
         gym.make("OscId-arm", model=str(model), lock=3, steps=300)
+
+
+def _searcher_file(path: Path, meta: object, weights: list[np.ndarray] | None = None) -> Path:
+    from baselines.searcher import shipped_path
+
+    with np.load(shipped_path("OscIdSearch-1dof"), allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files if k != "meta"}
+    if weights is not None:
+        arrays = {f"w{i}": w for i, w in enumerate(weights)}
+    np.savez(path, meta=np.array(json.dumps(meta)), **arrays)
+    return path
+
+
+def test_item10_broken_searcher_files_are_one_line_naming_the_file(tmp_path: Path, capsys) -> None:  # noqa: ANN001
+    """Item 10: a truncated .npz (BadZipFile), an empty one (EOFError), meta without quantiles or n_links or a list
+    (KeyError, TypeError), a step quantile not among the quantiles ("0.3 is not in list"), an output layer of the
+    wrong size ("cannot reshape array of size 128"): one line each from `evaluate`, naming the file."""
+    from baselines.learn_to_search import main
+    from baselines.searcher import shipped_path
+
+    good = json.loads(str(np.load(shipped_path("OscIdSearch-1dof"))["meta"]))
+    with np.load(shipped_path("OscIdSearch-1dof")) as z:
+        weights = [z[f"w{i}"] for i in range(len([k for k in z.files if k.startswith("w")]))]
+    truncated = tmp_path / "truncated.npz"
+    truncated.write_bytes(shipped_path("OscIdSearch-1dof").read_bytes()[:5000])
+    empty = tmp_path / "empty.npz"
+    empty.write_bytes(b"")
+    wide = [*weights[:-2], np.zeros((weights[-2].shape[0], 128), np.float32), np.zeros(128, np.float32)]
+    cases = {
+        truncated: "truncated",
+        empty: "it is empty",
+        _searcher_file(tmp_path / "noq.npz", {k: v for k, v in good.items() if k != "quantiles"}): "'quantiles'",
+        _searcher_file(tmp_path / "non.npz", {k: v for k, v in good.items() if k != "n_links"}): "'n_links'",
+        _searcher_file(tmp_path / "list.npz", [1, 2]): "meta must be a JSON object",
+        _searcher_file(tmp_path / "q.npz", {**good, "step_quantile": 0.3}): "step_quantile 0.3 is not one of",
+        _searcher_file(tmp_path / "wide.npz", good, wide): "outputs 128 numbers",
+        _searcher_file(tmp_path / "nan.npz", good, [np.full_like(w, np.nan) for w in weights]): "not finite",
+    }
+    for path, words in cases.items():
+        argv = ["evaluate", "--searcher", str(path), "--eval-robots", "1", "--session-length", "12"]
+        assert main([*argv, "--methods", "learned", "--engine", "compiled"]) == 2, path
+        line = one_error_line(capsys)
+        assert f"not a searcher file: {str(path)!r}" in line and words in line, line
+
+
+def test_item10_curves_with_a_missing_or_foreign_report(tmp_path: Path, capsys) -> None:  # noqa: ANN001
+    """Item 10: `curves --json missing.json` was a FileNotFoundError traceback; a report that is not JSON or not an
+    evaluate report is one line naming it too; nothing is written."""
+    from baselines.learn_to_search import main
+
+    (tmp_path / "bad.json").write_text("{not json")
+    (tmp_path / "list.json").write_text("[1, 2]")
+    out = tmp_path / "c.png"
+    for name, words in (("missing.json", "no such file"), ("bad.json", "not a JSON report"), ("list.json", "needs env")):
+        assert main(["curves", "--out", str(out), "--json", str(tmp_path / name)]) == 2
+        line = one_error_line(capsys)
+        assert repr(str(tmp_path / name)) in line and words in line, line
+    assert not out.exists()
+
+
+def test_item20_searcher_train_experiments_is_the_runs_budget(tmp_path: Path, capsys) -> None:  # noqa: ANN001
+    """Item 20: `--experiments 24 --rounds 8` trained 768 experiments (32 times the budget, the help says "in all
+    rounds"): a budget below one robot's sessions per round is refused in one line, nothing written; a budget
+    that fits trains what it asks up to whole robots per round."""
+    pytest.importorskip("torch")
+    from baselines.searcher_train import Settings, main, train
+
+    out = tmp_path / "s.npz"
+    assert main(["--experiments", "24", "--rounds", "8", "--out", str(out)]) == 2
+    line = one_error_line(capsys)
+    assert "--experiments 24" in line and "768" in line, line
+    assert not out.exists()
+    tiny = Settings(session_length=4, steps=300, experiments=40, rounds=2, sessions_per_robot=2, robots_per_batch=4)
+    tiny.epochs, tiny.hidden, tiny.validation_robots = 1, [8], 1
+    net = train(tiny, progress=False)
+    assert net.meta["train_experiments"] == 48  # 2 rounds of 20, each rounded up to 3 robots of 8
