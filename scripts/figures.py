@@ -13,8 +13,15 @@ the same results) or a `benchmarks/*.py` script's printed table. Runs go to a
 fresh temporary folder unless `--cache DIR` names one to resume from.
 
 `--check` compares instead of writing: wall-clock columns (`wall s`) are
-masked, everything else must match to the character (the runs are
-deterministic); it exits 1 and prints a diff on a difference. Figures are
+masked, and so are numbers at round-off level (`mask_roundoff`: below
+`ROUNDOFF`, 1e-10, in any cell, and below `CORIOLIS_ROUNDOFF`, 1e-6, in a
+Coriolis column; they are compared as bounds, "< 1e-10", because their
+digits differ between CPUs, and a real change of an error, which is
+larger than these by orders of magnitude, still shows); everything else must
+match to the character (the runs are deterministic); it exits 1 and prints
+a diff of the masked tables on a difference. Every figure's markers are
+checked before anything runs (one start and one end marker, in that order,
+once each in its file): a bad one exits 2 at once. Figures are
 `cheap` (under a minute on 2 cores), `slow` (minutes) or `long` (an hour or
 more: the RL and `mujoco.sysid` baselines); `tests/test_figures.py` reruns the
 cheap ones under `-m slow`.
@@ -24,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import difflib
+import hashlib
 import math
 import re
 import shlex
@@ -40,7 +48,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from search.bench.plan import DEFAULT_STRATEGIES  # noqa: E402
+from search.bench.cli import build_parser  # noqa: E402
+from search.bench.plan import DEFAULT_STRATEGIES, make_plan  # noqa: E402
 from search.bench.record import RunRecord  # noqa: E402
 from search.bench.report import summarize  # noqa: E402
 from search.bench.store import load_records, sidecar_paths  # noqa: E402
@@ -90,8 +99,7 @@ class Runner:
         if bench not in self.done:
             from search.bench.cli import main as bench_main
 
-            slug = re.sub(r"[^A-Za-z0-9]+", "_", " ".join(bench.flags)).strip("_")[:120] or "defaults"
-            out = self.cache / slug / "bench.csv"
+            out = self.cache / cache_folder(bench) / "bench.csv"
             out.parent.mkdir(parents=True, exist_ok=True)
             plots = [] if bench.figures and self.write_figures else ["--no-plots"]
             start = time.perf_counter()
@@ -103,9 +111,17 @@ class Runner:
                 paths = sidecar_paths(out)
                 for name, dest in bench.figures:
                     (ROOT / dest).write_bytes(paths[name].read_bytes())  # type: ignore[literal-required]
-            wanted = set(bench.strategies)
-            self.done[bench] = [r for r in load_records(out)[1].values() if r.spec.strategy in wanted]
+            # The runs this bench plans, by key (a `--cache` folder may hold others: never mix them in).
+            wanted = {spec.key for spec in make_plan(build_parser().parse_args([*bench.flags, "--out", str(out)])).specs}
+            self.done[bench] = [r for k, r in load_records(out)[1].items() if k in wanted]
         return self.done[bench]
+
+
+def cache_folder(bench: Bench) -> str:
+    """The bench's folder under the cache: its flags as a readable slug, and a digest of them, so that two
+    benches whose slugs agree (punctuation, or a long tail cut off) never share a results file."""
+    slug = re.sub(r"[^A-Za-z0-9]+", "_", " ".join(bench.flags)).strip("_")[:100] or "defaults"
+    return f"{slug}-{hashlib.sha256(repr(bench.flags).encode()).hexdigest()[:12]}"
 
 
 Render = Callable[[Runner], str]
@@ -362,6 +378,66 @@ def marker_span(text: str, name: str) -> tuple[int, int]:
     return start, end + len(end_marker)
 
 
+#: Numbers below these are round-off (their digits are the CPU's, not the method's): compared as bounds.
+ROUNDOFF = 1e-10
+CORIOLIS_ROUNDOFF = 1e-6
+_NUMBER = re.compile(r"(?<![\w.])[-+]?[0-9]+(?:\.[0-9]+)?e[-+]?[0-9]+(?![\w.])")
+
+
+def mask_roundoff(text: str) -> str:
+    """Numbers in tables below round-off level as the bound they are below ("<1e-10"); in a column whose header
+    names Coriolis the bound is `CORIOLIS_ROUNDOFF` (those factors are weakly identified: round-off grows by
+    the fit's conditioning), elsewhere `ROUNDOFF`."""
+
+    def bound(floor: float) -> Callable[[re.Match[str]], str]:
+        def sub(m: re.Match[str]) -> str:
+            return f"<{floor:.0e}" if abs(float(m.group(0))) < floor else m.group(0)
+
+        return sub
+
+    out, floors = [], []
+    for line in text.splitlines():
+        if line.startswith("|"):
+            cells = line.split("|")
+            if not floors and "---" not in line:
+                floors = [CORIOLIS_ROUNDOFF if "coriolis" in c.lower() else ROUNDOFF for c in cells]
+            elif "---" not in line:
+                cells = [_NUMBER.sub(bound(floors[i] if i < len(floors) else ROUNDOFF), c) for i, c in enumerate(cells)]
+            line = "|".join(cells)
+        else:
+            floors = []
+        out.append(line)
+    return "\n".join(out)
+
+
+def comparable(text: str) -> str:
+    """What `--check` compares: the text with wall-clock cells and round-off numbers masked."""
+    return mask_roundoff(mask_wall(text))
+
+
+def check_markers(figures: Sequence[Figure]) -> list[str]:
+    """The problems of the figures' markers (each start and end marker once in its file, the start first): one
+    line each, found before anything runs."""
+    problems = []
+    for f in figures:
+        path = ROOT / f.path
+        try:
+            text = path.read_text(encoding="utf-8")
+        except OSError as exc:
+            problems.append(f"{f.name}: cannot read {f.path}: {exc.strerror or exc}")
+            continue
+        start, end = f"<!-- figures:{f.name} -->", f"<!-- /figures:{f.name} -->"
+        counts = text.count(start), text.count(end)
+        if counts != (1, 1):
+            problems.append(
+                f"{f.name}: {f.path} has {counts[0]} {start} and {counts[1]} {end} markers; it needs one of each "
+                "(remove a duplicated block, restore a missing marker)"
+            )
+        elif text.find(end) < text.find(start):
+            problems.append(f"{f.name}: {f.path} has {end} before {start}; put the block between them in order")
+    return problems
+
+
 def mask_wall(text: str) -> str:
     """Blank the cells of every table column whose header says 'wall s' (wall time is not reproducible)."""
     out, columns = [], []
@@ -398,6 +474,11 @@ def main(argv: list[str] | None = None) -> int:
         for f in chosen:
             print(f"{f.name:24} {f.cost:6} {f.path}: {'; '.join(f.commands)}")
         return 0
+    problems = check_markers(chosen)
+    if problems:
+        for line in problems:
+            print(f"figures: error: {line}", file=sys.stderr)
+        return 2
     with tempfile.TemporaryDirectory(prefix="figures-") as tmp:
         runner = Runner(args.cache or Path(tmp), write_figures=not args.check)
         changed = []
@@ -409,11 +490,11 @@ def main(argv: list[str] | None = None) -> int:
             i, j = marker_span(text, f.name)
             old = text[i:j]
             print(f"figures: {f.name}: {time.perf_counter() - start:.0f} s", file=sys.stderr)
-            if mask_wall(old) != mask_wall(new):
+            if comparable(old) != comparable(new):
                 changed.append(f.name)
-                if args.check:
-                    diff = difflib.unified_diff(old.splitlines(), new.splitlines(), f.path, "regenerated", lineterm="")
-                    print("\n".join(diff))
+                if args.check:  # the masked texts: a row whose only difference is masked is not shown as changed
+                    a, b = comparable(old).splitlines(), comparable(new).splitlines()
+                    print("\n".join(difflib.unified_diff(a, b, f.path, "regenerated", lineterm="")))
             if not args.check and old != new:
                 path.write_text(text[:i] + new + text[j:], encoding="utf-8")
     print(f"figures: {len(chosen)} regenerated, changed: {', '.join(changed) or 'none'}", file=sys.stderr)

@@ -344,3 +344,102 @@ def test_item20_searcher_train_experiments_is_the_runs_budget(tmp_path: Path, ca
     tiny.epochs, tiny.hidden, tiny.validation_robots = 1, [8], 1
     net = train(tiny, progress=False)
     assert net.meta["train_experiments"] == 48  # 2 rounds of 20, each rounded up to 3 robots of 8
+
+
+def _figures():  # noqa: ANN202
+    import importlib.util
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("figures", root / "scripts" / "figures.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["figures"] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def _block(figures, name: str = "response-fit-noiseless") -> str:  # noqa: ANN001
+    text = (figures.ROOT / "README.md").read_text(encoding="utf-8")
+    i, j = figures.marker_span(text, name)
+    return text[i:j]
+
+
+def test_item12_roundoff_digits_compare_as_bounds_and_a_real_change_still_shows() -> None:
+    """Item 12: the cheap figure's round-off digits differ between CPUs (2.53e-14 in the README, 1.89e-14 rerun;
+    Coriolis 2.5e-9 vs 1.2e-9): `--check` compares them as bounds; an error that really changed still differs,
+    and a row whose only difference is its wall-clock cell is not shown as changed."""
+    figures = _figures()
+    block = _block(figures)
+    assert "2.53e-14 [1.3e-14, 2.8e-14]" in block and "| 2.5e-09 |" in block  # the README as shipped
+    other_cpu = block.replace("2.53e-14 [1.3e-14, 2.8e-14]", "1.89e-14 [9.1e-15, 3.1e-14]").replace("2.5e-09", "1.2e-09")
+    assert figures.comparable(other_cpu) == figures.comparable(block)
+    for real in (
+        block.replace("2.53e-14 [1.3e-14", "2.53e-04 [1.3e-14"),
+        block.replace("2.5e-09", "3.0e-05"),
+        block.replace("| 3/3, 2, 2 |", "| 2/3, 2, 2 |", 1),
+    ):
+        assert figures.comparable(real) != figures.comparable(block)
+    wall = block.replace("| 0.7 |", "| 9.9 |")
+    assert wall != block and figures.comparable(wall) == figures.comparable(block)
+
+
+@pytest.mark.parametrize("damage", ["duplicated", "no end marker", "end first"])
+def test_item12_markers_are_checked_before_anything_runs(tmp_path: Path, monkeypatch, capsys, damage: str) -> None:  # noqa: ANN001
+    """Item 12: a duplicated marker block stayed stale with exit 0, and a missing end marker was found only after
+    the run (hours for the long figures): every marker is checked first, exit 2, nothing run or written."""
+    figures = _figures()
+    text = (figures.ROOT / "README.md").read_text(encoding="utf-8")
+    block = _block(figures)
+    end = "<!-- /figures:response-fit-noiseless -->"
+    damaged = {
+        "duplicated": text + "\n" + block + "\n",
+        "no end marker": text.replace(end, ""),
+        "end first": text.replace(block, block.replace(end, "").replace("<!-- figures:", end + "\n<!-- figures:")),
+    }[damage]
+    (tmp_path / "README.md").write_text(damaged, encoding="utf-8")
+    monkeypatch.setattr(figures, "ROOT", tmp_path)
+
+    def never(self, bench):  # noqa: ANN001, ANN202
+        raise AssertionError("a bench ran before the markers were checked")
+
+    monkeypatch.setattr(figures.Runner, "records", never)
+    for argv in (["--check", "--only", "response-fit-noiseless"], ["--only", "response-fit-noiseless"]):
+        assert figures.main(argv) == 2
+        line = one_error_line(capsys)
+        assert "response-fit-noiseless" in line and "README.md" in line, line
+    assert (tmp_path / "README.md").read_text(encoding="utf-8") == damaged
+
+
+def test_adversary_figures_never_mix_other_runs_of_a_cache_folder(tmp_path: Path) -> None:
+    """Adversary: a `--cache` folder holding runs of other flags (another budget, another strategy) gave them
+    to the figure (it kept every row of the strategy); only the runs the bench plans are read."""
+    figures = _figures()
+    tiny = ("--seeds", "1", "--env-option", "steps=200", "--workers", "1")
+    bench = figures.Bench(("--strategies", "random", "--envs", "OscId-1dof", "--budget", "2", *tiny))
+    out = tmp_path / figures.cache_folder(bench) / "bench.csv"
+    out.parent.mkdir()
+    flags = ["--strategies", "random", "--envs", "OscId-1dof", *tiny, "--no-plots", "--quiet", "--out", str(out)]
+    assert main([*flags, "--budget", "3"]) == 0
+    assert main([*flags, "--budget", "3", "--envs", "OscId-2dof"]) == 0
+    records = figures.Runner(tmp_path, write_figures=False).records(bench)
+    assert [(r.spec.env, r.spec.budget) for r in records] == [("OscId-1dof", 2)]
+    assert len(read(out)[1]) == 3
+    other = figures.Bench(("--strategies", "random", "--envs", "OscId-1dof", "--budget", "2", *tiny[:-2]))
+    assert figures.cache_folder(other) != figures.cache_folder(bench)
+
+
+# slow: reruns the cheap figure's benchmark (about 10 s on 2 cores)
+@pytest.mark.slow
+def test_item12_check_passes_on_another_cpus_readme(tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
+    """Item 12: `figures.py --check --cost cheap` against a README whose round-off digits are another machine's
+    passes (exit 0); the same README with a real change fails (exit 1)."""
+    figures = _figures()
+    text = (figures.ROOT / "README.md").read_text(encoding="utf-8")
+    block = _block(figures)
+    other = block.replace("2.53e-14 [1.3e-14, 2.8e-14]", "1.89e-14 [9.1e-15, 3.1e-14]").replace("2.5e-09", "1.2e-09")
+    monkeypatch.setattr(figures, "ROOT", tmp_path)
+    (tmp_path / "README.md").write_text(text.replace(block, other), encoding="utf-8")
+    assert figures.main(["--check", "--cost", "cheap"]) == 0
+    (tmp_path / "README.md").write_text(text.replace(block, other.replace("| 3/3, 2, 2 |", "| 2/3, 2, 2 |", 1)))
+    assert figures.main(["--check", "--cost", "cheap"]) == 1
