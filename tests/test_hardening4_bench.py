@@ -443,3 +443,46 @@ def test_item12_check_passes_on_another_cpus_readme(tmp_path: Path, monkeypatch)
     assert figures.main(["--check", "--cost", "cheap"]) == 0
     (tmp_path / "README.md").write_text(text.replace(block, other.replace("| 3/3, 2, 2 |", "| 2/3, 2, 2 |", 1)))
     assert figures.main(["--check", "--cost", "cheap"]) == 1
+
+
+def test_adversary_an_arm_json_file_and_text_assets_are_keyed_by_content(tmp_path: Path) -> None:
+    """Adversary (item 3's class): `arm=params.json` and MJCF text with `assets=folder` name files too; the same
+    path with other bytes is another run, the same bytes elsewhere the same one."""
+    from osc_env.arm.build import load_arm_params
+    from search.bench.inputs import inputs_digest
+
+    params = load_arm_params("ur5e")
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    (tmp_path / "a" / "arm.json").write_text(json.dumps(params))
+    (tmp_path / "b" / "arm.json").write_text(json.dumps({**params, "name": "other"}))
+    a, b = (inputs_digest({"arm": str(tmp_path / x / "arm.json")}) for x in "ab")
+    assert a and b and a != b
+    shutil.copy(tmp_path / "a" / "arm.json", tmp_path / "b" / "arm.json")
+    assert inputs_digest({"arm": str(tmp_path / "b" / "arm.json")}) == a
+    text = arm_xml().replace("<worldbody>", '<asset><mesh name="m" file="m.obj"/></asset><worldbody>')
+    text = text.replace('mass="1" diaginertia="0.01 0.01 0.001"/>', 'mass="1" diaginertia="0.01 0.01 0.001"/><geom type="mesh" mesh="m"/>')
+    mesh = "v 0 0 0\nv 0.1 0 0\nv 0 0.1 0\nv 0 0 0.1\nf 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\n"
+    (tmp_path / "a" / "m.obj").write_text(mesh)
+    (tmp_path / "b" / "m.obj").write_text(mesh.replace("0.1 0 0", "0.2 0 0"))
+    a, b = (inputs_digest({"model": text, "assets": str(tmp_path / x)}) for x in "ab")
+    assert a and b and a != b
+
+
+def test_adversary_a_row_from_other_code_is_rerun(chain_csv: Path, tmp_path: Path, capsys) -> None:  # noqa: ANN001
+    """Adversary: a finished row under the same key whose search box is not the one this code draws for its seed
+    (a row from other code, or edited) was taken as done; it runs again and the summary says so."""
+    out = tmp_path / "bench.csv"
+    header, rows = read(chain_csv)
+    rows[0]["box_low"] = json.dumps([0.5] * len(json.loads(rows[0]["box_low"])))
+    rows[0]["experiments"] = "7"
+    with out.open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=header, lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(rows)
+    flags = [f for f in CHAIN if f != "--quiet"]
+    assert main([*flags, "--out", str(out)]) == 0
+    assert "1 rerun: their box or factors are not this code's" in capsys.readouterr().out
+    (again,) = read(out)[1]
+    assert again["box_low"] == read(chain_csv)[1][0]["box_low"] and again["experiments"] != "7"
+    assert main([*CHAIN, "--out", str(out)]) == 0 and read(out)[1] == [again]

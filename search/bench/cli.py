@@ -12,6 +12,7 @@ from typing import IO, Any
 from osc_env.plant.config import ENGINES
 from oscid.options import env_option
 from search.bench.backends import run_local, run_ray
+from search.bench.box import draw_box
 from search.bench.plan import (
     DEFAULT_BUDGET,
     DEFAULT_ENVS,
@@ -23,7 +24,7 @@ from search.bench.plan import (
     make_plan,
     noise_options,
 )
-from search.bench.record import Key, RunRow, chain_factor_names, factor_names_in_header, header_for
+from search.bench.record import Key, RunRow, RunSpec, chain_factor_names, factor_names_in_header, header_for
 from search.bench.report import plot, summarize
 from search.bench.store import (
     BenchError,
@@ -137,9 +138,11 @@ def _execute(args: argparse.Namespace, plan: Plan) -> int:
     traces = {k: v for k, v in traces.items() if k in rows}
     # Start from a clean file: drops a torn line and widens the header if needed.
     write_canonical(out, header, rows, traces, envs=plan.envs, strategies=plan.strategies)
-    # A failed run is never done: it runs again (its old row is replaced when the new one lands).
-    todo = [s for s in plan.specs if s.key not in rows or rows[s.key].failed]
-    retried = sum(1 for s in todo if s.key in rows)
+    # A failed run is never done: it runs again (its old row is replaced when the new one lands); so is a row
+    # that is not what this code runs under its key (another search box or other factors: a code change).
+    stale = {s.key for s in plan.specs if s.key in rows and not _is_this_run(rows[s.key], s, plan)}
+    todo = [s for s in plan.specs if s.key not in rows or rows[s.key].failed or s.key in stale]
+    retried = sum(1 for s in todo if s.key in rows and s.key not in stale)
     skipped = len(plan.specs) - len(todo)
     writer = ResultsWriter(out, header)
     workers = args.workers or os.cpu_count() or 1
@@ -169,12 +172,23 @@ def _execute(args: argparse.Namespace, plan: Plan) -> int:
         write_canonical(out, header, rows, traces, envs=plan.envs, strategies=plan.strategies)
         wanted = {s.key for s in plan.specs}
         mine = [rows[k] for k in sorted(wanted, key=lambda k: order(k, {}, {})) if k in rows]
-        _report(args, plan, mine, traces, skipped, retried, interrupted=interrupted)
+        _report(args, plan, mine, traces, skipped, retried, len(stale), interrupted=interrupted)
     if interrupted:
         saved = f"{len(mine)} run{'' if len(mine) == 1 else 's'} saved"
         print(f"oscid bench: interrupted: {saved}; rerun to resume", file=sys.stderr)
         return 130
     return 0
+
+
+def _is_this_run(row: RunRow, spec: RunSpec, plan: Plan) -> bool:
+    """Whether a finished row is the run `spec` would be now: the same search box (`draw_box` of its seed) and,
+    unless it failed, the env's factor names."""
+    names = plan.factor_names.get(spec.env)
+    if names is None:
+        return True
+    low, high = draw_box(spec.seed, len(names))
+    same_box = row.box_low == [float(v) for v in low] and row.box_high == [float(v) for v in high]
+    return same_box and (row.failed or sorted(row.factors) == sorted(names))
 
 
 @contextlib.contextmanager
@@ -207,6 +221,7 @@ def _report(
     traces: dict[Key, list[float]],
     skipped: int,
     retried: int,
+    stale: int = 0,
     *,
     interrupted: bool = False,
 ) -> None:
@@ -237,7 +252,9 @@ def _report(
     if not args.quiet:
         print(table)
         print(
-            f"wrote {out} ({len(mine)} runs, {skipped} already done, {retried} retried after failing), "
+            f"wrote {out} ({len(mine)} runs, {skipped} already done, {retried} retried after failing"
+            + (f", {stale} rerun: their box or factors are not this code's" if stale else "")
+            + "), "
             f"{paths['md'].name}" + ("" if args.no_plots else f", {paths['error_png'].name}, {paths['ecdf_png'].name}")
         )
     for r in mine:

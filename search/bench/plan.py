@@ -12,7 +12,7 @@ import argparse
 import importlib.util
 import math
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -54,6 +54,7 @@ class Plan:
     max_links: int
     arm_factors: list[str]  # the serial arms' factor (body) names, in env order
     out: Path
+    factor_names: dict[str, list[str]] = field(default_factory=dict)  # each env's factor names, in its order
 
 
 NOISE_SCALES = {"angle_noise": 1.0, "rate_noise": 10.0, "torque_noise": 100.0}
@@ -202,7 +203,8 @@ def make_plan(args: argparse.Namespace) -> Plan:
     ]
     if not specs:
         raise BenchError(f"none of the strategies {strategies} applies to the envs {envs}")
-    return Plan(strategies, envs, specs, max_links, arm_factors, out)
+    names = {e: list(spaces[e].names) for e in envs}
+    return Plan(strategies, envs, specs, max_links, arm_factors, out, names)
 
 
 def check_ray(address: str | None) -> None:
