@@ -203,8 +203,8 @@ def make_plan(args: argparse.Namespace) -> Plan:
     ]
     if not specs:
         raise BenchError(f"none of the strategies {strategies} applies to the envs {envs}")
-    names = {e: list(spaces[e].names) for e in envs}
-    return Plan(strategies, envs, specs, max_links, arm_factors, out, names)
+    factor_names = {e: list(spaces[e].names) for e in envs}
+    return Plan(strategies, envs, specs, max_links, arm_factors, out, factor_names)
 
 
 def check_ray(address: str | None) -> None:
