@@ -343,7 +343,7 @@ def _snapshot(root) -> dict:
 TINY = ["--envs", "OscId-1dof", "--strategies", "random", "--seeds", "1", "--budget", "2", "--quiet", "--no-plots"]
 HEADER_ROW = (
     "strategy,env,seed,budget,env_options,experiments,falls,best_value,best_fell,max_gravity_error,"
-    "max_coriolis_error,experiments_to_1e-2,experiments_to_1e-3,box_low,box_high,error,f_g1,wall_s\n"
+    "max_coriolis_error,experiments_to_1e-2,experiments_to_1e-3,box_low,box_high,error,f_g1,err_f_g1,wall_s\n"
 )
 
 
@@ -378,9 +378,9 @@ def _setup_out(tmp_path, kind: str):
     elif kind == "long-name":
         out = tmp_path / ("x" * 300 + ".csv")
     elif kind == "malformed-seed":
-        out.write_text(HEADER_ROW + 'random,OscId-1dof,zero,2,{},2,0,1.0,0,0.5,,,,"[0.6]","[1.7]",,1.2,0.1\n')
+        out.write_text(HEADER_ROW + 'random,OscId-1dof,zero,2,{},2,0,1.0,0,0.5,,,,"[0.6]","[1.7]",,1.2,0.2,0.1\n')
     elif kind == "malformed-box":
-        out.write_text(HEADER_ROW + 'random,OscId-1dof,0,2,{},2,0,1.0,0,0.5,,,,"[0.6","[1.7]",,1.2,0.1\n')
+        out.write_text(HEADER_ROW + 'random,OscId-1dof,0,2,{},2,0,1.0,0,0.5,,,,"[0.6","[1.7]",,1.2,0.2,0.1\n')
     elif kind == "short-row":
         out.write_text(HEADER_ROW + "random,OscId-1dof,0,2\n" + 'random,OscId-1dof,0,2,{},2,0,1.0,0,0.5,,,,"[0.6]"')
     return out
@@ -399,7 +399,7 @@ OUT_CASES = [
     ("long-name", r"--out '.*x{300}.csv': File name too long"),
     ("malformed-seed", r"line 2: malformed value in column 'seed': 'zero'; fix or remove the row \(the file was left"),
     ("malformed-box", r"line 2: malformed value in column 'box_low': '\[0.6'"),
-    ("short-row", r"line 2: 18 columns expected; fix or remove the row"),
+    ("short-row", r"line 2: 19 columns expected; fix or remove the row"),
 ]
 
 
@@ -683,7 +683,8 @@ def test_ctrl_c_saves_the_finished_runs_and_reports_them_in_one_line(tmp_path, m
     assert "Traceback" not in captured.err and captured.out == ""
     assert len(out.read_text().splitlines()) == 2
     names = sorted(p.name for p in tmp_path.iterdir())
-    assert names == sorted(["bench.csv", *(p.name for p in sidecar_paths(out).values())])  # the lock among them
+    sidecars = [p.name for k, p in sidecar_paths(out).items() if k != "lock"]  # the lock is removed (issue 28, 22)
+    assert names == sorted(["bench.csv", *sidecars])
     assert "| random | 1 |" in (tmp_path / "bench.md").read_text()  # the table of the one finished run
     monkeypatch.undo()
     assert bench([*args, "--out", str(out), "--quiet", "--no-plots"]) == 0  # the rerun resumes: 2 more runs
