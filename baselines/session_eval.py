@@ -297,7 +297,9 @@ def plot_curves(env_ids: list[str], out: str | Path, reports: list[str | Path] |
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
     for env_id, colour in zip(env_ids, ("C0", "C1", "C2"), strict=False):
         if env_id not in osc_env.SEARCH_ENV_IDS:
-            raise ValueError(f"--envs: {env_id!r} is not a learn-to-search env; choose from {sorted(osc_env.SEARCH_ENV_IDS)}")
+            raise ValueError(
+                f"--envs: {env_id!r} is not a learn-to-search env; choose from {sorted(osc_env.SEARCH_ENV_IDS)}"
+            )
         path = shipped_path(env_id)
         meta = QuantileNet.load(path).meta
         try:

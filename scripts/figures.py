@@ -112,7 +112,9 @@ class Runner:
                 for name, dest in bench.figures:
                     (ROOT / dest).write_bytes(paths[name].read_bytes())  # type: ignore[literal-required]
             # The runs this bench plans, by key (a `--cache` folder may hold others: never mix them in).
-            wanted = {spec.key for spec in make_plan(build_parser().parse_args([*bench.flags, "--out", str(out)])).specs}
+            wanted = {
+                spec.key for spec in make_plan(build_parser().parse_args([*bench.flags, "--out", str(out)])).specs
+            }
             self.done[bench] = [r for k, r in load_records(out)[1].items() if k in wanted]
         return self.done[bench]
 

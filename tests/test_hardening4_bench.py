@@ -118,7 +118,9 @@ def test_item3_an_included_file_or_mesh_is_part_of_the_model(tmp_path: Path) -> 
     folder = tmp_path / "a"
     (folder / "sub").mkdir(parents=True)
     (folder / "meshes").mkdir()
-    (folder / "meshes" / "m.obj").write_text("v 0 0 0\nv 0.1 0 0\nv 0 0.1 0\nv 0 0 0.1\nf 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\n")
+    (folder / "meshes" / "m.obj").write_text(
+        "v 0 0 0\nv 0.1 0 0\nv 0 0.1 0\nv 0 0 0.1\nf 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\n"
+    )
     (folder / "sub" / "lower.xml").write_text(
         '<mujoco><body name="lower" pos="0 0 -0.4"><joint name="elbow" axis="0 1 0"/>'
         '<inertial pos="0 0 -0.15" mass="1" diaginertia="0.01 0.01 0.001"/><geom type="mesh" mesh="m"/></body></mujoco>'
@@ -321,7 +323,11 @@ def test_item10_curves_with_a_missing_or_foreign_report(tmp_path: Path, capsys) 
     (tmp_path / "bad.json").write_text("{not json")
     (tmp_path / "list.json").write_text("[1, 2]")
     out = tmp_path / "c.png"
-    for name, words in (("missing.json", "no such file"), ("bad.json", "not a JSON report"), ("list.json", "needs env")):
+    for name, words in (
+        ("missing.json", "no such file"),
+        ("bad.json", "not a JSON report"),
+        ("list.json", "needs env"),
+    ):
         assert main(["curves", "--out", str(out), "--json", str(tmp_path / name)]) == 2
         line = one_error_line(capsys)
         assert repr(str(tmp_path / name)) in line and words in line, line
@@ -372,7 +378,9 @@ def test_item12_roundoff_digits_compare_as_bounds_and_a_real_change_still_shows(
     figures = _figures()
     block = _block(figures)
     assert "2.53e-14 [1.3e-14, 2.8e-14]" in block and "| 2.5e-09 |" in block  # the README as shipped
-    other_cpu = block.replace("2.53e-14 [1.3e-14, 2.8e-14]", "1.89e-14 [9.1e-15, 3.1e-14]").replace("2.5e-09", "1.2e-09")
+    other_cpu = block.replace("2.53e-14 [1.3e-14, 2.8e-14]", "1.89e-14 [9.1e-15, 3.1e-14]").replace(
+        "2.5e-09", "1.2e-09"
+    )
     assert figures.comparable(other_cpu) == figures.comparable(block)
     for real in (
         block.replace("2.53e-14 [1.3e-14", "2.53e-04 [1.3e-14"),
@@ -461,7 +469,10 @@ def test_adversary_an_arm_json_file_and_text_assets_are_keyed_by_content(tmp_pat
     shutil.copy(tmp_path / "a" / "arm.json", tmp_path / "b" / "arm.json")
     assert inputs_digest({"arm": str(tmp_path / "b" / "arm.json")}) == a
     text = arm_xml().replace("<worldbody>", '<asset><mesh name="m" file="m.obj"/></asset><worldbody>')
-    text = text.replace('mass="1" diaginertia="0.01 0.01 0.001"/>', 'mass="1" diaginertia="0.01 0.01 0.001"/><geom type="mesh" mesh="m"/>')
+    text = text.replace(
+        'mass="1" diaginertia="0.01 0.01 0.001"/>',
+        'mass="1" diaginertia="0.01 0.01 0.001"/><geom type="mesh" mesh="m"/>',
+    )
     mesh = "v 0 0 0\nv 0.1 0 0\nv 0 0.1 0\nv 0 0 0.1\nf 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\n"
     (tmp_path / "a" / "m.obj").write_text(mesh)
     (tmp_path / "b" / "m.obj").write_text(mesh.replace("0.1 0 0", "0.2 0 0"))

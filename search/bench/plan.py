@@ -115,6 +115,22 @@ def _check_identity(env_id: str, options: dict[str, Any]) -> None:
             )
 
 
+def _arm_inputs(env_id: str, factor_names: list[str], options: dict[str, Any]) -> str:
+    """An arm env's checks: its body names can be results columns (`record.factor_name_clash`); returns the
+    digest of the files it reads (`inputs.inputs_digest`)."""
+    for name in factor_names:
+        clash = factor_name_clash(name)
+        if clash:
+            raise BenchError(
+                f"env {env_id!r}: the arm's body {name!r} cannot name a results column ({clash}); "
+                f"rename the body in the model (e.g. {'body_' + name!r})"
+            )
+    try:
+        return inputs_digest(options)
+    except (ValueError, OSError) as exc:
+        raise BenchError(f"env {env_id!r}: cannot read the files of --env-option {options}: {exc}") from exc
+
+
 def make_plan(args: argparse.Namespace) -> Plan:
     import gymnasium as gym
 
@@ -167,20 +183,12 @@ def make_plan(args: argparse.Namespace) -> Plan:
         u = env.unwrapped
         inputs[e] = ""
         if isinstance(u, OscIdArmEnv):
-            for name in u.factor_names:
-                clash = factor_name_clash(name)
-                if clash:
-                    env.close()
-                    raise BenchError(
-                        f"env {e!r}: the arm's body {name!r} cannot name a results column ({clash}); "
-                        f"rename the body in the model (e.g. {'body_' + name!r})"
-                    )
-            arm_factors.extend(u.factor_names)
             try:
-                inputs[e] = inputs_digest(options)
-            except (ValueError, OSError) as exc:
+                inputs[e] = _arm_inputs(e, list(u.factor_names), options)
+            except BenchError:
                 env.close()
-                raise BenchError(f"env {e!r}: cannot read the files of --env-option {options}: {exc}") from exc
+                raise
+            arm_factors.extend(u.factor_names)
         elif isinstance(u, OscIdEnv):
             max_links = max(max_links, int(u.n_links))
         else:
