@@ -52,7 +52,7 @@ from search.bench.cli import build_parser  # noqa: E402
 from search.bench.plan import DEFAULT_STRATEGIES, make_plan  # noqa: E402
 from search.bench.record import RunRecord  # noqa: E402
 from search.bench.report import summarize  # noqa: E402
-from search.bench.store import load_records, sidecar_paths  # noqa: E402
+from search.bench.store import atomic_path, atomic_write, load_records, sidecar_paths  # noqa: E402
 
 NOTE_START = "\n\nMax gravity error: max over gravity factors"
 
@@ -110,7 +110,9 @@ class Runner:
             if bench.figures and self.write_figures:
                 paths = sidecar_paths(out)
                 for name, dest in bench.figures:
-                    (ROOT / dest).write_bytes(paths[name].read_bytes())  # type: ignore[literal-required]
+                    data = paths[name].read_bytes()  # type: ignore[literal-required]
+                    with atomic_path(ROOT / dest) as tmp:
+                        tmp.write_bytes(data)
             # The runs this bench plans, by key (a `--cache` folder may hold others: never mix them in).
             wanted = {
                 spec.key for spec in make_plan(build_parser().parse_args([*bench.flags, "--out", str(out)])).specs
@@ -498,7 +500,7 @@ def main(argv: list[str] | None = None) -> int:
                     a, b = comparable(old).splitlines(), comparable(new).splitlines()
                     print("\n".join(difflib.unified_diff(a, b, f.path, "regenerated", lineterm="")))
             if not args.check and old != new:
-                path.write_text(text[:i] + new + text[j:], encoding="utf-8")
+                atomic_write(path, lambda fh, whole=text[:i] + new + text[j:]: fh.write(whole))
     print(f"figures: {len(chosen)} regenerated, changed: {', '.join(changed) or 'none'}", file=sys.stderr)
     return 1 if args.check and changed else 0
 

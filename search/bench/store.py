@@ -310,7 +310,7 @@ def atomic_path(path: Path) -> Iterator[Path]:
         finally:
             os.close(fd)
         with contextlib.suppress(FileNotFoundError):  # a file replaced keeps its permissions (a 600 stays 600)
-            os.chmod(tmp, stat.S_IMODE(os.lstat(path).st_mode))
+            os.chmod(tmp, stat.S_IMODE(os.lstat(path).st_mode) & 0o777)
         os.replace(tmp, path)
     finally:
         with contextlib.suppress(FileNotFoundError):
