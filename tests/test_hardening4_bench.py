@@ -141,6 +141,13 @@ def test_item3_an_included_file_or_mesh_is_part_of_the_model(tmp_path: Path) -> 
         fh.write("v 0 0 0.2\n")
     assert inputs_digest({"model": str(copy / "arm.xml")}) not in (first, second)
     assert inputs_digest({}) == inputs_digest({"arm": "ur5e"}) == inputs_digest({"model": arm_xml()}) == ""
+    # A nested include, which MuJoCo 4 resolves from the including file's folder: edited, another model.
+    lower = (copy / "sub" / "lower.xml").read_text()
+    (copy / "sub" / "lower.xml").write_text('<mujoco><include file="deeper.xml"/></mujoco>')
+    (copy / "sub" / "deeper.xml").write_text(lower)
+    nested = inputs_digest({"model": str(copy / "arm.xml")})
+    (copy / "sub" / "deeper.xml").write_text(lower.replace('mass="1.1"', 'mass="1.2"'))
+    assert inputs_digest({"model": str(copy / "arm.xml")}) != nested
 
 
 def test_item3_chain_cells_are_unchanged(chain_csv: Path) -> None:

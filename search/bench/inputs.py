@@ -26,14 +26,17 @@ def _is_text(model: Any) -> bool:
     return isinstance(model, str) and model.lstrip().startswith("<")
 
 
-def _includes(name: str, path: Path, root: Path, seen: set[Path]) -> list[tuple[str, Path]]:
+def _includes(name: str, path: Path, root: Path, seen: set[Path]) -> list[tuple[str, Path | None]]:
     """(name as written, file) of `path` and of every file its `<include file=...>` elements name, recursively
-    (MuJoCo resolves them from the main file's folder, `root`), each once, in the order met."""
+    (MuJoCo 4 resolves a relative name from the including file's folder; the main file's, `root`, is tried
+    next), each once, in the order met; the file None for one found in neither."""
     path = path.resolve()
-    if path in seen or not path.is_file():
+    if path in seen:
         return []
+    if not path.is_file():
+        return [(name, None)]
     seen.add(path)
-    out = [(name, path)]
+    out: list[tuple[str, Path | None]] = [(name, path)]
     try:
         tree = ET.parse(path)
     except ET.ParseError:  # not XML (MuJoCo read it, so it is a format it parses itself): its bytes are all
@@ -41,7 +44,9 @@ def _includes(name: str, path: Path, root: Path, seen: set[Path]) -> list[tuple[
     for el in tree.iter("include"):
         inc = el.get("file")
         if inc:
-            out += _includes(inc, Path(inc) if Path(inc).is_absolute() else root / inc, root, seen)
+            candidates = [Path(inc)] if Path(inc).is_absolute() else [path.parent / inc, root / inc]
+            found = next((c for c in candidates if c.is_file()), candidates[0])
+            out += _includes(inc, found, root, seen)
     return out
 
 
@@ -66,7 +71,8 @@ def inputs_digest(options: Mapping[str, Any]) -> str:
     Takes the env options of one run (`model`, `assets`, `arm` are the ones that name files). The bytes of
     each file, in the order the model names them, go into the digest with their names as written (not the
     folder they are in: the same files elsewhere are the same model). An asset not found where MuJoCo looks
-    (it compiled, so it is loaded another way) puts the model's expanded XML in instead.
+    or an included file not found where MuJoCo looks (it compiled, so it is loaded another way) puts the
+    model's expanded XML (`MjSpec.to_xml`, every include inlined) in as well.
 
     Raises:
         ValueError: MuJoCo cannot read the model (the env refuses it first in a benchmark's plan).
@@ -83,16 +89,16 @@ def inputs_digest(options: Mapping[str, Any]) -> str:
         from osc_env.arm.load import read_spec
 
         spec, given_text = read_spec(model, assets)
+        files = []
         if not given_text:  # the text itself is in the options; a file's bytes are not
             main = Path(str(model))
-            for i, (name, path) in enumerate(_includes(main.name, main, main.resolve().parent, set())):
-                add("model" if i == 0 else "include", name, path.read_bytes())
+            files = [("include", n, f) for n, f in _includes(main.name, main, main.resolve().parent, set())]
             read_any = True
-        files = _asset_files(spec)
-        for name, found in files:
+        files += [("asset", n, f) for n, f in _asset_files(spec)]
+        for tag, name, found in files:
             if found is not None:
-                add("asset", name, found.read_bytes())
-        if any(found is None for _, found in files):
+                add(tag, name, found.read_bytes())
+        if any(found is None for _, _, found in files):
             spec.compile()
             add("expanded", "", spec.to_xml().encode())
         read_any = read_any or bool(files)
