@@ -460,7 +460,7 @@ def test_item12_check_passes_on_another_cpus_readme(tmp_path: Path, monkeypatch)
     assert figures.main(["--check", "--cost", "cheap"]) == 1
 
 
-def test_adversary_an_arm_json_file_and_text_assets_are_keyed_by_content(tmp_path: Path) -> None:
+def test_adversary_an_arm_json_file_and_text_assets_are_keyed_by_content(tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
     """Adversary (item 3's class): `arm=params.json` and MJCF text with `assets=folder` name files too; the same
     path with other bytes is another run, the same bytes elsewhere the same one."""
     from osc_env.arm.build import load_arm_params
@@ -485,6 +485,16 @@ def test_adversary_an_arm_json_file_and_text_assets_are_keyed_by_content(tmp_pat
     (tmp_path / "b" / "m.obj").write_text(mesh.replace("0.1 0 0", "0.2 0 0"))
     a, b = (inputs_digest({"model": text, "assets": str(tmp_path / x)}) for x in "ab")
     assert a and b and a != b
+    # Text that includes a file (MuJoCo reads it from the working folder): the file's bytes count.
+    lower = '<body name="lower" pos="0 0 -0.4">'
+    start, end = text.index(lower), text.index("</body></body>")
+    (tmp_path / "a" / "lower.xml").write_text(f"<mujoco>{text[start:end]}</body></mujoco>")
+    including = text[:start] + '<include file="lower.xml"/>' + text[end + len("</body>") :]
+    monkeypatch.chdir(tmp_path / "a")
+    first = inputs_digest({"model": including})
+    lower_xml = (tmp_path / "a" / "lower.xml").read_text()
+    (tmp_path / "a" / "lower.xml").write_text(lower_xml.replace('mass="1"', 'mass="1.3"'))
+    assert first and inputs_digest({"model": including}) != first
 
 
 def test_adversary_a_row_from_other_code_is_rerun(chain_csv: Path, tmp_path: Path, capsys) -> None:  # noqa: ANN001

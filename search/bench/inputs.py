@@ -36,15 +36,20 @@ def _includes(name: str, path: Path, root: Path, seen: set[Path]) -> list[tuple[
     if not path.is_file():
         return [(name, None)]
     seen.add(path)
-    out: list[tuple[str, Path | None]] = [(name, path)]
     try:
-        tree = ET.parse(path)
+        tree = ET.parse(path).getroot()
     except ET.ParseError:  # not XML (MuJoCo read it, so it is a format it parses itself): its bytes are all
-        return out
+        return [(name, path)]
+    return [(name, path), *_included(tree, path.parent, root, seen)]
+
+
+def _included(tree: ET.Element, folder: Path, root: Path, seen: set[Path]) -> list[tuple[str, Path | None]]:
+    """The files the `<include>` elements of `tree` (read from `folder`) name, recursively (`_includes`)."""
+    out: list[tuple[str, Path | None]] = []
     for el in tree.iter("include"):
         inc = el.get("file")
         if inc:
-            candidates = [Path(inc)] if Path(inc).is_absolute() else [path.parent / inc, root / inc]
+            candidates = [Path(inc)] if Path(inc).is_absolute() else [folder / inc, root / inc]
             found = next((c for c in candidates if c.is_file()), candidates[0])
             out += _includes(inc, found, root, seen)
     return out
@@ -89,11 +94,16 @@ def inputs_digest(options: Mapping[str, Any]) -> str:
         from osc_env.arm.load import read_spec
 
         spec, given_text = read_spec(model, assets)
-        files = []
-        if not given_text:  # the text itself is in the options; a file's bytes are not
+        if given_text:  # the text itself is in the options; what it includes (from the working folder) is not
+            try:
+                included = _included(ET.fromstring(str(model)), Path("."), Path("."), set())
+            except ET.ParseError:
+                included = []
+        else:  # nor are a file's bytes
             main = Path(str(model))
-            files = [("include", n, f) for n, f in _includes(main.name, main, main.resolve().parent, set())]
+            included = _includes(main.name, main, main.resolve().parent, set())
             read_any = True
+        files = [("include", n, f) for n, f in included]
         files += [("asset", n, f) for n, f in _asset_files(spec)]
         for tag, name, found in files:
             if found is not None:
