@@ -166,6 +166,8 @@ class QuantileNet:
             raise ValueError(f"its meta's quantiles must be a list of numbers in (0, 1), got {quantiles!r}")
         if step not in quantiles:
             raise ValueError(f"its meta's step_quantile {step!r} is not one of its quantiles {quantiles}")
+        if meta.get("reference", REFERENCE_RULES[0]) not in REFERENCE_RULES:
+            raise ValueError(f"its meta's reference {meta['reference']!r} is not one of {list(REFERENCE_RULES)}")
         self.weights = [np.asarray(w, dtype=np.float64) for w in weights]
         self.meta = meta
         self.n = n

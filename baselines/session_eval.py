@@ -190,6 +190,8 @@ def evaluate(
                     f"searcher {str(path)!r} was trained on {net.meta.get('env_id')} with "
                     f"K={net.meta.get('session_length')}, not {env_id} with K={session_length}"
                 )
+            if net.n != env.n_links:
+                raise ValueError(f"searcher {str(path)!r} is for {net.n} links, {env_id} has {env.n_links}")
             searcher = LearnedSearcher(net, env.low, env.high, session_length)
             scores = [run_learned(env, searcher, s) for s in seeds]
             out["searcher"] = {

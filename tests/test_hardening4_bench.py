@@ -314,12 +314,23 @@ def test_item10_broken_searcher_files_are_one_line_naming_the_file(tmp_path: Pat
         _searcher_file(tmp_path / "q.npz", {**good, "step_quantile": 0.3}): "step_quantile 0.3 is not one of",
         _searcher_file(tmp_path / "wide.npz", good, wide): "outputs 128 numbers",
         _searcher_file(tmp_path / "nan.npz", good, [np.full_like(w, np.nan) for w in weights]): "not finite",
+        _searcher_file(tmp_path / "rule.npz", {**good, "reference": "best"}): "reference 'best' is not one of",
     }
     for path, words in cases.items():
         argv = ["evaluate", "--searcher", str(path), "--eval-robots", "1", "--session-length", "12"]
         assert main([*argv, "--methods", "learned", "--engine", "compiled"]) == 2, path
         line = one_error_line(capsys)
         assert f"not a searcher file: {str(path)!r}" in line and words in line, line
+    three = json.loads(str(np.load(shipped_path("OscIdSearch-3dof"))["meta"]))
+    with np.load(shipped_path("OscIdSearch-3dof")) as z:
+        weights3 = [z[f"w{i}"] for i in range(len([k for k in z.files if k.startswith("w")]))]
+    other = _searcher_file(
+        tmp_path / "three.npz", {**three, "env_id": "OscIdSearch-1dof", "session_length": 12}, weights3
+    )
+    argv = ["evaluate", "--searcher", str(other), "--eval-robots", "1", "--session-length", "12"]
+    assert main([*argv, "--methods", "learned", "--engine", "compiled"]) == 2
+    line = one_error_line(capsys)
+    assert f"searcher {str(other)!r} is for 3 links, OscIdSearch-1dof has 1" in line, line
 
 
 def test_item10_curves_with_a_missing_or_foreign_report(tmp_path: Path, capsys) -> None:  # noqa: ANN001
