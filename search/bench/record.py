@@ -130,6 +130,23 @@ def header_for(names: Sequence[str]) -> list[str]:
     return [*KEY_COLUMNS, *RUN_COLUMNS, *factor_columns(names), "wall_s"]
 
 
+def header_problem(header: Sequence[str]) -> str:
+    """What a results file's header lacks that its rows need (a rewrite would write those cells empty), or ""
+    when nothing: every fixed column (`FIXED_COLUMNS`) once; each factor column with its `err_` twin; the planar
+    chains' factor columns complete up to the largest chain (`f_g1` .. `f_gN`, `f_c2` .. `f_cN`)."""
+    twice = next((c for i, c in enumerate(header) if c in header[:i]), None)
+    if twice is not None:
+        return f"has the column {twice!r} twice; a results file names each column once"
+    missing = [c for c in FIXED_COLUMNS if c not in header]
+    factors = [c for c in header if c not in FIXED_COLUMNS]
+    missing += [f"err_{c}" for c in factors if not c.startswith("err_") and f"err_{c}" not in header]
+    missing += [c[len("err_") :] for c in factors if c.startswith("err_") and c[len("err_") :] not in header]
+    chain = [c for c in factors if CHAIN_FACTOR.fullmatch(c)]
+    if chain and not missing:
+        missing = [c for c in chain_factor_names(max(int(c[3:]) for c in chain)) if c not in header]
+    return f"lacks the column {missing[0]!r}, which its rows need" if missing else ""
+
+
 def factor_names_in_header(header: Sequence[str]) -> list[str]:
     """The factor names a header has columns for, in its order."""
     return [c[len("err_") :] for c in header if c.startswith("err_")]

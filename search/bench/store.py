@@ -40,7 +40,7 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import IO, Any
 
-from search.bench.record import CHAIN_FACTOR, FIXED_COLUMNS, KEY_COLUMNS, Key, RunRow, chain_factor_names
+from search.bench.record import KEY_COLUMNS, Key, RunRow, header_problem
 
 
 class BenchError(Exception):
@@ -146,8 +146,9 @@ def load_records(out: Path) -> tuple[list[str] | None, dict[Key, RunRow]]:
         raise BenchError(f"--out {str(out)!r} exists and is not a benchmark results file ({exc})") from exc
     if header and (header[: len(KEY_COLUMNS)] != list(KEY_COLUMNS) or header[-1] != "wall_s"):
         raise BenchError(f"--out {str(out)!r} exists and is not a benchmark results file (header {header[:5]}...)")
-    if header:
-        _check_header(out, header)
+    problem = header_problem(header) if header else ""
+    if problem:
+        raise BenchError(f"--out {str(out)!r} {problem}; restore it or give another --out (the file was left as it is)")
     records: dict[Key, RunRow] = {}
     try:
         for row in reader:
@@ -169,29 +170,6 @@ def load_records(out: Path) -> tuple[list[str] | None, dict[Key, RunRow]]:
     except csv.Error as exc:
         raise BenchError(f"--out {str(out)!r} line {reader.line_num}: {exc}; fix or remove the row") from exc
     return header or None, records
-
-
-def _check_header(out: Path, header: list[str]) -> None:
-    """Refuse a header that lacks a column its rows need: a rewrite would write those cells empty.
-
-    Every fixed column (`record.FIXED_COLUMNS`) once; each factor column with its `err_` twin; the planar
-    chains' factor columns complete up to the largest chain (`f_g1` .. `f_gN`, `f_c2` .. `f_cN`).
-    """
-    where = f"--out {str(out)!r}"
-    keep = "; restore it or give another --out (the file was left as it is)"
-    twice = next((c for i, c in enumerate(header) if c in header[:i]), None)
-    if twice is not None:
-        raise BenchError(f"{where} has the column {twice!r} twice; a results file names each column once{keep}")
-    missing = [c for c in FIXED_COLUMNS if c not in header]
-    factors = [c for c in header if c not in FIXED_COLUMNS]
-    missing += [f"err_{c}" for c in factors if not c.startswith("err_") and f"err_{c}" not in header]
-    missing += [c[len("err_") :] for c in factors if c.startswith("err_") and c[len("err_") :] not in header]
-    chain = [c for c in factors if CHAIN_FACTOR.fullmatch(c)]
-    if chain and not missing:
-        links = max(int(c[3:]) for c in chain)
-        missing = [c for c in chain_factor_names(links) if c not in header]
-    if missing:
-        raise BenchError(f"{where} lacks the column {missing[0]!r}, which its rows need{keep}")
 
 
 def _bad_column(row: dict[str, str]) -> str | None:
