@@ -457,9 +457,10 @@ def test_adversary_figures_never_mix_other_runs_of_a_cache_folder(tmp_path: Path
 
 # slow: reruns the cheap figure's benchmark (about 10 s on 2 cores)
 @pytest.mark.slow
-def test_item12_check_passes_on_another_cpus_readme(tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
+def test_item12_check_passes_on_another_cpus_readme(tmp_path: Path, monkeypatch, capsys) -> None:  # noqa: ANN001
     """Item 12: `figures.py --check --cost cheap` against a README whose round-off digits are another machine's
-    passes (exit 0); the same README with a real change fails (exit 1)."""
+    passes (exit 0); with a real change in the 3-DOF row it fails (exit 1), and its diff shows that row only, not
+    the 1-DOF row whose wall-clock cell alone differs."""
     figures = _figures()
     text = (figures.ROOT / "README.md").read_text(encoding="utf-8")
     block = _block(figures)
@@ -467,8 +468,15 @@ def test_item12_check_passes_on_another_cpus_readme(tmp_path: Path, monkeypatch)
     monkeypatch.setattr(figures, "ROOT", tmp_path)
     (tmp_path / "README.md").write_text(text.replace(block, other), encoding="utf-8")
     assert figures.main(["--check", "--cost", "cheap"]) == 0
-    (tmp_path / "README.md").write_text(text.replace(block, other.replace("| 3/3, 2, 2 |", "| 2/3, 2, 2 |", 1)))
+    assert "| 2.9e-08 | 3 | 0.9 |" in other and "| - | 3 | 0.7 |" in other
+    changed = other.replace("| 2.9e-08 | 3 | 0.9 |", "| 2.9e-08 | 4 | 0.9 |").replace(
+        "| - | 3 | 0.7 |", "| - | 3 | 9.9 |"
+    )
+    (tmp_path / "README.md").write_text(text.replace(block, changed), encoding="utf-8")
+    capsys.readouterr()
     assert figures.main(["--check", "--cost", "cheap"]) == 1
+    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith(("-|", "+|"))]
+    assert len(rows) == 2 and all("| <1e-06 |" in r for r in rows), rows  # the 3-DOF row (its Coriolis cell)
 
 
 def test_adversary_an_arm_json_file_and_text_assets_are_keyed_by_content(tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
