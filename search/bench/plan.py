@@ -12,11 +12,12 @@ import argparse
 import importlib.util
 import math
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from search.bench.record import RunSpec
+from search.bench.inputs import inputs_digest
+from search.bench.record import RunSpec, factor_name_clash
 from search.bench.store import BenchError, check_out
 from search.registry import STRATEGIES, install_hint, load, missing_extra, names
 
@@ -53,6 +54,7 @@ class Plan:
     max_links: int
     arm_factors: list[str]  # the serial arms' factor (body) names, in env order
     out: Path
+    factor_names: dict[str, list[str]] = field(default_factory=dict)  # each env's factor names, in its order
 
 
 NOISE_SCALES = {"angle_noise": 1.0, "rate_noise": 10.0, "torque_noise": 100.0}
@@ -113,6 +115,22 @@ def _check_identity(env_id: str, options: dict[str, Any]) -> None:
             )
 
 
+def _arm_inputs(env_id: str, factor_names: list[str], options: dict[str, Any]) -> str:
+    """An arm env's checks: its body names can be results columns (`record.factor_name_clash`); returns the
+    digest of the files it reads (`inputs.inputs_digest`)."""
+    for name in factor_names:
+        clash = factor_name_clash(name)
+        if clash:
+            raise BenchError(
+                f"env {env_id!r}: the arm's body {name!r} cannot name a results column ({clash}); "
+                f"rename the body in the model (e.g. {'body_' + name!r})"
+            )
+    try:
+        return inputs_digest(options)
+    except (ValueError, OSError) as exc:
+        raise BenchError(f"env {env_id!r}: cannot read the files of --env-option {options}: {exc}") from exc
+
+
 def make_plan(args: argparse.Namespace) -> Plan:
     import gymnasium as gym
 
@@ -153,6 +171,7 @@ def make_plan(args: argparse.Namespace) -> Plan:
     known_ids = ", ".join(sorted([*osc_env.ENV_IDS, *osc_env.ARM_ENV_IDS]))
     arm_factors: list[str] = []
     spaces: dict[str, Any] = {}
+    inputs: dict[str, str] = {}
     for e in envs:
         if e not in gym.registry:
             raise BenchError(f"unknown env {e!r}; registered OscId envs: {known_ids}")
@@ -162,7 +181,13 @@ def make_plan(args: argparse.Namespace) -> Plan:
         except (ValueError, TypeError) as exc:
             raise BenchError(f"env {e!r} rejects --env-option {options}: {exc}") from exc
         u = env.unwrapped
+        inputs[e] = ""
         if isinstance(u, OscIdArmEnv):
+            try:
+                inputs[e] = _arm_inputs(e, list(u.factor_names), options)
+            except BenchError:
+                env.close()
+                raise
             arm_factors.extend(u.factor_names)
         elif isinstance(u, OscIdEnv):
             max_links = max(max_links, int(u.n_links))
@@ -178,7 +203,7 @@ def make_plan(args: argparse.Namespace) -> Plan:
         if why:
             print(f"oscid bench: {s} does not apply to {e}, skipped: {why}", file=sys.stderr)
     specs = [
-        RunSpec(s, e, seed, args.budget, options)
+        RunSpec(s, e, seed, args.budget, options, inputs[e])
         for e in envs
         for s in strategies
         if not applies[s, e]
@@ -186,7 +211,8 @@ def make_plan(args: argparse.Namespace) -> Plan:
     ]
     if not specs:
         raise BenchError(f"none of the strategies {strategies} applies to the envs {envs}")
-    return Plan(strategies, envs, specs, max_links, arm_factors, out)
+    factor_names = {e: list(spaces[e].names) for e in envs}
+    return Plan(strategies, envs, specs, max_links, arm_factors, out, factor_names)
 
 
 def check_ray(address: str | None) -> None:
