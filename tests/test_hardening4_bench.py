@@ -383,19 +383,29 @@ def _figures():  # noqa: ANN202
     return module
 
 
+def _page(figures, name: str = "response-fit-noiseless") -> str:  # noqa: ANN001
+    """The file, relative to the repository, that holds figure `name`'s markers."""
+    return next(f.path for f in figures.FIGURES if f.name == name)
+
+
+def _write(root: Path, page: str, text: str) -> None:
+    (root / page).parent.mkdir(parents=True, exist_ok=True)
+    (root / page).write_text(text, encoding="utf-8")
+
+
 def _block(figures, name: str = "response-fit-noiseless") -> str:  # noqa: ANN001
-    text = (figures.ROOT / "README.md").read_text(encoding="utf-8")
+    text = (figures.ROOT / _page(figures, name)).read_text(encoding="utf-8")
     i, j = figures.marker_span(text, name)
     return text[i:j]
 
 
 def test_item12_roundoff_digits_compare_as_bounds_and_a_real_change_still_shows() -> None:
-    """Item 12: the cheap figure's round-off digits differ between CPUs (2.53e-14 in the README, 1.89e-14 rerun;
+    """Item 12: the cheap figure's round-off digits differ between CPUs (2.53e-14 in its page, 1.89e-14 rerun;
     Coriolis 2.5e-9 vs 1.2e-9): `--check` compares them as bounds; an error that really changed still differs,
     and a row whose only difference is its wall-clock cell is not shown as changed."""
     figures = _figures()
     block = _block(figures)
-    assert "2.53e-14 [1.3e-14, 2.8e-14]" in block and "| 2.5e-09 |" in block  # the README as shipped
+    assert "2.53e-14 [1.3e-14, 2.8e-14]" in block and "| 2.5e-09 |" in block  # the page as shipped
     other_cpu = block.replace("2.53e-14 [1.3e-14, 2.8e-14]", "1.89e-14 [9.1e-15, 3.1e-14]").replace(
         "2.5e-09", "1.2e-09"
     )
@@ -415,7 +425,8 @@ def test_item12_markers_are_checked_before_anything_runs(tmp_path: Path, monkeyp
     """Item 12: a duplicated marker block stayed stale with exit 0, and a missing end marker was found only after
     the run (hours for the long figures): every marker is checked first, exit 2, nothing run or written."""
     figures = _figures()
-    text = (figures.ROOT / "README.md").read_text(encoding="utf-8")
+    page = _page(figures)
+    text = (figures.ROOT / page).read_text(encoding="utf-8")
     block = _block(figures)
     end = "<!-- /figures:response-fit-noiseless -->"
     damaged = {
@@ -423,7 +434,7 @@ def test_item12_markers_are_checked_before_anything_runs(tmp_path: Path, monkeyp
         "no end marker": text.replace(end, ""),
         "end first": text.replace(block, block.replace(end, "").replace("<!-- figures:", end + "\n<!-- figures:")),
     }[damage]
-    (tmp_path / "README.md").write_text(damaged, encoding="utf-8")
+    _write(tmp_path, page, damaged)
     monkeypatch.setattr(figures, "ROOT", tmp_path)
 
     def never(self, bench):  # noqa: ANN001, ANN202
@@ -433,8 +444,8 @@ def test_item12_markers_are_checked_before_anything_runs(tmp_path: Path, monkeyp
     for argv in (["--check", "--only", "response-fit-noiseless"], ["--only", "response-fit-noiseless"]):
         assert figures.main(argv) == 2
         line = one_error_line(capsys)
-        assert "response-fit-noiseless" in line and "README.md" in line, line
-    assert (tmp_path / "README.md").read_text(encoding="utf-8") == damaged
+        assert "response-fit-noiseless" in line and page in line, line
+    assert (tmp_path / page).read_text(encoding="utf-8") == damaged
 
 
 def test_adversary_figures_never_mix_other_runs_of_a_cache_folder(tmp_path: Path) -> None:
@@ -462,17 +473,18 @@ def test_item12_check_passes_on_another_cpus_readme(tmp_path: Path, monkeypatch,
     passes (exit 0); with a real change in the 3-DOF row it fails (exit 1), and its diff shows that row only, not
     the 1-DOF row whose wall-clock cell alone differs."""
     figures = _figures()
-    text = (figures.ROOT / "README.md").read_text(encoding="utf-8")
+    page = _page(figures)
+    text = (figures.ROOT / page).read_text(encoding="utf-8")
     block = _block(figures)
     other = block.replace("2.53e-14 [1.3e-14, 2.8e-14]", "1.89e-14 [9.1e-15, 3.1e-14]").replace("2.5e-09", "1.2e-09")
     monkeypatch.setattr(figures, "ROOT", tmp_path)
-    (tmp_path / "README.md").write_text(text.replace(block, other), encoding="utf-8")
+    _write(tmp_path, page, text.replace(block, other))
     assert figures.main(["--check", "--cost", "cheap"]) == 0
     assert "| 2.9e-08 | 3 | 0.9 |" in other and "| - | 3 | 0.7 |" in other
     changed = other.replace("| 2.9e-08 | 3 | 0.9 |", "| 2.9e-08 | 4 | 0.9 |").replace(
         "| - | 3 | 0.7 |", "| - | 3 | 9.9 |"
     )
-    (tmp_path / "README.md").write_text(text.replace(block, changed), encoding="utf-8")
+    _write(tmp_path, page, text.replace(block, changed))
     capsys.readouterr()
     assert figures.main(["--check", "--cost", "cheap"]) == 1
     rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith(("-|", "+|"))]
