@@ -34,10 +34,13 @@ import numpy as np
 
 from osc_env.arm.load import MAX_JOINTS, describe
 from osc_env.arm.pose import Pose, check_angles, find_upright
-from osc_env.core.checks import check_int
+from osc_env.core.checks import as_finite_array, check_int, show
 from osc_env.plant.config import ExperimentConfig
 
-__all__ = ["ArmModel", "Pose", "check_serial_hinge_chain", "resolution"]
+__all__ = ["BLIND_CHUNK", "ArmModel", "Pose", "check_serial_hinge_chain", "resolution"]
+
+#: Angle samples `ArmModel.gravity_blind` stacks before folding them into its running QR (bounded memory).
+BLIND_CHUNK = 256
 
 
 def resolution(horizon: float) -> float:
@@ -242,16 +245,24 @@ class ArmModel:
         `samples` angle vectors drawn uniformly within each joint's range
         (+-pi where unlimited) from a generator seeded by `seed`; the
         directions whose singular value of the stacked T is below 1e-9 of the
-        largest.
+        largest. The stack is compressed as it is built (a QR of `BLIND_CHUNK`
+        samples at a time onto the running (n, n) triangle), so memory stays
+        O(n^2 BLIND_CHUNK) whatever `samples` (at most 100 000); `samples` or
+        `seed` other than such an integer is a ValueError naming it.
         """
         samples = check_int("samples", samples, low=1, high=100_000)
         rng = np.random.default_rng(check_int("seed", seed))
         limited = self.model.jnt_limited[: self.n].astype(bool)
         lo = np.where(limited, self.model.jnt_range[: self.n, 0], -math.pi)
         hi = np.where(limited, self.model.jnt_range[: self.n, 1], math.pi)
-        qs = [self.pose.qpos, *rng.uniform(lo, hi, size=(samples, self.n))]
-        t = np.hstack([self.body_gravity_torques(q) for q in qs])  # (n bodies, n * (samples + 1))
-        _, sv, vt = np.linalg.svd(t.T, full_matrices=True)
+        qs = np.vstack([self.pose.qpos, rng.uniform(lo, hi, size=(samples, self.n))])
+        # The singular values and right vectors of the tall stack T^T (n (samples + 1), n) are those of R in its
+        # QR: each chunk's rows are folded into R (Householder, backward stable: nothing squared, unlike T T^T).
+        r = np.zeros((0, self.n))
+        for start in range(0, len(qs), BLIND_CHUNK):
+            rows = [self.body_gravity_torques(q).T for q in qs[start : start + BLIND_CHUNK]]  # each (n, n bodies)
+            r = np.linalg.qr(np.vstack([r, *rows]), mode="r")
+        _, sv, vt = np.linalg.svd(r, full_matrices=False)
         sv = np.concatenate([sv, np.zeros(self.n - len(sv))])
         return np.asarray(vt[sv <= 1e-9 * sv[0]])
 
@@ -273,8 +284,20 @@ class ArmModel:
         return M
 
     def stiffness(self, factors: np.ndarray) -> np.ndarray:
-        """K(f) = -sum_b (f_b - 1) G_b at the pose, (n, n)."""
-        return -np.einsum("b,bij->ij", np.asarray(factors, dtype=float) - 1.0, self.G)
+        """K(f) = -sum_b (f_b - 1) G_b at the pose, (n, n).
+
+        `factors` other than n finite numbers, or so large that K leaves the
+        float range (`np.full(n, 1e308)`), is a ValueError naming them.
+        """
+        f = as_finite_array("factors", factors, (self.n,), what=f"{self.n} mass factors, one per moving body")
+        with np.errstate(over="ignore", invalid="ignore"):
+            k = -np.einsum("b,bij->ij", f - 1.0, self.G)
+        if not np.all(np.isfinite(k)):
+            raise ValueError(
+                f"factors {show(f.tolist())} give a gravity stiffness beyond the float range; pass factors of a "
+                "physical size (the action box is [0.5, 2.5])"
+            )
+        return k
 
     def rate_jitter(
         self, factors: np.ndarray, *, angle_noise: float, torque_noise: float, timestep: float
