@@ -4,13 +4,28 @@ from __future__ import annotations
 
 import tracemalloc
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
 import osc_env  # noqa: F401  (registers the ids)
 from osc_env.arm.build import load_arm_params, make_arm_model
+from osc_env.arm.experiment import ArmExperiment
 from osc_env.arm.load import load_mjcf
 from osc_env.arm.model import ArmModel
+from osc_env.chain.experiment import Experiment
+from osc_env.chain.robot import ChainParams
+
+
+def hinge_chain(n: int, length: float = 0.1, mass: float = 0.1) -> str:
+    """MJCF of a serial chain of n hinges about +y, each link a rod of `length` m and `mass` kg, standing up."""
+    inertia = mass * length**2 / 12
+    bodies = "".join(
+        f'<body name="b{k}" pos="0 0 {0 if k == 0 else length}"><joint name="j{k}" axis="0 1 0"/>'
+        f'<inertial pos="0 0 {length / 2}" mass="{mass}" diaginertia="{inertia} {inertia} {inertia}"/>'
+        for k in range(n)
+    )
+    return f"<mujoco><worldbody>{bodies}{'</body>' * n}</worldbody></mujoco>"
 
 
 def _shipped(name: str) -> ArmModel:
@@ -50,3 +65,75 @@ def test_item11_huge_factors_are_one_line_errors(method: str) -> None:
     with pytest.raises(ValueError, match=r"^factors must have shape \(6,\), got shape \(5,\)$"):
         getattr(arm, method)(np.ones(5))
     assert np.all(np.isfinite(arm.linear_growth(np.full(6, 1e6))))  # large but representable: an answer
+
+
+@pytest.mark.parametrize("n", [16, 24, 32, 40])
+def test_item1_long_chains_that_fold_read_as_fallen_before_they_spin(n: int) -> None:
+    """Item 1: a chain of 16-40 hinges at all 0.99 (and 0.97) folds at its base; the whole-arm energy rule let 32+
+    links spin by hundreds of radians standing, 16-24 by 100+ rad before the fall. Each body's own tip now reads it
+    within a few radians, about when the planar chain env's link-angle rule does, and 1.0 and 1.05 still stand."""
+    exp = ArmExperiment(hinge_chain(n))
+    fs = [0.97, 0.99, 1.0, 1.05]
+    results = exp.run_batch(np.array([np.full(n, f) for f in fs]), record=True)
+    for f, r in zip(fs, results, strict=True):
+        if f < 1:
+            assert r.fell and r.fall_reason == "energy", (f, r.fall_step)
+            assert r.qpos is not None
+            assert np.abs(r.qpos).sum(axis=1).max() < 30.0  # joints turned by a few rad, not 100+
+        else:
+            assert not r.fell, (f, r.fall_step)
+    chain = Experiment(ChainParams.make(n, lengths=0.1, masses=0.1)).run_batch(np.full((1, 2 * n - 1), 0.99))[0]
+    assert chain.fell and results[1].fall_step is not None
+    assert results[1].fall_step < 1.6 * chain.fall_step  # about when the planar chain's rule flags it
+
+
+def test_item1_the_push_drift_is_not_a_tip_and_a_base_fold_is() -> None:
+    """Item 1, the rule itself on a 32-hinge chain: the push's rigid drift (0.8 rad on the pivot) stands; three base
+    links folded down (the long chain's collapse) leave the mass centre above the pivot (the whole-arm rule alone:
+    standing) but tip the bodies they carry below where tipping the arm rigidly by the window puts them."""
+    exp = ArmExperiment(hinge_chain(32))
+    rule = exp.fall_rule
+    assert not rule.fallen(*_frames(exp, np.r_[0.8, np.zeros(31)]))
+    q = np.zeros(32)
+    q[0], q[3] = 2.3, -2.3  # links 1-3 at 2.3 rad (132 degrees), the rest upright above them
+    xipos, xanchor = _frames(exp, q)
+    assert float(rule.masses @ xipos[:, 2]) >= rule.threshold
+    assert rule.fallen(xipos, xanchor)
+
+
+def _frames(exp: ArmExperiment, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    import mujoco
+
+    d = mujoco.MjData(exp.model)
+    d.qpos[:] = exp.arm.pose.qpos + q
+    mujoco.mj_kinematics(exp.model, d)
+    return np.array(d.xipos[exp.arm.body_ids]), np.array(d.xanchor[: exp.n])
+
+
+def test_item1_the_arm_env_flags_a_32_link_fold() -> None:
+    """Item 1, through gym.make("OscId-arm", model=...): the fold is a fall and scores below all 1.05."""
+    env = gym.make("OscId-arm", model=hinge_chain(32), steps=1500)
+    env.reset(seed=0)
+    _, low, *_ = env.step(np.full(32, 0.99))
+    _, high, *_, info = env.step(np.full(32, 1.05))
+    assert low < high
+    env.close()
+
+
+README_TWO_LINK = """<mujoco><worldbody><body name="base" pos="0 0 1">
+  <body name="upper"><joint name="shoulder" axis="0 1 0"/>
+    <inertial pos="0 0 -0.2" mass="2" diaginertia="0.03 0.03 0.002"/>
+    <body name="lower" pos="0 0 -0.4"><joint name="elbow" axis="0 1 0"/>
+      <inertial pos="0 0 -0.15" mass="1" diaginertia="0.01 0.01 0.001"/></body></body>
+</body></worldbody></mujoco>"""
+
+
+def test_item8_a_hanging_pose_is_refused_in_one_line() -> None:
+    """Item 8: the README's two-link arm with pose=[0, 0] (hanging) was accepted and f = 0.7 never fell."""
+    with pytest.raises(ValueError, match=r"^the pose \[0\.0, 0\.0\] is a stable \(hanging\) equilibrium") as info:
+        gym.make("OscId-arm", model=README_TWO_LINK, pose=[0, 0])
+    assert "\n" not in str(info.value)
+    env = gym.make("OscId-arm", model=README_TWO_LINK)  # found upright: accepted, and the given upright pose too
+    q = env.unwrapped.experiment.arm.pose.qpos
+    env.close()
+    gym.make("OscId-arm", model=README_TWO_LINK, pose=q.tolist()).close()

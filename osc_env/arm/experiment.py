@@ -42,6 +42,9 @@ lost the potential energy of tipping as a whole by more than the window
 neutral drift of the push tips it by at most push x horizon (0.83 rad,
 drop 0.33 at the defaults), inside the window; a true fall grows
 exponentially and crosses it within seconds (measured, see README).
+Each body the pivot carries is also held to its own share of that bound
+(`osc_env.arm.steps.FallRule`): a long chain folds at its base long before
+its mass centre reaches the pivot's height.
 """
 
 from __future__ import annotations
@@ -59,7 +62,7 @@ from mujoco.batch import Batch
 from osc_env.arm.build import load_mjcf
 from osc_env.arm.kernels import compensate
 from osc_env.arm.model import ArmModel
-from osc_env.arm.steps import FALL_REASONS, bookkeep, gather_heights, stops
+from osc_env.arm.steps import FALL_REASONS, FallRule, bookkeep, gather_heights, stops, tipped
 from osc_env.chain.robot import INTEGRATORS
 from osc_env.core.space import FactorSpace
 from osc_env.plant.config import DEFAULT_PUSH, ExperimentConfig
@@ -170,6 +173,7 @@ class ArmExperiment(PlantExperiment):
         pivot_z = float(d.xanchor[self.arm.pivot, 2])
         self.lever = float(self.masses @ np.maximum(d.xipos[self.arm.body_ids, 2] - pivot_z, 0.0))
         self.fall_drop = (1.0 - math.cos(cfg.fall_window)) * self.lever  # kg m of sum m_b z_b
+        self.fall_rule = FallRule.at_pose(m, self.arm.body_ids, self.arm.pose.qpos, self.arm.pivot, cfg.fall_window)
 
     @property
     def space(self) -> FactorSpace:
@@ -261,7 +265,7 @@ def _run(
     batch = Batch(m, nsim=count, nthread=nthread, persistent=True)
     qpos, qvel, applied = batch.bind("qpos"), batch.bind("qvel"), batch.bind("qfrc_applied")
     fields = [batch.bind(x) for x in KINEMATICS]
-    bias, xipos = batch.bind("qfrc_bias"), batch.bind("xipos")
+    bias, xipos, xanchor = batch.bind("qfrc_bias"), batch.bind("xipos"), batch.bind("xanchor")
     batch.reset(stage=int(mujoco.mjtStage.mjSTAGE_NONE))
     qpos[:] = q_star
     weights = f_all - 1.0
@@ -310,6 +314,8 @@ def _run(
     z_buf = np.zeros((count, n))
     height = np.zeros(count)
     no_warning = np.zeros(count, dtype=bool)
+    rule = exp.fall_rule
+    tips = np.zeros(count, dtype=bool)
     first = 1
     zt: np.ndarray | None = None
     with quiet_mujoco() as warned:
@@ -339,10 +345,11 @@ def _run(
                 batch.step(ids=alive, stage=vel)
             gather_heights(xipos, body_ids, alive, z_buf)
             np.matmul(z_buf[:na], masses, out=height[:na])  # BLAS, as `z @ masses` always was: the same bits
+            tipped(xipos, xanchor, body_ids, alive, rule.bodies, rule.floor, rule.pivot, tips)
             flagged = batch.warning[alive, :, 1].any(axis=1) if len(warned) > n_warned else no_warning
             read_q, read_v = readings.read(j, qpos, qvel, alive)
             na = bookkeep(
-                k, j, read_q, read_v, qpos, qvel, lo, hi, q_star, height, threshold, flagged, alive,
+                k, j, read_q, read_v, qpos, qvel, lo, hi, q_star, height, threshold, tips, flagged, alive,
                 buf_v, valid, amplitude, fall_step, reason, record, traj_q, traj_v,
             )  # fmt: skip
             if j == chunk - 1 or k == steps or na == 0:

@@ -33,7 +33,7 @@ import mujoco
 import numpy as np
 
 from osc_env.arm.load import MAX_JOINTS, describe
-from osc_env.arm.pose import Pose, check_angles, find_upright
+from osc_env.arm.pose import Pose, check_angles, find_upright, upright
 from osc_env.core.checks import as_finite_array, check_int, show
 from osc_env.plant.config import ExperimentConfig
 
@@ -63,7 +63,9 @@ class ArmModel:
         model: the `MjModel` (its inertial values are the truth), e.g. from
             `osc_env.arm.load.load_mjcf`.
         pose: the upright equilibrium (n,) if known (checked to 1e-8 of the
-            arm's gravity scale), or None to find it (`osc_env.arm.pose`: from
+            arm's gravity scale, and upright: an unstable direction and the
+            mass centre above the first joint, `osc_env.arm.pose.upright`; a
+            hanging pose is a ValueError), or None to find it (`osc_env.arm.pose`: from
             `start`, the model's first keyframe, zeros, and the arm
             stretched up, in that order).
         start: (n,) the first start of the pose search.
@@ -128,6 +130,12 @@ class ArmModel:
                 raise ValueError(
                     f"the pose {q.tolist()} is not an equilibrium: gravity torque {self.pose.residual:.3g} N m "
                     f"(more than 1e-8 of the arm's {scale:.3g} N m scale)"
+                )
+            if not upright(self, q, scale):
+                raise ValueError(
+                    f"the pose {q.tolist()} is a stable (hanging) equilibrium, not an upright one: gravity has no "
+                    "unstable direction there or the mass centre is below the first joint, so factors below 1 "
+                    "would not fall; pass an upright pose, or none to have it found"
                 )
         else:
             starts: list[tuple[str, np.ndarray | None]] = []

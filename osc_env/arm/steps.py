@@ -4,7 +4,9 @@ the measurement buffers (docs/method.md section 10).
 A fall has one reason (`FALL_REASONS`, codes 1..3):
 
 - "energy": the moving bodies lost more potential energy than tipping as a
-  whole by the fall window (`osc_env.arm.experiment`);
+  whole by the fall window (`osc_env.arm.experiment`), or
+  (`FallRule`) one body the pivot carries fell lower than tipping the arm
+  rigidly by the window could take it;
 - "limit": a joint reached an active joint stop (q below its range's low end
   plus the joint's margin, or above the high end minus it, where MuJoCo's
   limit constraint engages). An arm held by a stop is not standing on its
@@ -17,12 +19,95 @@ When several hold at the same step the later one in this list wins.
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 import mujoco
 import numpy as np
 from numba import njit
 
 #: Fall reasons by code (0: stood).
 FALL_REASONS = (None, "energy", "limit", "nonfinite")
+#: How much further than the fall window (rad) one body may tip on its own (`FallRule`; docs/method.md section 10).
+BODY_MARGIN = math.pi / 6
+
+
+@dataclass(frozen=True)
+class FallRule:
+    """The arm's energy fall rule at one upright pose (docs/method.md section 10, the fall rule).
+
+    The whole arm: the moving bodies' sum_b m_b z_b below `threshold`, their
+    value at q* less (1 - cos window) times the lever sum_b m_b max(z_b - z_p,
+    0) about the pivot's anchor height z_p. Each body the pivot carries
+    (`bodies`, chain order), on its own: its COM height above the pivot's
+    anchor below `floor`, its value at q* less (1 - cos(window +
+    `BODY_MARGIN`)) times its COM's distance from the anchor (a body on the
+    vertical above the pivot: tipped by 30 degrees more than the window).
+    Bodies closer to the anchor than 1e-6 of the farthest are left to the
+    whole-arm rule (round-off would decide them).
+
+    Attributes:
+        masses: (n,) the moving bodies' masses (kg), chain order.
+        threshold: kg m, the whole-arm bound.
+        bodies: (c,) int64, the checked bodies' indices in chain order.
+        floor: (c,) m, each one's lowest COM height above the pivot's anchor.
+        pivot: the pivot joint.
+    """
+
+    masses: np.ndarray
+    threshold: float
+    bodies: np.ndarray
+    floor: np.ndarray
+    pivot: int
+
+    @classmethod
+    def at_pose(
+        cls, model: mujoco.MjModel, body_ids: np.ndarray, qpos: np.ndarray, pivot: int, window: float
+    ) -> FallRule:
+        """The rule of the arm `model` (bodies `body_ids`, body k carrying joint k) at its upright pose `qpos`."""
+        d = mujoco.MjData(model)
+        d.qpos[:] = qpos
+        mujoco.mj_kinematics(model, d)
+        masses = np.array(model.body_mass[body_ids])
+        z = np.array(d.xipos[body_ids, 2])
+        lever = float(masses @ np.maximum(z - d.xanchor[pivot, 2], 0.0))
+        r = d.xipos[body_ids] - d.xanchor[pivot]
+        reach = np.linalg.norm(r, axis=1)
+        reach[:pivot] = 0.0  # bodies before the pivot: it does not carry them
+        bodies = np.flatnonzero(reach > 1e-6 * reach.max()).astype(np.int64)
+        tip = 1.0 - math.cos(min(window + BODY_MARGIN, math.pi))
+        threshold = float(masses @ z) - (1.0 - math.cos(window)) * lever
+        return cls(masses, threshold, bodies, r[bodies, 2] - tip * reach[bodies], pivot)
+
+    def fallen(self, xipos: np.ndarray, xanchor: np.ndarray) -> bool:
+        """Whether one state, the moving bodies' COMs `xipos` (n, 3) in chain order and the joints' anchors
+        `xanchor` (n, 3), has fallen."""
+        z = xipos[:, 2]
+        up = float(self.masses @ z) >= self.threshold
+        return not (up and bool(np.all(z[self.bodies] - xanchor[self.pivot, 2] >= self.floor)))
+
+
+@njit(cache=True)
+def tipped(
+    xipos: np.ndarray,
+    xanchor: np.ndarray,
+    body_ids: np.ndarray,
+    alive: np.ndarray,
+    bodies: np.ndarray,
+    floor: np.ndarray,
+    pivot: int,
+    out: np.ndarray,
+) -> None:  # pragma: no cover (compiled)
+    """out[r] = whether simulation alive[r] has one of `bodies` (c,) tipped: its COM height above the pivot's
+    anchor below floor[c] (NaN: tipped); xipos (N, nbody, 3), xanchor (N, njnt, 3) (`FallRule`)."""
+    for r in range(alive.shape[0]):
+        i = alive[r]
+        down = False
+        zp = xanchor[i, pivot, 2]
+        for c in range(bodies.shape[0]):
+            if not xipos[i, body_ids[bodies[c]], 2] - zp >= floor[c]:
+                down = True
+        out[r] = down
 
 
 def stops(model: mujoco.MjModel, active: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -60,6 +145,7 @@ def bookkeep(
     q_star: np.ndarray,
     height: np.ndarray,
     threshold: float,
+    tips: np.ndarray,
     warned: np.ndarray,
     alive: np.ndarray,
     buf_v: np.ndarray,
@@ -73,7 +159,8 @@ def bookkeep(
 ) -> int:  # pragma: no cover (compiled)
     """One step's bookkeeping for the live simulations `alive` (na,); returns how many still stand.
 
-    The fall rule on the true state (height (na,) below `threshold`, a true
+    The fall rule on the true state (height (na,) below `threshold` or
+    `tips` (na,) set (`tipped`), a true
     angle `qpos` (N, n) beyond a stop `lo`, `hi` (n,), a non-finite true rate
     `qvel`, or `warned` (na,) by MuJoCo), its reason's code into `reason`
     (N,) (`FALL_REASONS`); from the
@@ -96,7 +183,7 @@ def bookkeep(
         s = 0.0
         for c in range(n):
             s += qvel[i, c]
-        code = 0 if height[r] >= threshold else 1
+        code = 0 if height[r] >= threshold and not tips[r] else 1
         for c in range(n):
             if qpos[i, c] < lo[c] or qpos[i, c] > hi[c]:
                 code = 2
