@@ -15,6 +15,7 @@ from osc_env.arm.load import load_mjcf
 from osc_env.arm.model import ArmModel
 from osc_env.chain.experiment import Experiment
 from osc_env.chain.robot import ChainParams
+from osc_env.plant.config import ExperimentConfig
 
 
 def hinge_chain(n: int, length: float = 0.1, mass: float = 0.1) -> str:
@@ -137,3 +138,31 @@ def test_item8_a_hanging_pose_is_refused_in_one_line() -> None:
     q = env.unwrapped.experiment.arm.pose.qpos
     env.close()
     gym.make("OscId-arm", model=README_TWO_LINK, pose=q.tolist()).close()
+
+
+def test_item14_the_chain_refuses_a_horizon_too_short_to_resolve_the_cliff() -> None:
+    """Item 14: `timestep=1e-4, steps=2000` on the 1-DOF chain scored f = 0.97 as 0.0, tied with 1.0; the arm env
+    refused it, now the chain does in the same words, naming the steps that would resolve it."""
+    msg = r"^no body's gravity stiffness moves the frequency by the 7.85 rad/s an experiment of 0.2 s resolves .* at least"
+    with pytest.raises(ValueError, match=msg):
+        gym.make("OscId-1dof", timestep=1e-4, steps=2000)
+    env = gym.make("OscId-1dof", timestep=1e-4, steps=5000)  # 0.5 s: factor 2 gives a quarter period, accepted
+    env.reset(seed=0)
+    _, high, *_ = env.step(np.array([2.0]))
+    _, best, *_ = env.step(np.array([1.0]))
+    assert high < best
+    env.close()
+
+
+@pytest.mark.parametrize("engine", ["mujoco", "compiled"])
+def test_item15_no_measured_frequency_exceeds_what_the_readings_can_show(engine: str) -> None:
+    """Item 15: a fallen noisy chain read 8017 rad/s (the issue: 20 902) at 1/60 s, above pi / dt = 188.5 rad/s:
+    noise crossings bunched just before the fall. Capped at pi / dt, single and batched paths alike."""
+    exp = Experiment(ChainParams.make(3), ExperimentConfig(angle_noise=1.0, engine=engine))
+    fs = np.array([np.r_[np.full(3, v), np.ones(2)] for v in (0.5, 0.7, 0.9, 1.02)])
+    results = exp.run_batch(fs, seeds=[0, 1, 2, 3])
+    limit = np.pi / exp.config.timestep
+    assert max(float(r.frequency.max()) for r in results) == limit  # it was above: now the cap
+    assert all(r.fell for r in results)
+    single = exp.run(fs[1], seed=1)
+    np.testing.assert_array_equal(single.frequency, results[1].frequency)

@@ -36,6 +36,7 @@ from osc_env.arm.load import MAX_JOINTS, describe
 from osc_env.arm.pose import Pose, check_angles, find_upright, upright
 from osc_env.core.checks import as_finite_array, check_int, show
 from osc_env.plant.config import ExperimentConfig
+from osc_env.plant.measure import check_horizon_resolves
 
 __all__ = ["BLIND_CHUNK", "ArmModel", "Pose", "check_serial_hinge_chain", "resolution"]
 
@@ -161,12 +162,7 @@ class ArmModel:
         self.reach = np.array([np.sqrt(np.max(np.abs(np.linalg.eigvalsh(Li @ g @ Li.T)))) for g in self.G])
         self.identifiable = self.reach >= floor
         if not self.identifiable.any():
-            need = math.ceil(math.pi / (2.0 * max(float(self.reach.max()), 1e-300) * float(model.opt.timestep)))
-            raise ValueError(
-                f"no body's gravity stiffness moves the frequency by the {floor:.3g} rad/s an experiment of "
-                f"{horizon:.3g} s resolves (the largest moves it {self.reach.max():.3g} rad/s at factor 2): nothing "
-                f"to identify; an experiment of at least {need} steps of {model.opt.timestep:.3g} s resolves it"
-            )
+            check_horizon_resolves(float(self.reach.max()), horizon, float(model.opt.timestep))
         # Loaded joints do not depend on the horizon (the pivot, where the push goes, must not): gravity's
         # stiffness on the joint against the largest one's, above round-off.
         stiff = np.abs(np.diagonal(self.G.sum(axis=0))) / np.diagonal(M)

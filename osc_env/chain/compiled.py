@@ -56,6 +56,7 @@ from osc_env.chain import kernel
 from osc_env.chain.batch import FALL_REASONS, MIN_BATCH
 from osc_env.chain.dynamics import scaled_terms
 from osc_env.plant.config import check_compiled
+from osc_env.plant.measure import nyquist
 from osc_env.plant.protocol import CHUNK, NoiseStreams, sensor_streams, torque_streams
 from osc_env.plant.result import ExperimentResult, make_results
 
@@ -206,7 +207,7 @@ def run_checked(
     events = count_q + count_v
     last = np.maximum(xs[:, :, kernel.METER + kernel.EVENT], xs[:, :, kernel.METER + 6 + kernel.EVENT])
     with np.errstate(invalid="ignore", divide="ignore"):
-        freq = np.where(events > 0, np.pi * events / (2.0 * last), 0.0)
+        freq = np.minimum(np.where(events > 0, np.pi * events / (2.0 * last), 0.0), nyquist(exp.config.timestep))
     measured = (count_q / 2.0, freq, count_q < 2, xs[:, :, kernel.AMP].copy())
     traj_q, traj_v = (traj[:, :, 0], traj[:, :, 1]) if record else (None, None)
     return make_results(measured, factors, pushes, fall, steps, traj_q, traj_v, reasons=[FALL_REASONS[c] for c in why])

@@ -38,6 +38,8 @@ chunk. Both paths run the same array code, so they agree to the bit.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 #: The motion floor, as a fraction of the amplitude scale the push sets (see the module docstring).
@@ -57,6 +59,26 @@ def resolved_push(timestep: float) -> float:
     ones, 1e-318 3.6e-6 off; down to 2.2e-308 they held to 1e-15).
     """
     return float(np.finfo(float).tiny * np.pi / timestep)
+
+
+def nyquist(timestep: float) -> float:
+    """pi / dt (rad/s): the fastest oscillation samples dt apart can show. A frequency read above it (noise
+    crossings bunched between two samples just before a fall) is capped there."""
+    return math.pi / timestep
+
+
+def check_horizon_resolves(reach: float, horizon: float, timestep: float) -> None:
+    """A ValueError when the largest frequency a factor can give (`reach`, rad/s: the one factor at 2 that moves it
+    most) stays below a quarter period over the `horizon` (s), pi / (2 horizon): no cliff is resolved, every factor
+    reads as the optimum. Names the steps of `timestep` that would resolve it."""
+    floor = math.pi / (2.0 * horizon)
+    if not reach >= floor:
+        need = math.ceil(math.pi / (2.0 * max(reach, 1e-300) * timestep))
+        raise ValueError(
+            f"no body's gravity stiffness moves the frequency by the {floor:.3g} rad/s an experiment of "
+            f"{horizon:.3g} s resolves (the largest moves it {reach:.3g} rad/s at factor 2): nothing "
+            f"to identify; an experiment of at least {need} steps of {timestep:.3g} s resolves it"
+        )
 
 
 def check_resolved(push: np.ndarray, timestep: float, *, what: str = "push") -> np.ndarray:
@@ -304,7 +326,7 @@ class Meter:
         Returns:
             periods: half the number of sign changes of q (the paper's count).
             frequency: pi J / (2 t_J) in rad/s from J quarter-period events,
-                0.0 when no event was seen.
+                0.0 when no event was seen, at most `nyquist(timestep)`.
             below_one_period: fewer than two sign changes of q were seen, so the
                 frequency rests on less than one period.
             amplitude: peak |q| (rad).
@@ -313,6 +335,7 @@ class Meter:
         last = np.maximum(self.q.last_event, self.v.last_event)
         with np.errstate(invalid="ignore", divide="ignore"):
             freq = np.where(events > 0, np.pi * events / (2.0 * last), 0.0)
+        freq = np.minimum(freq, nyquist(self.dt))
         return (self.q.count / 2.0).T, freq.T, (self.q.count < 2).T, self.amplitude.T.copy()
 
 
@@ -357,10 +380,12 @@ class RateMeter:
 
         Returns:
             periods: half the number of sign changes of the rate.
-            frequency: pi (J - 1) / (t_J - t_1) in rad/s from J >= 2 events, else 0.0.
+            frequency: pi (J - 1) / (t_J - t_1) in rad/s from J >= 2 events, else 0.0; at most
+                `nyquist(timestep)`.
             below_one_period: fewer than two sign changes were seen.
         """
         events, span = self.v.count, self.v.last_event - self.v.first_event
         with np.errstate(invalid="ignore", divide="ignore"):
             freq = np.where((events > 1) & (span > 0), np.pi * (events - 1) / span, 0.0)
+        freq = np.minimum(freq, nyquist(self.dt))
         return (events / 2.0).T, freq.T, (events < 2).T
