@@ -166,3 +166,16 @@ def test_item15_no_measured_frequency_exceeds_what_the_readings_can_show(engine:
     assert all(r.fell for r in results)
     single = exp.run(fs[1], seed=1)
     np.testing.assert_array_equal(single.frequency, results[1].frequency)
+
+
+def test_item21_a_world_mocap_marker_is_ignored() -> None:
+    """Item 21: a world-level mocap body (a target marker) was refused with the advice to load the MJCF with
+    load_mjcf, which is what was done. Nothing moves it: the arm is accepted and behaves as without it."""
+    marker = '<body name="target" mocap="true" pos="0.3 0 0.5"><geom type="sphere" size="0.02"/></body>'
+    xml = README_TWO_LINK.replace("<worldbody>", "<worldbody>" + marker)
+    with_marker = ArmExperiment(xml)
+    plain = ArmExperiment(README_TWO_LINK)
+    assert with_marker.arm.factor_names == plain.arm.factor_names == ["upper", "lower"]
+    f = np.array([[0.97, 1.0], [1.1, 1.2]])
+    for a, b in zip(with_marker.run_batch(f), plain.run_batch(f), strict=True):
+        assert (a.fall_step, a.frequency.tolist()) == (b.fall_step, b.frequency.tolist())

@@ -351,7 +351,8 @@ class ArmModel:
 def check_serial_hinge_chain(model: mujoco.MjModel) -> int:
     """The number of joints n of a serial chain of hinges (joint k on body k of the chain), or a ValueError.
 
-    Bodies welded to the world (a fixed base) are allowed; every other body
+    Bodies welded to the world (a fixed base) and mocap bodies on the world
+    (markers: nothing in the experiment moves them) are allowed; every other body
     must carry exactly one hinge and be the child of the previous one (what
     `osc_env.arm.load.load_mjcf` makes of a shipped model).
     """
@@ -378,6 +379,9 @@ def check_serial_hinge_chain(model: mujoco.MjModel) -> int:
         if model.body_dofadr[b] != k:
             raise ValueError("joints must be ordered from the base outward (dof k on the k-th body)")
     for b in range(1, model.nbody):
+        # A mocap body on the world (a target marker) is outside the chain and nothing in the experiment moves it.
+        if model.body_mocapid[b] >= 0 and model.body_parentid[b] == 0:
+            continue
         if b not in bodies and model.body_weldid[b] != 0:
             what = describe(model, mujoco.mjtObj.mjOBJ_BODY, b, "body")
             raise ValueError(
