@@ -106,4 +106,7 @@ class ExcitationIdentifier(Identifier):
         if f is None:
             return super().result
         falls = sum(e.fell for e in self.history)
-        return SearchResult(f.copy(), self.history[-1].value, len(self.history), falls, list(self.history))
+        value = self.history[-1].value  # the check's measured value; without a check (budget 1): unmeasured, NaN
+        return SearchResult(
+            f.copy(), math.nan if math.isinf(value) else value, len(self.history), falls, list(self.history)
+        )

@@ -179,3 +179,63 @@ def test_item21_a_world_mocap_marker_is_ignored() -> None:
     f = np.array([[0.97, 1.0], [1.1, 1.2]])
     for a, b in zip(with_marker.run_batch(f), plain.run_batch(f), strict=True):
         assert (a.fall_step, a.frequency.tolist()) == (b.fall_step, b.frequency.tolist())
+
+
+@pytest.mark.parametrize(
+    ("strategy", "budget", "options"),
+    [
+        ("least-squares", 1, {}),  # the estimate, and no budget left to check it
+        ("least-squares", 1, {"frictionloss": 1e-3}),
+        ("secant", 100, {"frictionloss": 1e-3}),
+        ("secant", 100, "noise"),
+    ],
+)
+def test_item17_an_answer_not_measured_is_unmeasured_not_a_failure(strategy: str, budget: int, options: object) -> None:
+    """Item 17: least-squares with --budget 1 failed the run ("the answer's objective value is inf, not a
+    measurement") although its estimate is exact; secant on 1-DOF at frictionloss 1e-3 and --noise 1e-3 failed
+    with NaN. Each answer is reported, its value NaN where no experiment measured it."""
+    from search.bench.plan import noise_options
+    from search.bench.record import RunSpec
+    from search.bench.run import run_one
+
+    opts = noise_options(1e-3, {}) if options == "noise" else dict(options)  # type: ignore[call-overload]
+    for seed in (0, 1):
+        row, _ = run_one(RunSpec(strategy, "OscId-1dof", seed, budget, opts))
+        assert row.error == "", row.error
+        assert row.factors["f_g1"] is not None and abs(row.factors["f_g1"] - 1.0) < 0.1
+        if strategy == "least-squares":
+            assert np.isnan(row.best_value) and not row.best_fell and row.experiments == 1
+
+
+FAST_CHAIN = [2.0, 0.019, 0.017, 0.024, 0.019, 0.07]  # lengths (m): a 6-link chain whose short links are fast modes
+
+
+def test_item5_an_integration_instability_is_refused_not_scored_as_a_fall() -> None:
+    """Item 5: a valid 6-link chain with lengths 0.017-2 m "fell" (reason "window") at factors in the box because
+    omega dt passed the semi-implicit Euler limit 2 at 1/60 s (f = 2.5: step 26, f = 2: step 238). Refused at
+    construction, naming the timestep that holds; at that timestep the top of the box stands."""
+    params = ChainParams.make(6, lengths=FAST_CHAIN)
+    top = np.r_[np.full(6, 2.5), np.ones(5)]
+    fastest = Experiment(params, ExperimentConfig(timestep=1 / 240)).linear_frequencies(top).max()
+    msg = (
+        rf"^the fastest linear mode at every factor 2.5 \(the top of the box\) is {fastest:.4g} rad/s: omega dt = "
+        rf"{fastest / 60:.3g} at timestep 0.01667 s is past the euler integrator's stability limit 2, .*; use "
+        rf"timestep < {2 / fastest:.3g} s$"
+    )
+    with pytest.raises(ValueError, match=msg):
+        Experiment(params)
+    with pytest.raises(ValueError, match=msg):
+        gym.make("OscId-3dof", n_links=6, lengths=FAST_CHAIN)
+    with pytest.raises(ValueError, match=r"past the rk4 integrator's stability limit 2.83"):
+        Experiment(params, ExperimentConfig(integrator="rk4", timestep=3.0 / fastest))
+    exp = Experiment(params, ExperimentConfig(timestep=0.95 * 2 / fastest, steps=2000))
+    assert not exp.run(top).fell  # the timestep named holds the top of the box
+
+
+def test_item5_the_arm_refuses_it_too() -> None:
+    """Item 5 on the arm env's plant: the same chain as MJCF, refused at 1/60 s in the same words."""
+    from osc_env.chain.robot import make_model
+
+    xml = make_model(ChainParams.make(6, lengths=FAST_CHAIN))
+    with pytest.raises(ValueError, match=r"^the fastest linear mode at every factor 2.5 .* use timestep < 0.01"):
+        ArmExperiment(xml)

@@ -69,8 +69,10 @@ from osc_env.plant.config import DEFAULT_PUSH, ExperimentConfig
 from osc_env.plant.measure import RateMeter, rate_band
 from osc_env.plant.protocol import (
     CHUNK,
+    FACTOR_HIGH,
     PlantExperiment,
     batch_threads,
+    check_integrable,
     check_randomize,
     sensor_streams,
     torque_streams,
@@ -158,6 +160,9 @@ class ArmExperiment(PlantExperiment):
         )
         self.model = m
         self.n = self.arm.n
+        check_integrable(
+            float(self.arm.linear_frequencies(np.full(self.n, FACTOR_HIGH)).max()), cfg.timestep, cfg.integrator
+        )
         self.identifiable = self.arm.identifiable.copy()
         if push is None:
             push = np.zeros(self.n)

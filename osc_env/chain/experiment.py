@@ -32,7 +32,7 @@ from osc_env.core.checks import as_finite_array
 from osc_env.core.space import FactorSpace
 from osc_env.plant.config import DEFAULT_PUSH, ExperimentConfig, check_seed
 from osc_env.plant.measure import check_horizon_resolves, check_resolved
-from osc_env.plant.protocol import PlantExperiment, unused_stages
+from osc_env.plant.protocol import FACTOR_HIGH, PlantExperiment, check_integrable, unused_stages
 from osc_env.plant.result import ExperimentResult, make_result, quiet_mujoco
 
 __all__ = ["DEFAULT_PUSH", "Experiment", "ExperimentConfig", "ExperimentResult", "check_seed", "quiet_mujoco"]
@@ -69,9 +69,13 @@ class Experiment(PlantExperiment):
         )
         self.lumped = Lumped.of(params, g=-float(self.model.opt.gravity[2]))
         # As the arm: a horizon in which no gravity factor, even at 2, gives a quarter period is refused.
-        reach = max(float(self.lumped.linear_frequencies(np.r_[np.eye(self.n)[a] + 1.0, np.ones(self.n - 1)]).max())
-                    for a in range(self.n))
+        reach = max(
+            float(self.lumped.linear_frequencies(np.r_[np.eye(self.n)[a] + 1.0, np.ones(self.n - 1)]).max())
+            for a in range(self.n)
+        )
         check_horizon_resolves(reach, c.steps * c.timestep, c.timestep)
+        top = np.r_[np.full(self.n, FACTOR_HIGH), np.ones(self.n - 1)]
+        check_integrable(float(self.lumped.linear_frequencies(top).max()), c.timestep, c.integrator)
         if push is None:
             push = np.zeros(self.n)
             push[0] = DEFAULT_PUSH

@@ -37,7 +37,9 @@ __all__ = [
     "SINGLE_THREAD_BELOW",
     "NoiseStreams",
     "PlantExperiment",
+    "STABILITY_LIMITS",
     "batch_threads",
+    "check_integrable",
     "check_randomize",
     "check_record",
     "record_peak_bytes",
@@ -62,6 +64,25 @@ RECORD_BYTES_PER_READING = 2 * 2 * 8
 def record_peak_bytes(count: int, steps: int, n: int) -> int:
     """The peak memory of the readings `record=True` keeps for `count` experiments of `steps` steps, n joints."""
     return RECORD_BYTES_PER_READING * count * (steps + 1) * n
+
+
+#: omega dt beyond which each integrator's step diverges on an undamped linear mode: semi-implicit Euler (and
+#: MuJoCo's implicit variants, implicit only in the velocity terms) at 2, classical RK4 at 2 sqrt(2).
+STABILITY_LIMITS = {"euler": 2.0, "implicit": 2.0, "implicitfast": 2.0, "rk4": 2.0 * 2.0**0.5}
+
+
+def check_integrable(fastest: float, timestep: float, integrator: str) -> None:
+    """A ValueError when the fastest linear mode at the top of the factor box (`fastest`, rad/s) is one the
+    integrator cannot follow at `timestep`: omega dt past `STABILITY_LIMITS`, where the integration itself
+    diverges and would read as a fall. Names the timestep that would hold it."""
+    limit = STABILITY_LIMITS[integrator]
+    if fastest * timestep >= limit:
+        raise ValueError(
+            f"the fastest linear mode at every factor {FACTOR_HIGH} (the top of the box) is {fastest:.4g} rad/s: "
+            f"omega dt = {fastest * timestep:.3g} at timestep {timestep:.4g} s is past the {integrator} "
+            f"integrator's stability limit {limit:.3g}, so experiments there diverge numerically and read as "
+            f"falls; use timestep < {limit / fastest:.3g} s"
+        )
 
 
 def check_record(record: object, count: int, steps: int, n: int) -> bool:

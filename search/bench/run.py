@@ -38,8 +38,9 @@ def first_met(trace: Sequence[float], target: float) -> int | None:
 
 
 def _estimate(result: SearchResult) -> bool:
-    """Whether the answer is an estimate that no experiment ran at (its value NaN by convention)."""
-    return not any(np.array_equal(e.factors, result.best_factors) for e in result.history)
+    """Whether the answer is an estimate that no experiment measured (its value NaN by convention): none ran at
+    it, or only one that measured no oscillation (an identifier's excitation, value inf)."""
+    return not any(np.array_equal(e.factors, result.best_factors) and not math.isinf(e.value) for e in result.history)
 
 
 def _best_fell(result: SearchResult) -> bool:
