@@ -143,7 +143,10 @@ def test_item8_a_hanging_pose_is_refused_in_one_line() -> None:
 def test_item14_the_chain_refuses_a_horizon_too_short_to_resolve_the_cliff() -> None:
     """Item 14: `timestep=1e-4, steps=2000` on the 1-DOF chain scored f = 0.97 as 0.0, tied with 1.0; the arm env
     refused it, now the chain does in the same words, naming the steps that would resolve it."""
-    msg = r"^no body's gravity stiffness moves the frequency by the 7.85 rad/s an experiment of 0.2 s resolves .* at least"
+    msg = (
+        r"^no body's gravity stiffness moves the frequency by the 7.85 rad/s an experiment of 0.2 s resolves "
+        r".* an experiment of at least \d+ steps of 0.0001 s resolves it$"
+    )
     with pytest.raises(ValueError, match=msg):
         gym.make("OscId-1dof", timestep=1e-4, steps=2000)
     env = gym.make("OscId-1dof", timestep=1e-4, steps=5000)  # 0.5 s: factor 2 gives a quarter period, accepted
