@@ -212,14 +212,22 @@ def test_what_the_issue_must_show(name: str, arms: dict) -> None:
 
 def test_fall_rule_is_the_potential_energy_of_a_rigid_tip_by_the_window() -> None:
     """UR5e at f = 1 pushed on shoulder_lift tips rigidly (every other rate stays exactly 0) at 0.05 rad/s:
-    its COMs start on the vertical above the pivot, so the energy rule fires when the tip angle reaches the window."""
+    its COMs start on the vertical above the pivot, so the energy rule reads that tip as out when its angle
+    reaches the window (`drift_exit`). Being the drift of a perfectly compensated arm, it then stands (issue 28
+    item 7); the same tip at f = 0.999, no longer the drift, falls from there on."""
+    from osc_env.arm.steps import drift_exit
+
     for window in (math.pi / 2, 1.0):
         exp = _experiment("ur5e", steps=3000, fall_window=window)
         push = np.zeros(exp.n)
         push[exp.arm.pivot] = 0.05
-        r = exp.run(np.ones(exp.n), push=push)
         expected = window / 0.05 / exp.config.timestep
-        assert r.fell and abs(r.fall_step - expected) <= 1.0, (window, r.fall_step, expected)
+        dt, q_star = exp.config.timestep, exp.arm.pose.qpos
+        exit_step = drift_exit(exp.fall_rule, exp.model, exp.arm.body_ids, q_star, push, dt, 3000)
+        assert abs(exit_step - expected) <= 1.0, (window, exit_step, expected)
+        one, below = exp.run_batch(np.array([np.ones(exp.n), np.full(exp.n, 0.999)]), pushes=np.array([push, push]))
+        assert not one.fell
+        assert below.fell and below.fall_step is not None and below.fall_step <= expected + 1, (window, below.fall_step)
 
 
 def test_least_squares_finds_the_iiwa_pose_and_retries_a_hanging_start() -> None:

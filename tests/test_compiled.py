@@ -213,7 +213,9 @@ def test_fall_reasons_are_the_same_in_every_engine(monkeypatch: pytest.MonkeyPat
         "window": (ExperimentConfig(steps=400), 0.95, (0.01, 0.0), "window"),
         "fast_rate": (ExperimentConfig(steps=400), 1.0, (1e11, 0.0), "nonfinite"),
         "fast_outer_joint": (ExperimentConfig(steps=50, timestep=1e-7), 1.0, (0.0, 3e5), "nonfinite"),
-        "outer_joint_tips": (ExperimentConfig(steps=400), 1.0, (0.0, 1e3), "window"),
+        # (at f = 1 that push's spin is the drift of a perfectly compensated chain, no fall: issue 28 item 7)
+        "outer_joint_tips": (ExperimentConfig(steps=400), 0.95, (0.0, 1e3), "window"),
+        "outer_joint_spins": (ExperimentConfig(steps=400), 1.0, (0.0, 1e3), None),
     }
     for name, (cfg, factor, (p1, p3), want) in cases.items():
         exp = Experiment(chain, cfg)
@@ -359,7 +361,8 @@ def test_extreme_link_lengths_are_refused_where_mujoco_loses_the_short_links_ine
 
     osc_env.register_envs()
     params = ChainParams.make(2, lengths=[1e3, 1e-3])
-    exp = Experiment(params, ExperimentConfig(steps=300))
+    clock = 1 / 240  # the short link's fast mode needs it (1/60 s is refused as past the Euler limit, issue 28 item 5)
+    exp = Experiment(params, ExperimentConfig(steps=300, timestep=clock))
     data = mujoco.MjData(exp.model)
     mujoco.mj_forward(exp.model, data)
     full = np.zeros((2, 2))
@@ -372,9 +375,9 @@ def test_extreme_link_lengths_are_refused_where_mujoco_loses_the_short_links_ine
     with pytest.raises(ValueError, match=message):
         exp.with_engine("compiled").run([1.2, 1.2, 1.0])
     with pytest.raises(ValueError, match=message):
-        gym.make("OscId-2dof", lengths=[1e3, 1e-3], engine="compiled")
+        gym.make("OscId-2dof", lengths=[1e3, 1e-3], engine="compiled", timestep=clock)
     with pytest.raises(ValueError, match=message):
-        Experiment(params, ExperimentConfig(engine="compiled"))
+        Experiment(params, ExperimentConfig(engine="compiled", timestep=clock))
     # A ratio of 1e3 MuJoCo still holds (its mass matrix within 3e-11): the engines agree as everywhere.
     wide = Experiment(ChainParams.make(2, lengths=[1e3, 1.0]), ExperimentConfig(steps=2000))
     f = np.array([[1.05, 1.05, 1.0], [1.2, 1.2, 1.0], [1.5, 1.5, 1.3]])

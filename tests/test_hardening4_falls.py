@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import tracemalloc
 
 import gymnasium as gym
@@ -242,3 +243,73 @@ def test_item5_the_arm_refuses_it_too() -> None:
     xml = make_model(ChainParams.make(6, lengths=FAST_CHAIN))
     with pytest.raises(ValueError, match=r"^the fastest linear mode at every factor 2.5 .* use timestep < 0.01"):
         ArmExperiment(xml)
+
+
+def test_item13_the_engines_agree_or_the_chain_is_refused() -> None:
+    """Item 13: n = 3 with masses 0.027, 0.00019 and 3574 kg at f = 1.05: MuJoCo fell at step 765, the compiled
+    engine at 1603. Both were integrating past their stability limit (the fastest mode at 2.5 is 3407 rad/s, omega
+    dt = 56.8 at 1/60 s): refused for both engines (item 5's check). At a timestep that holds the engines agree."""
+    params = ChainParams.make(3, masses=[0.027, 0.00019, 3574])
+    for engine in ("mujoco", "compiled"):
+        with pytest.raises(ValueError, match=r"^the fastest linear mode at every factor 2.5 .* is 3407 rad/s"):
+            Experiment(params, ExperimentConfig(engine=engine))
+    cfg = ExperimentConfig(timestep=5e-4, steps=4000)
+    f = np.array([np.r_[np.full(3, v), np.ones(2)] for v in (1.05, 0.9)])
+    ref = Experiment(params, cfg).run_batch(f)
+    fast = Experiment(params, dataclasses.replace(cfg, engine="compiled")).run_batch(f)
+    for a, b in zip(ref, fast, strict=True):
+        assert a.fall_step == b.fall_step
+        np.testing.assert_allclose(a.frequency, b.frequency, rtol=1e-9)
+    assert not ref[0].fell and ref[1].fell
+
+
+def _stand_and_rank(results: list) -> None:  # noqa: ANN001
+    """1.0 stands without a frequency (the best reward), 1.0001 stands with one, below 1 falls."""
+    one, above, below = results
+    assert not one.fell and np.all(one.frequency == 0.0)
+    assert not above.fell and above.frequency.max() > 0.0
+    assert below.fell
+
+
+@pytest.mark.parametrize("n", [1, 3])
+@pytest.mark.parametrize("engine", ["mujoco", "compiled"])
+def test_item7_the_optimum_stands_at_ten_thousand_steps_on_the_chain(n: int, engine: str) -> None:
+    """Item 7: at steps >= 10 000 exactly 1.0 fell on 1-DOF and 3-DOF (the push's drift left the window at step
+    9425) while 1.0001 stood. From where the push's own drift leaves the window, a state is held to the window
+    with that drift taken off: single, batched and compiled paths alike; falls before then are unchanged."""
+    f = np.array([np.r_[np.full(n, v), np.ones(n - 1)] for v in (1.0, 1.0001, 0.999)])
+    exp = Experiment(ChainParams.make(n), ExperimentConfig(steps=10_000, engine=engine))
+    results = exp.run_batch(np.repeat(f, 2, axis=0))[::2]  # 6 rows: the MuJoCo batch path (MIN_BATCH 5)
+    _stand_and_rank(results)
+    assert [exp.run(x).fall_step for x in f] == [r.fall_step for r in results]
+    short = Experiment(ChainParams.make(n), ExperimentConfig(engine=engine)).run_batch(f)
+    assert results[2].fall_step == short[2].fall_step  # the fall at 0.999 (step < 9425) is where it was
+
+
+@pytest.mark.slow  # 1e5 steps: about 15 s
+def test_item7_the_optimum_stands_at_a_hundred_thousand_steps_on_the_chain() -> None:
+    """Item 7 at 10^5 steps (the compiled engine; the drift has turned joint 1 by 16.7 rad, 2.7 turns)."""
+    for n in (1, 3):
+        f = np.array([np.r_[np.full(n, v), np.ones(n - 1)] for v in (1.0, 1.0001, 0.999)])
+        _stand_and_rank(
+            Experiment(ChainParams.make(n), ExperimentConfig(steps=100_000, engine="compiled")).run_batch(f)
+        )
+
+
+def _ur5e(steps: int) -> ArmExperiment:
+    p = load_arm_params("ur5e")
+    return ArmExperiment(
+        make_arm_model(p), ExperimentConfig(steps=steps), pose=p.get("upright_pose"), start=p.get("upright_start")
+    )
+
+
+def test_item7_the_optimum_stands_at_ten_thousand_steps_on_the_ur5e() -> None:
+    """Item 7 on the arm: the UR5e at 1.0 fell at 10^4 steps; the energy rule now takes the push's own drift off
+    from where that drift leaves it."""
+    _stand_and_rank(_ur5e(10_000).run_batch(np.array([np.ones(6), np.full(6, 1.0001), np.full(6, 0.999)])))
+
+
+@pytest.mark.slow  # the UR5e at 1e5 steps on MuJoCo's batch: about 25 s
+def test_item7_the_optimum_stands_at_a_hundred_thousand_steps_on_the_ur5e() -> None:
+    """Item 7 at 10^5 steps on the UR5e (the arm has no compiled engine)."""
+    _stand_and_rank(_ur5e(100_000).run_batch(np.array([np.ones(6), np.full(6, 1.0001), np.full(6, 0.999)])))

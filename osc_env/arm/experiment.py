@@ -62,7 +62,7 @@ from mujoco.batch import Batch
 from osc_env.arm.build import load_mjcf
 from osc_env.arm.kernels import compensate
 from osc_env.arm.model import ArmModel
-from osc_env.arm.steps import FALL_REASONS, FallRule, bookkeep, gather_heights, stops, tipped
+from osc_env.arm.steps import FALL_REASONS, FallRule, bookkeep, drift_clears, drift_exit, gather_heights, stops, tipped
 from osc_env.chain.robot import INTEGRATORS
 from osc_env.core.space import FactorSpace
 from osc_env.plant.config import DEFAULT_PUSH, ExperimentConfig
@@ -320,7 +320,16 @@ def _run(
     height = np.zeros(count)
     no_warning = np.zeros(count, dtype=bool)
     rule = exp.fall_rule
-    tips = np.zeros(count, dtype=bool)
+    energy = np.zeros(count, dtype=bool)
+    # Where a push's own drift at f = 1 leaves the rule within the horizon (long horizons), from then on a state
+    # the rule flags stands if it is inside once that drift is taken off (`drift_clears`).
+    found: dict[bytes, int] = {}
+    for p in p_all:
+        if p.tobytes() not in found:
+            found[p.tobytes()] = drift_exit(rule, m, body_ids, q_star, p, cfg.timestep, steps)
+    exits = np.array([found[p.tobytes()] for p in p_all], dtype=np.int64)
+    first_exit = int(exits.min(initial=steps + 1))
+    scratch = mujoco.MjData(m)
     first = 1
     zt: np.ndarray | None = None
     with quiet_mujoco() as warned:
@@ -350,11 +359,13 @@ def _run(
                 batch.step(ids=alive, stage=vel)
             gather_heights(xipos, body_ids, alive, z_buf)
             np.matmul(z_buf[:na], masses, out=height[:na])  # BLAS, as `z @ masses` always was: the same bits
-            tipped(xipos, xanchor, body_ids, alive, rule.bodies, rule.floor, rule.pivot, tips)
+            tipped(xipos, xanchor, body_ids, alive, rule.bodies, rule.floor, rule.pivot, height, threshold, energy)
+            if k >= first_exit:
+                drift_clears(rule, m, scratch, body_ids, k, cfg.timestep, qpos, p_all, exits, alive, energy)
             flagged = batch.warning[alive, :, 1].any(axis=1) if len(warned) > n_warned else no_warning
             read_q, read_v = readings.read(j, qpos, qvel, alive)
             na = bookkeep(
-                k, j, read_q, read_v, qpos, qvel, lo, hi, q_star, height, threshold, tips, flagged, alive,
+                k, j, read_q, read_v, qpos, qvel, lo, hi, q_star, energy, flagged, alive,
                 buf_v, valid, amplitude, fall_step, reason, record, traj_q, traj_v,
             )  # fmt: skip
             if j == chunk - 1 or k == steps or na == 0:

@@ -96,18 +96,82 @@ def tipped(
     bodies: np.ndarray,
     floor: np.ndarray,
     pivot: int,
+    height: np.ndarray,
+    threshold: float,
     out: np.ndarray,
 ) -> None:  # pragma: no cover (compiled)
-    """out[r] = whether simulation alive[r] has one of `bodies` (c,) tipped: its COM height above the pivot's
-    anchor below floor[c] (NaN: tipped); xipos (N, nbody, 3), xanchor (N, njnt, 3) (`FallRule`)."""
+    """out[r] = whether simulation alive[r] fell by `FallRule`'s energy rule: the whole arm's `height[r]` (na,)
+    below `threshold`, or one of `bodies` (c,) tipped, its COM height above the pivot's anchor below floor[c]
+    (NaN: fallen); xipos (N, nbody, 3), xanchor (N, njnt, 3)."""
     for r in range(alive.shape[0]):
         i = alive[r]
-        down = False
+        down = not height[r] >= threshold
         zp = xanchor[i, pivot, 2]
         for c in range(bodies.shape[0]):
             if not xipos[i, body_ids[bodies[c]], 2] - zp >= floor[c]:
                 down = True
         out[r] = down
+
+
+def drift_exit(
+    rule: FallRule,
+    model: mujoco.MjModel,
+    body_ids: np.ndarray,
+    q_star: np.ndarray,
+    push: np.ndarray,
+    timestep: float,
+    steps: int,
+) -> int:
+    """The first step k <= steps at which the drift of the perfectly compensated arm, q* + push k dt (at f = 1
+    the acceleration is exactly zero), would be a fall by `rule`; steps + 1 when it stays inside. Found on at most
+    512 evenly spaced steps, then by bisection between the last inside and the first outside."""
+    d = mujoco.MjData(model)
+    n = len(q_star)
+
+    def out(k: int) -> bool:
+        d.qpos[:] = q_star + push * (k * timestep)
+        mujoco.mj_kinematics(model, d)
+        return rule.fallen(d.xipos[body_ids], d.xanchor[:n])
+
+    if not np.any(push):
+        return steps + 1
+    grid = np.unique(np.linspace(0, steps, min(steps, 512) + 1).round().astype(np.int64))
+    lo = 0
+    for k in grid[1:]:
+        if out(int(k)):
+            hi = int(k)
+            while hi - lo > 1:
+                mid = (lo + hi) // 2
+                lo, hi = (lo, mid) if out(mid) else (mid, hi)
+            return hi
+        lo = int(k)
+    return steps + 1
+
+
+def drift_clears(
+    rule: FallRule,
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    body_ids: np.ndarray,
+    k: int,
+    timestep: float,
+    qpos: np.ndarray,
+    pushes: np.ndarray,
+    exits: np.ndarray,
+    alive: np.ndarray,
+    energy: np.ndarray,
+) -> None:
+    """Clear `energy[r]` for each live simulation i = alive[r] that `tipped` flagged at step k >= exits[i] (its
+    push's own drift is out of the rule by then, `drift_exit`) but whose state less that drift, qpos[i] -
+    pushes[i] k dt, `rule` holds standing: the drift of a perfectly compensated arm is not a fall."""
+    n = qpos.shape[1]
+    for r in np.flatnonzero(energy[: len(alive)]):
+        i = alive[r]
+        if k >= exits[i]:
+            data.qpos[:] = qpos[i] - pushes[i] * (k * timestep)
+            mujoco.mj_kinematics(model, data)
+            if not rule.fallen(data.xipos[body_ids], data.xanchor[:n]):
+                energy[r] = False
 
 
 def stops(model: mujoco.MjModel, active: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -143,9 +207,7 @@ def bookkeep(
     lo: np.ndarray,
     hi: np.ndarray,
     q_star: np.ndarray,
-    height: np.ndarray,
-    threshold: float,
-    tips: np.ndarray,
+    energy: np.ndarray,
     warned: np.ndarray,
     alive: np.ndarray,
     buf_v: np.ndarray,
@@ -159,8 +221,8 @@ def bookkeep(
 ) -> int:  # pragma: no cover (compiled)
     """One step's bookkeeping for the live simulations `alive` (na,); returns how many still stand.
 
-    The fall rule on the true state (height (na,) below `threshold` or
-    `tips` (na,) set (`tipped`), a true
+    The fall rule on the true state (`energy` (na,) set: `tipped` and
+    `drift_clears`, a true
     angle `qpos` (N, n) beyond a stop `lo`, `hi` (n,), a non-finite true rate
     `qvel`, or `warned` (na,) by MuJoCo), its reason's code into `reason`
     (N,) (`FALL_REASONS`); from the
@@ -183,7 +245,7 @@ def bookkeep(
         s = 0.0
         for c in range(n):
             s += qvel[i, c]
-        code = 0 if height[r] >= threshold and not tips[r] else 1
+        code = 1 if energy[r] else 0
         for c in range(n):
             if qpos[i, c] < lo[c] or qpos[i, c] > hi[c]:
                 code = 2

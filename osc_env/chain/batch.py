@@ -44,6 +44,21 @@ def cumulative(rows: np.ndarray) -> np.ndarray:
     return out
 
 
+def drift(pushes: np.ndarray, timestep: float, window: float, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Where each push's own drift leaves the fall window: the perfectly compensated chain turns its absolute link
+    angles at the push's absolute rates S = cumsum(push) (N, n), theta = S k dt, and leaves the window at the
+    first step k with max |S| k dt > window (`exits` (N,) float, steps + 1 when never within the horizon).
+
+    From that step on, every engine holds a state outside the window standing if it is inside once the drift
+    (k dt) S is taken off it: the drift of a perfectly compensated chain is not a fall (docs/method.md section 6).
+    """
+    speeds = np.cumsum(pushes, axis=1)
+    top = np.max(np.abs(speeds), axis=1)
+    with np.errstate(divide="ignore"):
+        k = np.floor(window / (timestep * top)) + 1.0
+    return np.where(top > 0, np.minimum(k, steps + 1.0), steps + 1.0), speeds
+
+
 def run_checked(
     exp: Experiment,
     f_all: np.ndarray,
@@ -73,6 +88,9 @@ def run_checked(
     qvel[:] = p_all
 
     steps, window = cfg.steps, cfg.fall_window
+    h = exp.model.opt.timestep
+    exits, speeds = drift(p_all, h, window, steps)
+    first_exit = float(exits.min())
     sq, sv = cfg.angle_noise, cfg.rate_noise
     noise = sensor_streams(cfg, seed_list, n)
     torque_noise = torque_streams(cfg, seed_list, n)
@@ -141,7 +159,11 @@ def run_checked(
             bad = ~np.isfinite(v_t.sum(axis=0))
             if len(warned) > n_warned:
                 bad |= batch.warning[alive, :, 1].any(axis=1)
-            down = ~(np.abs(theta) <= window).all(axis=0) | bad
+            out = ~(np.abs(theta) <= window).all(axis=0)
+            if k >= first_exit and out.any():  # past a push's own drift out of the window: take the drift off
+                late = (k >= exits[alive]) & (np.abs(theta - (k * h) * speeds[alive].T) <= window).all(axis=0)
+                out &= ~late
+            down = out | bad
             if z is not None:  # the controller and the meter see the readings
                 live_z = z[j] if everyone else z[j][..., alive]
                 q_t = q_t + sq * live_z[0]

@@ -53,7 +53,7 @@ import numba
 import numpy as np
 
 from osc_env.chain import kernel
-from osc_env.chain.batch import FALL_REASONS, MIN_BATCH
+from osc_env.chain.batch import FALL_REASONS, MIN_BATCH, drift
 from osc_env.chain.dynamics import scaled_terms
 from osc_env.plant.config import check_compiled
 from osc_env.plant.measure import nyquist
@@ -184,7 +184,9 @@ def run_checked(
     blocks = -(-count // block)
     edges = [min(count, block * (blocks * t // threads)) for t in range(threads + 1)]
     ranges = [(lo, hi) for lo, hi in zip(edges, edges[1:], strict=False) if lo < hi]  # whole blocks per thread
-    arrays = (opts, xs, fall, why, ps, mc, bands, strict, pending)
+    exits, speeds = drift(pushes, h, cfg.fall_window, steps)
+    drifts = np.ascontiguousarray(np.hstack([exits[:, None], speeds]))  # (N, 1 + n): `batch.drift`
+    arrays = (opts, xs, fall, why, ps, mc, bands, strict, pending, drifts)
     # Without noise the whole horizon is one call; with noise, one call per drawn chunk.
     span = chunk if (sensor is not None or torque is not None) else steps
     with ThreadPoolExecutor(threads) if threads > 1 else nullcontext() as pool:

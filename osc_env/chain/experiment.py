@@ -25,7 +25,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from osc_env.chain.batch import FALL_REASONS, NONFINITE, WINDOW, run_checked
+from osc_env.chain.batch import FALL_REASONS, NONFINITE, WINDOW, drift, run_checked
 from osc_env.chain.dynamics import Lumped, scalar_compensator, scaled_terms
 from osc_env.chain.robot import ChainParams, load_model
 from osc_env.core.checks import as_finite_array
@@ -68,12 +68,6 @@ class Experiment(PlantExperiment):
             constraints=False,
         )
         self.lumped = Lumped.of(params, g=-float(self.model.opt.gravity[2]))
-        # As the arm: a horizon in which no gravity factor, even at 2, gives a quarter period is refused.
-        reach = max(
-            float(self.lumped.linear_frequencies(np.r_[np.eye(self.n)[a] + 1.0, np.ones(self.n - 1)]).max())
-            for a in range(self.n)
-        )
-        check_horizon_resolves(reach, c.steps * c.timestep, c.timestep)
         top = np.r_[np.full(self.n, FACTOR_HIGH), np.ones(self.n - 1)]
         check_integrable(float(self.lumped.linear_frequencies(top).max()), c.timestep, c.integrator)
         if push is None:
@@ -85,6 +79,16 @@ class Experiment(PlantExperiment):
             from osc_env.chain import compiled
 
             compiled.check_reproducible(self)  # a chain it cannot follow is refused here, before any run
+
+    def check_horizon(self) -> None:
+        """A ValueError when no gravity factor, even at 2, gives a quarter period over the horizon: every factor
+        then reads as the optimum (`osc_env.plant.measure.check_horizon_resolves`, the arm's check). The chain
+        env calls it; the plant alone runs any clock (tests of fall reasons use a 5 microsecond one)."""
+        c, n = self.config, self.n
+        reach = max(
+            float(self.lumped.linear_frequencies(np.r_[np.eye(n)[a] + 1.0, np.ones(n - 1)]).max()) for a in range(n)
+        )
+        check_horizon_resolves(reach, c.steps * c.timestep, c.timestep)
 
     def with_engine(self, engine: str) -> Experiment:
         """The same experiment (robot, config, default push) on `engine` ("mujoco" or "compiled"): to compare them."""
@@ -151,6 +155,9 @@ class Experiment(PlantExperiment):
         q_log, v_log = [q], [v]  # readings 0 .. last, as Python lists: cheaper than array rows
         pending: deque[Sequence[float]] = deque([(0.0,) * n] * cfg.delay)
         fall_step, reason = None, 0
+        h = m.opt.timestep
+        exits, speeds = drift(p[None], h, window, steps)
+        exit_k, speed = float(exits[0]), speeds[0].tolist()
         # Locals, not attribute look-ups, in the hot loop.
         isfinite, mj_step = math.isfinite, mujoco.mj_step
         qpos, qvel, ctrl, delay = d.qpos, d.qvel, d.ctrl, cfg.delay
@@ -173,6 +180,11 @@ class Experiment(PlantExperiment):
                 for qk in q:
                     th = th + qk
                     inside = inside and abs(th) <= window
+                if not inside and k >= exit_k:  # past the push's own drift out of the window: take it off
+                    th, inside, kh = 0.0, True, k * h
+                    for qk, sk in zip(q, speed):  # noqa: B905
+                        th = th + qk
+                        inside = inside and abs(th - kh * sk) <= window
                 bad = bool(warned) or not isfinite(sum(v))
                 if bad or not inside:
                     fall_step, reason = k, NONFINITE if bad else WINDOW

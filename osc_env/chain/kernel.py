@@ -110,7 +110,7 @@ def _flush(i, xs):  # type: ignore[no-untyped-def]  # numba kernel
 
 
 @jit
-def _generic_block(lo, hi, clock, opts, xs, fall, why, ps, mc, bands, strict, pending, zs, zt, traj):  # type: ignore[no-untyped-def]  # noqa: C901
+def _generic_block(lo, hi, clock, opts, xs, fall, why, ps, mc, bands, strict, pending, drift, zs, zt, traj):  # type: ignore[no-untyped-def]  # noqa: C901
     """Any n: the operations of the generated kernel, in loops over small arrays."""
     first, rows, steps, chunk, block = clock[0], clock[1], clock[2], clock[3], clock[4]
     h, damping, limit, window, sq, sv, tn = opts[0], opts[1], opts[2], opts[3], opts[4], opts[5], opts[6]
@@ -196,6 +196,11 @@ def _generic_block(lo, hi, clock, opts, xs, fall, why, ps, mc, bands, strict, pe
                     t_abs = x[a] if a == 0 else t_abs + x[a]
                     inside = inside and abs(t_abs) <= window
                     vsum += tau[a]
+                if not inside and k >= drift[i, 0]:  # past the push's own drift out of the window: take it off
+                    t_abs, inside, kh = 0.0, True, float(k) * h
+                    for a in range(n):
+                        t_abs = x[a] if a == 0 else t_abs + x[a]
+                        inside = inside and abs(t_abs - kh * drift[i, 1 + a]) <= window
                 finite = ok and math.isfinite(vsum)
                 if not (finite and inside):
                     fall[i] = k
@@ -310,7 +315,11 @@ def _unrolled_source(n: int) -> str:  # noqa: C901
         *(f"v{a} = v{a} + h * A{a}; q{a} = q{a} + h * v{a}" for a in J),
         *chain("t", "q"),
         f"finite = ok and math.isfinite({' + '.join(f'v{a}' for a in J)})",
-        f"if not (finite and {' and '.join(f'abs(t{a}) <= window' for a in J)}):",
+        f"inside = {' and '.join(f'abs(t{a}) <= window' for a in J)}",
+        "if not inside and k >= drift[i, 0]:  # past the push's own drift out of the window: take it off",
+        "    kh = float(k) * h",
+        f"    inside = {' and '.join(f'abs(t{a} - kh * drift[i, {1 + a}]) <= window' for a in J)}",
+        "if not (finite and inside):",
         "    fall[i] = k",
         "    why[i] = WINDOW if finite else NONFINITE",
         "    _flush(i, xs)",
@@ -328,7 +337,7 @@ def _unrolled_source(n: int) -> str:  # noqa: C901
         *(f"    traj[i, k, 0, {a}] = q{a}; traj[i, k, 1, {a}] = v{a}" for a in J),
     ]
     head = [
-        f"def _block{n}(lo, hi, clock, opts, xs, fall, why, ps, mc, bands, strict, pending, zs, zt, traj):",
+        f"def _block{n}(lo, hi, clock, opts, xs, fall, why, ps, mc, bands, strict, pending, drift, zs, zt, traj):",
         "    first, rows, steps, chunk, block = clock[0], clock[1], clock[2], clock[3], clock[4]",
         "    h, damping, limit, window, sq, sv, tn = opts[0], opts[1], opts[2], opts[3], opts[4], opts[5], opts[6]",
         "    nd = pending.shape[1]",

@@ -182,6 +182,7 @@ class OscIdEnv(OscIdBaseEnv[Experiment]):
     def _plant(self, params: ChainParams) -> Experiment:
         """The experiment of the true robot `params`, with this env's push."""
         exp = Experiment(params, self.config, push=self._push)
+        exp.check_horizon()  # a horizon that resolves no cliff is refused, as the arm env does
         if self._impulse is not None:
             exp.push = exp.tip_impulse_push(self._impulse)
         return exp
