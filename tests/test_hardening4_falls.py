@@ -18,8 +18,11 @@ from osc_env.chain.experiment import Experiment
 from osc_env.chain.robot import ChainParams
 from osc_env.plant.config import ExperimentConfig
 
+#: The clock of the long chains: at 1/60 s their fastest mode at factor 2.5 is past the Euler limit (item 5).
+CHAIN_CLOCK = ExperimentConfig(timestep=1 / 120)
 
-def hinge_chain(n: int, length: float = 0.1, mass: float = 0.1) -> str:
+
+def hinge_chain(n: int, length: float = 0.25, mass: float = 0.1) -> str:
     """MJCF of a serial chain of n hinges about +y, each link a rod of `length` m and `mass` kg, standing up."""
     inertia = mass * length**2 / 12
     bodies = "".join(
@@ -74,7 +77,7 @@ def test_item1_long_chains_that_fold_read_as_fallen_before_they_spin(n: int) -> 
     """Item 1: a chain of 16-40 hinges at all 0.99 (and 0.97) folds at its base; the whole-arm energy rule let 32+
     links spin by hundreds of radians standing, 16-24 by 100+ rad before the fall. Each body's own tip now reads it
     within a few radians, about when the planar chain env's link-angle rule does, and 1.0 and 1.05 still stand."""
-    exp = ArmExperiment(hinge_chain(n))
+    exp = ArmExperiment(hinge_chain(n), CHAIN_CLOCK)
     fs = [0.97, 0.99, 1.0, 1.05]
     results = exp.run_batch(np.array([np.full(n, f) for f in fs]), record=True)
     for f, r in zip(fs, results, strict=True):
@@ -84,16 +87,17 @@ def test_item1_long_chains_that_fold_read_as_fallen_before_they_spin(n: int) -> 
             assert np.abs(r.qpos).sum(axis=1).max() < 30.0  # joints turned by a few rad, not 100+
         else:
             assert not r.fell, (f, r.fall_step)
-    chain = Experiment(ChainParams.make(n, lengths=0.1, masses=0.1)).run_batch(np.full((1, 2 * n - 1), 0.99))[0]
-    assert chain.fell and results[1].fall_step is not None
-    assert results[1].fall_step < 1.6 * chain.fall_step  # about when the planar chain's rule flags it
+    chain = Experiment(ChainParams.make(n, lengths=0.25, masses=0.1), CHAIN_CLOCK)
+    planar = chain.run_batch(np.full((1, 2 * n - 1), 0.99))[0]
+    assert planar.fell and planar.fall_step is not None and results[1].fall_step is not None
+    assert results[1].fall_step < 1.6 * planar.fall_step  # about when the planar chain's rule flags it
 
 
 def test_item1_the_push_drift_is_not_a_tip_and_a_base_fold_is() -> None:
     """Item 1, the rule itself on a 32-hinge chain: the push's rigid drift (0.8 rad on the pivot) stands; three base
     links folded down (the long chain's collapse) leave the mass centre above the pivot (the whole-arm rule alone:
     standing) but tip the bodies they carry below where tipping the arm rigidly by the window puts them."""
-    exp = ArmExperiment(hinge_chain(32))
+    exp = ArmExperiment(hinge_chain(32), CHAIN_CLOCK)
     rule = exp.fall_rule
     assert not rule.fallen(*_frames(exp, np.r_[0.8, np.zeros(31)]))
     q = np.zeros(32)
@@ -101,6 +105,31 @@ def test_item1_the_push_drift_is_not_a_tip_and_a_base_fold_is() -> None:
     xipos, xanchor = _frames(exp, q)
     assert float(rule.masses @ xipos[:, 2]) >= rule.threshold
     assert rule.fallen(xipos, xanchor)
+
+
+def test_item1_adversary_folds_above_the_base_read_as_fallen() -> None:
+    """Item 1, as an adversary: a 32-hinge chain whose upper half hangs folded beside its lower half keeps every
+    body above the pivot (the whole-arm and per-body bounds: standing); on a planar arm each link is also held to
+    the planar chain's own rule, and link 17 has turned by pi. A 12-hinge chain on a 50 kg base link at 0.97 spun
+    its light links by 48 rad in all before the fall read; now about 10."""
+    exp = ArmExperiment(hinge_chain(32), CHAIN_CLOCK)
+    rule = exp.fall_rule
+    q = np.zeros(32)
+    q[16] = np.pi
+    xipos, xanchor = _frames(exp, q)
+    assert float(rule.masses @ xipos[:, 2]) >= rule.threshold
+    assert np.all(xipos[rule.bodies, 2] - xanchor[rule.pivot, 2] >= rule.floor)
+    assert rule.fallen(xipos, xanchor)
+    inertia = [50 * 0.01 / 12] + [0.1 * 0.01 / 12] * 11
+    bodies = "".join(
+        f'<body name="b{k}" pos="0 0 {0 if k == 0 else 0.1}"><joint name="j{k}" axis="0 1 0"/><inertial pos="0 0 '
+        f'0.05" mass="{50 if k == 0 else 0.1}" diaginertia="{inertia[k]} {inertia[k]} {inertia[k] / 100}"/>'
+        for k in range(12)
+    )
+    heavy = ArmExperiment(f"<mujoco><worldbody>{bodies}{'</body>' * 12}</worldbody></mujoco>")
+    fell, stood = heavy.run_batch(np.array([np.full(12, 0.97), np.full(12, 1.05)]), record=True)
+    assert fell.fell and fell.qpos is not None and np.abs(fell.qpos).sum(axis=1).max() < 20.0
+    assert not stood.fell
 
 
 def _frames(exp: ArmExperiment, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -114,7 +143,7 @@ def _frames(exp: ArmExperiment, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def test_item1_the_arm_env_flags_a_32_link_fold() -> None:
     """Item 1, through gym.make("OscId-arm", model=...): the fold is a fall and scores below all 1.05."""
-    env = gym.make("OscId-arm", model=hinge_chain(32), steps=1500)
+    env = gym.make("OscId-arm", model=hinge_chain(32), steps=1500, timestep=1 / 120)
     env.reset(seed=0)
     _, low, *_ = env.step(np.full(32, 0.99))
     _, high, *_, info = env.step(np.full(32, 1.05))

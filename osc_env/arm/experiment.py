@@ -359,7 +359,20 @@ def _run(
                 batch.step(ids=alive, stage=vel)
             gather_heights(xipos, body_ids, alive, z_buf)
             np.matmul(z_buf[:na], masses, out=height[:na])  # BLAS, as `z @ masses` always was: the same bits
-            tipped(xipos, xanchor, body_ids, alive, rule.bodies, rule.floor, rule.pivot, height, threshold, energy)
+            tipped(
+                xipos,
+                xanchor,
+                body_ids,
+                alive,
+                rule.bodies,
+                rule.floor,
+                rule.pivot,
+                rule.links,
+                rule.link_floor,
+                height,
+                threshold,
+                energy,
+            )
             if k >= first_exit:
                 drift_clears(rule, m, scratch, body_ids, k, cfg.timestep, qpos, p_all, exits, alive, energy)
             flagged = batch.warning[alive, :, 1].any(axis=1) if len(warned) > n_warned else no_warning

@@ -44,7 +44,12 @@ class FallRule:
     `BODY_MARGIN`)) times its COM's distance from the anchor (a body on the
     vertical above the pivot: tipped by 30 degrees more than the window).
     Bodies closer to the anchor than 1e-6 of the farthest are left to the
-    whole-arm rule (round-off would decide them).
+    whole-arm rule (round-off would decide them). On a planar arm (the pivot
+    and every later joint turn about one horizontal direction, the chain
+    env's case) each link is also held to the planar chain's own rule
+    (`links`): its COM, from its own joint's anchor, below `link_floor`, its
+    value at q* less (1 - cos window) times its distance from that anchor
+    (a straight link: turned past the window from its upright direction).
 
     Attributes:
         masses: (n,) the moving bodies' masses (kg), chain order.
@@ -52,6 +57,8 @@ class FallRule:
         bodies: (c,) int64, the checked bodies' indices in chain order.
         floor: (c,) m, each one's lowest COM height above the pivot's anchor.
         pivot: the pivot joint.
+        links: (l,) int64, on a planar arm the links checked on their own joints (empty otherwise).
+        link_floor: (l,) m, each one's lowest COM height above its joint's anchor.
     """
 
     masses: np.ndarray
@@ -59,6 +66,8 @@ class FallRule:
     bodies: np.ndarray
     floor: np.ndarray
     pivot: int
+    links: np.ndarray
+    link_floor: np.ndarray
 
     @classmethod
     def at_pose(
@@ -76,15 +85,27 @@ class FallRule:
         reach[:pivot] = 0.0  # bodies before the pivot: it does not carry them
         bodies = np.flatnonzero(reach > 1e-6 * reach.max()).astype(np.int64)
         tip = 1.0 - math.cos(min(window + BODY_MARGIN, math.pi))
-        threshold = float(masses @ z) - (1.0 - math.cos(window)) * lever
-        return cls(masses, threshold, bodies, r[bodies, 2] - tip * reach[bodies], pivot)
+        scale = 1.0 - math.cos(window)
+        threshold = float(masses @ z) - scale * lever
+        # A planar arm (the pivot and every joint after it turn about one horizontal direction): each link on its
+        # own joint, the planar chain's rule (its COM from its joint's anchor tipped past the window).
+        n = len(body_ids)
+        axes = np.array(d.xaxis[pivot:n])
+        planar = bool(np.all(np.abs(np.cross(axes, axes[0])) <= 1e-9) and abs(axes[0, 2]) <= 1e-9)
+        own = d.xipos[body_ids] - d.xanchor[:n]
+        size = np.linalg.norm(own, axis=1)
+        size[:pivot] = 0.0
+        links = np.flatnonzero(size > 1e-6 * size.max()).astype(np.int64) if planar else np.zeros(0, dtype=np.int64)
+        link_floor = own[links, 2] - scale * size[links]
+        return cls(masses, threshold, bodies, r[bodies, 2] - tip * reach[bodies], pivot, links, link_floor)
 
     def fallen(self, xipos: np.ndarray, xanchor: np.ndarray) -> bool:
         """Whether one state, the moving bodies' COMs `xipos` (n, 3) in chain order and the joints' anchors
         `xanchor` (n, 3), has fallen."""
         z = xipos[:, 2]
         up = float(self.masses @ z) >= self.threshold
-        return not (up and bool(np.all(z[self.bodies] - xanchor[self.pivot, 2] >= self.floor)))
+        up = up and bool(np.all(z[self.bodies] - xanchor[self.pivot, 2] >= self.floor))
+        return not (up and bool(np.all(z[self.links] - xanchor[self.links, 2] >= self.link_floor)))
 
 
 @njit(cache=True)
@@ -96,19 +117,26 @@ def tipped(
     bodies: np.ndarray,
     floor: np.ndarray,
     pivot: int,
+    links: np.ndarray,
+    link_floor: np.ndarray,
     height: np.ndarray,
     threshold: float,
     out: np.ndarray,
 ) -> None:  # pragma: no cover (compiled)
     """out[r] = whether simulation alive[r] fell by `FallRule`'s energy rule: the whole arm's `height[r]` (na,)
-    below `threshold`, or one of `bodies` (c,) tipped, its COM height above the pivot's anchor below floor[c]
-    (NaN: fallen); xipos (N, nbody, 3), xanchor (N, njnt, 3)."""
+    below `threshold`, one of `bodies` (c,) tipped, its COM height above the pivot's anchor below floor[c], or
+    one of `links` tipped on its own joint, its COM above that joint's anchor below link_floor (NaN: fallen);
+    xipos (N, nbody, 3), xanchor (N, njnt, 3)."""
     for r in range(alive.shape[0]):
         i = alive[r]
         down = not height[r] >= threshold
         zp = xanchor[i, pivot, 2]
         for c in range(bodies.shape[0]):
             if not xipos[i, body_ids[bodies[c]], 2] - zp >= floor[c]:
+                down = True
+        for c in range(links.shape[0]):
+            b = links[c]
+            if not xipos[i, body_ids[b], 2] - xanchor[i, b, 2] >= link_floor[c]:
                 down = True
         out[r] = down
 
