@@ -262,10 +262,10 @@ class ArmModel:
         qs = np.vstack([self.pose.qpos, rng.uniform(lo, hi, size=(samples, self.n))])
         # The singular values and right vectors of the tall stack T^T (n (samples + 1), n) are those of R in its
         # QR: each chunk's rows are folded into R (Householder, backward stable: nothing squared, unlike T T^T).
-        r = np.zeros((0, self.n))
+        r: np.ndarray = np.zeros((0, self.n))
         for start in range(0, len(qs), BLIND_CHUNK):
             rows = [self.body_gravity_torques(q).T for q in qs[start : start + BLIND_CHUNK]]  # each (n, n bodies)
-            r = np.linalg.qr(np.vstack([r, *rows]), mode="r")
+            r = np.asarray(np.linalg.qr(np.vstack([r, *rows]), mode="r"))
         _, sv, vt = np.linalg.svd(r, full_matrices=False)
         sv = np.concatenate([sv, np.zeros(self.n - len(sv))])
         return np.asarray(vt[sv <= 1e-9 * sv[0]])
