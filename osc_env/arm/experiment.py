@@ -50,6 +50,7 @@ its mass centre reaches the pivot's height.
 from __future__ import annotations
 
 import copy
+import functools
 import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -64,8 +65,9 @@ from osc_env.arm.kernels import compensate
 from osc_env.arm.model import ArmModel
 from osc_env.arm.steps import FALL_REASONS, FallRule, bookkeep, drift_clears, drift_exit, gather_heights, stops, tipped
 from osc_env.chain.robot import INTEGRATORS
+from osc_env.core.checks import show
 from osc_env.core.space import FactorSpace
-from osc_env.plant.config import DEFAULT_PUSH, ExperimentConfig
+from osc_env.plant.config import DEFAULT_PUSH, ExperimentConfig, check_joint_values, joint_array
 from osc_env.plant.measure import RateMeter, rate_band
 from osc_env.plant.protocol import (
     CHUNK,
@@ -82,6 +84,10 @@ from osc_env.plant.result import ExperimentResult, make_results, quiet_mujoco
 
 #: A joint whose |q - q*| never exceeds this (rad) did not move measurably: frequency 0, no periods.
 STILL = 1e-9
+#: A push may carry no joint across the fall window in less than this (s): |push_j| <= fall_window / PUSH_SECONDS.
+#: What keeps a strong push, chosen to escape static friction, from throwing the arm out of its reach by itself; a
+#: bound in the kinematics alone, so a searcher knows it.
+PUSH_SECONDS = 1.0
 #: The kinematics `compensate` reads (with `qfrc_bias`), bound from a batch.
 KINEMATICS = ("cinert", "cvel", "cdof", "cdof_dot")
 
@@ -106,8 +112,9 @@ class ArmExperiment(PlantExperiment):
 
     Args:
         model: the true arm: an MJCF path, MJCF text or an `MjModel` (copied).
-            The config's timestep, integrator, damping and friction replace the
-            model's (the oscillation experiment runs undamped by default); its
+            The config's timestep and integrator replace the model's; its joint
+            damping and friction loss are the model's own unless the config
+            sets them (`ExperimentConfig.damping`, `frictionloss`); its
             actuators, contacts, springs, equality constraints and sensors are
             switched off (the compensation, applied as `qfrc_applied`, is the
             only input).
@@ -125,6 +132,8 @@ class ArmExperiment(PlantExperiment):
             With limits on, a joint reaching its stop is a fall ("limit",
             `osc_env.arm.steps`).
         lock, assets: for an MJCF path or text, see `osc_env.arm.load.load_mjcf`.
+        armature: joint armature (kg m^2), one number or one per joint,
+            replacing the model's; None (default) keeps the model's own.
     """
 
     def __init__(
@@ -138,38 +147,42 @@ class ArmExperiment(PlantExperiment):
         joint_limits: str = "refuse",
         lock: Sequence[str] = (),
         assets: str | Path | None = None,
+        armature: float | Sequence[float] | np.ndarray | None = None,
     ) -> None:
         self.config = cfg = config or ExperimentConfig()
         if cfg.engine != "mujoco":
             raise ValueError(f"the compiled engine runs planar chains only, got engine={cfg.engine!r} for an arm")
         self.source = load_mjcf(model, lock=lock, assets=assets)  # the arm as given, for drawing randomised ones
-        self._options = {"push": push, "joint_limits": joint_limits}
+        self._options = {"push": push, "joint_limits": joint_limits, "armature": armature}
         m = copy.deepcopy(self.source)
+        if armature is not None:
+            m.dof_armature[:] = joint_array(
+                "armature", check_joint_values("armature", armature, unit=" kg m^2"), m.dof_armature
+            )
         m.opt.timestep = cfg.timestep
         m.opt.integrator = INTEGRATORS[cfg.integrator]
-        m.dof_damping[:] = cfg.damping
-        m.dof_frictionloss[:] = cfg.frictionloss
+        m.dof_damping[:] = cfg.joint_values("damping", self.source.dof_damping)
+        m.dof_frictionloss[:] = cfg.joint_values("frictionloss", self.source.dof_frictionloss)
         m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_ACTUATION) | int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
         self.arm = ArmModel(m, pose=pose, start=start, joint_limits=joint_limits, horizon=cfg.steps * cfg.timestep)
         m.opt.disableflags |= unused_stages(
-            damping=cfg.damping,
-            frictionloss=cfg.frictionloss,
+            damping=float(np.max(m.dof_damping, initial=0.0)),
+            frictionloss=float(np.max(m.dof_frictionloss, initial=0.0)),
             clamp=False,  # the torque limit is applied to `qfrc_applied` here, not by MuJoCo
             limits=self.arm.limits_active,
             constraints=m.neq > 0 or m.ntendon > 0,
         )
         self.model = m
+        # What the batch steps: the same model at timestep / substeps (`model` keeps the control period, which the
+        # searchers' kinematics read).
+        self.stepped = m
+        if cfg.substeps > 1:
+            self.stepped = copy.deepcopy(m)
+            self.stepped.opt.timestep = cfg.timestep / cfg.substeps
         self.n = self.arm.n
-        check_integrable(
-            float(self.arm.linear_frequencies(np.full(self.n, FACTOR_HIGH)).max()), cfg.timestep, cfg.integrator
-        )
+        fastest = float(self.arm.linear_frequencies(np.full(self.n, FACTOR_HIGH)).max())
+        check_integrable(fastest, cfg.timestep / cfg.substeps, cfg.integrator)  # the step MuJoCo integrates
         self.identifiable = self.arm.identifiable.copy()
-        if push is None:
-            push = np.zeros(self.n)
-            lo, hi = stops(m, self.arm.limits_active)
-            q = self.arm.pose.qpos[self.arm.pivot]
-            push[self.arm.pivot] = DEFAULT_PUSH if hi[self.arm.pivot] - q >= q - lo[self.arm.pivot] else -DEFAULT_PUSH
-        self.push = self.check_push(push)
         d = mujoco.MjData(m)
         d.qpos[:] = self.arm.pose.qpos
         mujoco.mj_kinematics(m, d)
@@ -179,6 +192,43 @@ class ArmExperiment(PlantExperiment):
         self.lever = float(self.masses @ np.maximum(d.xipos[self.arm.body_ids, 2] - pivot_z, 0.0))
         self.fall_drop = (1.0 - math.cos(cfg.fall_window)) * self.lever  # kg m of sum m_b z_b
         self.fall_rule = FallRule.at_pose(m, self.arm.body_ids, self.arm.pose.qpos, self.arm.pivot, cfg.fall_window)
+        #: The largest |push| on any joint (rad/s): `fall_window / PUSH_SECONDS`.
+        self.max_push = cfg.fall_window / PUSH_SECONDS
+        if push is None:
+            push = np.zeros(self.n)
+            lo, hi = stops(m, self.arm.limits_active)
+            q = self.arm.pose.qpos[self.arm.pivot]
+            push[self.arm.pivot] = DEFAULT_PUSH if hi[self.arm.pivot] - q >= q - lo[self.arm.pivot] else -DEFAULT_PUSH
+        self.push = self.check_push(push)
+
+    @functools.cached_property
+    def workspace_torques(self) -> np.ndarray:
+        """Each body's gravity torque over the arm's default workspace (`ArmModel.workspace_torques`), computed once:
+        what the compensation error (`osc_env.core.scoring.max_compensation_error`) is judged on. Privileged (the
+        truth's masses): for scoring only."""
+        return self.arm.workspace_torques()
+
+    def check_push(self, push: Sequence[float] | np.ndarray) -> np.ndarray:
+        """A push (n,) as `PlantExperiment.check_push` takes it, each joint's rate at most `max_push` in size, or a
+        ValueError."""
+        p = super().check_push(push)
+        top = float(np.max(np.abs(p)))
+        if top > self.max_push:
+            raise ValueError(
+                f"push {show(p)} has a joint rate of {top:.3g} rad/s, above the bound {self.max_push:.3g} rad/s "
+                f"(fall_window / {PUSH_SECONDS:g} s); give a smaller push"
+            )
+        return p
+
+    def joints(self) -> dict[str, np.ndarray]:
+        """The plant's joints as it runs them, (n,) each: `damping` (N m s / rad), `frictionloss` (N m) and
+        `armature` (kg m^2): the model's own unless an option replaced them."""
+        m = self.model
+        return {
+            "damping": m.dof_damping.copy(),
+            "frictionloss": m.dof_frictionloss.copy(),
+            "armature": m.dof_armature.copy(),
+        }
 
     @property
     def space(self) -> FactorSpace:
@@ -267,7 +317,8 @@ def _run(
     gravity = np.array(m.opt.gravity)
     vel = int(mujoco.mjtStage.mjSTAGE_VEL)
 
-    batch = Batch(m, nsim=count, nthread=nthread, persistent=True)
+    batch = Batch(exp.stepped, nsim=count, nthread=nthread, persistent=True)
+    substeps = cfg.substeps
     qpos, qvel, applied = batch.bind("qpos"), batch.bind("qvel"), batch.bind("qfrc_applied")
     fields = [batch.bind(x) for x in KINEMATICS]
     bias, xipos, xanchor = batch.bind("qfrc_bias"), batch.bind("xipos"), batch.bind("xanchor")
@@ -353,10 +404,10 @@ def _run(
             n_warned = len(warned)
             if na == count:
                 applied[:] = out
-                batch.step(stage=vel)
+                batch.step(stage=vel, nstep=substeps)
             else:
                 applied[alive] = out[alive]
-                batch.step(ids=alive, stage=vel)
+                batch.step(ids=alive, stage=vel, nstep=substeps)
             gather_heights(xipos, body_ids, alive, z_buf)
             np.matmul(z_buf[:na], masses, out=height[:na])  # BLAS, as `z @ masses` always was: the same bits
             tipped(
