@@ -105,7 +105,7 @@ def test_no_usable_backend_is_one_clear_error_not_an_abort() -> None:
         import osc_env
         ctypes.CDLL = real
         print("backend", os.environ.get("MUJOCO_GL"))
-        env = gym.make("OscId-1dof", render_mode="rgb_array", steps=10)
+        env = gym.make("OscId-1dof", render_mode="rgb_array", steps=30)
         env.reset(seed=0)
         try:
             env.render()
