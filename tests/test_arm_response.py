@@ -141,23 +141,37 @@ def test_friction_rows_hold_on_mujoco_steps_where_the_joints_slide(name: str) ->
     push[exp.arm.pivot] = 0.3
     rec = Shifted(exp, scale).run(f, record=True, push=push)
     assert not rec.fell
-    rows = RowBuilder(kinematics_of(exp.model, exp.arm.body_ids, exp.arm.pose.qpos)).record_rows(f, rec.qpos, rec.qvel)
-    s = unknown_slices(exp.n)
-    x = np.zeros(n_unknowns(exp.n))
+    kin = kinematics_of(exp.model, exp.arm.body_ids, exp.arm.pose.qpos)
+    rows = RowBuilder(kin, friction=True).record_rows(f, rec.qpos, rec.qvel)
+    s = unknown_slices(exp.n, friction=True)
+    x = np.zeros(n_unknowns(exp.n, friction=True))
     pis = true_parameters(exp.model, exp.arm.body_ids)
     x[s["pi"]], x[s["armature"]], x[s["psi"]] = pis, exp.model.dof_armature, pis / np.repeat(scale, 10)
     x[s["viscous"]], x[s["coulomb"]] = damping, friction
     torque = np.abs(rows[:, :, s["pi"]] @ pis).max()
     resid = np.abs(rows @ x)  # (T, n)
     after = rec.qvel[1:]
-    sliding = np.abs(after) > 1e-3  # rad/s: clearly moving after the step
-    held = ~sliding
-    assert sliding.sum() > 0.2 * sliding.size  # the push keeps most joints moving through most steps
-    assert resid[sliding].max() <= 1e-9 * torque
-    assert resid[held].max() <= 2 * friction * (1 + 1e-9)
+    kept = np.any(rows != 0, axis=2)  # the rows of joints sliding fast enough (`SLIDE_SHARE`)
+    assert kept.sum() > 0.1 * kept.size  # the push keeps joints sliding through many steps
+    assert np.all(np.abs(after[kept]) > 0)
+    assert resid[kept].max() <= 1e-9 * torque
+    raw = RowBuilder(kin, friction=True)
+    raw_rows = raw.rows(f, rec.qpos[:-1] + kin.pose, rec.qvel[:-1], np.diff(rec.qvel, axis=0) / kin.timestep,
+                        rec.qpos[:-1] + kin.pose, rec.qvel[:-1])  # fmt: skip
+    assert raw_rows.shape == rows.shape
+    with np.errstate(all="ignore"):
+        import search.response.arm_rows as arm_rows
+
+        share, arm_rows.SLIDE_SHARE = arm_rows.SLIDE_SHARE, -1.0  # keep every row: the held ones too
+        try:
+            every = raw.rows(f, rec.qpos[:-1] + kin.pose, rec.qvel[:-1], np.diff(rec.qvel, axis=0) / kin.timestep,
+                             rec.qpos[:-1] + kin.pose, rec.qvel[:-1])  # fmt: skip
+        finally:
+            arm_rows.SLIDE_SHARE = share
+    assert np.abs(every @ x).max() <= 2 * friction * (1 + 1e-9)  # a held joint's row misses by at most 2 F
     without = x.copy()
     without[s["viscous"]] = 0.0  # the damping's own column carries it: leaving it out leaves a residual
-    assert np.abs(rows @ without)[sliding].max() >= 1e-3 * damping
+    assert np.abs(rows @ without)[kept].max() >= 1e-3 * damping
 
 
 def test_the_searcher_sees_kinematics_only() -> None:

@@ -171,3 +171,34 @@ def test_a_stronger_push_escapes_static_friction_that_freezes_the_default_one():
     moving = obj.run_batch(x, push=push)[0]
     assert not moving.fell
     assert np.count_nonzero(moving.frequency) >= 2
+
+
+def test_response_fit_raises_the_push_only_when_its_readings_show_the_motion_held():
+    """On the UR5e with 0.05 N m of friction the default push dies at once: response-fit's next push is 4x, up to
+    the plant's bound, and its rows take friction in; without friction the push stays the plant's default."""
+    pytest.importorskip("pinocchio")
+    from search.registry import make_strategy
+    from search.strategies.response_fit_arm import held
+
+    pushes = {}
+    for loss in (0.05, 0.0):
+        obj = Objective("OscId-ur5e", env_kwargs={"frictionloss": loss, "steps": 600})
+        n = obj.space.dim
+        s = make_strategy("response-fit", space=obj.space, low=np.full(n, 0.8), high=np.full(n, 1.4), budget=3)
+        seen: list = []
+
+        def note(st, seen=seen):  # noqa: ANN001, ANN202
+            seen.append(None if st.push() is None else st.push().copy())
+
+        s.optimize(obj, callback=note)
+        pushes[loss] = (seen, s._builder.friction)
+    frictional, took = pushes[0.05]
+    assert took
+    default = Objective("OscId-ur5e").experiment.push
+    np.testing.assert_allclose(frictional[0], 4 * default)  # the first record showed the default push held
+    sizes = [float(np.max(np.abs(p))) for p in frictional]
+    assert sizes == sorted(sizes) and sizes[-1] <= Objective("OscId-ur5e").experiment.max_push
+    assert pushes[0.0] == ([None, None, None], False)
+    t = np.arange(600) / 60.0
+    assert not held(0.01 * np.cos(t)[:, None] * np.ones((1, 3)))  # an oscillation that keeps its amplitude
+    assert held(np.vstack([[0.01, 0.0], np.zeros((599, 2))]))  # a push that died at once

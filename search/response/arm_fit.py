@@ -3,7 +3,7 @@
 The rows (`search.response.arm_rows`) are X x = w in x = [pi, a, psi] with
 the structure pi_b = theta_b psi_b; theta_b is the optimum factor of body b.
 Every experiment's rows are compressed at once into square-root form: the R
-factor of a QR of each time block's rows, (p, p) with p = 23 n, so that
+factor of a QR of each time block's rows, (p, p) with p = 21 n (23 n with friction), so that
 memory stays bounded and nothing is squared (the weakest directions the data
 sees sit near 1e-9 of the strongest; a Gram matrix would lose them to
 round-off). The fit (`solve`), on the stacked R of all blocks:
@@ -75,7 +75,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from search.response.arm_rows import n_unknowns, unknown_slices
+from search.response.arm_rows import slices_of
 
 #: Singular values below this fraction of the largest count as directions the data never sees.
 RTOL = 1e-11
@@ -113,7 +113,7 @@ class Pool:
     """The compressed rows of all experiments so far: a running R and one R per jackknife group (bounded memory).
 
     Args:
-        p: unknowns (23 n).
+        p: unknowns (21 n, or 23 n with friction).
         groups: jackknife groups; time blocks are dealt to them in turn, so
             every group spans every experiment.
         block: steps per block.
@@ -178,7 +178,7 @@ def _orth(m: np.ndarray, tol: float) -> np.ndarray:
 
 def _split(r: np.ndarray, n: int, tol: float) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Per body, the nominal's directions the data sees (scaled by 1 / singular value) and those it never sees."""
-    psi_cols = r[:, unknown_slices(n)["psi"]]
+    psi_cols = r[:, slices_of(r, n)["psi"]]
     seen, unseen = [], []
     for b in range(n):
         _, sv, vt = np.linalg.svd(psi_cols[:, 10 * b : 10 * b + 10])
@@ -190,7 +190,7 @@ def _split(r: np.ndarray, n: int, tol: float) -> tuple[list[np.ndarray], list[np
 
 def _point(r: np.ndarray, n: int, tol: float) -> tuple[np.ndarray, np.ndarray, float]:
     """theta (n,) (NaN where unidentified), the identified mask and the gap, from one stacked R: steps 1-3."""
-    s = unknown_slices(n)
+    s = slices_of(r, n)
     psi_cols, pi_cols = r[:, s["psi"]], r[:, s["pi"]]
     seen, unseen = _split(r, n, tol)
     q = _orth(r[:, : s["joints"].stop], tol)
@@ -238,7 +238,7 @@ def _refine(
     """
     from scipy.optimize import minimize
 
-    s = unknown_slices(n)
+    s = slices_of(r, n)
     pi_cols, psi_cols = r[:, s["pi"]], r[:, s["psi"]]
     seen, unseen = _split(r, n, tol)
     nuisance = np.hstack([pi_cols[:, 10 * b : 10 * b + 10] @ unseen[b] for b in range(n)] + [r[:, s["joints"]]])
@@ -324,7 +324,8 @@ def _iv(
     result the refinement stopped at a misfit of 1.4e-7 (errors 0.06-0.64),
     from the previous experiment's estimate at 2.1e-8 (errors below 7e-3).
     """
-    a = _instrumented(paired, n_unknowns(n))
+    p = paired[0].shape[1] // 2  # each group's [Z X]: twice the unknowns
+    a = _instrumented(paired, p)
     tol = RTOL * float(np.max(np.linalg.norm(a, axis=0)))
     fits = [_refine(a, n, tol, t, ident, box) for t in starts]
     best = int(np.argmin([m for _, m in fits]))

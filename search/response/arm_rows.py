@@ -11,8 +11,8 @@ body, so every recorded step gives n rows
 
     Y(q_k, qd_k, qdd_k) pi + a * qdd_k - sum_b f_b Y_b(q_k, qd_k, 0) psi_b = 0
 
-in the unknown vector x = [pi (10 n), a (n), d (n), c (n), psi (10 n)] (`unknown_slices`;
-with d and c the joints' viscous and Coulomb friction, d_i qd_i + c_i sign(qd_i) on the left):
+in the unknown vector x = [pi (10 n), a (n), psi (10 n)] (`unknown_slices`; with friction
+[pi, a, d (n), c (n), psi], d and c the joints' viscous and Coulomb friction, d_i qd_i + c_i sign(qd_i) on the left):
 the plant's inertial parameters, its joint armature (unknown: a rotor's
 inertia is a plant property like any other) and the nominal. The optimum
 factor of body b is the scale theta_b with pi_b = theta_b psi_b (the
@@ -51,27 +51,40 @@ def require_pinocchio() -> Any:
     return pinocchio
 
 
-#: Unknowns per joint: the body's ten inertial parameters, the joint's armature, viscous and Coulomb friction, and
-#: the nominal's ten.
-UNKNOWNS_PER_JOINT = 23
+#: Unknowns per joint: the body's ten inertial parameters, the joint's armature and the nominal's ten; with
+#: friction also the joint's viscous and Coulomb friction.
+UNKNOWNS_PER_JOINT = 21
+FRICTION_PER_JOINT = 2
+#: With friction, a joint's row at a step whose rate after the step is below this share of the largest rate in the
+#: record (any joint) is left out (zeroed): there static friction may hold the joint, whose force lies anywhere in
+#: [-F, F], not F sign(rate).
+SLIDE_SHARE = 0.05
 
 
-def n_unknowns(n: int) -> int:
+def n_unknowns(n: int, friction: bool = False) -> int:
     """The length of x for an arm of n joints (`unknown_slices`)."""
-    return UNKNOWNS_PER_JOINT * n
+    return (UNKNOWNS_PER_JOINT + (FRICTION_PER_JOINT if friction else 0)) * n
 
 
-def unknown_slices(n: int) -> dict[str, slice]:
-    """Where the unknowns sit in x: the plant's parameters (`pi`), its joints' armature (`armature`), viscous
-    (`viscous`, N m s / rad) and Coulomb (`coulomb`, N m) friction, together `joints`, and the nominal (`psi`)."""
-    return {
+def unknown_slices(n: int, friction: bool = False) -> dict[str, slice]:
+    """Where the unknowns sit in x: the plant's parameters (`pi`), its joints' armature (`armature`), with
+    `friction` its viscous (`viscous`, N m s / rad) and Coulomb (`coulomb`, N m) friction; all the joints' unknowns
+    (`joints`), and the nominal (`psi`)."""
+    k = FRICTION_PER_JOINT * n if friction else 0
+    out = {
         "pi": slice(0, 10 * n),
         "armature": slice(10 * n, 11 * n),
-        "viscous": slice(11 * n, 12 * n),
-        "coulomb": slice(12 * n, 13 * n),
-        "joints": slice(10 * n, 13 * n),
-        "psi": slice(13 * n, 23 * n),
+        "joints": slice(10 * n, 11 * n + k),
+        "psi": slice(11 * n + k, 21 * n + k),
     }
+    if friction:
+        out["viscous"], out["coulomb"] = slice(11 * n, 12 * n), slice(12 * n, 13 * n)
+    return out
+
+
+def slices_of(rows: np.ndarray, n: int) -> dict[str, slice]:
+    """`unknown_slices` of rows whose last axis holds x's coordinates (with friction or without, by its length)."""
+    return unknown_slices(n, friction=rows.shape[-1] == n_unknowns(n, friction=True))
 
 
 def _rot(quat: np.ndarray) -> np.ndarray:
@@ -199,9 +212,10 @@ class RowBuilder:
             leaves half its rows.
     """
 
-    def __init__(self, kin: ArmKinematics, *, min_span: float = 0.0) -> None:
+    def __init__(self, kin: ArmKinematics, *, min_span: float = 0.0, friction: bool = False) -> None:
         self.kin = kin
         self.min_span = float(min_span)
+        self.friction = bool(friction)
         self.n = kin.n
         self._pin = require_pinocchio()
         self._model = kin.pinocchio_model()
@@ -214,13 +228,16 @@ class RowBuilder:
     def rows(
         self, factors: np.ndarray, q: np.ndarray, v: np.ndarray, a: np.ndarray, q_read: np.ndarray, v_read: np.ndarray
     ) -> np.ndarray:
-        """The rows of T steps, (T, n, 23 n): row (k, i) times x is joint i's actuator noise at step k.
+        """The rows of T steps, (T, n, 21 n), or 23 n with `friction`: row (k, i) times x is joint i's actuator noise
+        at step k.
 
-        The joints' friction acts on the rate after the step, v + h a (MuJoCo's
-        Euler step integrates damping implicitly: exact there): the viscous
-        column is that rate, the Coulomb column its sign (exact while the
-        joint slides; a joint held by static friction has a force anywhere in
-        [-F, F], which the row misses by at most 2 F: docs/method.md section 13).
+        With `friction` the joints' friction acts on the rate after the step,
+        v + h a (MuJoCo's Euler step integrates damping implicitly: exact
+        there): the viscous column is that rate, the Coulomb column its sign
+        (exact while the joint slides; a joint held by static friction has a
+        force anywhere in [-F, F], which the row misses by at most 2 F, so the
+        rows of a joint below `SLIDE_SHARE` of the record's largest rate are zeroed:
+        docs/method.md section 13).
 
         Args:
             factors: (n,) the experiment's factors.
@@ -229,25 +246,28 @@ class RowBuilder:
             q_read, v_read: (T, n) the readings the compensation was computed from.
         """
         n = self.n
-        s = unknown_slices(n)
+        s = unknown_slices(n, self.friction)
         zero = np.zeros(n)
         weights = np.repeat(np.asarray(factors, dtype=float), 10)
-        out = np.zeros((len(q), n, n_unknowns(n)))
+        out = np.zeros((len(q), n, n_unknowns(n, self.friction)))
         for k in range(len(q)):
             out[k, :, s["pi"]] = self.regressor(q[k], v[k], a[k])
             out[k, :, s["psi"]] = -self.regressor(q_read[k], v_read[k], zero) * weights
         idx = np.arange(n)
-        after = np.asarray(v) + self.kin.timestep * np.asarray(a)
         out[:, idx, s["armature"].start + idx] = a
-        out[:, idx, s["viscous"].start + idx] = after
-        out[:, idx, s["coulomb"].start + idx] = np.sign(after)
+        if self.friction:
+            after = np.asarray(v) + self.kin.timestep * np.asarray(a)
+            out[:, idx, s["viscous"].start + idx] = after
+            out[:, idx, s["coulomb"].start + idx] = np.sign(after)
+            top = float(np.max(np.abs(after), initial=0.0))
+            out[np.abs(after) <= SLIDE_SHARE * top] = 0.0  # (k, i) rows a held joint may break: left out
         return out
 
     def record_rows(
         self, factors: np.ndarray, qpos: np.ndarray, qvel: np.ndarray, *, filtered: bool = False
     ) -> np.ndarray:
-        """The rows of one recording, (T, n, 23 n), T = len(qpos) - 1 (exact without noise, and while every joint
-        slides).
+        """The rows of one recording, (T, n, p) (`rows`), T = len(qpos) - 1 (exact without noise, and with friction
+        where the joint slides).
 
         With `filtered`, the rows are low-pass filtered in time (a Hann FIR
         kernel whose first spectral zero sits at 3x the readings' band limit,

@@ -260,11 +260,13 @@ class ArmResponseFit(ResponseDesign):
             # next design, and full-length experiments (`horizon`)
             self._noisy = sensor_noise(r.qpos, r.qvel, self.kinematics.timestep)
             self._builder.min_span = NOISY_SPAN if self._noisy else 0.0
+            stuck = not f and held(r.qvel)
+            if stuck and not self._builder.friction:
+                self._with_friction()  # the readings show the joints held: friction is in the rows from now on
             if len(r.qpos) >= 3:
-                rows = self._builder.record_rows(x, r.qpos, r.qvel, filtered=True)
-                self._pool.add(rows, lag=self._builder.lag(r.qpos))
+                self._add(x, r)
             self._readings.append(r)
-            if not f and held(r.qvel) and self._push_base is not None:
+            if stuck and self._push_base is not None:
                 last = self._push_base if self._push_now is None else self._push_now
                 grown = last * PUSH_GROWTH
                 top = float(np.max(np.abs(grown)))
@@ -272,6 +274,23 @@ class ArmResponseFit(ResponseDesign):
             if f:
                 self.margin *= 2.0
             self.estimates.append(self._fit_arm())
+
+    def _add(self, factors: np.ndarray, r: Readings) -> None:
+        """One record's filtered rows into the pool."""
+        assert self._builder is not None and self._pool is not None
+        rows = self._builder.record_rows(factors, r.qpos, r.qvel, filtered=True)
+        self._pool.add(rows, lag=self._builder.lag(r.qpos))
+
+    def _with_friction(self) -> None:
+        """Rows with each joint's viscous and Coulomb friction as unknowns (`RowBuilder(friction=True)`), every
+        record so far added again."""
+        assert self._builder is not None and self.kinematics is not None
+        span = self._builder.min_span
+        self._builder = RowBuilder(self.kinematics, min_span=span, friction=True)
+        self._pool = Pool(n_unknowns(self._builder.n, friction=True), block=25)
+        for r in self._readings:
+            if len(r.qpos) >= 3:
+                self._add(np.asarray(r.factors, dtype=float), r)
 
     def _fit_arm(self) -> ArmEstimate | None:
         if self._pool is None or len(self.history) < int(self.seen.sum()) + 1:
