@@ -61,9 +61,20 @@ import numpy as np
 from mujoco.batch import Batch
 
 from osc_env.arm.build import load_mjcf
+from osc_env.arm.compiled import check_compiled_arm, run_compiled
 from osc_env.arm.kernels import compensate
 from osc_env.arm.model import ArmModel
-from osc_env.arm.steps import FALL_REASONS, FallRule, bookkeep, drift_clears, drift_exit, gather_heights, stops, tipped
+from osc_env.arm.steps import (
+    FALL_REASONS,
+    STILL,
+    FallRule,
+    bookkeep,
+    drift_clears,
+    drift_exit,
+    gather_heights,
+    stops,
+    tipped,
+)
 from osc_env.chain.robot import INTEGRATORS
 from osc_env.core.checks import show
 from osc_env.core.space import FactorSpace
@@ -82,8 +93,6 @@ from osc_env.plant.protocol import (
 )
 from osc_env.plant.result import ExperimentResult, make_results, quiet_mujoco
 
-#: A joint whose |q - q*| never exceeds this (rad) did not move measurably: frequency 0, no periods.
-STILL = 1e-9
 #: A push may carry no joint across the fall window in less than this (s): |push_j| <= fall_window / PUSH_SECONDS.
 #: What keeps a strong push, chosen to escape static friction, from throwing the arm out of its reach by itself; a
 #: bound in the kinematics alone, so a searcher knows it.
@@ -118,8 +127,8 @@ class ArmExperiment(PlantExperiment):
             actuators, contacts, springs, equality constraints and sensors are
             switched off (the compensation, applied as `qfrc_applied`, is the
             only input).
-        config: clock, fall rule and realism (`ExperimentConfig`; every option
-            but engine="compiled", which runs planar chains only).
+        config: clock, fall rule and realism (`ExperimentConfig`; engine="compiled"
+            runs `osc_env.arm.compiled`, which refuses what it cannot reproduce).
         pose: the upright equilibrium (n,) if known; else found from `start`,
             the model's first keyframe, zeros and the arm stretched up
             (`osc_env.arm.pose`).
@@ -150,8 +159,6 @@ class ArmExperiment(PlantExperiment):
         armature: float | Sequence[float] | np.ndarray | None = None,
     ) -> None:
         self.config = cfg = config or ExperimentConfig()
-        if cfg.engine != "mujoco":
-            raise ValueError(f"the compiled engine runs planar chains only, got engine={cfg.engine!r} for an arm")
         self.source = load_mjcf(model, lock=lock, assets=assets)  # the arm as given, for drawing randomised ones
         self._options = {"push": push, "joint_limits": joint_limits, "armature": armature}
         m = copy.deepcopy(self.source)
@@ -172,6 +179,8 @@ class ArmExperiment(PlantExperiment):
             limits=self.arm.limits_active,
             constraints=m.neq > 0 or m.ntendon > 0,
         )
+        if cfg.engine == "compiled":  # what the compiled engine cannot reproduce, refused here in one line
+            check_compiled_arm(m, pose=self.arm.pose.qpos, limits_active=self.arm.limits_active)
         self.model = m
         # What the batch steps: the same model at timestep / substeps (`model` keeps the control period, which the
         # searchers' kinematics read).
@@ -262,7 +271,10 @@ class ArmExperiment(PlantExperiment):
         self, factors: np.ndarray, pushes: np.ndarray, seeds: list[int | None], record: bool, nthread: int | None
     ) -> list[ExperimentResult]:
         """N experiments at once (see `PlantExperiment.run_batch`): factors (N, n), one per body in `factor_names`
-        order. Per-joint arrays are (n,); `qpos` holds the readings of q - q*."""
+        order. Per-joint arrays are (n,); `qpos` holds the readings of q - q*. With engine="compiled" they run on
+        `osc_env.arm.compiled.run_compiled`."""
+        if self.config.engine == "compiled":
+            return run_compiled(self, factors, pushes, seeds, record, nthread)
         return _run(self, factors, pushes, seeds, record, batch_threads(nthread, len(factors)))
 
 

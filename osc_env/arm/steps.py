@@ -28,6 +28,8 @@ from numba import njit
 
 #: Fall reasons by code (0: stood).
 FALL_REASONS = (None, "energy", "limit", "nonfinite")
+#: A joint whose |q - q*| never exceeds this (rad) did not move measurably: frequency 0, no periods.
+STILL = 1e-9
 #: How much further than the fall window (rad) one body may tip on its own (`FallRule`; docs/method.md section 10).
 BODY_MARGIN = math.pi / 6
 

@@ -1,0 +1,726 @@
+"""The compiled arm engine: N experiments of one serial hinge arm in numba, on MuJoCo's equations.
+
+`engine="compiled"` for `osc_env.arm.experiment.ArmExperiment` (docs/method.md
+section 11). The plant is built from the `MjModel`'s kinematic and inertial
+arrays (`body_parentid`, `body_pos`, `body_quat`, `jnt_axis`, `jnt_pos`,
+`qpos0`, `body_ipos`, `body_iquat`, `body_mass`, `body_inertia`,
+`dof_armature`, `dof_damping`), so any arm that `ArmModel` accepts runs on it,
+fused and locked bodies included (they are parts of their carriers' inertials
+once loaded). Per step and simulation, in spatial vectors about the world
+origin (MuJoCo's `cinert` layout, `osc_env.arm.kernels._mul_inert`):
+
+1. the kinematics of the joint angles (MuJoCo's `mj_kinematics`: each body's
+   frame from its parent's, `body_pos`, `body_quat`, then the hinge turned by
+   q - qpos0 about `jnt_axis` through `jnt_pos`), the joint axes as motion
+   vectors and each body's spatial inertia;
+2. the bias by recursive Newton-Euler at zero acceleration (MuJoCo's
+   `mj_rne`), each body's wrench kept apart so that the estimate's bias is
+   the plant's plus sum_b (f_b - 1) times body b's term, as
+   `osc_env.arm.kernels.compensate` forms it from MuJoCo's own kinematics
+   (at f = 1 the estimate equals the plant's bias to the bit);
+3. the joint-space inertia by composite rigid bodies, plus `dof_armature`;
+4. MuJoCo's Euler step (`mj_EulerSkip`): f = (-damping qdot - bias) +
+   qfrc_applied, qacc = M^-1 f, and with joint damping (and its `eulerdamp`
+   flag on) qacc = (M + h diag(damping))^-1 f instead; qdot += h qacc, then
+   q += h qdot. `implicitfast` is the same step for these models (its
+   velocity derivative is the joint damping alone).
+
+The experiment is the MuJoCo engine's (`osc_env.arm.experiment`), line for
+line: the readings and their noise from the same seeded streams drawn chunk
+by chunk, the control delay, the actuator noise, the torque limit, `substeps`
+MuJoCo steps of dt / substeps per control step with the torque held, the
+fall rule and its reasons (`osc_env.arm.steps.bookkeep`, the same compiled
+function), MuJoCo's warnings (a NaN or a value beyond 1e10 in qpos or qvel
+before a step, or in the explicit qacc) as a "nonfinite" fall, and the
+measurement (`osc_env.plant.measure.RateMeter`, fed the same chunks). The
+results agree with the MuJoCo engine's up to the round-off of the dynamics
+(tests/test_compiled_arm.py).
+
+What it cannot hold is refused in one line (`check_compiled_arm`): Coulomb
+friction (`dof_frictionloss`, MuJoCo's constraint solver), the rk4 and
+implicit integrators, a joint that is not a hinge, polynomial damping,
+actuator damping, gravity compensation, fluid forces, tendons, plugins and
+flexes, and a pose inside a joint stop's margin.
+"""
+
+from __future__ import annotations
+
+import math
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import nullcontext
+from typing import TYPE_CHECKING, NamedTuple
+
+import mujoco
+import numba
+import numpy as np
+from numba import njit
+
+from osc_env.arm.kernels import _mul_inert
+from osc_env.arm.steps import FALL_REASONS, STILL, bookkeep, stops
+from osc_env.plant.config import check_compiled
+from osc_env.plant.measure import RateMeter, rate_band
+from osc_env.plant.protocol import CHUNK, NoiseStreams, batch_threads, sensor_streams, torque_streams
+from osc_env.plant.result import ExperimentResult, make_results
+
+if TYPE_CHECKING:
+    from osc_env.arm.experiment import ArmExperiment
+
+__all__ = ["ArmArrays", "arm_arrays", "bias_and_mass", "check_compiled_arm", "run_compiled"]
+
+#: MuJoCo's `mjMAXVAL`: a state or acceleration beyond it (or NaN) is a warning, `mju_isBad`.
+MAX_VALUE = 1e10
+
+
+class ArmArrays(NamedTuple):
+    """The arm as the kernels read it: n moving bodies in chain order (body k carries joint k).
+
+    Attributes:
+        base: (4, 3) the frame the first moving body hangs from, in the world (rows 0-2: its rotation
+            matrix; row 3: its origin).
+        body_pos: (n, 3) each body's origin in its parent's frame (`body_pos`).
+        body_mat: (n, 3, 3) each body's rotation in its parent's frame (`body_quat` as a matrix).
+        jnt_pos: (n, 3) the hinge's anchor in the body's frame.
+        jnt_axis: (n, 3) the hinge's axis in the body's frame.
+        qpos0: (n,) the joint angles at which the body frames are as given.
+        ipos: (n, 3) the centre of mass in the body's frame.
+        imat: (n, 3, 3) the principal axes of inertia in the body's frame (`body_iquat`).
+        inertia: (n, 3) the principal moments of inertia about the centre of mass.
+        mass: (n,) the masses.
+        armature: (n,) `dof_armature`.
+        damping: (n,) the joint damping the step applies (0 where MuJoCo's damper is disabled).
+        gravity: (3,) `opt.gravity` (0 where gravity is disabled).
+        implicit: 1 when damping enters the step implicitly (`mj_EulerSkip`), else 0.
+    """
+
+    base: np.ndarray
+    body_pos: np.ndarray
+    body_mat: np.ndarray
+    jnt_pos: np.ndarray
+    jnt_axis: np.ndarray
+    qpos0: np.ndarray
+    ipos: np.ndarray
+    imat: np.ndarray
+    inertia: np.ndarray
+    mass: np.ndarray
+    armature: np.ndarray
+    damping: np.ndarray
+    gravity: np.ndarray
+    implicit: int
+
+
+def _quat_mat(quat: np.ndarray) -> np.ndarray:
+    """The rotation matrix of a (4,) quaternion w x y z (normalised first, as MuJoCo's `mju_quat2Mat` assumes)."""
+    out = np.zeros(9)
+    mujoco.mju_quat2Mat(out, np.asarray(quat, dtype=float) / np.linalg.norm(quat))
+    return out.reshape(3, 3)
+
+
+def check_compiled_arm(model: mujoco.MjModel, *, pose: np.ndarray, limits_active: bool) -> None:
+    """Refuse, in one ValueError ending in "use engine='mujoco'", what the compiled arm engine does not reproduce.
+
+    Args:
+        model: the experiment's `MjModel` (its options set as the experiment runs it).
+        pose: (n,) the upright pose the experiment starts from.
+        limits_active: whether joint stops are on (a pose inside a stop's margin would engage MuJoCo's limit
+            constraint, which this engine does not solve).
+
+    Raises:
+        ValueError: naming the first element or option that cannot be reproduced.
+    """
+    tail = "; use engine='mujoco'"
+    integrator = int(model.opt.integrator)
+    names = {int(v): k for k, v in mujoco.mjtIntegrator.__members__.items()}
+    if integrator not in (int(mujoco.mjtIntegrator.mjINT_EULER), int(mujoco.mjtIntegrator.mjINT_IMPLICITFAST)):
+        raise ValueError(
+            f"the compiled arm engine reproduces integrators euler and implicitfast only, got {names[integrator]}{tail}"
+        )
+    for j in range(model.njnt):
+        if model.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE:
+            name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) or f"joint {j}"
+            raise ValueError(f"the compiled arm engine runs hinge joints only, and {name!r} is not one{tail}")
+    friction = np.asarray(model.dof_frictionloss)
+    if np.any(friction != 0):
+        raise ValueError(
+            "the compiled arm engine does not reproduce frictionloss (MuJoCo's constraint solver), got "
+            f"dof_frictionloss {friction.tolist()}{tail}"
+        )
+    checks = (
+        ("polynomial joint damping (dof_dampingpoly)", np.any(model.dof_dampingpoly != 0)),
+        ("actuator damping", np.any(model.actuator_damping != 0) or np.any(model.actuator_dampingpoly != 0)),
+        ("gravity compensation (body_gravcomp)", np.any(model.body_gravcomp != 0)),
+        ("fluid forces (density, viscosity, wind)", bool(model.opt.density or model.opt.viscosity)),
+        ("fluid forces (wind)", np.any(model.opt.wind != 0)),
+        ("tendons", model.ntendon > 0),
+        ("engine plugins", model.nplugin > 0),
+        ("flexes", model.nflex > 0),
+    )
+    for what, present in checks:
+        if present:
+            raise ValueError(f"the compiled arm engine does not model {what}, which this arm has{tail}")
+    if limits_active:
+        lo, hi = stops(model, True)
+        inside = (pose <= lo) | (pose >= hi)
+        if np.any(inside):
+            j = int(np.flatnonzero(inside)[0])
+            raise ValueError(
+                f"the pose puts joint {j} at {pose[j]:.6g} rad, within its stop's margin [{lo[j]:.6g}, {hi[j]:.6g}] "
+                f"where MuJoCo's limit constraint acts, which the compiled arm engine does not solve{tail}"
+            )
+
+
+def arm_arrays(model: mujoco.MjModel, body_ids: np.ndarray) -> ArmArrays:
+    """The kernels' arrays (`ArmArrays`) of a serial hinge chain whose moving bodies are `body_ids` (n,).
+
+    The bodies above the first moving one are welded to the world; their frames are composed from
+    `body_pos` and `body_quat` into `base`.
+    """
+    ids = [int(b) for b in body_ids]
+    chain = []
+    b = int(model.body_parentid[ids[0]])
+    while b != 0:
+        chain.append(b)
+        b = int(model.body_parentid[b])
+    rot, origin = np.eye(3), np.zeros(3)
+    for b in reversed(chain):
+        origin = origin + rot @ model.body_pos[b]
+        rot = rot @ _quat_mat(model.body_quat[b])
+    flags = int(model.opt.disableflags)
+    off = mujoco.mjtDisableBit
+    damper = not flags & int(off.mjDSBL_DAMPER)
+    damping = np.array(model.dof_damping[: len(ids)], dtype=float) if damper else np.zeros(len(ids))
+    euler = int(model.opt.integrator) == int(mujoco.mjtIntegrator.mjINT_EULER)
+    implicit = bool(np.any(damping > 0)) and (not euler or not flags & int(off.mjDSBL_EULERDAMP))
+    gravity = np.zeros(3) if flags & int(off.mjDSBL_GRAVITY) else np.array(model.opt.gravity, dtype=float)
+    jnt = [int(model.body_jntadr[b]) for b in ids]
+    return ArmArrays(
+        base=np.ascontiguousarray(np.vstack([rot, origin[None]])),
+        body_pos=np.ascontiguousarray(model.body_pos[ids], dtype=float),
+        body_mat=np.ascontiguousarray([_quat_mat(model.body_quat[b]) for b in ids]),
+        jnt_pos=np.ascontiguousarray(model.jnt_pos[jnt], dtype=float),
+        jnt_axis=np.ascontiguousarray(model.jnt_axis[jnt], dtype=float),
+        qpos0=np.ascontiguousarray(model.qpos0[model.jnt_qposadr[jnt]], dtype=float),
+        ipos=np.ascontiguousarray(model.body_ipos[ids], dtype=float),
+        imat=np.ascontiguousarray([_quat_mat(model.body_iquat[b]) for b in ids]),
+        inertia=np.ascontiguousarray(model.body_inertia[ids], dtype=float),
+        mass=np.ascontiguousarray(model.body_mass[ids], dtype=float),
+        armature=np.ascontiguousarray(model.dof_armature[: len(ids)], dtype=float),
+        damping=np.ascontiguousarray(damping),
+        gravity=gravity,
+        implicit=int(implicit),
+    )
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# The dynamics, compiled. Scratch arrays are passed in so that the per-step kernels allocate nothing.
+
+#: The rotational inertia's entries in MuJoCo's `cinert` order: xx, yy, zz, xy, xz, yz.
+_ROWS = np.array([0, 1, 2, 0, 0, 1])
+_COLS = np.array([0, 1, 2, 1, 2, 2])
+
+
+@njit(cache=True, nogil=True)
+def _mat3(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover (compiled)
+    """out = a @ b for 3x3 matrices (out distinct from a and b)."""
+    for r in range(3):
+        for c in range(3):
+            out[r, c] = a[r, 0] * b[0, c] + a[r, 1] * b[1, c] + a[r, 2] * b[2, c]
+
+
+@njit(cache=True, nogil=True)
+def _kinematics(
+    arm: ArmArrays, q: np.ndarray, dof: np.ndarray, cin: np.ndarray, height: np.ndarray, work: np.ndarray
+) -> None:  # pragma: no cover (compiled)
+    """The kinematics of joint angles q (n,): dof (n, 6) the joint axes as motion vectors about the world
+    origin (MuJoCo's `cdof` layout: angular, then linear), cin (n, 10) the bodies' spatial inertias about the
+    origin (`cinert` layout), height (n,) the z of each body's centre of mass. work: (4, 3, 3) scratch."""
+    n = q.shape[0]
+    rot, new, turn, principal = work[0], work[1], work[2], work[3]
+    p = np.empty(3)
+    anchor = np.empty(3)
+    axis = np.empty(3)
+    c = np.empty(3)
+    for r in range(3):
+        p[r] = arm.base[3, r]
+        for s in range(3):
+            rot[r, s] = arm.base[r, s]
+    for k in range(n):
+        # the body's frame before its joint turns: parent frame, then body_pos and body_quat
+        for r in range(3):
+            p[r] += rot[r, 0] * arm.body_pos[k, 0] + rot[r, 1] * arm.body_pos[k, 1] + rot[r, 2] * arm.body_pos[k, 2]
+        _mat3(rot, arm.body_mat[k], new)
+        jp, u = arm.jnt_pos[k], arm.jnt_axis[k]
+        for r in range(3):
+            anchor[r] = new[r, 0] * jp[0] + new[r, 1] * jp[1] + new[r, 2] * jp[2] + p[r]
+            axis[r] = new[r, 0] * u[0] + new[r, 1] * u[1] + new[r, 2] * u[2]
+        # the hinge: a rotation by q - qpos0 about the axis in the body's frame (Rodrigues)
+        angle = q[k] - arm.qpos0[k]
+        cs, sn = math.cos(angle), math.sin(angle)
+        vc = 1.0 - cs
+        turn[0, 0] = cs + u[0] * u[0] * vc
+        turn[1, 1] = cs + u[1] * u[1] * vc
+        turn[2, 2] = cs + u[2] * u[2] * vc
+        turn[0, 1] = u[0] * u[1] * vc - u[2] * sn
+        turn[1, 0] = u[0] * u[1] * vc + u[2] * sn
+        turn[0, 2] = u[0] * u[2] * vc + u[1] * sn
+        turn[2, 0] = u[0] * u[2] * vc - u[1] * sn
+        turn[1, 2] = u[1] * u[2] * vc - u[0] * sn
+        turn[2, 1] = u[1] * u[2] * vc + u[0] * sn
+        _mat3(new, turn, rot)
+        # the frame turns about the anchor
+        for r in range(3):
+            p[r] = anchor[r] - (rot[r, 0] * jp[0] + rot[r, 1] * jp[1] + rot[r, 2] * jp[2])
+        dof[k, 0], dof[k, 1], dof[k, 2] = axis[0], axis[1], axis[2]
+        dof[k, 3] = anchor[1] * axis[2] - anchor[2] * axis[1]
+        dof[k, 4] = anchor[2] * axis[0] - anchor[0] * axis[2]
+        dof[k, 5] = anchor[0] * axis[1] - anchor[1] * axis[0]
+        # the centre of mass and the inertia about the origin: R diag(I) R^T + m (|c|^2 - c c^T)
+        ip = arm.ipos[k]
+        for r in range(3):
+            c[r] = p[r] + rot[r, 0] * ip[0] + rot[r, 1] * ip[1] + rot[r, 2] * ip[2]
+        _mat3(rot, arm.imat[k], principal)
+        m = arm.mass[k]
+        d = arm.inertia[k]
+        cc = c[0] * c[0] + c[1] * c[1] + c[2] * c[2]
+        ck = cin[k]
+        for a in range(6):
+            r = _ROWS[a]
+            s = _COLS[a]
+            v = principal[r, 0] * principal[s, 0] * d[0]
+            v += principal[r, 1] * principal[s, 1] * d[1]
+            v += principal[r, 2] * principal[s, 2] * d[2]
+            if a < 3:
+                v += m * (cc - c[r] * c[r])
+            else:
+                v -= m * c[r] * c[s]
+            ck[a] = v
+        ck[6], ck[7], ck[8], ck[9] = m * c[0], m * c[1], m * c[2], m
+        height[k] = c[2]
+
+
+@njit(cache=True, nogil=True)
+def _rne(
+    arm: ArmArrays,
+    dof: np.ndarray,
+    cin: np.ndarray,
+    qvel: np.ndarray,
+    weights: np.ndarray,
+    bias: np.ndarray,
+    estimate: np.ndarray,
+    wrench: np.ndarray,
+) -> None:  # pragma: no cover (compiled)
+    """MuJoCo's `mj_rne` at zero acceleration: bias (n,) = qfrc_bias; estimate (n,) = bias plus
+    sum_b weights[b] (body b's term), `compensate`'s sum. wrench: (n, 6) scratch."""
+    n = qvel.shape[0]
+    vel = np.zeros(6)
+    acc = np.zeros(6)
+    tmp = np.empty(6)
+    a = np.empty(6)
+    c = np.empty(6)
+    for r in range(3):
+        acc[3 + r] = -arm.gravity[r]
+    for k in range(n):
+        s = dof[k]
+        qd = qvel[k]
+        # cdof_dot = cvel x cdof (motion cross product) with the parent's velocity; then the body's velocity
+        tmp[0] = vel[1] * s[2] - vel[2] * s[1]
+        tmp[1] = vel[2] * s[0] - vel[0] * s[2]
+        tmp[2] = vel[0] * s[1] - vel[1] * s[0]
+        tmp[3] = vel[1] * s[5] - vel[2] * s[4] + vel[4] * s[2] - vel[5] * s[1]
+        tmp[4] = vel[2] * s[3] - vel[0] * s[5] + vel[5] * s[0] - vel[3] * s[2]
+        tmp[5] = vel[0] * s[4] - vel[1] * s[3] + vel[3] * s[1] - vel[4] * s[0]
+        for r in range(6):
+            acc[r] += tmp[r] * qd
+            vel[r] += s[r] * qd
+        _mul_inert(cin[k], acc, a)
+        _mul_inert(cin[k], vel, c)
+        v = vel
+        # a + v x* c, the spatial force cross product
+        w = wrench[k]
+        w[0] = a[0] + v[1] * c[2] - v[2] * c[1] + v[4] * c[5] - v[5] * c[4]
+        w[1] = a[1] + v[2] * c[0] - v[0] * c[2] + v[5] * c[3] - v[3] * c[5]
+        w[2] = a[2] + v[0] * c[1] - v[1] * c[0] + v[3] * c[4] - v[4] * c[3]
+        w[3] = a[3] + v[1] * c[5] - v[2] * c[4]
+        w[4] = a[4] + v[2] * c[3] - v[0] * c[5]
+        w[5] = a[5] + v[0] * c[4] - v[1] * c[3]
+    for r in range(6):
+        a[r] = 0.0
+        c[r] = 0.0
+    for k in range(n - 1, -1, -1):
+        wk = weights[k]
+        t = 0.0
+        e = 0.0
+        for r in range(6):
+            a[r] += wrench[k, r]
+            c[r] += wk * wrench[k, r]
+            t += dof[k, r] * a[r]
+            e += dof[k, r] * c[r]
+        bias[k] = t
+        estimate[k] = t + e
+
+
+@njit(cache=True, nogil=True)
+def _mass(arm: ArmArrays, dof: np.ndarray, cin: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover (compiled)
+    """The joint-space inertia (n, n) by composite rigid bodies, armature on the diagonal (`mj_fullM`)."""
+    n = dof.shape[0]
+    composite = np.zeros(10)
+    f = np.empty(6)
+    for j in range(n - 1, -1, -1):
+        for r in range(10):
+            composite[r] += cin[j, r]
+        _mul_inert(composite, dof[j], f)
+        for i in range(j + 1):
+            t = 0.0
+            for r in range(6):
+                t += dof[i, r] * f[r]
+            out[i, j] = t
+            out[j, i] = t
+        out[j, j] += arm.armature[j]
+
+
+@njit(cache=True, nogil=True)
+def _solve(a: np.ndarray, b: np.ndarray, low: np.ndarray, x: np.ndarray) -> None:  # pragma: no cover (compiled)
+    """x = a^-1 b for a symmetric positive definite a (n, n), by its Cholesky factor (written into low)."""
+    n = b.shape[0]
+    for j in range(n):
+        s = a[j, j]
+        for k in range(j):
+            s -= low[j, k] * low[j, k]
+        d = math.sqrt(s)
+        low[j, j] = d
+        for i in range(j + 1, n):
+            t = a[i, j]
+            for k in range(j):
+                t -= low[i, k] * low[j, k]
+            low[i, j] = t / d
+    for i in range(n):
+        t = b[i]
+        for k in range(i):
+            t -= low[i, k] * x[k]
+        x[i] = t / low[i, i]
+    for i in range(n - 1, -1, -1):
+        t = x[i]
+        for k in range(i + 1, n):
+            t -= low[k, i] * x[k]
+        x[i] = t / low[i, i]
+
+
+@njit(cache=True, nogil=True)
+def _bad(x: np.ndarray) -> bool:  # pragma: no cover (compiled)
+    """MuJoCo's `mju_isBad` on any entry: NaN or beyond `MAX_VALUE`."""
+    for r in range(x.shape[0]):
+        if not (-MAX_VALUE <= x[r] <= MAX_VALUE):
+            return True
+    return False
+
+
+@njit(cache=True)
+def _bias_mass(
+    arm: ArmArrays, qpos: np.ndarray, qvel: np.ndarray, weights: np.ndarray, out: np.ndarray, mass: np.ndarray
+) -> None:  # pragma: no cover (compiled)
+    """For each row s: out[s, 0] the bias, out[s, 1] the estimate's (weights[s]), mass[s] the inertia."""
+    n = arm.mass.shape[0]
+    dof = np.empty((n, 6))
+    cin = np.empty((n, 10))
+    height = np.empty(n)
+    work = np.empty((4, 3, 3))
+    wrench = np.empty((n, 6))
+    for s in range(qpos.shape[0]):
+        _kinematics(arm, qpos[s], dof, cin, height, work)
+        _rne(arm, dof, cin, qvel[s], weights[s], out[s, 0], out[s, 1], wrench)
+        _mass(arm, dof, cin, mass[s])
+
+
+def bias_and_mass(
+    arrays: ArmArrays, qpos: np.ndarray, qvel: np.ndarray, weights: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The compiled dynamics at S states: (bias, estimate, mass).
+
+    Args:
+        arrays: the arm (`arm_arrays`).
+        qpos, qvel: (S, n) joint angles and rates.
+        weights: (S, n) the estimate's weights f - 1 per body (default 0).
+
+    Returns:
+        bias (S, n) (MuJoCo's `qfrc_bias`), estimate (S, n) (the bias with every body scaled by
+        1 + weights, `compensate`'s), mass (S, n, n) (`mj_fullM`).
+    """
+    qpos = np.ascontiguousarray(np.atleast_2d(qpos), dtype=float)
+    qvel = np.ascontiguousarray(np.atleast_2d(qvel), dtype=float)
+    w = np.zeros(qpos.shape) if weights is None else np.ascontiguousarray(np.atleast_2d(weights), dtype=float)
+    out = np.zeros((len(qpos), 2, qpos.shape[1]))
+    mass = np.zeros((len(qpos), qpos.shape[1], qpos.shape[1]))
+    _bias_mass(arrays, qpos, qvel, w, out, mass)
+    return out[:, 0], out[:, 1], mass
+
+
+@njit(cache=True, nogil=True)
+def _torque(
+    tau: np.ndarray, pending: np.ndarray, slot: int, noise: np.ndarray, limit: float, out: np.ndarray
+) -> None:  # pragma: no cover (compiled)
+    """The applied torque out (n,) from the compensation tau (n,): the delay line `pending` (delay, n) at `slot`
+    (tau waits there, what waited is sent), plus the actuator noise `noise` (n,) (empty without), clipped to
+    +-limit as `np.clip` clips (NaN passes)."""
+    n = tau.shape[0]
+    if pending.shape[0] > 0:
+        for c in range(n):
+            out[c] = pending[slot, c]
+            pending[slot, c] = tau[c]
+    else:
+        for c in range(n):
+            out[c] = tau[c]
+    if noise.shape[0] > 0:
+        for c in range(n):
+            out[c] = out[c] + noise[c]
+    for c in range(n):
+        if out[c] < -limit:
+            out[c] = -limit
+        elif out[c] > limit:
+            out[c] = limit
+
+
+@njit(cache=True, nogil=True)
+def _step(
+    arm: ArmArrays,
+    h: float,
+    q: np.ndarray,
+    v: np.ndarray,
+    applied: np.ndarray,
+    bias: np.ndarray,
+    dof: np.ndarray,
+    cin: np.ndarray,
+    height: np.ndarray,
+    scratch: np.ndarray,
+    work: np.ndarray,
+) -> bool:  # pragma: no cover (compiled)
+    """One `mj_step` (Euler) of timestep h from (q, v) (n,), in place, with `qfrc_applied` = applied; returns
+    whether MuJoCo would warn (then the state is left as it was or half-stepped: the experiment has fallen).
+
+    bias (n,) must hold the bias at (q, v), and dof, cin the kinematics of q (`_kinematics`); on return they
+    hold the kinematics of the new q (height too), not its bias. scratch: (3n + 4, n) work space; work:
+    (4, 3, 3) for `_kinematics`.
+    """
+    n = q.shape[0]
+    if _bad(q) or _bad(v):  # mj_checkPos, mj_checkVel
+        return True
+    mass, damped, low = scratch[:n], scratch[n : 2 * n], scratch[2 * n : 3 * n]
+    force, qacc = scratch[3 * n], scratch[3 * n + 1]
+    _mass(arm, dof, cin, mass)
+    for c in range(n):  # qfrc_smooth = (qfrc_passive - qfrc_bias) + qfrc_applied
+        force[c] = (-(arm.damping[c] * v[c]) - bias[c]) + applied[c]
+    _solve(mass, force, low, qacc)
+    if _bad(qacc):  # mj_checkAcc, on the explicit acceleration
+        return True
+    if arm.implicit:  # mj_EulerSkip: (M + h diag(damping)) qacc = qfrc_smooth
+        for r in range(n):
+            for c in range(n):
+                damped[r, c] = mass[r, c]
+            damped[r, r] += h * arm.damping[r]
+        _solve(damped, force, low, qacc)
+    for c in range(n):
+        v[c] = v[c] + h * qacc[c]
+    for c in range(n):
+        q[c] = q[c] + h * v[c]
+    _kinematics(arm, q, dof, cin, height, work)
+    return False
+
+
+@njit(cache=True, nogil=True)
+def _run_sims(
+    sims: np.ndarray,
+    clock: np.ndarray,
+    opts: np.ndarray,
+    arm: ArmArrays,
+    weights: np.ndarray,
+    qpos: np.ndarray,
+    qvel: np.ndarray,
+    read_q: np.ndarray,
+    read_v: np.ndarray,
+    pending: np.ndarray,
+    zs: np.ndarray,
+    zt: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    q_star: np.ndarray,
+    masses: np.ndarray,
+    buf_v: np.ndarray,
+    valid: np.ndarray,
+    amplitude: np.ndarray,
+    fall_step: np.ndarray,
+    reason: np.ndarray,
+    record: bool,
+    traj_q: np.ndarray,
+    traj_v: np.ndarray,
+) -> None:  # pragma: no cover (compiled)
+    """Advance the simulations `sims` through one chunk of steps (the MuJoCo engine's loop, per simulation).
+
+    clock: [first step, rows, substeps, delay, sensor noise on]; opts: [substep h, torque limit, angle noise,
+    rate noise, fall threshold]. State (N, n) arrays are read and written in place; zs (N, rows, 2, n) and
+    zt (N, rows, n) are the chunk's draws (zt already scaled), empty without the noise.
+    """
+    n = q_star.shape[0]
+    first, rows, substeps, delay, sensor = clock[0], clock[1], clock[2], clock[3], clock[4] != 0
+    h, limit, sq, sv, threshold = opts[0], opts[1], opts[2], opts[3], opts[4]
+    dof, cin = np.empty((n, 6)), np.empty((n, 10))
+    read_dof, read_cin = np.empty((n, 6)), np.empty((n, 10))
+    z, read_z = np.empty(n), np.empty(n)
+    work, wrench, scratch = np.empty((4, 3, 3)), np.empty((n, 6)), np.empty((3 * n + 4, n))
+    bias, tau, out, dummy, zero = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.zeros(n)
+    one, height, warned = np.zeros(1, dtype=np.int64), np.zeros(1), np.zeros(1, dtype=np.bool_)
+    for i in sims:
+        q, v = qpos[i], qvel[i]
+        _kinematics(arm, q, dof, cin, z, work)
+        for j in range(rows):
+            k = first + j
+            # the compensation from the readings (without sensor noise they are the state, whose bias it shares)
+            if sensor:
+                _kinematics(arm, read_q[i], read_dof, read_cin, read_z, work)
+                _rne(arm, read_dof, read_cin, read_v[i], weights[i], dummy, tau, wrench)
+            else:
+                _rne(arm, dof, cin, v, weights[i], bias, tau, wrench)
+            _torque(tau, pending[i], (k - 1) % max(delay, 1), zt[i, j] if zt.shape[1] else zt[i, 0, :0], limit, out)
+            # `substeps` MuJoCo steps with the torque held
+            warned[0] = False
+            for s in range(substeps):
+                if sensor or s > 0:
+                    _rne(arm, dof, cin, v, zero, bias, dummy, wrench)
+                if _step(arm, h, q, v, out, bias, dof, cin, z, scratch, work):
+                    warned[0] = True
+                    break
+            t = 0.0
+            for b in range(n):
+                t += z[b] * masses[b]
+            height[0] = t
+            for c in range(n):
+                read_q[i, c] = q[c] + sq * zs[i, j, 0, c] if sensor else q[c]
+                read_v[i, c] = v[c] + sv * zs[i, j, 1, c] if sensor else v[c]
+            one[0] = i
+            kept = bookkeep(
+                k, j, read_q, read_v, qpos, qvel, lo, hi, q_star, height, threshold, warned, one,
+                buf_v, valid, amplitude, fall_step, reason, record, traj_q, traj_v,
+            )  # fmt: skip
+            if kept == 0:
+                break
+
+
+def _draw(
+    streams: NoiseStreams | None, rows: int, live: np.ndarray, empty: tuple[int, ...], scale: float = 1.0
+) -> np.ndarray:
+    """(N, rows, *shape) draws of the live simulations' streams times `scale`, simulations first; zeros of
+    shape `empty` without the noise."""
+    if streams is None:
+        return np.zeros(empty)
+    z = streams.draw(rows, live)
+    return np.ascontiguousarray(np.moveaxis(scale * z if scale != 1.0 else z, -1, 0))
+
+
+def _threads(nthread: int | None, count: int) -> int:
+    """Threads for `count` simulations: the plants' rule (`batch_threads`), 0 meaning all CPUs."""
+    cpus = int(numba.config.NUMBA_NUM_THREADS)  # type: ignore[attr-defined]
+    t = batch_threads(nthread, count)
+    return max(1, min(cpus if t == 0 else t, cpus, count))
+
+
+def run_compiled(
+    exp: ArmExperiment,
+    f_all: np.ndarray,
+    p_all: np.ndarray,
+    seeds: list[int | None],
+    record: bool,
+    nthread: int | None,
+) -> list[ExperimentResult]:
+    """N experiments of `exp` on the compiled engine, on inputs `PlantExperiment.check_batch` has checked.
+
+    `ArmExperiment.run_batch` calls it when `exp.config.engine == "compiled"`.
+
+    Args:
+        exp: the arm experiment (its model, pose, config and fall rule).
+        f_all: (N, n) factors, one per moving body.
+        p_all: (N, n) pushes (initial joint velocities, rad/s).
+        seeds: N noise seeds (ints when noise is on).
+        record: keep the readings in each result.
+        nthread: threads; None for the plants' rule (`batch_threads`), 0 for all CPUs.
+
+    Returns:
+        N results, what the MuJoCo engine returns up to the round-off of the dynamics.
+
+    Raises:
+        ValueError: an option or model element the engine does not reproduce (`check_compiled_arm`).
+    """
+    cfg, n, m = exp.config, exp.n, exp.model
+    check_compiled(cfg)
+    check_compiled_arm(m, pose=exp.arm.pose.qpos, limits_active=exp.arm.limits_active)
+    count, steps = len(f_all), cfg.steps
+    substeps = int(getattr(cfg, "substeps", 1))
+    arm = arm_arrays(m, exp.arm.body_ids)
+    q_star = np.ascontiguousarray(exp.arm.pose.qpos, dtype=float)
+    weights = np.ascontiguousarray(f_all - 1.0)
+    qpos = np.tile(q_star, (count, 1))
+    qvel = np.zeros((count, n))
+    pending = np.zeros((count, cfg.delay, n))
+    if cfg.delay:  # before the first reading arrives: the compensation of the arm held at q*, at rest
+        _, rest, _ = bias_and_mass(arm, qpos, qvel, weights)
+        pending[:] = rest[:, None, :]
+    qvel[:] = p_all
+    everyone = np.arange(count)
+    sensor = sensor_streams(cfg, seeds, n)
+    torque = torque_streams(cfg, seeds, n)
+    sq, sv = cfg.angle_noise, cfg.rate_noise
+    read_q, read_v = qpos.copy(), qvel.copy()
+    if sensor is not None:  # reading 0, at t = 0
+        z0 = sensor.draw(1, everyone)
+        read_q = qpos + sq * z0[0, 0].T
+        read_v = qvel + sv * z0[0, 1].T
+    chunk = min(CHUNK, steps)
+    buf_v = np.zeros((chunk, n, count))
+    amplitude = np.zeros((count, n))
+    valid = np.zeros((chunk, count), dtype=bool)
+    fall_step = np.zeros(count, dtype=np.int64)
+    reason = np.zeros(count, dtype=np.int64)
+    lo, hi = stops(m, exp.arm.limits_active)
+    lo, hi = np.ascontiguousarray(lo, dtype=float), np.ascontiguousarray(hi, dtype=float)
+    jitter = exp.arm.rate_jitter(
+        f_all, angle_noise=cfg.angle_noise, torque_noise=cfg.torque_noise, timestep=cfg.timestep
+    )
+    band = rate_band(p_all.T, cfg.timestep, rate_noise=cfg.rate_noise, process=jitter.T, hysteresis=cfg.hysteresis)
+    meter = RateMeter(read_v.T.copy(), cfg.timestep, band=band)
+    rows_kept = steps + 1 if record else 0
+    traj_q = np.zeros((count, rows_kept, n))
+    traj_v = np.zeros((count, rows_kept, n))
+    if record:
+        traj_q[:, 0], traj_v[:, 0] = read_q - q_star, read_v
+    read_q, read_v = np.ascontiguousarray(read_q), np.ascontiguousarray(read_v)
+    limit = math.inf if cfg.torque_limit is None else float(cfg.torque_limit)
+    opts = np.array([cfg.timestep / substeps, limit, sq, sv, exp.height0 - exp.fall_drop])
+    masses = np.ascontiguousarray(exp.masses, dtype=float)
+    threads = _threads(nthread, count)
+    with ThreadPoolExecutor(threads) if threads > 1 else nullcontext() as pool:
+        first = 1
+        while first <= steps:
+            alive = np.flatnonzero(fall_step == 0)
+            if len(alive) == 0:
+                break
+            rows = min(chunk, steps - first + 1)
+            zs = _draw(sensor, rows, alive, (count, 0, 2, n))
+            zt = _draw(torque, rows, alive, (count, 0, n), cfg.torque_noise)
+            clock = np.array([first, rows, substeps, cfg.delay, sensor is not None], dtype=np.int64)
+            args = (clock, opts, arm, weights, qpos, qvel, read_q, read_v, pending, zs, zt, lo, hi, q_star, masses)
+            tail = (buf_v, valid, amplitude, fall_step, reason, record, traj_q, traj_v)
+            if pool is None:
+                _run_sims(alive, *args, *tail)
+            else:  # one contiguous share of the live simulations per thread; the kernel releases the GIL
+                parts = [p for p in np.array_split(alive, threads) if len(p)]
+                for task in [pool.submit(_run_sims, p, *args, *tail) for p in parts]:
+                    task.result()
+            # The MuJoCo engine flushes the meter at the chunk's end, or at the step where the last one fell.
+            standing = fall_step[alive] == 0
+            width = rows if standing.any() else int(fall_step[alive].max()) - first + 1
+            meter.update(buf_v[:width], first, valid[:width])
+            valid[:] = False
+            first += rows
+
+    periods, freq, below = meter.results()
+    # Round-off wobble is not an oscillation, nor is the drift of a neutral joint (as the MuJoCo engine).
+    unseen = (amplitude <= STILL) | ~exp.arm.loaded
+    measured = (np.where(unseen, 0.0, periods), np.where(unseen, 0.0, freq), below | unseen, amplitude)
+    traj = (traj_q, traj_v) if record else (None, None)
+    return make_results(measured, f_all, p_all, fall_step, steps, *traj, reasons=[FALL_REASONS[c] for c in reason])
