@@ -1,6 +1,12 @@
-"""Experiments per second on the serial arms (UR5e, iiwa 14), against MuJoCo's open-loop ceiling.
+"""Experiments per second on the serial arms (UR5e, iiwa 14): the two engines, and MuJoCo's open-loop ceiling.
 
-Prints, for each arm and N simulations of 5000 steps:
+First, for each arm and N = 1, 64, 1024 simulations of 5000 steps (`engines()`):
+
+  `mujoco_{arm}_n{N}_exp_per_s`: `ArmExperiment.run_batch` on the MuJoCo engine;
+  `compiled_{arm}_n{N}_exp_per_s`: the same on engine="compiled" (`osc_env.arm.compiled`);
+  `ratio_compiled_vs_mujoco_{arm}_n{N}`: their ratio (the same factors, standing; each engine's default threads).
+
+Then (`report()`, skipped with `--engines`), for each arm and N simulations of 5000 steps:
 
   `batched_{arm}_n{N}_exp_per_s`: `ArmExperiment.run_batch` (standing factors);
   `ceiling_{arm}_n{N}_exp_per_s`: the same model stepped open loop by one
@@ -28,11 +34,13 @@ from timing import best_time  # benchmarks/timing.py
 
 from osc_env.arm.build import load_arm_params, make_arm_model
 from osc_env.arm.experiment import ArmExperiment
+from osc_env.plant.config import ExperimentConfig
 
 
-def _experiment(name: str) -> ArmExperiment:
+def _experiment(name: str, engine: str = "mujoco") -> ArmExperiment:
     p = load_arm_params(name)
-    return ArmExperiment(make_arm_model(p), pose=p.get("upright_pose"), start=p.get("upright_start"))
+    cfg = ExperimentConfig(engine=engine)
+    return ArmExperiment(make_arm_model(p), cfg, pose=p.get("upright_pose"), start=p.get("upright_start"))
 
 
 def _factors(n: int, count: int) -> np.ndarray:
@@ -75,6 +83,27 @@ def estimate_models(exp: ArmExperiment, factors: np.ndarray) -> None:
         plant.step()
 
 
+def engines(
+    sizes: tuple[int, ...] = (1, 64, 1024), repeats: int = 1, arms: tuple[str, ...] = ("ur5e", "iiwa14")
+) -> None:
+    """Print the MuJoCo and the compiled engine's experiments/s and their ratio (see the module docstring).
+
+    Best of `repeats` runs each, one run for N above 64 on the MuJoCo engine (tens of seconds a run).
+    """
+    for name in arms:
+        ref, fast = _experiment(name), _experiment(name, "compiled")
+        fast.run_batch(_factors(fast.n, 2))  # compile (or load) the kernels outside the timings
+        ref.run_batch(_factors(ref.n, 2))
+        for count in sizes:
+            f = _factors(ref.n, count)
+            t_ref = best_time(lambda: ref.run_batch(f), repeats if count <= 64 else 1)  # noqa: B023
+            t_fast = best_time(lambda: fast.run_batch(f), repeats)  # noqa: B023
+            print(f"mujoco_{name}_n{count}_exp_per_s: {count / t_ref:.1f}")
+            print(f"compiled_{name}_n{count}_exp_per_s: {count / t_fast:.1f}")
+            print(f"ratio_compiled_vs_mujoco_{name}_n{count}: {t_ref / t_fast:.1f}")
+            sys.stdout.flush()
+
+
 def report(sizes: tuple[int, ...] = (64, 256), repeats: int = 1, arms: tuple[str, ...] = ("ur5e", "iiwa14")) -> None:
     """Print the arm figures (see the module docstring)."""
     for name in arms:
@@ -99,10 +128,14 @@ def report(sizes: tuple[int, ...] = (64, 256), repeats: int = 1, arms: tuple[str
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--quick", action="store_true", help="N = 64 only")
+    parser.add_argument("--quick", action="store_true", help="N = 1 and 64 for the engines, N = 64 for the ceiling")
+    parser.add_argument("--engines", action="store_true", help="the two engines only (no ceiling figures)")
     parser.add_argument("--repeats", type=int, default=2, help="runs per figure, best taken (default 2)")
     args = parser.parse_args()
-    report((64,) if args.quick else (64, 256), 1 if args.quick else args.repeats)
+    repeats = 1 if args.quick else args.repeats
+    engines((1, 64) if args.quick else (1, 64, 1024), repeats)
+    if not args.engines:
+        report((64,) if args.quick else (64, 256), repeats)
 
 
 if __name__ == "__main__":

@@ -69,6 +69,8 @@ __all__ = ["ArmArrays", "arm_arrays", "bias_and_mass", "check_compiled_arm", "ru
 
 #: MuJoCo's `mjMAXVAL`: a state or acceleration beyond it (or NaN) is a warning, `mju_isBad`.
 MAX_VALUE = 1e10
+#: Simulations a thread advances together, step by step (their kinematics fit the L1 cache).
+BLOCK = 16
 
 
 class ArmArrays(NamedTuple):
@@ -81,6 +83,10 @@ class ArmArrays(NamedTuple):
         body_mat: (n, 3, 3) each body's rotation in its parent's frame (`body_quat` as a matrix).
         jnt_pos: (n, 3) the hinge's anchor in the body's frame.
         jnt_axis: (n, 3) the hinge's axis in the body's frame.
+        turn: (n, 3, 3, 3) body_mat times 1, K and K^2, K the axis's cross-product matrix (the hinge's
+            rotation by a is body_mat (1 + sin(a) K + (1 - cos(a)) K^2)).
+        frame: (n, 2, 3) body_mat times jnt_pos and times jnt_axis: the anchor and the axis in the parent's
+            frame.
         qpos0: (n,) the joint angles at which the body frames are as given.
         ipos: (n, 3) the centre of mass in the body's frame.
         imat: (n, 3, 3) the principal axes of inertia in the body's frame (`body_iquat`).
@@ -90,6 +96,9 @@ class ArmArrays(NamedTuple):
         damping: (n,) the joint damping the step applies (0 where MuJoCo's damper is disabled).
         gravity: (3,) `opt.gravity` (0 where gravity is disabled).
         implicit: 1 when damping enters the step implicitly (`mj_EulerSkip`), else 0.
+        geom: (n, 53) body_pos, turn, frame, jnt_pos, qpos0, ipos, the rotational inertia about the centre
+            of mass in the body's frame (imat diag(inertia) imat^T, 9) and mass side by side, row by row: what
+            the kinematics reads, in one array.
     """
 
     base: np.ndarray
@@ -97,6 +106,8 @@ class ArmArrays(NamedTuple):
     body_mat: np.ndarray
     jnt_pos: np.ndarray
     jnt_axis: np.ndarray
+    turn: np.ndarray
+    frame: np.ndarray
     qpos0: np.ndarray
     ipos: np.ndarray
     imat: np.ndarray
@@ -106,6 +117,7 @@ class ArmArrays(NamedTuple):
     damping: np.ndarray
     gravity: np.ndarray
     implicit: int
+    geom: np.ndarray
 
 
 def _quat_mat(quat: np.ndarray) -> np.ndarray:
@@ -192,12 +204,20 @@ def arm_arrays(model: mujoco.MjModel, body_ids: np.ndarray) -> ArmArrays:
     implicit = bool(np.any(damping > 0)) and (not euler or not flags & int(off.mjDSBL_EULERDAMP))
     gravity = np.zeros(3) if flags & int(off.mjDSBL_GRAVITY) else np.array(model.opt.gravity, dtype=float)
     jnt = [int(model.body_jntadr[b]) for b in ids]
-    return ArmArrays(
+    n = len(ids)
+    mats = [_quat_mat(model.body_quat[b]) for b in ids]
+    axes = [np.asarray(model.jnt_axis[j], dtype=float) for j in jnt]
+    cross = [np.array([[0.0, -u[2], u[1]], [u[2], 0.0, -u[0]], [-u[1], u[0], 0.0]]) for u in axes]
+    turn = [[b, b @ k, b @ k @ k] for b, k in zip(mats, cross, strict=True)]
+    frame = [[b @ model.jnt_pos[j], b @ u] for b, j, u in zip(mats, jnt, axes, strict=True)]
+    parts = dict(
         base=np.ascontiguousarray(np.vstack([rot, origin[None]])),
         body_pos=np.ascontiguousarray(model.body_pos[ids], dtype=float),
-        body_mat=np.ascontiguousarray([_quat_mat(model.body_quat[b]) for b in ids]),
+        body_mat=np.ascontiguousarray(mats),
         jnt_pos=np.ascontiguousarray(model.jnt_pos[jnt], dtype=float),
         jnt_axis=np.ascontiguousarray(model.jnt_axis[jnt], dtype=float),
+        turn=np.ascontiguousarray(turn, dtype=float),
+        frame=np.ascontiguousarray(frame, dtype=float),
         qpos0=np.ascontiguousarray(model.qpos0[model.jnt_qposadr[jnt]], dtype=float),
         ipos=np.ascontiguousarray(model.body_ipos[ids], dtype=float),
         imat=np.ascontiguousarray([_quat_mat(model.body_iquat[b]) for b in ids]),
@@ -208,6 +228,11 @@ def arm_arrays(model: mujoco.MjModel, body_ids: np.ndarray) -> ArmArrays:
         gravity=gravity,
         implicit=int(implicit),
     )
+    columns = ("body_pos", "turn", "frame", "jnt_pos", "qpos0", "ipos")
+    ibody = np.einsum("kij,kj,klj->kil", parts["imat"], parts["inertia"], parts["imat"])
+    geom = np.hstack([np.reshape(parts[c], (n, -1)) for c in columns] + [ibody.reshape(n, 9), parts["mass"][:, None]])
+    assert geom.shape == (n, GEOM_WIDTH)
+    return ArmArrays(**parts, geom=np.ascontiguousarray(geom))  # type: ignore[arg-type]
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -216,9 +241,13 @@ def arm_arrays(model: mujoco.MjModel, body_ids: np.ndarray) -> ArmArrays:
 #: The rotational inertia's entries in MuJoCo's `cinert` order: xx, yy, zz, xy, xz, yz.
 _ROWS = np.array([0, 1, 2, 0, 0, 1])
 _COLS = np.array([0, 1, 2, 1, 2, 2])
+#: Offsets in a row of `ArmArrays.geom`: body_pos (3), turn (27), frame (6), jnt_pos (3), qpos0 (1), ipos (3),
+#: the rotational inertia in the body's frame (9), mass (1).
+_POS, _TURN, _FRAME, _JPOS, _QPOS0, _IPOS, _IBODY, _MASS = 0, 3, 30, 36, 39, 40, 43, 52
+GEOM_WIDTH = 53
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _mat3(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover (compiled)
     """out = a @ b for 3x3 matrices (out distinct from a and b)."""
     for r in range(3):
@@ -226,80 +255,77 @@ def _mat3(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:  # pragma: no 
             out[r, c] = a[r, 0] * b[0, c] + a[r, 1] * b[1, c] + a[r, 2] * b[2, c]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _kinematics(
-    arm: ArmArrays, q: np.ndarray, dof: np.ndarray, cin: np.ndarray, height: np.ndarray, work: np.ndarray
+    base: np.ndarray,
+    geom: np.ndarray,
+    q: np.ndarray,
+    dof: np.ndarray,
+    cin: np.ndarray,
+    height: np.ndarray,
+    work: np.ndarray,
 ) -> None:  # pragma: no cover (compiled)
-    """The kinematics of joint angles q (n,): dof (n, 6) the joint axes as motion vectors about the world
-    origin (MuJoCo's `cdof` layout: angular, then linear), cin (n, 10) the bodies' spatial inertias about the
-    origin (`cinert` layout), height (n,) the z of each body's centre of mass. work: (4, 3, 3) scratch."""
+    """The kinematics of joint angles q (n,) (`ArmArrays.base` and `.geom`): dof (n, 6) the joint axes as
+    motion vectors about the world origin (MuJoCo's `cdof` layout: angular, then linear), cin (n, 10) the
+    bodies' spatial inertias about the origin (`cinert` layout), height (n,) the z of each body's centre of
+    mass. work: (5, 3, 3) scratch."""
     n = q.shape[0]
-    rot, new, turn, principal = work[0], work[1], work[2], work[3]
-    p = np.empty(3)
-    anchor = np.empty(3)
-    axis = np.empty(3)
-    c = np.empty(3)
+    rot, new, turn, principal = work[0], work[1], work[2], work[3]  # (rot and new swap every body)
+    p, anchor, com = work[4, 0], work[4, 1], work[4, 2]
     for r in range(3):
-        p[r] = arm.base[3, r]
-        for s in range(3):
-            rot[r, s] = arm.base[r, s]
+        p[r] = base[3, r]
+        for col in range(3):
+            rot[r, col] = base[r, col]
     for k in range(n):
-        # the body's frame before its joint turns: parent frame, then body_pos and body_quat
+        g = geom[k]
+        # the body's frame before its joint turns: the parent's frame moved by body_pos
         for r in range(3):
-            p[r] += rot[r, 0] * arm.body_pos[k, 0] + rot[r, 1] * arm.body_pos[k, 1] + rot[r, 2] * arm.body_pos[k, 2]
-        _mat3(rot, arm.body_mat[k], new)
-        jp, u = arm.jnt_pos[k], arm.jnt_axis[k]
+            p[r] += rot[r, 0] * g[_POS] + rot[r, 1] * g[_POS + 1] + rot[r, 2] * g[_POS + 2]
         for r in range(3):
-            anchor[r] = new[r, 0] * jp[0] + new[r, 1] * jp[1] + new[r, 2] * jp[2] + p[r]
-            axis[r] = new[r, 0] * u[0] + new[r, 1] * u[1] + new[r, 2] * u[2]
-        # the hinge: a rotation by q - qpos0 about the axis in the body's frame (Rodrigues)
-        angle = q[k] - arm.qpos0[k]
-        cs, sn = math.cos(angle), math.sin(angle)
-        vc = 1.0 - cs
-        turn[0, 0] = cs + u[0] * u[0] * vc
-        turn[1, 1] = cs + u[1] * u[1] * vc
-        turn[2, 2] = cs + u[2] * u[2] * vc
-        turn[0, 1] = u[0] * u[1] * vc - u[2] * sn
-        turn[1, 0] = u[0] * u[1] * vc + u[2] * sn
-        turn[0, 2] = u[0] * u[2] * vc + u[1] * sn
-        turn[2, 0] = u[0] * u[2] * vc - u[1] * sn
-        turn[1, 2] = u[1] * u[2] * vc - u[0] * sn
-        turn[2, 1] = u[1] * u[2] * vc + u[0] * sn
-        _mat3(new, turn, rot)
+            anchor[r] = rot[r, 0] * g[_FRAME] + rot[r, 1] * g[_FRAME + 1] + rot[r, 2] * g[_FRAME + 2] + p[r]
+            dof[k, r] = rot[r, 0] * g[_FRAME + 3] + rot[r, 1] * g[_FRAME + 4] + rot[r, 2] * g[_FRAME + 5]
+        # the hinge: body_quat times a rotation by q - qpos0 about the axis in the body's frame (Rodrigues:
+        # B (1 + sin K + (1 - cos) K^2), K the axis's cross-product matrix)
+        angle = q[k] - g[_QPOS0]
+        sn, vc = math.sin(angle), 1.0 - math.cos(angle)
+        for r in range(3):
+            for col in range(3):
+                e = _TURN + 3 * r + col
+                turn[r, col] = g[e] + sn * g[e + 9] + vc * g[e + 18]
+        _mat3(rot, turn, new)
+        rot, new = new, rot
         # the frame turns about the anchor
         for r in range(3):
-            p[r] = anchor[r] - (rot[r, 0] * jp[0] + rot[r, 1] * jp[1] + rot[r, 2] * jp[2])
-        dof[k, 0], dof[k, 1], dof[k, 2] = axis[0], axis[1], axis[2]
-        dof[k, 3] = anchor[1] * axis[2] - anchor[2] * axis[1]
-        dof[k, 4] = anchor[2] * axis[0] - anchor[0] * axis[2]
-        dof[k, 5] = anchor[0] * axis[1] - anchor[1] * axis[0]
-        # the centre of mass and the inertia about the origin: R diag(I) R^T + m (|c|^2 - c c^T)
-        ip = arm.ipos[k]
+            p[r] = anchor[r] - (rot[r, 0] * g[_JPOS] + rot[r, 1] * g[_JPOS + 1] + rot[r, 2] * g[_JPOS + 2])
+        dof[k, 3] = anchor[1] * dof[k, 2] - anchor[2] * dof[k, 1]
+        dof[k, 4] = anchor[2] * dof[k, 0] - anchor[0] * dof[k, 2]
+        dof[k, 5] = anchor[0] * dof[k, 1] - anchor[1] * dof[k, 0]
+        # the centre of mass and the inertia about the origin: R I_body R^T + m (|c|^2 - c c^T)
         for r in range(3):
-            c[r] = p[r] + rot[r, 0] * ip[0] + rot[r, 1] * ip[1] + rot[r, 2] * ip[2]
-        _mat3(rot, arm.imat[k], principal)
-        m = arm.mass[k]
-        d = arm.inertia[k]
-        cc = c[0] * c[0] + c[1] * c[1] + c[2] * c[2]
+            com[r] = p[r] + rot[r, 0] * g[_IPOS] + rot[r, 1] * g[_IPOS + 1] + rot[r, 2] * g[_IPOS + 2]
+        for r in range(3):
+            for col in range(3):
+                e = _IBODY + col
+                principal[r, col] = rot[r, 0] * g[e] + rot[r, 1] * g[e + 3] + rot[r, 2] * g[e + 6]
+        m = g[_MASS]
+        cc = com[0] * com[0] + com[1] * com[1] + com[2] * com[2]
         ck = cin[k]
         for a in range(6):
             r = _ROWS[a]
-            s = _COLS[a]
-            v = principal[r, 0] * principal[s, 0] * d[0]
-            v += principal[r, 1] * principal[s, 1] * d[1]
-            v += principal[r, 2] * principal[s, 2] * d[2]
+            col = _COLS[a]
+            v = principal[r, 0] * rot[col, 0] + principal[r, 1] * rot[col, 1] + principal[r, 2] * rot[col, 2]
             if a < 3:
-                v += m * (cc - c[r] * c[r])
+                v += m * (cc - com[r] * com[r])
             else:
-                v -= m * c[r] * c[s]
+                v -= m * com[r] * com[col]
             ck[a] = v
-        ck[6], ck[7], ck[8], ck[9] = m * c[0], m * c[1], m * c[2], m
-        height[k] = c[2]
+        ck[6], ck[7], ck[8], ck[9] = m * com[0], m * com[1], m * com[2], m
+        height[k] = com[2]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _rne(
-    arm: ArmArrays,
+    gravity: np.ndarray,
     dof: np.ndarray,
     cin: np.ndarray,
     qvel: np.ndarray,
@@ -307,17 +333,17 @@ def _rne(
     bias: np.ndarray,
     estimate: np.ndarray,
     wrench: np.ndarray,
+    vecs: np.ndarray,
 ) -> None:  # pragma: no cover (compiled)
     """MuJoCo's `mj_rne` at zero acceleration: bias (n,) = qfrc_bias; estimate (n,) = bias plus
-    sum_b weights[b] (body b's term), `compensate`'s sum. wrench: (n, 6) scratch."""
+    sum_b weights[b] (body b's term), `compensate`'s sum. wrench: (n, 6), vecs: (5, 10) scratch."""
     n = qvel.shape[0]
-    vel = np.zeros(6)
-    acc = np.zeros(6)
-    tmp = np.empty(6)
-    a = np.empty(6)
-    c = np.empty(6)
+    vel, acc, tmp, a, c = vecs[0, :6], vecs[1, :6], vecs[2, :6], vecs[3, :6], vecs[4, :6]
     for r in range(3):
-        acc[3 + r] = -arm.gravity[r]
+        vel[r] = 0.0
+        vel[3 + r] = 0.0
+        acc[r] = 0.0
+        acc[3 + r] = -gravity[r]
     for k in range(n):
         s = dof[k]
         qd = qvel[k]
@@ -358,12 +384,16 @@ def _rne(
         estimate[k] = t + e
 
 
-@njit(cache=True, nogil=True)
-def _mass(arm: ArmArrays, dof: np.ndarray, cin: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover (compiled)
-    """The joint-space inertia (n, n) by composite rigid bodies, armature on the diagonal (`mj_fullM`)."""
+@njit(cache=True, nogil=True, error_model="numpy")
+def _mass(
+    armature: np.ndarray, dof: np.ndarray, cin: np.ndarray, out: np.ndarray, vecs: np.ndarray
+) -> None:  # pragma: no cover (compiled)
+    """The joint-space inertia (n, n) by composite rigid bodies, armature on the diagonal (`mj_fullM`).
+    vecs: (5, 10) scratch."""
     n = dof.shape[0]
-    composite = np.zeros(10)
-    f = np.empty(6)
+    composite, f = vecs[0], vecs[1, :6]
+    for r in range(10):
+        composite[r] = 0.0
     for j in range(n - 1, -1, -1):
         for r in range(10):
             composite[r] += cin[j, r]
@@ -374,37 +404,37 @@ def _mass(arm: ArmArrays, dof: np.ndarray, cin: np.ndarray, out: np.ndarray) -> 
                 t += dof[i, r] * f[r]
             out[i, j] = t
             out[j, i] = t
-        out[j, j] += arm.armature[j]
+        out[j, j] += armature[j]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _solve(a: np.ndarray, b: np.ndarray, low: np.ndarray, x: np.ndarray) -> None:  # pragma: no cover (compiled)
     """x = a^-1 b for a symmetric positive definite a (n, n), by its Cholesky factor (written into low)."""
     n = b.shape[0]
-    for j in range(n):
+    for j in range(n):  # the factor's diagonal is kept as its inverse
         s = a[j, j]
         for k in range(j):
             s -= low[j, k] * low[j, k]
-        d = math.sqrt(s)
-        low[j, j] = d
+        inv = 1.0 / math.sqrt(s)
+        low[j, j] = inv
         for i in range(j + 1, n):
             t = a[i, j]
             for k in range(j):
                 t -= low[i, k] * low[j, k]
-            low[i, j] = t / d
+            low[i, j] = t * inv
     for i in range(n):
         t = b[i]
         for k in range(i):
             t -= low[i, k] * x[k]
-        x[i] = t / low[i, i]
+        x[i] = t * low[i, i]
     for i in range(n - 1, -1, -1):
         t = x[i]
         for k in range(i + 1, n):
             t -= low[k, i] * x[k]
-        x[i] = t / low[i, i]
+        x[i] = t * low[i, i]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _bad(x: np.ndarray) -> bool:  # pragma: no cover (compiled)
     """MuJoCo's `mju_isBad` on any entry: NaN or beyond `MAX_VALUE`."""
     for r in range(x.shape[0]):
@@ -413,7 +443,7 @@ def _bad(x: np.ndarray) -> bool:  # pragma: no cover (compiled)
     return False
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _bias_mass(
     arm: ArmArrays, qpos: np.ndarray, qvel: np.ndarray, weights: np.ndarray, out: np.ndarray, mass: np.ndarray
 ) -> None:  # pragma: no cover (compiled)
@@ -422,12 +452,13 @@ def _bias_mass(
     dof = np.empty((n, 6))
     cin = np.empty((n, 10))
     height = np.empty(n)
-    work = np.empty((4, 3, 3))
+    work = np.empty((5, 3, 3))
+    vecs = np.empty((5, 10))
     wrench = np.empty((n, 6))
     for s in range(qpos.shape[0]):
-        _kinematics(arm, qpos[s], dof, cin, height, work)
-        _rne(arm, dof, cin, qvel[s], weights[s], out[s, 0], out[s, 1], wrench)
-        _mass(arm, dof, cin, mass[s])
+        _kinematics(arm.base, arm.geom, qpos[s], dof, cin, height, work)
+        _rne(arm.gravity, dof, cin, qvel[s], weights[s], out[s, 0], out[s, 1], wrench, vecs)
+        _mass(arm.armature, dof, cin, mass[s], vecs)
 
 
 def bias_and_mass(
@@ -453,7 +484,7 @@ def bias_and_mass(
     return out[:, 0], out[:, 1], mass
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _torque(
     tau: np.ndarray, pending: np.ndarray, slot: int, noise: np.ndarray, limit: float, out: np.ndarray
 ) -> None:  # pragma: no cover (compiled)
@@ -478,9 +509,13 @@ def _torque(
             out[c] = limit
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _step(
-    arm: ArmArrays,
+    base: np.ndarray,
+    geom: np.ndarray,
+    armature: np.ndarray,
+    damping: np.ndarray,
+    implicit: bool,
     h: float,
     q: np.ndarray,
     v: np.ndarray,
@@ -491,40 +526,42 @@ def _step(
     height: np.ndarray,
     scratch: np.ndarray,
     work: np.ndarray,
+    vecs: np.ndarray,
 ) -> bool:  # pragma: no cover (compiled)
-    """One `mj_step` (Euler) of timestep h from (q, v) (n,), in place, with `qfrc_applied` = applied; returns
+    """One `mj_step` (Euler) of timestep h from (q, v) (n,), in place, with `qfrc_applied` = applied, for the
+    arm's `ArmArrays` fields base, geom, armature, damping and implicit; returns
     whether MuJoCo would warn (then the state is left as it was or half-stepped: the experiment has fallen).
 
     bias (n,) must hold the bias at (q, v), and dof, cin the kinematics of q (`_kinematics`); on return they
     hold the kinematics of the new q (height too), not its bias. scratch: (3n + 4, n) work space; work:
-    (4, 3, 3) for `_kinematics`.
+    (5, 3, 3) and vecs (5, 10) for the dynamics.
     """
     n = q.shape[0]
     if _bad(q) or _bad(v):  # mj_checkPos, mj_checkVel
         return True
     mass, damped, low = scratch[:n], scratch[n : 2 * n], scratch[2 * n : 3 * n]
     force, qacc = scratch[3 * n], scratch[3 * n + 1]
-    _mass(arm, dof, cin, mass)
+    _mass(armature, dof, cin, mass, vecs)
     for c in range(n):  # qfrc_smooth = (qfrc_passive - qfrc_bias) + qfrc_applied
-        force[c] = (-(arm.damping[c] * v[c]) - bias[c]) + applied[c]
+        force[c] = (-(damping[c] * v[c]) - bias[c]) + applied[c]
     _solve(mass, force, low, qacc)
     if _bad(qacc):  # mj_checkAcc, on the explicit acceleration
         return True
-    if arm.implicit:  # mj_EulerSkip: (M + h diag(damping)) qacc = qfrc_smooth
+    if implicit:  # mj_EulerSkip: (M + h diag(damping)) qacc = qfrc_smooth
         for r in range(n):
             for c in range(n):
                 damped[r, c] = mass[r, c]
-            damped[r, r] += h * arm.damping[r]
+            damped[r, r] += h * damping[r]
         _solve(damped, force, low, qacc)
     for c in range(n):
         v[c] = v[c] + h * qacc[c]
     for c in range(n):
         q[c] = q[c] + h * v[c]
-    _kinematics(arm, q, dof, cin, height, work)
+    _kinematics(base, geom, q, dof, cin, height, work)
     return False
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _run_sims(
     sims: np.ndarray,
     clock: np.ndarray,
@@ -560,45 +597,61 @@ def _run_sims(
     n = q_star.shape[0]
     first, rows, substeps, delay, sensor = clock[0], clock[1], clock[2], clock[3], clock[4] != 0
     h, limit, sq, sv, threshold = opts[0], opts[1], opts[2], opts[3], opts[4]
-    dof, cin = np.empty((n, 6)), np.empty((n, 10))
-    read_dof, read_cin = np.empty((n, 6)), np.empty((n, 10))
-    z, read_z = np.empty(n), np.empty(n)
-    work, wrench, scratch = np.empty((4, 3, 3)), np.empty((n, 6)), np.empty((3 * n + 4, n))
-    bias, tau, out, dummy, zero = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.zeros(n)
+    base, geom, gravity, armature, damping, implicit = (
+        arm.base, arm.geom, arm.gravity, arm.armature, arm.damping, arm.implicit != 0
+    )  # fmt: skip
+    read_dof, read_cin, read_z = np.empty((n, 6)), np.empty((n, 10)), np.empty(n)
+    work, vecs, wrench, scratch = np.empty((5, 3, 3)), np.empty((5, 10)), np.empty((n, 6)), np.empty((3 * n + 4, n))
+    bias, tau, out, dummy, zero, quiet = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.zeros(n), np.empty(0)
     one, height, warned = np.zeros(1, dtype=np.int64), np.zeros(1), np.zeros(1, dtype=np.bool_)
-    for i in sims:
-        q, v = qpos[i], qvel[i]
-        _kinematics(arm, q, dof, cin, z, work)
+    # A block of simulations advances step by step together: the chunk buffers' rows (chunk, n, N) are then
+    # written along N, and the block's kinematics stay in the L1 cache.
+    dofs, cins, zs_ = np.empty((BLOCK, n, 6)), np.empty((BLOCK, n, 10)), np.empty((BLOCK, n))
+    live = np.zeros(BLOCK, dtype=np.bool_)
+    for start in range(0, sims.shape[0], BLOCK):
+        block = sims[start : start + BLOCK]
+        for b in range(block.shape[0]):
+            _kinematics(base, geom, qpos[block[b]], dofs[b], cins[b], zs_[b], work)
+            live[b] = True
         for j in range(rows):
             k = first + j
-            # the compensation from the readings (without sensor noise they are the state, whose bias it shares)
-            if sensor:
-                _kinematics(arm, read_q[i], read_dof, read_cin, read_z, work)
-                _rne(arm, read_dof, read_cin, read_v[i], weights[i], dummy, tau, wrench)
-            else:
-                _rne(arm, dof, cin, v, weights[i], bias, tau, wrench)
-            _torque(tau, pending[i], (k - 1) % max(delay, 1), zt[i, j] if zt.shape[1] else zt[i, 0, :0], limit, out)
-            # `substeps` MuJoCo steps with the torque held
-            warned[0] = False
-            for s in range(substeps):
-                if sensor or s > 0:
-                    _rne(arm, dof, cin, v, zero, bias, dummy, wrench)
-                if _step(arm, h, q, v, out, bias, dof, cin, z, scratch, work):
-                    warned[0] = True
-                    break
-            t = 0.0
-            for b in range(n):
-                t += z[b] * masses[b]
-            height[0] = t
-            for c in range(n):
-                read_q[i, c] = q[c] + sq * zs[i, j, 0, c] if sensor else q[c]
-                read_v[i, c] = v[c] + sv * zs[i, j, 1, c] if sensor else v[c]
-            one[0] = i
-            kept = bookkeep(
-                k, j, read_q, read_v, qpos, qvel, lo, hi, q_star, height, threshold, warned, one,
-                buf_v, valid, amplitude, fall_step, reason, record, traj_q, traj_v,
-            )  # fmt: skip
-            if kept == 0:
+            standing = 0
+            for b in range(block.shape[0]):
+                if not live[b]:
+                    continue
+                i = block[b]
+                q, v, dof, cin, z = qpos[i], qvel[i], dofs[b], cins[b], zs_[b]
+                # the compensation from the readings (without sensor noise they are the state, whose bias it shares)
+                if sensor:
+                    _kinematics(base, geom, read_q[i], read_dof, read_cin, read_z, work)
+                    _rne(gravity, read_dof, read_cin, read_v[i], weights[i], dummy, tau, wrench, vecs)
+                else:
+                    _rne(gravity, dof, cin, v, weights[i], bias, tau, wrench, vecs)
+                _torque(tau, pending[i], (k - 1) % max(delay, 1), zt[i, j] if zt.shape[1] else quiet, limit, out)
+                # `substeps` MuJoCo steps with the torque held
+                warned[0] = False
+                for s in range(substeps):
+                    if sensor or s > 0:
+                        _rne(gravity, dof, cin, v, zero, bias, dummy, wrench, vecs)
+                    if _step(
+                        base, geom, armature, damping, implicit, h, q, v, out, bias, dof, cin, z, scratch, work, vecs
+                    ):
+                        warned[0] = True
+                        break
+                t = 0.0
+                for c in range(n):
+                    t += z[c] * masses[c]
+                height[0] = t
+                for c in range(n):
+                    read_q[i, c] = q[c] + sq * zs[i, j, 0, c] if sensor else q[c]
+                    read_v[i, c] = v[c] + sv * zs[i, j, 1, c] if sensor else v[c]
+                one[0] = i
+                live[b] = bookkeep(
+                    k, j, read_q, read_v, qpos, qvel, lo, hi, q_star, height, threshold, warned, one,
+                    buf_v, valid, amplitude, fall_step, reason, record, traj_q, traj_v,
+                ) > 0  # fmt: skip
+                standing += live[b]
+            if standing == 0:
                 break
 
 
