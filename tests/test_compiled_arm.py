@@ -288,3 +288,19 @@ def test_what_it_cannot_reproduce_is_refused_in_one_line() -> None:
     for options in ({"integrator": "rk4"}, {"integrator": "implicit"}, {"frictionloss": 0.1}):
         with pytest.raises(ValueError, match="use engine='mujoco'"):
             ExperimentConfig(engine="compiled", **options)  # type: ignore[arg-type]
+
+
+def test_the_chunking_changes_no_bit(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Small batches run in longer chunks than the MuJoCo engine's 256 steps: the same results to the bit."""
+    from osc_env.arm import compiled
+    from osc_env.plant.protocol import CHUNK
+
+    mine = experiment("ur5e", steps=1500, angle_noise=1e-4, rate_noise=1e-4, torque_noise=1e-3, engine="compiled")
+    f = np.vstack([standing(mine.n), np.full((1, mine.n), 0.7)])
+    seeds = [1, 2, 3, 4, 5]
+    long = mine.run_batch(f, seeds=seeds, record=True)
+    monkeypatch.setattr(compiled, "SPAN", CHUNK)  # 256-step chunks, the MuJoCo engine's
+    short = mine.run_batch(f, seeds=seeds, record=True)
+    assert long[-1].fell and not long[0].fell
+    for x, y in zip(long, short, strict=True):
+        assert x.same_measurement(y) and np.array_equal(x.qpos, y.qpos) and np.array_equal(x.qvel, y.qvel)

@@ -107,7 +107,7 @@ ARM_BAD_OPTIONS = [
     ({"armature": "x"}, "armature must be a finite number >= 0"),
     ({"record": 1}, "record must be True or False"),
     ({"joint_limits": "ignore"}, "joint_limits must be one of"),
-    ({"engine": "compiled"}, "the compiled engine runs planar chains only"),
+    ({"engine": "compiled", "integrator": "rk4"}, r"compiled engine reproduces integrators \[.euler"),
     ({"randomize": 0.5}, r"randomize must be a relative spread in \[0, 0.5\)"),
     ({"delay": 5000}, r"delay must be an integer in \[0, 999\]"),
     ({"push": [0.01] * 5}, r"push must have shape \(6,\)"),

@@ -26,14 +26,14 @@ origin (MuJoCo's `cinert` layout, `osc_env.arm.kernels._mul_inert`):
    velocity derivative is the joint damping alone).
 
 The experiment is the MuJoCo engine's (`osc_env.arm.experiment`), line for
-line: the readings and their noise from the same seeded streams drawn chunk
-by chunk, the control delay, the actuator noise, the torque limit, `substeps`
-MuJoCo steps of dt / substeps per control step with the torque held, the
-fall rule and its reasons (`osc_env.arm.steps.bookkeep`, the same compiled
-function), MuJoCo's warnings (a NaN or a value beyond 1e10 in qpos or qvel
-before a step, or in the explicit qacc) as a "nonfinite" fall, and the
-measurement (`osc_env.plant.measure.RateMeter`, fed the same chunks). The
-results agree with the MuJoCo engine's up to the round-off of the dynamics
+line: the readings and their noise from the same seeded streams, the control
+delay, the actuator noise, the torque limit, `substeps` MuJoCo steps of
+dt / substeps per control step with the torque held, the fall rule and its
+reasons (`osc_env.arm.steps.bookkeep`, the same compiled function), MuJoCo's
+warnings (a NaN or a value beyond 1e10 in qpos or qvel before a step, or in
+the explicit qacc) as a "nonfinite" fall, and the measurement
+(`osc_env.plant.measure.RateMeter`, fed chunk by chunk). The results agree
+with the MuJoCo engine's up to the round-off of the dynamics
 (tests/test_compiled_arm.py).
 
 What it cannot hold is refused in one line (`check_compiled_arm`): Coulomb
@@ -71,6 +71,8 @@ __all__ = ["ArmArrays", "arm_arrays", "bias_and_mass", "check_compiled_arm", "ru
 MAX_VALUE = 1e10
 #: Simulations a thread advances together, step by step (their kinematics fit the L1 cache).
 BLOCK = 16
+#: Samples (steps x simulations) per chunk of readings and draws, at least `CHUNK` steps a chunk.
+SPAN = 2**17
 
 
 class ArmArrays(NamedTuple):
@@ -723,7 +725,9 @@ def run_compiled(
         z0 = sensor.draw(1, everyone)
         read_q = qpos + sq * z0[0, 0].T
         read_v = qvel + sv * z0[0, 1].T
-    chunk = min(CHUNK, steps)
+    # Longer chunks than the MuJoCo engine's for small batches: the draws and the meter give the same numbers
+    # whatever the chunking (`NoiseStreams`, `RateMeter`), and each chunk costs numpy calls.
+    chunk = min(steps, max(CHUNK, SPAN // count))
     buf_v = np.zeros((chunk, n, count))
     amplitude = np.zeros((count, n))
     valid = np.zeros((chunk, count), dtype=bool)
@@ -764,7 +768,8 @@ def run_compiled(
                 parts = [p for p in np.array_split(alive, threads) if len(p)]
                 for task in [pool.submit(_run_sims, p, *args, *tail) for p in parts]:
                     task.result()
-            # The MuJoCo engine flushes the meter at the chunk's end, or at the step where the last one fell.
+            # The meter takes the chunk up to its end, or up to the step where the last one fell (as the MuJoCo
+            # engine's).
             standing = fall_step[alive] == 0
             width = rows if standing.any() else int(fall_step[alive].max()) - first + 1
             meter.update(buf_v[:width], first, valid[:width])

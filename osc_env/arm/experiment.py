@@ -2,7 +2,8 @@
 
 `ArmExperiment` is the serial arm's plant of the experiment protocol
 (`osc_env.plant.protocol.PlantExperiment`), with every option of
-`ExperimentConfig` but the compiled engine:
+`ExperimentConfig` (engine="compiled" runs the same loop in numba,
+`osc_env.arm.compiled`):
 
 1. Reset at the upright pose q*, at rest; 2. push (initial joint velocities,
    default 0.01 rad/s on the first joint that gravity loads);

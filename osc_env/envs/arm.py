@@ -163,7 +163,7 @@ class OscIdArmEnv(OscIdBaseEnv[ArmExperiment]):
     | torque_noise  | 0.0        | std of noise on every applied torque (N m), seeded          |
     | delay         | 0          | control delay (steps, < steps, <= 1000)                     |
     | hysteresis    | 3.0        | crossing band in noise std                                  |
-    | engine        | "mujoco"   | "mujoco" only (the compiled engine runs planar chains)      |
+    | engine        | "mujoco"   | "mujoco" or "compiled" (`osc_env.arm.compiled`, faster)     |
     | substeps      | 1          | plant steps of timestep / substeps per reading and control update |
     | randomize     | 0.0        | r: each reset draws every body's mass, first moment, inertia within +-r |
     | record        | False      | put the readings `qpos`, `qvel` ((T+1, n), up to the fall) in `step`'s info |

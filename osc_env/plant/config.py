@@ -19,7 +19,8 @@ from osc_env.chain.robot import INTEGRATORS
 from osc_env.core.checks import check_int, check_real, show
 from osc_env.plant.measure import Meter, motion_bands
 
-ENGINES = ("mujoco", "compiled")  # what steps the plant: MuJoCo (the reference) or `osc_env.chain.compiled`
+#: What steps the plant: MuJoCo (the reference) or numba (`osc_env.chain.compiled`, `osc_env.arm.compiled`).
+ENGINES = ("mujoco", "compiled")
 #: The integrators whose step the compiled engine reproduces: euler, and implicitfast, which for these
 #: chains is the same step (its velocity derivative is the joint damping alone).
 COMPILED_INTEGRATORS = ("euler", "implicitfast")
@@ -77,9 +78,10 @@ class ExperimentConfig:
             whichever is larger (`osc_env.plant.measure`): a joint that never
             leaves the band has frequency 0.
         engine: 'mujoco' (default, the reference: MuJoCo steps the plant) or
-            'compiled' (`osc_env.chain.compiled`: the same equations in numba, an
-            order of magnitude faster; it refuses frictionloss and the rk4 and
-            implicit integrators).
+            'compiled' (the same equations in numba, faster: `osc_env.chain.compiled`
+            for chains, `osc_env.arm.compiled` for arms; it refuses frictionloss
+            and the rk4 and implicit integrators, and an arm's model elements it
+            does not reproduce).
     """
 
     timestep: float = 1 / 60
@@ -220,7 +222,8 @@ def check_joint_values(name: str, value: object, *, unit: str) -> float | tuple[
 
 
 def check_compiled(config: ExperimentConfig) -> None:
-    """Refuse, in one ValueError, an option the compiled engine (`osc_env.chain.compiled`) does not reproduce."""
+    """Refuse, in one ValueError, an option the compiled engines do not reproduce (both the chain's and the arm's;
+    `osc_env.arm.compiled.check_compiled_arm` judges an arm's model besides)."""
     if config.integrator not in COMPILED_INTEGRATORS:
         raise ValueError(
             f"the compiled engine reproduces integrators {list(COMPILED_INTEGRATORS)} only, got "
