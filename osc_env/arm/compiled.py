@@ -48,7 +48,7 @@ from __future__ import annotations
 import math
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import nullcontext
-from typing import TYPE_CHECKING, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import mujoco
 import numba
@@ -212,7 +212,7 @@ def arm_arrays(model: mujoco.MjModel, body_ids: np.ndarray) -> ArmArrays:
     cross = [np.array([[0.0, -u[2], u[1]], [u[2], 0.0, -u[0]], [-u[1], u[0], 0.0]]) for u in axes]
     turn = [[b, b @ k, b @ k @ k] for b, k in zip(mats, cross, strict=True)]
     frame = [[b @ model.jnt_pos[j], b @ u] for b, j, u in zip(mats, jnt, axes, strict=True)]
-    parts = dict(
+    parts: dict[str, Any] = dict(
         base=np.ascontiguousarray(np.vstack([rot, origin[None]])),
         body_pos=np.ascontiguousarray(model.body_pos[ids], dtype=float),
         body_mat=np.ascontiguousarray(mats),
@@ -234,7 +234,7 @@ def arm_arrays(model: mujoco.MjModel, body_ids: np.ndarray) -> ArmArrays:
     ibody = np.einsum("kij,kj,klj->kil", parts["imat"], parts["inertia"], parts["imat"])
     geom = np.hstack([np.reshape(parts[c], (n, -1)) for c in columns] + [ibody.reshape(n, 9), parts["mass"][:, None]])
     assert geom.shape == (n, GEOM_WIDTH)
-    return ArmArrays(**parts, geom=np.ascontiguousarray(geom))  # type: ignore[arg-type]
+    return ArmArrays(**parts, geom=np.ascontiguousarray(geom))
 
 
 # ---------------------------------------------------------------------------------------------------------------
