@@ -4,7 +4,9 @@ First, for each arm and N = 1, 64, 1024 simulations of 5000 steps (`engines()`):
 
   `mujoco_{arm}_n{N}_exp_per_s`: `ArmExperiment.run_batch` on the MuJoCo engine;
   `compiled_{arm}_n{N}_exp_per_s`: the same on engine="compiled" (`osc_env.arm.compiled`);
-  `ratio_compiled_vs_mujoco_{arm}_n{N}`: their ratio (the same factors, standing; each engine's default threads).
+  `ratio_compiled_vs_mujoco_{arm}_n{N}`: their ratio (the same factors, standing; each engine's default threads);
+  `cpu_ratio_compiled_vs_mujoco_{arm}_n{N}`: the ratio of their process CPU times (all threads), the work
+      each does, which other processes on the machine disturb less than the wall clock.
 
 Then (`report()`, skipped with `--engines`), for each arm and N simulations of 5000 steps:
 
@@ -30,7 +32,7 @@ import sys
 import mujoco
 import numpy as np
 from mujoco.batch import Batch
-from timing import best_time  # benchmarks/timing.py
+from timing import best_time, best_times  # benchmarks/timing.py
 
 from osc_env.arm.build import load_arm_params, make_arm_model
 from osc_env.arm.experiment import ArmExperiment
@@ -96,11 +98,12 @@ def engines(
         ref.run_batch(_factors(ref.n, 2))
         for count in sizes:
             f = _factors(ref.n, count)
-            t_ref = best_time(lambda: ref.run_batch(f), repeats if count <= 64 else 1)  # noqa: B023
-            t_fast = best_time(lambda: fast.run_batch(f), repeats)  # noqa: B023
+            t_ref, c_ref = best_times(lambda: ref.run_batch(f), repeats if count <= 64 else 1)  # noqa: B023
+            t_fast, c_fast = best_times(lambda: fast.run_batch(f), repeats)  # noqa: B023
             print(f"mujoco_{name}_n{count}_exp_per_s: {count / t_ref:.1f}")
             print(f"compiled_{name}_n{count}_exp_per_s: {count / t_fast:.1f}")
             print(f"ratio_compiled_vs_mujoco_{name}_n{count}: {t_ref / t_fast:.1f}")
+            print(f"cpu_ratio_compiled_vs_mujoco_{name}_n{count}: {c_ref / c_fast:.1f}")
             sys.stdout.flush()
 
 

@@ -280,6 +280,12 @@ def test_what_it_cannot_reproduce_is_refused_in_one_line() -> None:
         with pytest.raises(ValueError, match=what) as info:
             check_compiled_arm(model, pose=pose, limits_active=False)
         assert "use engine='mujoco'" in str(info.value) and "\n" not in str(info.value)
+    third = experiment("third_party")
+    m = copy.deepcopy(third.model)
+    m.jnt_margin[1] = third.arm.pose.qpos[1] - m.jnt_range[1, 0] + 1e-3  # the pose inside j2's margin
+    with pytest.raises(ValueError, match="'j2' at .* margin.*limit constraint"):
+        check_compiled_arm(m, pose=third.arm.pose.qpos, limits_active=True)
+    check_compiled_arm(third.model, pose=third.arm.pose.qpos, limits_active=True)  # as loaded: accepted
     slide = mujoco.MjModel.from_xml_string(
         '<mujoco><worldbody><body><joint type="slide"/><geom size=".1"/></body></worldbody></mujoco>'
     )

@@ -163,7 +163,7 @@ def check_compiled_arm(model: mujoco.MjModel, *, pose: np.ndarray, limits_active
         ("actuator damping", np.any(model.actuator_damping != 0) or np.any(model.actuator_dampingpoly != 0)),
         ("gravity compensation (body_gravcomp)", np.any(model.body_gravcomp != 0)),
         ("fluid forces (density, viscosity, wind)", bool(model.opt.density or model.opt.viscosity)),
-        ("fluid forces (wind)", np.any(model.opt.wind != 0)),
+        ("fluid forces (density, viscosity, wind)", np.any(model.opt.wind != 0)),
         ("tendons", model.ntendon > 0),
         ("engine plugins", model.nplugin > 0),
         ("flexes", model.nflex > 0),
@@ -173,12 +173,13 @@ def check_compiled_arm(model: mujoco.MjModel, *, pose: np.ndarray, limits_active
             raise ValueError(f"the compiled arm engine does not model {what}, which this arm has{tail}")
     if limits_active:
         lo, hi = stops(model, True)
-        inside = (pose <= lo) | (pose >= hi)
+        inside = (pose < lo) | (pose > hi)  # MuJoCo's limit acts where the distance to the stop is below the margin
         if np.any(inside):
             j = int(np.flatnonzero(inside)[0])
+            name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) or f"joint {j}"
             raise ValueError(
-                f"the pose puts joint {j} at {pose[j]:.6g} rad, within its stop's margin [{lo[j]:.6g}, {hi[j]:.6g}] "
-                f"where MuJoCo's limit constraint acts, which the compiled arm engine does not solve{tail}"
+                f"the pose puts {name!r} at {pose[j]:.6g} rad, outside [{lo[j]:.6g}, {hi[j]:.6g}] (its range less "
+                f"its margin), where MuJoCo's limit constraint acts, which the compiled arm engine does not solve{tail}"
             )
 
 
