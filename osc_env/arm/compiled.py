@@ -591,7 +591,8 @@ def _run_sims(
     traj_q: np.ndarray,
     traj_v: np.ndarray,
 ) -> None:  # pragma: no cover (compiled)
-    """Advance the simulations `sims` through one chunk of steps (the MuJoCo engine's loop, per simulation).
+    """Advance the simulations `sims` through one chunk of steps: the MuJoCo engine's loop, `BLOCK` simulations
+    at a time stepping together, each on its own.
 
     clock: [first step, rows, substeps, delay, sensor noise on]; opts: [substep h, torque limit, angle noise,
     rate noise, fall threshold]. State (N, n) arrays are read and written in place; zs (N, rows, 2, n) and
