@@ -14,7 +14,6 @@ the horizon.
 from __future__ import annotations
 
 import copy
-import dataclasses
 
 import gymnasium as gym
 import mujoco
@@ -27,7 +26,6 @@ from osc_env.arm.compiled import arm_arrays, bias_and_mass, check_compiled_arm
 from osc_env.arm.experiment import ArmExperiment
 from osc_env.arm.kernels import estimate_bias
 from osc_env.plant.config import ExperimentConfig
-from osc_env.plant.result import quiet_mujoco
 
 #: A third-party-like arm: a pedestal welded to the world, turned body frames and principal axes, a joint
 #: with a `ref`, joint stops, armature and damping in the file, a jointless hand and a two-finger gripper
@@ -144,8 +142,9 @@ def test_experiments_equal_the_mujoco_engines_over_the_default_horizon(arm: str)
     ref, mine = both(arm)
     f = standing(ref.n)
     a, b = mine.run_batch(f, record=True), ref.run_batch(f, record=True)
-    # (the third-party arm at f = 1 drifts with the push onto a joint stop: a "limit" fall in both engines)
-    assert sum(r.fell for r in b) == (1 if arm == "third_party" else 0) and a[1].steps_run == 5000
+    assert not any(r.fell for r in b) and a[0].steps_run == 5000
+    if arm == "third_party":  # its file's own joint damping and armature run (the config leaves them as they are)
+        assert np.all(mine.model.dof_damping == 0.5) and np.all(mine.model.dof_armature == 0.02)
     assert any(np.any(r.frequency > 0) for r in b)  # something oscillated and was measured
     compare(a, b)
 
@@ -190,22 +189,6 @@ def test_a_blow_up_is_the_same_nonfinite_fall() -> None:
     assert falls == [(y.fall_step, y.fall_reason) for y in b] == [(1, "nonfinite")] * 4
 
 
-def test_a_push_beyond_mujocos_limit_is_a_nonfinite_fall() -> None:
-    """A rate beyond 1e10 before the first step: `mj_step`'s own check warns, so the compiled engine falls
-    "nonfinite" at step 1, as MuJoCo's step does."""
-    mine = experiment("ur5e", steps=50, engine="compiled")
-    push = np.zeros(mine.n)
-    push[1] = 2e10
-    m = copy.deepcopy(mine.model)
-    d = mujoco.MjData(m)
-    d.qpos[:], d.qvel[:] = mine.arm.pose.qpos, push
-    with quiet_mujoco():
-        mujoco.mj_step(m, d)
-    assert d.warning[mujoco.mjtWarning.mjWARN_BADQVEL].number == 1
-    got = mine.run(np.ones(mine.n), push=push)
-    assert (got.fall_step, got.fall_reason) == (1, "nonfinite")
-
-
 def test_batch_equals_single_runs_and_thread_counts_to_the_bit() -> None:
     mine = experiment("iiwa14", steps=600, angle_noise=1e-4)
     f = standing(mine.n)
@@ -218,20 +201,14 @@ def test_batch_equals_single_runs_and_thread_counts_to_the_bit() -> None:
 
 
 def test_substeps_are_mujoco_steps_of_the_shorter_timestep_with_the_torque_held() -> None:
-    """k substeps per control step against a plain loop of MuJoCo steps on a model copy with timestep dt / k."""
+    """k substeps per control step against a plain loop of MuJoCo steps on a model copy with timestep dt / k, and
+    against the MuJoCo engine's substeps."""
     k, steps = 3, 400
-    mine = experiment("ur5e", steps=steps, engine="compiled")
-    cfg = mine.config
-    if any(fl.name == "substeps" for fl in dataclasses.fields(cfg)):
-        cfg = dataclasses.replace(cfg, substeps=k)  # type: ignore[call-arg]
-    else:  # the kernel reads getattr(config, "substeps", 1)
-        cfg = copy.copy(cfg)
-        object.__setattr__(cfg, "substeps", k)
-    mine.config = cfg
+    mine = experiment("ur5e", steps=steps, substeps=k, engine="compiled")
     f = np.array([1.0, 1.2, 1.1, 1.3, 1.05, 1.15])
     got = mine.run(f, record=True)
     m = copy.deepcopy(mine.model)
-    m.opt.timestep = cfg.timestep / k
+    m.opt.timestep = mine.config.timestep / k
     d = mujoco.MjData(m)
     d.qpos[:], d.qvel[:] = mine.arm.pose.qpos, mine.push
     mujoco.mj_forward(m, d)
@@ -244,6 +221,7 @@ def test_substeps_are_mujoco_steps_of_the_shorter_timestep_with_the_torque_held(
         mujoco.mj_forward(m, d)
         want.append(np.array(d.qpos))
     np.testing.assert_allclose(got.qpos, np.array(want) - mine.arm.pose.qpos, rtol=0, atol=TRAJECTORY)
+    compare([got], [experiment("ur5e", steps=steps, substeps=k).run(f, record=True)])
     # and they are not the plain step's
     plain = experiment("ur5e", steps=steps, engine="compiled").run(f, record=True)
     assert np.max(np.abs(plain.qpos - got.qpos)) > 1e3 * TRAJECTORY

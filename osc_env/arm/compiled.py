@@ -707,7 +707,7 @@ def run_compiled(
     check_compiled(cfg)
     check_compiled_arm(m, pose=exp.arm.pose.qpos, limits_active=exp.arm.limits_active)
     count, steps = len(f_all), cfg.steps
-    substeps = int(getattr(cfg, "substeps", 1))
+    substeps = cfg.substeps
     arm = arm_arrays(m, exp.arm.body_ids)
     q_star = np.ascontiguousarray(exp.arm.pose.qpos, dtype=float)
     weights = np.ascontiguousarray(f_all - 1.0)
