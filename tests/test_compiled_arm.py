@@ -288,3 +288,19 @@ def test_the_chunking_changes_no_bit(monkeypatch: pytest.MonkeyPatch) -> None:
     assert long[-1].fell and not long[0].fell
     for x, y in zip(long, short, strict=True):
         assert x.same_measurement(y) and np.array_equal(x.qpos, y.qpos) and np.array_equal(x.qvel, y.qvel)
+
+
+def test_the_push_drift_rule_at_a_narrow_window_is_the_mujoco_engines() -> None:
+    """At fall_window 0.5 the push's own drift at f = 1 leaves the fall rule within the horizon (`drift_exit`):
+    from there a flagged state stands if it is inside with that drift taken off (`drift_clears`), in both engines."""
+    from osc_env.arm.steps import drift_exit
+
+    ref, mine = both("ur5e", fall_window=0.5)
+    exit_step = drift_exit(
+        ref.fall_rule, ref.model, ref.arm.body_ids, ref.arm.pose.qpos, ref.push, ref.config.timestep, 5000
+    )
+    assert exit_step <= 5000  # the drift does leave the rule: the clearing path runs
+    f = np.vstack([np.ones(ref.n), np.full(ref.n, 1.001), np.full(ref.n, 0.999)])
+    a, b = mine.run_batch(f, record=True), ref.run_batch(f, record=True)
+    assert not b[0].fell and b[2].fell
+    compare(a, b)

@@ -29,7 +29,10 @@ The experiment is the MuJoCo engine's (`osc_env.arm.experiment`), line for
 line: the readings and their noise from the same seeded streams, the control
 delay, the actuator noise, the torque limit, `substeps` MuJoCo steps of
 dt / substeps per control step with the torque held, the fall rule and its
-reasons (`osc_env.arm.steps.bookkeep`, the same compiled function), MuJoCo's
+reasons (`osc_env.arm.steps.bookkeep`, the same compiled function; the energy
+rule of `FallRule` as `tipped` applies it, on this engine's own heights, and
+the push's drift taken off from `drift_exit`'s step on, as `drift_clears`),
+MuJoCo's
 warnings (a NaN or a value beyond 1e10 in qpos or qvel before a step, or in
 the explicit qacc) as a "nonfinite" fall, and the measurement
 (`osc_env.plant.measure.RateMeter`, fed chunk by chunk). The results agree
@@ -56,7 +59,7 @@ import numpy as np
 from numba import njit
 
 from osc_env.arm.kernels import _mul_inert
-from osc_env.arm.steps import FALL_REASONS, STILL, bookkeep, stops
+from osc_env.arm.steps import FALL_REASONS, STILL, bookkeep, drift_exit, stops
 from osc_env.plant.config import check_compiled
 from osc_env.plant.measure import RateMeter, rate_band
 from osc_env.plant.protocol import CHUNK, NoiseStreams, batch_threads, sensor_streams, torque_streams
@@ -270,8 +273,8 @@ def _kinematics(
 ) -> None:  # pragma: no cover (compiled)
     """The kinematics of joint angles q (n,) (`ArmArrays.base` and `.geom`): dof (n, 6) the joint axes as
     motion vectors about the world origin (MuJoCo's `cdof` layout: angular, then linear), cin (n, 10) the
-    bodies' spatial inertias about the origin (`cinert` layout), height (n,) the z of each body's centre of
-    mass. work: (5, 3, 3) scratch."""
+    bodies' spatial inertias about the origin (`cinert` layout), height (2, n) the z of each body's centre of
+    mass (`xipos`) and of its joint's anchor (`xanchor`). work: (5, 3, 3) scratch."""
     n = q.shape[0]
     rot, new, turn, principal = work[0], work[1], work[2], work[3]  # (rot and new swap every body)
     p, anchor, com = work[4, 0], work[4, 1], work[4, 2]
@@ -300,6 +303,7 @@ def _kinematics(
         # the frame turns about the anchor
         for r in range(3):
             p[r] = anchor[r] - (rot[r, 0] * g[_JPOS] + rot[r, 1] * g[_JPOS + 1] + rot[r, 2] * g[_JPOS + 2])
+        height[1, k] = anchor[2]
         dof[k, 3] = anchor[1] * dof[k, 2] - anchor[2] * dof[k, 1]
         dof[k, 4] = anchor[2] * dof[k, 0] - anchor[0] * dof[k, 2]
         dof[k, 5] = anchor[0] * dof[k, 1] - anchor[1] * dof[k, 0]
@@ -323,7 +327,7 @@ def _kinematics(
                 v -= m * com[r] * com[col]
             ck[a] = v
         ck[6], ck[7], ck[8], ck[9] = m * com[0], m * com[1], m * com[2], m
-        height[k] = com[2]
+        height[0, k] = com[2]
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -454,7 +458,7 @@ def _bias_mass(
     n = arm.mass.shape[0]
     dof = np.empty((n, 6))
     cin = np.empty((n, 10))
-    height = np.empty(n)
+    height = np.empty((2, n))
     work = np.empty((5, 3, 3))
     vecs = np.empty((5, 10))
     wrench = np.empty((n, 6))
@@ -536,7 +540,7 @@ def _step(
     whether MuJoCo would warn (then the state is left as it was or half-stepped: the experiment has fallen).
 
     bias (n,) must hold the bias at (q, v), and dof, cin the kinematics of q (`_kinematics`); on return they
-    hold the kinematics of the new q (height too), not its bias. scratch: (3n + 4, n) work space; work:
+    hold the kinematics of the new q (height (2, n) too), not its bias. scratch: (3n + 4, n) work space; work:
     (5, 3, 3) and vecs (5, 10) for the dynamics.
     """
     n = q.shape[0]
@@ -565,6 +569,32 @@ def _step(
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _tipped(
+    height: np.ndarray,
+    masses: np.ndarray,
+    threshold: float,
+    rule: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int],
+) -> bool:  # pragma: no cover (compiled)
+    """`osc_env.arm.steps.tipped` for one state, from its heights (2, n) (`_kinematics`): the whole arm's
+    sum_b m_b z_b below `threshold`, a checked body's COM above the pivot's anchor below its floor, or a planar
+    link's COM above its own joint's anchor below its floor (NaN: fallen)."""
+    bodies, floor, links, link_floor, pivot = rule
+    t = 0.0
+    for c in range(masses.shape[0]):
+        t += height[0, c] * masses[c]
+    down = not t >= threshold
+    zp = height[1, pivot]
+    for c in range(bodies.shape[0]):
+        if not height[0, bodies[c]] - zp >= floor[c]:
+            down = True
+    for c in range(links.shape[0]):
+        b = links[c]
+        if not height[0, b] - height[1, b] >= link_floor[c]:
+            down = True
+    return down
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def _run_sims(
     sims: np.ndarray,
     clock: np.ndarray,
@@ -582,6 +612,9 @@ def _run_sims(
     hi: np.ndarray,
     q_star: np.ndarray,
     masses: np.ndarray,
+    rule: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int],
+    exits: np.ndarray,
+    pushes: np.ndarray,
     buf_v: np.ndarray,
     valid: np.ndarray,
     amplitude: np.ndarray,
@@ -595,22 +628,25 @@ def _run_sims(
     at a time stepping together, each on its own.
 
     clock: [first step, rows, substeps, delay, sensor noise on]; opts: [substep h, torque limit, angle noise,
-    rate noise, fall threshold]. State (N, n) arrays are read and written in place; zs (N, rows, 2, n) and
-    zt (N, rows, n) are the chunk's draws (zt already scaled), empty without the noise.
+    rate noise, fall threshold, control timestep, `FallRule.threshold`]; rule: `FallRule`'s (bodies, floor,
+    links, link_floor, pivot); exits (N,) each push's `drift_exit`, pushes (N, n). State (N, n) arrays are read
+    and written in place; zs (N, rows, 2, n) and zt (N, rows, n) are the chunk's draws (zt already scaled), empty
+    without the noise.
     """
     n = q_star.shape[0]
     first, rows, substeps, delay, sensor = clock[0], clock[1], clock[2], clock[3], clock[4] != 0
-    h, limit, sq, sv, threshold = opts[0], opts[1], opts[2], opts[3], opts[4]
+    h, limit, sq, sv, threshold, dt, drift_threshold = opts[0], opts[1], opts[2], opts[3], opts[4], opts[5], opts[6]
     base, geom, gravity, armature, damping, implicit = (
         arm.base, arm.geom, arm.gravity, arm.armature, arm.damping, arm.implicit != 0
     )  # fmt: skip
-    read_dof, read_cin, read_z = np.empty((n, 6)), np.empty((n, 10)), np.empty(n)
+    read_dof, read_cin, read_z = np.empty((n, 6)), np.empty((n, 10)), np.empty((2, n))
     work, vecs, wrench, scratch = np.empty((5, 3, 3)), np.empty((5, 10)), np.empty((n, 6)), np.empty((3 * n + 4, n))
     bias, tau, out, dummy, zero, quiet = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.zeros(n), np.empty(0)
-    one, height, warned = np.zeros(1, dtype=np.int64), np.zeros(1), np.zeros(1, dtype=np.bool_)
+    one, energy, warned = np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.bool_), np.zeros(1, dtype=np.bool_)
+    shifted = np.empty(n)
     # A block of simulations advances step by step together: the chunk buffers' rows (chunk, n, N) are then
     # written along N, and the block's kinematics stay in the L1 cache.
-    dofs, cins, zs_ = np.empty((BLOCK, n, 6)), np.empty((BLOCK, n, 10)), np.empty((BLOCK, n))
+    dofs, cins, zs_ = np.empty((BLOCK, n, 6)), np.empty((BLOCK, n, 10)), np.empty((BLOCK, 2, n))
     live = np.zeros(BLOCK, dtype=np.bool_)
     for start in range(0, sims.shape[0], BLOCK):
         block = sims[start : start + BLOCK]
@@ -642,16 +678,19 @@ def _run_sims(
                     ):
                         warned[0] = True
                         break
-                t = 0.0
-                for c in range(n):
-                    t += z[c] * masses[c]
-                height[0] = t
+                # the fall rule's energy part (`tipped`), and the push's own drift taken off (`drift_clears`)
+                energy[0] = _tipped(z, masses, threshold, rule)
+                if energy[0] and k >= exits[i]:
+                    for c in range(n):
+                        shifted[c] = q[c] - pushes[i, c] * (k * dt)
+                    _kinematics(base, geom, shifted, read_dof, read_cin, read_z, work)
+                    energy[0] = _tipped(read_z, masses, drift_threshold, rule)
                 for c in range(n):
                     read_q[i, c] = q[c] + sq * zs[i, j, 0, c] if sensor else q[c]
                     read_v[i, c] = v[c] + sv * zs[i, j, 1, c] if sensor else v[c]
                 one[0] = i
                 live[b] = bookkeep(
-                    k, j, read_q, read_v, qpos, qvel, lo, hi, q_star, height, threshold, warned, one,
+                    k, j, read_q, read_v, qpos, qvel, lo, hi, q_star, energy, warned, one,
                     buf_v, valid, amplitude, fall_step, reason, record, traj_q, traj_v,
                 ) > 0  # fmt: skip
                 standing += live[b]
@@ -749,7 +788,16 @@ def run_compiled(
         traj_q[:, 0], traj_v[:, 0] = read_q - q_star, read_v
     read_q, read_v = np.ascontiguousarray(read_q), np.ascontiguousarray(read_v)
     limit = math.inf if cfg.torque_limit is None else float(cfg.torque_limit)
-    opts = np.array([cfg.timestep / substeps, limit, sq, sv, exp.height0 - exp.fall_drop])
+    fall = exp.fall_rule
+    opts = np.array([cfg.timestep / substeps, limit, sq, sv, exp.height0 - exp.fall_drop, cfg.timestep, fall.threshold])
+    rule = (fall.bodies, fall.floor, fall.links, fall.link_floor, int(fall.pivot))
+    # Where each push's own drift at f = 1 leaves the rule (the MuJoCo engine's `drift_exit`, on MuJoCo).
+    found: dict[bytes, int] = {}
+    for p in p_all:
+        if p.tobytes() not in found:
+            found[p.tobytes()] = drift_exit(fall, m, exp.arm.body_ids, q_star, p, cfg.timestep, steps)
+    exits = np.array([found[p.tobytes()] for p in p_all], dtype=np.int64)
+    pushes = np.ascontiguousarray(p_all, dtype=float)
     masses = np.ascontiguousarray(exp.masses, dtype=float)
     threads = _threads(nthread, count)
     with ThreadPoolExecutor(threads) if threads > 1 else nullcontext() as pool:
@@ -763,6 +811,7 @@ def run_compiled(
             zt = _draw(torque, rows, alive, (count, 0, n), cfg.torque_noise)
             clock = np.array([first, rows, substeps, cfg.delay, sensor is not None], dtype=np.int64)
             args = (clock, opts, arm, weights, qpos, qvel, read_q, read_v, pending, zs, zt, lo, hi, q_star, masses)
+            args = (*args, rule, exits, pushes)
             tail = (buf_v, valid, amplitude, fall_step, reason, record, traj_q, traj_v)
             if pool is None:
                 _run_sims(alive, *args, *tail)
