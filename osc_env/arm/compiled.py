@@ -49,6 +49,7 @@ flexes, and a pose inside a joint stop's margin.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import nullcontext
 from typing import TYPE_CHECKING, Any, NamedTuple
@@ -800,6 +801,7 @@ def run_compiled(
     pushes = np.ascontiguousarray(p_all, dtype=float)
     masses = np.ascontiguousarray(exp.masses, dtype=float)
     threads = _threads(nthread, count)
+    kernel: Callable[..., None] = _run_sims  # compiled: numba's dispatcher
     with ThreadPoolExecutor(threads) if threads > 1 else nullcontext() as pool:
         first = 1
         while first <= steps:
@@ -811,13 +813,13 @@ def run_compiled(
             zt = _draw(torque, rows, alive, (count, 0, n), cfg.torque_noise)
             clock = np.array([first, rows, substeps, cfg.delay, sensor is not None], dtype=np.int64)
             args = (clock, opts, arm, weights, qpos, qvel, read_q, read_v, pending, zs, zt, lo, hi, q_star, masses)
-            args = (*args, rule, exits, pushes)
+            plant = (rule, exits, pushes)
             tail = (buf_v, valid, amplitude, fall_step, reason, record, traj_q, traj_v)
             if pool is None:
-                _run_sims(alive, *args, *tail)
+                kernel(alive, *args, *plant, *tail)
             else:  # one contiguous share of the live simulations per thread; the kernel releases the GIL
                 parts = [p for p in np.array_split(alive, threads) if len(p)]
-                for task in [pool.submit(_run_sims, p, *args, *tail) for p in parts]:
+                for task in [pool.submit(kernel, p, *args, *plant, *tail) for p in parts]:
                     task.result()
             # The meter takes the chunk up to its end, or up to the step where the last one fell (as the MuJoCo
             # engine's).
