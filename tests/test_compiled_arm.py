@@ -304,3 +304,5 @@ def test_the_push_drift_rule_at_a_narrow_window_is_the_mujoco_engines() -> None:
     a, b = mine.run_batch(f, record=True), ref.run_batch(f, record=True)
     assert not b[0].fell and b[2].fell
     compare(a, b)
+    again = mine.run_batch(f, record=True)  # the drift's exit step found once per push, kept: the same bits
+    assert all(x.same_measurement(y) and np.array_equal(x.qpos, y.qpos) for x, y in zip(a, again, strict=True))

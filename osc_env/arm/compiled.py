@@ -49,6 +49,7 @@ flexes, and a pose inside a joint stop's margin.
 from __future__ import annotations
 
 import math
+import weakref
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import nullcontext
@@ -77,6 +78,10 @@ MAX_VALUE = 1e10
 BLOCK = 16
 #: Samples (steps x simulations) per chunk of readings and draws, at least `CHUNK` steps a chunk.
 SPAN = 2**17
+#: Each experiment's `drift_exit` steps, by (push bytes, steps, timestep, fall window): found once per push.
+_EXITS: weakref.WeakKeyDictionary[ArmExperiment, dict[tuple[bytes, int, float, float], int]] = (
+    weakref.WeakKeyDictionary()
+)
 
 
 class ArmArrays(NamedTuple):
@@ -792,12 +797,14 @@ def run_compiled(
     fall = exp.fall_rule
     opts = np.array([cfg.timestep / substeps, limit, sq, sv, exp.height0 - exp.fall_drop, cfg.timestep, fall.threshold])
     rule = (fall.bodies, fall.floor, fall.links, fall.link_floor, int(fall.pivot))
-    # Where each push's own drift at f = 1 leaves the rule (the MuJoCo engine's `drift_exit`, on MuJoCo).
-    found: dict[bytes, int] = {}
+    # Where each push's own drift at f = 1 leaves the rule (the MuJoCo engine's `drift_exit`, on MuJoCo), kept
+    # per experiment: an experiment of 1 costs about as much as finding it.
+    found = _EXITS.setdefault(exp, {})
     for p in p_all:
-        if p.tobytes() not in found:
-            found[p.tobytes()] = drift_exit(fall, m, exp.arm.body_ids, q_star, p, cfg.timestep, steps)
-    exits = np.array([found[p.tobytes()] for p in p_all], dtype=np.int64)
+        key = (p.tobytes(), steps, cfg.timestep, cfg.fall_window)
+        if key not in found:
+            found[key] = drift_exit(fall, m, exp.arm.body_ids, q_star, p, cfg.timestep, steps)
+    exits = np.array([found[(p.tobytes(), steps, cfg.timestep, cfg.fall_window)] for p in p_all], dtype=np.int64)
     pushes = np.ascontiguousarray(p_all, dtype=float)
     masses = np.ascontiguousarray(exp.masses, dtype=float)
     threads = _threads(nthread, count)
