@@ -202,3 +202,17 @@ def test_response_fit_raises_the_push_only_when_its_readings_show_the_motion_hel
     t = np.arange(600) / 60.0
     assert not held(0.01 * np.cos(t)[:, None] * np.ones((1, 3)))  # an oscillation that keeps its amplitude
     assert held(np.vstack([[0.01, 0.0], np.zeros((599, 2))]))  # a push that died at once
+
+
+def test_the_fits_run_on_one_blas_thread_and_restore_the_limits():
+    """Issue 29 item 3: inside a fit BLAS runs one thread (the simulation's threads keep the cores); after it the
+    process's limits are as before."""
+    from threadpoolctl import threadpool_info
+
+    from search.response.threads import one_blas_thread
+
+    before = [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
+    assert before  # numpy's BLAS is loaded
+    with one_blas_thread():
+        assert all(i["num_threads"] == 1 for i in threadpool_info() if i["user_api"] == "blas")
+    assert [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"] == before

@@ -9,6 +9,7 @@ import numpy as np
 
 from search.base import Evaluation, Readings, SearchResult
 from search.response.estimator import METHODS, Estimate, Kinematics, accumulate, new_moments, solve
+from search.response.threads import one_blas_thread
 from search.strategies.response_design import ResponseDesign
 
 
@@ -164,7 +165,8 @@ class ResponseFit(ResponseDesign):
         distinct = all(len({round(float(f[a]), 12) for f in self._factors}) >= 2 for a in range(n))
         if not distinct:
             return None
-        est = solve(self._pool, n, friction=self.friction)
+        with one_blas_thread():
+            est = solve(self._pool, n, friction=self.friction)
         return est if np.all(np.isfinite(est.factors[:n])) else None
 
     def stop(self) -> bool:

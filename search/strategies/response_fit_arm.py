@@ -16,6 +16,7 @@ from search.base import Evaluation, Readings, SearchResult
 from search.response.arm_fit import ArmEstimate, Pool, solve
 from search.response.arm_horizon import next_steps, passed, sensor_noise
 from search.response.arm_rows import MISSING_PIN, ArmKinematics, RowBuilder, kinematics_of, n_unknowns
+from search.response.threads import one_blas_thread
 from search.strategies.response_design import ResponseDesign
 
 #: Under sensor noise, the shortest low-pass kernel of the rows, s (`search.response.arm_rows.RowBuilder`).
@@ -297,7 +298,8 @@ class ArmResponseFit(ResponseDesign):
             return None
         # earlier estimates start the refinement too (its criterion has local minima under noise)
         starts = [e.factors for e in self.estimates[-3:] if e is not None]
-        est = solve(self._pool, self.dim, (self.low, self.high), self.seen, starts=starts)
+        with one_blas_thread():
+            est = solve(self._pool, self.dim, (self.low, self.high), self.seen, starts=starts)
         return est if est.identified.any() else None
 
     def stop(self) -> bool:
