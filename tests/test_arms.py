@@ -230,8 +230,11 @@ def test_least_squares_finds_the_iiwa_pose_and_retries_a_hanging_start() -> None
     np.testing.assert_allclose(arm.pose.qpos, [0, 0, 0.02195, 0, 0.00481, 0, 0], atol=5e-5)
     assert arm.pose.residual <= 1e-12 * arm.gravity_scale()
     hanging = ArmModel(load_mjcf(make_arm_model(params)), start=np.array([0, math.pi, 0, 0, 0, 0, 0.0]))
-    assert hanging.pose.source.startswith("least squares from zeros")  # the hanging start was tried first
-    np.testing.assert_allclose(hanging.pose.qpos, arm.pose.qpos, atol=1e-9)
+    # The hanging start was tried first; then the rule chose among what zeros and the stretched arm reach
+    # (osc_env.arm.pose.choose), zeros' pose among them.
+    assert not hanging.pose.source.startswith("least squares from start") and hanging.pose.rule
+    reached = [hanging.pose.qpos, *hanging.pose.alternatives]
+    assert min(np.max(np.abs(q - arm.pose.qpos)) for q in reached) <= 1e-9
 
 
 def test_joint_limits_that_exclude_the_pose_are_refused_or_disabled() -> None:

@@ -5,7 +5,7 @@
 `ExperimentConfig` but the compiled engine:
 
 1. Reset at the upright pose q*, at rest; 2. push (initial joint velocities,
-   default 0.01 rad/s on the first joint that gravity loads);
+   default 0.01 rad/s on the joint gravity loads most, `osc_env.arm.push`);
 3. every step apply the estimate model's bias (gravity and
    Coriolis/centrifugal, `osc_env.arm.kernels.compensate`) computed from the
    readings (the state plus `angle_noise`/`rate_noise`), zero-order hold,
@@ -59,10 +59,11 @@ from mujoco.batch import Batch
 from osc_env.arm.build import load_mjcf
 from osc_env.arm.kernels import compensate
 from osc_env.arm.model import ArmModel
+from osc_env.arm.push import default_push
 from osc_env.arm.steps import FALL_REASONS, bookkeep, gather_heights, stops
 from osc_env.chain.robot import INTEGRATORS
 from osc_env.core.space import FactorSpace
-from osc_env.plant.config import DEFAULT_PUSH, ExperimentConfig
+from osc_env.plant.config import ExperimentConfig
 from osc_env.plant.measure import RateMeter, rate_band
 from osc_env.plant.protocol import (
     CHUNK,
@@ -113,13 +114,13 @@ class ArmExperiment(PlantExperiment):
             (`osc_env.arm.pose`).
         start: (n,) the first start of the pose search.
         push: (n,) default initial joint velocities; None for 0.01 rad/s on
-            the pivot (the first joint gravity loads at the pose), towards
-            its farther joint stop when it has stops (the push's drift at
-            f = 1 then has the most room).
+            the joint with the largest gravity stiffness at the pose, towards
+            its farther joint stop (`osc_env.arm.push.default_push`).
         joint_limits: "refuse" or "disable", see `osc_env.arm.model.ArmModel`.
             With limits on, a joint reaching its stop is a fall ("limit",
             `osc_env.arm.steps`).
-        lock, assets: for an MJCF path or text, see `osc_env.arm.load.load_mjcf`.
+        lock, assets, package_dirs: for an MJCF or URDF path or text, see
+            `osc_env.arm.load.load_mjcf`.
     """
 
     def __init__(
@@ -133,11 +134,13 @@ class ArmExperiment(PlantExperiment):
         joint_limits: str = "refuse",
         lock: Sequence[str] = (),
         assets: str | Path | None = None,
+        package_dirs: Sequence[str | Path] | None = None,
     ) -> None:
         self.config = cfg = config or ExperimentConfig()
         if cfg.engine != "mujoco":
             raise ValueError(f"the compiled engine runs planar chains only, got engine={cfg.engine!r} for an arm")
-        self.source = load_mjcf(model, lock=lock, assets=assets)  # the arm as given, for drawing randomised ones
+        # The arm as given, for drawing randomised ones.
+        self.source = load_mjcf(model, lock=lock, assets=assets, package_dirs=package_dirs)
         self._options = {"push": push, "joint_limits": joint_limits}
         m = copy.deepcopy(self.source)
         m.opt.timestep = cfg.timestep
@@ -157,10 +160,7 @@ class ArmExperiment(PlantExperiment):
         self.n = self.arm.n
         self.identifiable = self.arm.identifiable.copy()
         if push is None:
-            push = np.zeros(self.n)
-            lo, hi = stops(m, self.arm.limits_active)
-            q = self.arm.pose.qpos[self.arm.pivot]
-            push[self.arm.pivot] = DEFAULT_PUSH if hi[self.arm.pivot] - q >= q - lo[self.arm.pivot] else -DEFAULT_PUSH
+            push = default_push(self.arm, *stops(m, self.arm.limits_active))
         self.push = self.check_push(push)
         d = mujoco.MjData(m)
         d.qpos[:] = self.arm.pose.qpos

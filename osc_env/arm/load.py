@@ -33,6 +33,9 @@ the integrator are set by the experiment's config; contacts are off
 
 from __future__ import annotations
 
+import os
+import re
+import warnings
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -59,10 +62,21 @@ def _body(model: mujoco.MjModel, b: int) -> str:
     return describe(model, _OBJ.mjOBJ_BODY, b, "body")
 
 
+#: MuJoCo's refusals of a body's inertia, and the body they name.
+_INERTIA_ERROR = r"(positive eigenvalues|mass and inertia of moving bodies).*Element name '([^']*)', id (\d+)"
+
+
 def _compile(spec: mujoco.MjSpec, given_text: bool) -> mujoco.MjModel:
     try:
         return spec.compile()
     except ValueError as exc:
+        text = " ".join(str(exc).split())
+        found = re.search(_INERTIA_ERROR, text)
+        if found:
+            name, index = found.group(2), int(found.group(3))
+            body = spec.body(name) if name else spec.bodies[index]
+            if body is not None and body.explicitinertial and principal_inertia(body).min() <= 0:
+                raise ValueError(inertia_message(body)) from exc
         hint = ""
         if given_text and "file" in str(exc).lower():
             hint = (
@@ -72,51 +86,263 @@ def _compile(spec: mujoco.MjSpec, given_text: bool) -> mujoco.MjModel:
         raise ValueError(f"MuJoCo could not compile the model: {exc}{hint}") from exc
 
 
-def read_spec(model: str | Path, assets: str | Path | None = None) -> tuple[mujoco.MjSpec, bool]:
-    """The `MjSpec` of an MJCF path or text, and whether it was text; `assets` is the folder text's paths start from."""
+def read_spec(
+    model: str | Path, assets: str | Path | None = None, package_dirs: Iterable[str | Path] | None = None
+) -> tuple[mujoco.MjSpec, bool]:
+    """The `MjSpec` of an MJCF or URDF path or text, and whether it was text (module docstring).
+
+    `assets` is the folder text's relative paths (its assets and `<include>`s) start from; `package_dirs` the
+    first folders `package://` URIs are looked up in (`resolve_packages`). A path is read where it really lies
+    (a symlink is followed), so that relative paths start from the real file's folder. Geoms whose mesh MuJoCo
+    cannot decode are left out with a warning naming them (`drop_undecodable`). Raises ValueError (one line)
+    for what is neither, a `<mujocoinclude>` fragment, an include or a `package://` URI that is not found, and
+    MuJoCo's parse errors.
+    """
+    dirs = _package_dirs(package_dirs)
     text = str(model)
     given_text = text.lstrip().startswith("<")
+    folder: Path | None = None
     try:
         if given_text:
-            spec = mujoco.MjSpec.from_string(text)
             if assets is not None:
                 folder = Path(assets)
                 if not folder.is_dir():
                     raise ValueError(
                         f"assets must be a folder (where the model's relative paths start), got {assets!r}"
                     )
-                spec.modelfiledir = str(folder.resolve()) + "/"
+                folder = folder.resolve()
+            _refuse_fragment(text, "the text", folder)
+            spec = mujoco.MjSpec.from_string(text, include=_includes(text, folder))
+            if folder is not None:
+                spec.modelfiledir = str(folder) + "/"
         else:
             if not Path(text).is_file():
-                raise ValueError(f"model must be an MJCF file path or MJCF text, got {text[:80]!r}")
+                raise ValueError(f"model must be an MJCF file path or MJCF text (or URDF), got {text[:80]!r}")
             if assets is not None:
                 raise ValueError("assets applies to MJCF text; a file's assets load relative to the file")
-            spec = mujoco.MjSpec.from_file(text)
+            path = Path(text).resolve()  # a symlink's target: its relative paths start from its own folder
+            folder = path.parent
+            _refuse_fragment(path.read_text(errors="replace"), f"{text!r}", folder, path)
+            spec = mujoco.MjSpec.from_file(str(path))
     except ValueError as exc:
-        if "model must be" in str(exc) or "assets" in str(exc):
+        if str(exc).startswith(_OURS):
             raise
         raise ValueError(f"MuJoCo could not read the model: {exc}") from exc
+    resolve_packages(spec, dirs, folder)
+    drop_undecodable(spec)
     return spec, given_text
 
 
+#: How the loader's own messages start (MuJoCo's are prefixed "MuJoCo could not read the model").
+_OURS = ("model must be", "assets", "the text is", "the file", "include file")
+
+
+def _package_dirs(package_dirs: Iterable[str | Path] | None) -> list[Path]:
+    if package_dirs is None:
+        return []
+    if isinstance(package_dirs, (str, Path)):
+        package_dirs = [package_dirs]
+    out = []
+    for d in package_dirs:
+        if not isinstance(d, (str, Path)) or not Path(d).is_dir():
+            raise ValueError(
+                f"package_dirs must be folders (each a ROS package named like the package:// URI, or one that "
+                f"holds it), got {d!r}"
+            )
+        out.append(Path(d).resolve())
+    return out
+
+
+def _refuse_fragment(text: str, what: str, folder: Path | None, path: Path | None = None) -> None:
+    """A `<mujocoinclude>` file is a fragment of a model: one line saying to load the file that includes it."""
+    head = re.sub(r"<\?.*?\?>|<!--.*?-->", "", text[:4096], flags=re.S).lstrip()
+    if not head.startswith("<mujocoinclude"):
+        return
+    hint = ""
+    if path is not None and folder is not None:
+        pattern = rf"<include[^>]*file=[\"'][^\"']*{re.escape(path.name)}[\"']"
+        users = sorted(
+            os.path.relpath(p, folder)
+            for d in (folder, folder.parent)
+            for p in d.glob("*.xml")
+            if p != path and re.search(pattern, _read(p))
+        )
+        hint = f" ({', '.join(users)} includes it)" if len(users) == 1 else f" ({', '.join(users)} include it)"
+        hint = hint if users else ""
+    raise ValueError(
+        f"{'the text is' if path is None else 'the file ' + what + ' is'} a <mujocoinclude> fragment, meant to be "
+        f"included by a model: load the MJCF file that includes it{hint}"
+    )
+
+
+def _read(path: Path) -> str:
+    try:
+        return path.read_text(errors="replace")[:1_000_000]
+    except OSError:
+        return ""
+
+
+def _includes(text: str, folder: Path | None) -> dict[str, bytes] | None:
+    """The files text's `<include>`s name (nested ones too), read from `folder`: MuJoCo would look for them in the
+    current directory. None without a folder (MuJoCo's own error names a missing include)."""
+    if folder is None:
+        return None
+    out: dict[str, bytes] = {}
+    todo = [text]
+    while todo:
+        for name in re.findall(r"<include\s[^>]*?file\s*=\s*[\"']([^\"']+)[\"']", todo.pop()):
+            if name in out:
+                continue
+            where = Path(name) if Path(name).is_absolute() else folder / name
+            if not where.is_file():
+                raise ValueError(f"include file {name!r} is not in assets={str(folder)!r}: give the folder it is in")
+            out[name] = where.read_bytes()
+            todo.append(out[name].decode(errors="replace"))
+    return out
+
+
+def resolve_packages(spec: mujoco.MjSpec, package_dirs: list[Path], folder: Path | None) -> None:
+    """Every `package://NAME/rest` asset file of `spec` (meshes, textures, height fields, skins) as the path of the
+    file, the way ROS tools find it: `NAME/rest` or `rest` in a folder of `package_dirs` (one that holds the
+    package, or is it), then in the `ROS_PACKAGE_PATH` environment variable's folders, then in the folders
+    above `folder` (a folder named NAME among them or beside them). Unresolved: a ValueError naming the URI and
+    the three places tried."""
+    env = os.environ.get("ROS_PACKAGE_PATH", "")
+    ros = [Path(p) for p in env.split(os.pathsep) if p]
+    above = [] if folder is None else [folder, *folder.parents]
+    for element in [*spec.meshes, *spec.textures, *spec.hfields, *spec.skins]:
+        uri = str(element.file)
+        if not uri.startswith("package://"):
+            continue
+        name, _, rest = uri[len("package://") :].lstrip("/").partition("/")
+        for base in package_dirs + ros + above:
+            found = next((c for c in (base / name / rest, base / rest) if c.is_file() and _named(c, rest, name)), None)
+            if found is not None:
+                element.file = str(found)
+                break
+        else:
+            raise ValueError(
+                f"package://{name}/{rest} not found: not in package_dirs "
+                f"{[str(d) for d in package_dirs] if package_dirs else '(none given)'}, not in ROS_PACKAGE_PATH "
+                f"({repr(env) if env else 'unset'}), and no folder named {name!r} above "
+                f"{str(folder) if folder is not None else 'the text (no file, no assets)'}; "
+                f"pass package_dirs=[the folder that holds {name}]"
+            )
+
+
+def _named(candidate: Path, rest: str, name: str) -> bool:
+    """Whether `candidate` (.../rest) lies in a folder named `name`: the package itself."""
+    parts = Path(rest).parts
+    root = candidate.parents[len(parts) - 1] if parts else candidate
+    return root.name == name
+
+
+def _can_decode(ext: str) -> bool:
+    """Whether MuJoCo has a decoder for mesh files ending in `ext` (asked of MuJoCo itself, once per ending)."""
+    ext = ext.lower()
+    if ext not in _DECODERS:
+        xml = (
+            f'<mujoco><asset><mesh name="m" file="probe{ext}"/></asset><worldbody><body><inertial pos="0 0 0" '
+            'mass="1" diaginertia="1 1 1"/><joint/><geom type="mesh" mesh="m"/></body></worldbody></mujoco>'
+        )
+        try:
+            mujoco.MjModel.from_xml_string(xml, {f"probe{ext}": b"probe"})
+            _DECODERS[ext] = True
+        except ValueError as exc:
+            _DECODERS[ext] = "no decoder" not in str(exc)
+    return _DECODERS[ext]
+
+
+_DECODERS: dict[str, bool] = {}
+
+
+def drop_undecodable(spec: mujoco.MjSpec) -> None:
+    """Leave out the geoms whose mesh file MuJoCo cannot decode (a `.dae`), with a warning naming them: contact is
+    off and a body's `<inertial>` gives its dynamics. A ValueError naming the body when its inertia would come
+    from that geometry (no `<inertial>`, or `inertiafromgeom="true"`)."""
+    bad = {str(m.name): m for m in spec.meshes if m.file and not _can_decode(Path(str(m.file)).suffix)}
+    if not bad:
+        return
+    from_geom = spec.compiler.inertiafromgeom == mujoco.mjtInertiaFromGeom.mjINERTIAFROMGEOM_TRUE
+    dropped = []
+    for geom in list(spec.geoms):
+        if geom.type != mujoco.mjtGeom.mjGEOM_MESH or str(geom.meshname) not in bad:
+            continue
+        body = geom.parent
+        if from_geom or not body.explicitinertial:
+            raise ValueError(
+                f"body {body.name!r} takes its inertia from mesh {bad[str(geom.meshname)].file!r}, which MuJoCo "
+                "cannot decode: give the link an <inertial> (mass, origin, inertia), or the mesh as .stl or .obj"
+            )
+        file = Path(str(bad[str(geom.meshname)].file)).name
+        dropped.append(f"{geom.name or 'a geom'} of body {body.name!r} ({file})")
+        spec.delete(geom)
+    for mesh in bad.values():
+        spec.delete(mesh)
+    warnings.warn(
+        f"left out {len(dropped)} geom(s) whose mesh MuJoCo cannot decode (contact is off and their bodies' "
+        f"<inertial> gives the dynamics): {', '.join(dropped)}",
+        UserWarning,
+        stacklevel=3,
+    )
+
+
+def principal_inertia(body: mujoco.MjsBody) -> np.ndarray:
+    """A spec body's principal moments of inertia (kg m^2), ascending, from its full or diagonal inertia."""
+    full = np.asarray(body.fullinertia, dtype=float)
+    if np.isfinite(full[0]):
+        xx, yy, zz, xy, xz, yz = full
+        return np.asarray(np.linalg.eigvalsh(np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]])))
+    return np.sort(np.asarray(body.inertia, dtype=float))
+
+
+def inertia_message(body: mujoco.MjsBody) -> str:
+    """One line naming a body whose inertia is not positive definite, its principal values and what to do."""
+    values = ", ".join(f"{v:.6g}" for v in principal_inertia(body))
+    if body.mass <= mujoco.mjMINVAL:
+        return (
+            f"body {body.name!r} moves but has mass {body.mass:.6g} kg and principal inertia {values} kg m^2: a "
+            "moving body needs both above 0; give it a mass and positive principal moments in the file"
+        )
+    return (
+        f"body {body.name!r} has an inertia that is not positive definite: principal values {values} kg m^2 "
+        f"(mass {body.mass:.6g} kg); give it principal moments above 0 in the file"
+    )
+
+
 def load_mjcf(
-    model: str | Path | mujoco.MjModel, *, lock: Iterable[str] = (), assets: str | Path | None = None
+    model: str | Path | mujoco.MjModel,
+    *,
+    lock: Iterable[str] = (),
+    assets: str | Path | None = None,
+    package_dirs: Iterable[str | Path] | None = None,
 ) -> mujoco.MjModel:
-    """The serial hinge chain of an MJCF path or text (module docstring), or a model as is.
+    """The serial hinge chain of an MJCF or URDF path or text (module docstring), or a model as is.
 
     Args:
-        model: an MJCF file path, MJCF text, or a compiled `MjModel` (returned
-            unchanged: it cannot be fused or locked, `check_serial_hinge_chain`
-            judges it).
+        model: an MJCF or URDF file path, its text, or a compiled `MjModel`
+            (returned unchanged: it cannot be fused or locked,
+            `check_serial_hinge_chain` judges it).
         lock: names of joints to hold at their reference (side branches).
-        assets: for MJCF text, the folder its relative asset paths start from.
+        assets: for text, the folder its relative asset paths and includes
+            start from.
+        package_dirs: folders to look for `package://NAME/...` files in
+            first, each the package NAME itself or a folder holding it
+            (then `ROS_PACKAGE_PATH`, then the folders above the file).
+
+    Returns:
+        The fused, compiled serial chain.
+
+    Raises:
+        ValueError: one line naming what cannot be read or honoured (module
+            docstring).
     """
     locks = [lock] if isinstance(lock, str) else list(lock)
     if isinstance(model, mujoco.MjModel):
-        if locks or assets is not None:
-            raise ValueError("lock and assets need the MJCF path or text, not a compiled MjModel")
+        if locks or assets is not None or package_dirs is not None:
+            raise ValueError("lock, assets and package_dirs need the model's path or text, not a compiled MjModel")
         return model
-    spec, given_text = read_spec(model, assets)
+    spec, given_text = read_spec(model, assets, package_dirs)
     original = _compile(spec, given_text)
     locked = _lock_ids(original, locks)
     chain = _serial_chain(original, locked)
@@ -168,57 +394,86 @@ def _lock_ids(model: mujoco.MjModel, names: list[str]) -> set[int]:
     return ids
 
 
-def _subtree_joints(model: mujoco.MjModel, root: int, moving: dict[int, int]) -> list[int]:
-    out = []
-    for b in range(root, model.nbody):
-        x = b
-        while x > root:
-            x = int(model.body_parentid[x])
-        if x == root and b in moving:
-            out.append(moving[b])
-    return out
+def _name(model: mujoco.MjModel, j: int) -> str:
+    return mujoco.mj_id2name(model, _OBJ.mjOBJ_JOINT, j) or f"joint {j} (unnamed)"
 
 
 def _serial_chain(model: mujoco.MjModel, locked: set[int]) -> list[int]:
-    """The unlocked joints, base outward, checked to be one hinge per body on a path from the world."""
+    """The unlocked joints, base outward, checked to be one hinge per body on a path from the world.
+
+    Anything else is one ValueError naming every joint off the chain at once, with the whole `lock=[...]` to
+    pass: joints other than hinges, bodies with several joints, and the side branches. Where moving branches
+    meet, the chain follows the branch with the most hinges; branches that tie below a moving body (a hand's
+    fingers) are all side, branches that tie below the world (two arms) keep the first.
+    """
     free = [j for j in range(model.njnt) if j not in locked]
     if not free:
         raise ValueError("the model has no joints (or all are locked): need a serial chain of hinge joints")
-    if len(free) > MAX_JOINTS:
-        raise ValueError(f"the arm has {len(free)} joints; at most {MAX_JOINTS} are supported (see MAX_JOINTS)")
     kinds = {0: "free", 1: "ball", 2: "slide"}
-    moving: dict[int, int] = {}
+    per_body: dict[int, list[int]] = {}
     for j in free:
-        if model.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE:
-            raise ValueError(
-                f"{_joint(model, j)} is a {kinds[int(model.jnt_type[j])]} joint, not a hinge: only hinges can be "
-                "identified (if it is on a side branch such as a gripper, hold it with lock=[...])"
-            )
-        b = int(model.jnt_bodyid[j])
-        if b in moving:
-            raise ValueError(f"{_body(model, b)} carries several joints: only one hinge per body is supported")
-        moving[b] = j
-    above: dict[int, int] = {}  # body -> its nearest moving ancestor (0: the world)
-    children: dict[int, list[int]] = {}
-    for b in moving:
+        per_body.setdefault(int(model.jnt_bodyid[j]), []).append(j)
+    issues, off = [], []
+    moving: dict[int, int] = {}  # body -> its hinge, for bodies with exactly one free joint, a hinge
+    not_hinge: dict[str, list[int]] = {}
+    for b, js in per_body.items():
+        bad = [j for j in js if model.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE]
+        for j in bad:
+            not_hinge.setdefault(kinds[int(model.jnt_type[j])], []).append(j)
+        if not bad and len(js) > 1:
+            issues.append(f"{_body(model, b)} carries several joints (one hinge per body is supported)")
+        if bad or len(js) > 1:
+            off += js
+        else:
+            moving[b] = js[0]
+    for kind, js in not_hinge.items():
+        if len(js) == 1:
+            issues.append(f"{_joint(model, js[0])} is a {kind} joint, not a hinge")
+        else:
+            issues.append(f"joints {[_name(model, j) for j in js]} are {kind} joints, not hinges")
+    children: dict[int, list[int]] = {}  # nearest moving ancestor (0: the world) -> moving bodies below it
+    for b in sorted(moving):
         a = int(model.body_parentid[b])
         while a != 0 and a not in moving:
             a = int(model.body_parentid[a])
-        above[b] = a
         children.setdefault(a, []).append(b)
-    for a, kids in children.items():
+    depth: dict[int, int] = {}
+    for b in sorted(moving, reverse=True):  # children have larger ids than their parents
+        depth[b] = 1 + max((depth[c] for c in children.get(b, [])), default=0)
+    chain: list[int] = []
+    at = 0
+    while children.get(at):
+        kids = children[at]
+        best = max(depth[k] for k in kids)
+        tops = [k for k in kids if depth[k] == best]
         if len(kids) > 1:
-            branches = sorted((_subtree_joints(model, k, moving) for k in kids), key=len, reverse=True)
-            # The side branches are all but the longest; single joints that tie (a gripper's fingers) are all side.
-            side = branches if len(branches[0]) == len(branches[1]) == 1 else branches[1:]
-            names = [mujoco.mj_id2name(model, _OBJ.mjOBJ_JOINT, j) or f"joint {j} (unnamed)" for s in side for j in s]
-            where = "the world" if a == 0 else _body(model, a)
-            raise ValueError(
-                f"the arm branches below {where}: {len(kids)} branches move, with joints "
-                f"{[[mujoco.mj_id2name(model, _OBJ.mjOBJ_JOINT, j) for j in s] for s in branches]}; "
-                f"hold the side branches at their reference with lock={names}"
-            )
-    return sorted(moving.values(), key=lambda j: int(model.jnt_dofadr[j]))
+            where = "the world" if at == 0 else _body(model, at)
+            branches = [[_name(model, j) for j in _below(k, children, moving)] for k in kids]
+            issues.append(f"the arm branches below {where} into {branches}")
+        if at != 0 and len(tops) > 1:
+            break
+        at = tops[0]
+        chain.append(moving[at])
+    off += [j for j in moving.values() if j not in chain]
+    if off:
+        if not chain:
+            raise ValueError(f"the model has no serial chain of hinge joints: {'; '.join(issues)}")
+        names = [_name(model, j) for j in sorted(locked | set(off))]
+        raise ValueError(
+            f"the model is not one serial chain of hinges: {'; '.join(issues)}; hold every joint off the arm's "
+            f"chain at its reference with lock={names} (the chain is then {[_name(model, j) for j in chain]})"
+        )
+    if len(chain) > MAX_JOINTS:
+        raise ValueError(f"the arm has {len(chain)} joints; at most {MAX_JOINTS} are supported (see MAX_JOINTS)")
+    return sorted(chain, key=lambda j: int(model.jnt_dofadr[j]))
+
+
+def _below(root: int, children: dict[int, list[int]], moving: dict[int, int]) -> list[int]:
+    """The hinges of the moving bodies at and below `root`, depth first."""
+    out = [moving[root]]
+    for c in children.get(root, []):
+        out += _below(c, children, moving)
+    return out
 
 
 def _carriers(model: mujoco.MjModel, chain: list[int]) -> np.ndarray:

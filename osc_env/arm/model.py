@@ -133,7 +133,7 @@ class ArmModel:
             if model.nkey > 0:
                 starts.append(("keyframe", check_angles(model.key_qpos[0], n, "the model's keyframe")))
             starts += [("zeros", np.zeros(n)), ("stretched up", None)]
-            self.pose = find_upright(self, starts)
+            self.pose = find_upright(self, starts, first=start is not None)
         if self.limits_active:
             lo, hi = model.jnt_range[:, 0], model.jnt_range[:, 1]
             outside = model.jnt_limited.astype(bool) & ((self.pose.qpos < lo) | (self.pose.qpos > hi))
@@ -141,7 +141,8 @@ class ArmModel:
                 j = int(np.flatnonzero(outside)[0])
                 raise ValueError(
                     f"the upright pose puts joint {self.joint_names[j]!r} at {self.pose.qpos[j]:.6g} rad, outside its "
-                    f"range [{lo[j]:.6g}, {hi[j]:.6g}]; pass joint_limits='disable' to run without joint limits"
+                    f"range [{lo[j]:.6g}, {hi[j]:.6g}]; pass joint_limits='disable' to run without joint limits, or, "
+                    f"if it is a gripper's or another side branch's joint, hold it with lock={[self.joint_names[j]]}"
                 )
         self.G = self.gravity_jacobians(self.pose.qpos)
         floor = resolution(horizon)
@@ -150,11 +151,17 @@ class ArmModel:
         self.reach = np.array([np.sqrt(np.max(np.abs(np.linalg.eigvalsh(Li @ g @ Li.T)))) for g in self.G])
         self.identifiable = self.reach >= floor
         if not self.identifiable.any():
-            need = math.ceil(math.pi / (2.0 * max(float(self.reach.max()), 1e-300) * float(model.opt.timestep)))
+            largest = float(self.reach.max())
+            steps = math.pi / (2.0 * largest * float(model.opt.timestep)) if largest > 0 else math.inf
+            longer = (
+                f"an experiment of at least {math.ceil(steps)} steps of {model.opt.timestep:.3g} s resolves it"
+                if steps < 1e9
+                else "no experiment of a practical length resolves it (gravity puts no stiffness on the arm here)"
+            )
             raise ValueError(
                 f"no body's gravity stiffness moves the frequency by the {floor:.3g} rad/s an experiment of "
-                f"{horizon:.3g} s resolves (the largest moves it {self.reach.max():.3g} rad/s at factor 2): nothing "
-                f"to identify; an experiment of at least {need} steps of {model.opt.timestep:.3g} s resolves it"
+                f"{horizon:.3g} s resolves (the largest moves it {largest:.3g} rad/s at factor 2): nothing "
+                f"to identify; {longer}"
             )
         # Loaded joints do not depend on the horizon (the pivot, where the push goes, must not): gravity's
         # stiffness on the joint against the largest one's, above round-off.

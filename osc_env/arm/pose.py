@@ -34,7 +34,7 @@ A start that already balances to 1e-12 is taken as it is.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -56,6 +56,10 @@ class Pose:
     qpos: np.ndarray
     residual: float  # max |gravity torque| there (N m)
     source: str  # "given", "keyframe", or "least squares from <start> (k evaluations)"
+    #: How it was chosen among the upright equilibria the starts reached (`choose`); "" when only one was sought.
+    rule: str = ""
+    #: The other upright equilibria the starts reached, in the rule's order (each (n,)).
+    alternatives: tuple[np.ndarray, ...] = field(default=())
 
 
 def check_angles(q: object, n: int, what: str) -> np.ndarray:
@@ -117,12 +121,19 @@ def stretched(arm: ArmModel) -> np.ndarray:
     return np.asarray(res.x)
 
 
-def find_upright(arm: ArmModel, starts: list[tuple[str, np.ndarray | None]]) -> Pose:
-    """The first upright equilibrium reached from `starts` ((label, q) pairs; q None: `stretched`), or a ValueError."""
+def find_upright(arm: ArmModel, starts: list[tuple[str, np.ndarray | None]], *, first: bool = False) -> Pose:
+    """The upright equilibrium `choose` picks among those reached from `starts` ((label, q) pairs; q None:
+    `stretched`), or a ValueError listing what each start gave.
+
+    With `first`, the first start's equilibrium is taken as it is when it is upright (a pose the caller asked
+    for by its start); so is a keyframe that is an upright equilibrium as given (the file's own upright pose).
+    Otherwise every start is solved and the rule decides among what they reach.
+    """
     lo, hi, limited = _bounds(arm)
     scale = arm.gravity_scale()
     tried = []
-    for label, start in starts:
+    found: list[Pose] = []
+    for k, (label, start) in enumerate(starts):
         q0 = stretched(arm) if start is None else np.asarray(start, dtype=float)
         res0 = float(np.max(np.abs(arm.gravity_torque(q0))))
         if res0 <= SOLVED * scale:
@@ -143,12 +154,96 @@ def find_upright(arm: ArmModel, starts: list[tuple[str, np.ndarray | None]]) -> 
                 f"[{lo[j]:.6g}, {hi[j]:.6g}]"
             )
         else:
-            return Pose(q, res, source)
+            if (first and k == 0) or source == "keyframe":
+                return Pose(q, res, source, "the model's keyframe, an upright equilibrium as given" if k else "")
+            if not any(np.max(np.abs(_turn(q - p.qpos))) <= SAME for p in found):
+                found.append(Pose(q, res, source))
+    if found:
+        return choose(arm, found, starts)
+    unloaded = _unloaded(arm, scale)
+    if unloaded:
+        raise ValueError(unloaded)
+    outside = [arm.joint_names[j] for j in range(arm.n) if any(f"{arm.joint_names[j]!r} outside" in t for t in tried)]
     raise ValueError(
         "no upright equilibrium found (tried "
         + "; ".join(tried)
         + "); give pose=, or start= near the upright pose"
         + (", or joint_limits='disable'" if limited.any() else "")
+        + (
+            f", or, if {outside} belong to a gripper or another side branch, hold them with lock={outside}"
+            if outside
+            else ""
+        )
+    )
+
+
+#: Two equilibria whose angles differ by at most this (rad, after wrapping) are one.
+SAME = 1e-6
+#: Growth rates (squared, 1/s^2) closer than this fraction of the arm's largest |M^-1 H| eigenvalue tie.
+GROWTH_TIE = 1e-9
+
+
+def choose(arm: ArmModel, found: list[Pose], starts: list[tuple[str, np.ndarray | None]]) -> Pose:
+    """The rule among upright equilibria (docs/method.md section 10): the one whose closed loop at every factor
+    1.01 grows slowest (the largest positive eigenvalue of M^-1 H, H the gravity Hessian, ties within
+    `GROWTH_TIE`), then the nearest to the reference (the model's keyframe if the starts include it, else zeros;
+    max |angle| after wrapping, ties within `SAME`), then the larger angles, joint by joint from the base (ties
+    within `SAME`). The others go to `Pose.alternatives` in that order."""
+    ref = next((np.asarray(q, dtype=float) for label, q in starts if label == "keyframe" and q is not None), None)
+    ref = np.zeros(arm.n) if ref is None else ref
+    rows = []
+    for p in found:
+        L = np.linalg.cholesky(arm.mass_matrix(p.qpos))
+        Li = np.linalg.inv(L)
+        lam = np.linalg.eigvalsh(Li @ arm.gravity_jacobians(p.qpos).sum(axis=0) @ Li.T)
+        rows.append((max(float(lam[-1]), 0.0), float(np.max(np.abs(lam))), float(np.max(np.abs(_turn(p.qpos - ref))))))
+    big = max(r[1] for r in rows)
+    order = list(range(len(found)))
+
+    def better(i: int, j: int) -> bool:
+        gi, gj = rows[i][0], rows[j][0]
+        if abs(gi - gj) > GROWTH_TIE * big:
+            return gi < gj
+        di, dj = rows[i][2], rows[j][2]
+        if abs(di - dj) > SAME:
+            return di < dj
+        for a, b in zip(found[i].qpos, found[j].qpos, strict=True):
+            if abs(a - b) > SAME:
+                return bool(a > b)
+        return False
+
+    for i in range(1, len(order)):  # insertion sort: `better` is a tolerance order, not a key
+        k = i
+        while k > 0 and better(order[k], order[k - 1]):
+            order[k - 1], order[k] = order[k], order[k - 1]
+            k -= 1
+    best = found[order[0]]
+    rule = (
+        f"the slowest-growing at all 1.01 of {len(found)} upright equilibria reached, then the nearest to the "
+        f"{'keyframe' if any(label == 'keyframe' for label, _ in starts) else 'zero pose'}"
+        if len(found) > 1
+        else "the only upright equilibrium reached"
+    )
+    return Pose(best.qpos, best.residual, best.source, rule, tuple(found[i].qpos for i in order[1:]))
+
+
+def _turn(d: np.ndarray) -> np.ndarray:
+    """Angle differences wrapped into (-pi, pi]."""
+    return np.asarray(np.pi - np.mod(np.pi - np.asarray(d, dtype=float), 2 * np.pi))
+
+
+def _unloaded(arm: ArmModel, scale: float) -> str:
+    """A message when gravity loads no joint at all (gravity torque and its Jacobian 0 at seeded angles), else ""."""
+    rng = np.random.default_rng(0)
+    for q in [np.zeros(arm.n), *rng.uniform(-math.pi, math.pi, (4, arm.n))]:
+        if np.max(np.abs(arm.gravity_torque(q))) > SOLVED * scale:
+            return ""
+        if np.max(np.abs(arm.gravity_jacobians(q))) > 1e-9 * scale:
+            return ""
+    return (
+        f"gravity loads none of the arm's joints {arm.joint_names} (its gravity torque and stiffness are 0 at every "
+        "angle: every joint axis is vertical, or every body's mass centre lies on its axes), so nothing oscillates "
+        "and nothing can be identified: the experiment needs a joint whose axis is not vertical"
     )
 
 

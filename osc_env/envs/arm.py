@@ -135,6 +135,7 @@ class OscIdArmEnv(OscIdBaseEnv[ArmExperiment]):
     | model         | None       | MJCF path or text of the arm as shipped (or give `arm`): `osc_env.arm.load` |
     | lock          | ()         | joints to hold at their reference (side branches: grippers) |
     | assets        | None       | for MJCF text: the folder its relative asset paths start from |
+    | package_dirs  | None       | URDF: folders holding its `package://` packages (`osc_env.arm.load`) |
     | camera        | None       | None: our camera framing the arm; or a model camera's name  |
     | arm           | None       | a shipped arm ("ur5e", "iiwa14") or a parameters JSON path  |
     | pose          | None       | q* (n,), an exact upright equilibrium                       |
@@ -179,6 +180,7 @@ class OscIdArmEnv(OscIdBaseEnv[ArmExperiment]):
         joint_limits: str = "refuse",
         lock: Sequence[str] = (),
         assets: str | Path | None = None,
+        package_dirs: Sequence[str | Path] | None = None,
         camera: str | None = None,
         armature: float | None = None,
         shared: Mapping[str, Any],
@@ -215,6 +217,7 @@ class OscIdArmEnv(OscIdBaseEnv[ArmExperiment]):
             joint_limits=joint_limits,
             lock=lock,
             assets=assets,
+            package_dirs=package_dirs,
         )
         if camera is not None:
             camera_id(self.nominal.model, camera)  # refused now, not at the first frame
