@@ -133,6 +133,7 @@ def find_upright(arm: ArmModel, starts: list[tuple[str, np.ndarray | None]], *, 
     scale = arm.gravity_scale()
     tried = []
     found: list[Pose] = []
+    held: set[int] = set()
     for k, (label, start) in enumerate(starts):
         q0 = stretched(arm) if start is None else np.asarray(start, dtype=float)
         res0 = float(np.max(np.abs(arm.gravity_torque(q0))))
@@ -143,6 +144,8 @@ def find_upright(arm: ArmModel, starts: list[tuple[str, np.ndarray | None]], *, 
             res = float(np.max(np.abs(arm.gravity_torque(q))))
             source = f"least squares from {label} ({nfev} evaluations)"
         shown = np.array2string(q, precision=5, separator=", ")
+        # Joints a limited range held back (on or beyond a stop): the lock the message suggests.
+        held |= set(np.flatnonzero(limited & ((q <= lo + 1e-9) | (q >= hi - 1e-9))).tolist())
         if not res <= SOLVED * scale:
             tried.append(f"{label}: stopped at {shown} with gravity torque {res:.3g} N m")
         elif not upright(arm, q, scale):
@@ -155,7 +158,8 @@ def find_upright(arm: ArmModel, starts: list[tuple[str, np.ndarray | None]], *, 
             )
         else:
             if (first and k == 0) or source == "keyframe":
-                return Pose(q, res, source, "the model's keyframe, an upright equilibrium as given" if k else "")
+                given = "the model's keyframe, an upright equilibrium as given" if source == "keyframe" else ""
+                return Pose(q, res, source, given)
             if not any(np.max(np.abs(_turn(q - p.qpos))) <= SAME for p in found):
                 found.append(Pose(q, res, source))
     if found:
@@ -163,7 +167,7 @@ def find_upright(arm: ArmModel, starts: list[tuple[str, np.ndarray | None]], *, 
     unloaded = _unloaded(arm, scale)
     if unloaded:
         raise ValueError(unloaded)
-    outside = [arm.joint_names[j] for j in range(arm.n) if any(f"{arm.joint_names[j]!r} outside" in t for t in tried)]
+    outside = [arm.joint_names[j] for j in sorted(held)]
     raise ValueError(
         "no upright equilibrium found (tried "
         + "; ".join(tried)
