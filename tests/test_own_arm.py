@@ -200,3 +200,20 @@ def test_a_gripper_joint_outside_its_range_is_told_to_lock() -> None:
     # With the pose given, the range check says the same.
     with pytest.raises(ValueError, match=r"joint 'gripper' at -0.785398 rad, outside its range.*lock=\['gripper'\]"):
         gym.make("OscId-arm", model=GRIPPER, pose=[0.0, 0.0, -math.pi / 4])
+
+
+def test_a_long_arm_that_cannot_stand_is_refused_in_one_line() -> None:
+    # Eight pitch joints hanging down, each range too small to bring the arm up: every start hangs.
+    links, close = "", ""
+    for k in range(8):
+        links += (
+            f'<body name="l{k}" pos="0 0 -0.1"><joint name="j{k}" axis="0 1 0" range="-0.1 0.1"/>'
+            '<inertial pos="0 0 -0.05" mass="1" diaginertia="0.001 0.001 0.001"/>'
+        )
+        close += "</body>"
+    xml = f'<mujoco><compiler angle="radian"/><worldbody>{links}{close}</worldbody></mujoco>'
+    with pytest.raises(ValueError) as err:
+        gym.make("OscId-arm", model=xml)
+    text = str(err.value)
+    assert "no upright equilibrium found" in text and "where the arm hangs" in text
+    assert "\n" not in text

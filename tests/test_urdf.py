@@ -238,6 +238,7 @@ def test_a_mujocoinclude_file_says_to_load_the_file_that_includes_it(tmp_path: P
 SCENE = """<mujoco model="scene"><worldbody>
   <body name="table" pos="1 0 0"><geom type="box" size="0.3 0.3 0.02"/></body>
   <body name="cube" pos="1 0 0.1"><freejoint name="cube_free"/><geom type="box" size="0.02 0.02 0.02"/></body>
+  <body name="ball" pos="1 0.2 0.1"><freejoint/><geom size="0.02"/></body>
   <body name="door" pos="2 0 0"><joint name="door_hinge" axis="0 0 1"/><geom type="box" size="0.3 0.02 0.5"/></body>
   <body name="slider" pos="0 2 0"><joint name="rail" type="slide" axis="1 0 0"/><geom size="0.05"/></body>
   <body name="link1" pos="0 0 0.1"><joint name="j1" axis="0 0 1"/><geom size=".04" pos="0 0 .1"/>
@@ -263,7 +264,19 @@ def test_a_scene_with_many_side_joints_names_them_all_at_once_with_the_lock_to_p
     found = re.search(r"lock=(\[[^\]]*\])", text)
     assert found is not None, text
     lock = ast.literal_eval(found.group(1))
-    assert sorted(lock) == sorted(["rail", "cube_free", "door_hinge", "fa1", "fa2", "fb1", "fb2"])
-    assert "cube_free' is a free joint" in text and "(the chain is then ['j1', 'j2', 'j3'])" in text
+    ball = mujoco.mj_name2id(mujoco.MjModel.from_xml_string(SCENE), mujoco.mjtObj.mjOBJ_BODY, "ball")
+    unnamed = int(mujoco.MjModel.from_xml_string(SCENE).body_jntadr[ball])  # an unnamed joint goes by its id
+    assert set(lock) == {"rail", "cube_free", unnamed, "door_hinge", "fa1", "fa2", "fb1", "fb2"}
+    assert (
+        "joints ['cube_free', 'joint 1 (unnamed)'] are free joints" in text
+        and "(the chain is then ['j1', 'j2', 'j3'])" in text
+    )
     m = load_mjcf(SCENE, lock=lock)  # pasted as it is, the scene loads: one refusal, not one per joint
     assert [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(m.njnt)] == ["j1", "j2", "j3"]
+
+
+def test_a_lock_id_must_be_an_unnamed_joints() -> None:
+    with pytest.raises(ValueError, match=r"lock takes a joint id only for an unnamed joint \(0 <= id < 11\), got 0"):
+        load_mjcf(SCENE, lock=[0])
+    with pytest.raises(ValueError, match=r"lock must name joints .*got 1\.5"):
+        load_mjcf(SCENE, lock=[1.5])

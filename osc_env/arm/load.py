@@ -313,7 +313,7 @@ def inertia_message(body: mujoco.MjsBody) -> str:
 def load_mjcf(
     model: str | Path | mujoco.MjModel,
     *,
-    lock: Iterable[str] = (),
+    lock: Iterable[str | int] = (),
     assets: str | Path | None = None,
     package_dirs: Iterable[str | Path] | None = None,
 ) -> mujoco.MjModel:
@@ -323,7 +323,8 @@ def load_mjcf(
         model: an MJCF or URDF file path, its text, or a compiled `MjModel`
             (returned unchanged: it cannot be fused or locked,
             `check_serial_hinge_chain` judges it).
-        lock: names of joints to hold at their reference (side branches).
+        lock: joints to hold at their reference (side branches): names, or
+            ids (ints) for unnamed joints.
         assets: for text, the folder its relative asset paths and includes
             start from.
         package_dirs: folders to look for `package://NAME/...` files in
@@ -337,7 +338,7 @@ def load_mjcf(
         ValueError: one line naming what cannot be read or honoured (module
             docstring).
     """
-    locks = [lock] if isinstance(lock, str) else list(lock)
+    locks: list[str | int] = [lock] if isinstance(lock, str) else list(lock)
     if isinstance(model, mujoco.MjModel):
         if locks or assets is not None or package_dirs is not None:
             raise ValueError("lock, assets and package_dirs need the model's path or text, not a compiled MjModel")
@@ -382,11 +383,20 @@ def _visuals(spec: mujoco.MjSpec, model: mujoco.MjModel) -> None:
     g.offwidth, g.offheight = max(g.offwidth, FRAME), max(g.offheight, FRAME)
 
 
-def _lock_ids(model: mujoco.MjModel, names: list[str]) -> set[int]:
+def _lock_ids(model: mujoco.MjModel, names: list[str | int]) -> set[int]:
+    """The joint ids `lock` names: joint names, or joint ids (ints) for unnamed joints."""
     ids = set()
     for name in names:
+        if isinstance(name, (int, np.integer)) and not isinstance(name, bool):
+            if not 0 <= int(name) < model.njnt or mujoco.mj_id2name(model, _OBJ.mjOBJ_JOINT, int(name)):
+                raise ValueError(
+                    f"lock takes a joint id only for an unnamed joint (0 <= id < {model.njnt}), got {name!r}: "
+                    "name a named joint by its name"
+                )
+            ids.add(int(name))
+            continue
         if not isinstance(name, str):
-            raise ValueError(f"lock must name joints (strings), got {name!r}")
+            raise ValueError(f"lock must name joints (strings, or ids of unnamed joints), got {name!r}")
         j = mujoco.mj_name2id(model, _OBJ.mjOBJ_JOINT, name)
         if j < 0:
             raise ValueError(f"lock names joint {name!r}, which the model does not have")
@@ -458,7 +468,8 @@ def _serial_chain(model: mujoco.MjModel, locked: set[int]) -> list[int]:
     if off:
         if not chain:
             raise ValueError(f"the model has no serial chain of hinge joints: {'; '.join(issues)}")
-        names = [_name(model, j) for j in sorted(locked | set(off))]
+        # Unnamed joints by their id (what `lock` takes for them).
+        names = [mujoco.mj_id2name(model, _OBJ.mjOBJ_JOINT, j) or j for j in sorted(locked | set(off))]
         raise ValueError(
             f"the model is not one serial chain of hinges: {'; '.join(issues)}; hold every joint off the arm's "
             f"chain at its reference with lock={names} (the chain is then {[_name(model, j) for j in chain]})"

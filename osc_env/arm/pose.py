@@ -143,9 +143,10 @@ def find_upright(arm: ArmModel, starts: list[tuple[str, np.ndarray | None]], *, 
             q, nfev = _solve(arm, q0, lo, hi)
             res = float(np.max(np.abs(arm.gravity_torque(q))))
             source = f"least squares from {label} ({nfev} evaluations)"
-        shown = np.array2string(q, precision=5, separator=", ")
-        # Joints a limited range held back (on or beyond a stop): the lock the message suggests.
-        held |= set(np.flatnonzero(limited & ((q <= lo + 1e-9) | (q >= hi - 1e-9))).tolist())
+        shown = np.array2string(q, precision=5, separator=", ", max_line_width=1 << 30)
+        # The outermost joint, where a gripper's jaw sits, held back by its range (on or beyond a stop): the
+        # message suggests to lock it.
+        held |= {arm.n - 1} if limited[-1] and not lo[-1] + 1e-9 < q[-1] < hi[-1] - 1e-9 else set()
         if not res <= SOLVED * scale:
             tried.append(f"{label}: stopped at {shown} with gravity torque {res:.3g} N m")
         elif not upright(arm, q, scale):
@@ -174,7 +175,7 @@ def find_upright(arm: ArmModel, starts: list[tuple[str, np.ndarray | None]], *, 
         + "); give pose=, or start= near the upright pose"
         + (", or joint_limits='disable'" if limited.any() else "")
         + (
-            f", or, if {outside} belong to a gripper or another side branch, hold them with lock={outside}"
+            f", or, if joint {outside[0]!r} moves a gripper's jaw or another side part, hold it with lock={outside}"
             if outside
             else ""
         )
