@@ -1,9 +1,17 @@
-"""Any serial arm as its authors ship it: an MJCF path or text, side branches locked, jointless bodies fused.
+"""Any serial arm as its authors ship it: an MJCF or URDF path or text, side branches locked, jointless bodies fused.
 
 docs/method.md section 10. `load_mjcf` reads the model with MuJoCo's own
-parser (`mujoco.MjSpec`, assets relative to the file) and turns it into the
-serial chain of hinges the experiment needs, changing nothing of the
-chain's dynamics:
+parser (`mujoco.MjSpec`, assets relative to the file; a symlink is followed
+to the real file, whose folder its relative paths start from; text's
+`<include>`s are read from `assets`) and turns it into the serial chain of
+hinges the experiment needs, changing nothing of the chain's dynamics:
+
+- `package://NAME/rest` asset paths (URDF meshes) are resolved in memory as
+  ROS tools resolve them, in `package_dirs`, then `ROS_PACKAGE_PATH`, then
+  the folders above the file (`resolve_packages`); nothing is written;
+- geoms whose mesh MuJoCo cannot decode (a `.dae`) are left out with a
+  warning naming them, where the body's inertia is given; where it would
+  come from that mesh, the load is refused (`drop_undecodable`);
 
 - the joints named in `lock` (a gripper's fingers, any side branch) are held
   at their reference (the configuration the file describes, q = `ref`): the
@@ -20,8 +28,11 @@ chain's dynamics:
   as large as the envs' largest frame (drawing only).
 
 What the experiment cannot honour is refused with one line naming the
-element, never dropped in silence: a joint other than a hinge on the chain,
-a branching chain (the message names `lock` and the joints to pass), joint
+element, never dropped in silence: joints other than hinges, bodies with
+several joints and side branches, all at once (the message gives the whole
+`lock=[...]` to pass, unnamed joints by id), a `<mujocoinclude>` fragment
+(load the file that includes it), an inertia MuJoCo refuses (the body and
+its principal values), joint
 stiffness (springs), tendons and equality constraints (a weld to the world
 among them) except those inside a locked branch, which are rigid there and
 removed with it, `gravcomp` on a moving body, fluid forces (`density`,

@@ -62,8 +62,10 @@ class ArmModel:
         pose: the upright equilibrium (n,) if known (checked to 1e-8 of the
             arm's gravity scale), or None to find it (`osc_env.arm.pose`: from
             `start`, the model's first keyframe, zeros, and the arm
-            stretched up, in that order).
-        start: (n,) the first start of the pose search.
+            stretched up; a documented rule chooses among the upright
+            equilibria they reach, `Pose.rule`, `Pose.alternatives`).
+        start: (n,) the first start of the pose search; the equilibrium it
+            reaches is taken when it is upright.
         joint_limits: "refuse" (default): a pose outside a limited joint's
             range raises ValueError; "disable": joint limits are switched off
             in the model (the `limit` disable flag), so the arm can stand
@@ -87,7 +89,8 @@ class ArmModel:
         loaded: (n,) bool, joints on which gravity acts as a spring at the
             pose: |H_jj| / M_jj above 1e-6 of the largest, H = sum_b G_b; the
             others are neutral: they drift, they do not oscillate.
-        pivot: the first loaded joint (the default push goes there).
+        pivot: the first loaded joint (the fall rule's lever is measured
+            from its height; the default push is `osc_env.arm.push`'s).
     """
 
     def __init__(

@@ -14,8 +14,7 @@ upright if gravity has an unstable direction there and the moving bodies'
 mass centre is above the first joint (else the arm hangs), and it must lie
 inside the ranges of limited joints while limits are on.
 
-Starts, in order, until one gives an upright equilibrium (the error lists
-each one and what it gave):
+Starts (the error lists each one and what it gave when none stands):
 
 1. the user's `start`, if given;
 2. the model's first keyframe, if it has one;
@@ -28,7 +27,13 @@ each one and what it gave):
    height rises fastest). A maximum of the height is an equilibrium with
    every direction unstable or neutral: the arm pointing up.
 
-A start that already balances to 1e-12 is taken as it is.
+A start that already balances to 1e-12 is taken as it is. The user's
+`start`, when it reaches an upright equilibrium, and a keyframe that is one
+as given are taken; otherwise every start is solved and `choose` ranks the
+upright equilibria they reach (slowest growth of the loop at every factor
+1.01, then nearest to the keyframe or zeros, then the larger angles), so
+that one arm gets one pose whatever file and round-off it comes from; the
+others are `Pose.alternatives`.
 """
 
 from __future__ import annotations
