@@ -21,6 +21,7 @@ import pytest
 from osc_env.arm.experiment import ArmExperiment
 from osc_env.arm.load import load_mjcf
 from osc_env.arm.model import ArmModel
+from osc_env.arm.pose import settle
 from osc_env.plant.config import DEFAULT_PUSH
 
 TAU = 6.28318530718
@@ -109,7 +110,7 @@ def test_a_ur_like_arm_as_urdf_and_saved_as_mjcf_stands_in_the_same_pose(tmp_pat
     assert "slowest-growing" in a.pose.rule and alternatives
     for arm in (a, b):
         assert growth_101(arm, arm.pose.qpos) <= 1e-6 < min(growth_101(arm, q) for q in alternatives)
-    np.testing.assert_allclose(a.pose.qpos[1:4], [-math.pi / 2, 0, -math.pi / 2], atol=1e-9)
+    np.testing.assert_allclose(a.pose.qpos, [0, -math.pi / 2, 0, -math.pi / 2, 0, 0], atol=1e-9)  # neutral ones at 0
     for model in (urdf, mjcf):
         env = gym.make("OscId-arm", model=str(model))
         env.reset(seed=0)
@@ -136,9 +137,30 @@ def test_an_so100_like_arm_oscillates_at_101_with_the_default_push(tmp_path: Pat
     np.testing.assert_array_equal(pushed.push, [0.02, 0, 0, 0, 0, 0])
 
 
+def test_neutral_joints_settle_at_the_reference_and_loaded_ones_stay() -> None:
+    arm = ArmModel(load_mjcf(PLANAR))
+    lo, hi = np.full(4, -np.inf), np.full(4, np.inf)
+    scale = arm.gravity_scale()
+    # The vertical yaw joint is neutral: every angle of it balances; the solvers may leave it anywhere.
+    q = np.array([1.0, 0.0, 0.0, 0.0])
+    assert np.max(np.abs(arm.gravity_torque(q))) <= 1e-12 * scale
+    np.testing.assert_array_equal(settle(arm, q, np.zeros(4), lo, hi, scale), np.zeros(4))
+    # A reference that is no equilibrium for a loaded joint moves nothing but the neutral one.
+    np.testing.assert_array_equal(settle(arm, q, np.array([0.5, 0.3, 0.0, 0.0]), lo, hi, scale), [0.5, 0, 0, 0])
+    np.testing.assert_allclose(arm.pose.qpos, np.zeros(4), atol=1e-12)
+
+
 def test_the_default_push_goes_to_the_joint_that_holds_the_most_weight() -> None:
-    # A planar 3-link arm on a vertical base joint: the shoulder (joint 2) carries every link above it.
-    xml = """<mujoco><worldbody><body name="l1"><joint name="yaw" axis="0 0 1"/>
+    exp = ArmExperiment(PLANAR)
+    # Gravity stiffness of each joint alone, from the geometry: m g (height of the COMs above the joint).
+    g = 9.81
+    expected = np.array([0.0, g * (0.2 + 0.6 + 0.01 * 0.81), g * (0.2 + 0.01 * 0.41), g * 0.01 * 0.01])
+    np.testing.assert_allclose(np.abs(np.diagonal(exp.arm.G.sum(axis=0))), expected, rtol=1e-9, atol=1e-12)
+    np.testing.assert_array_equal(exp.push, [0, DEFAULT_PUSH, 0, 0])
+
+
+#: A planar 3-link arm on a vertical base joint: the shoulder (joint 2) carries every link above it.
+PLANAR = """<mujoco><worldbody><body name="l1"><joint name="yaw" axis="0 0 1"/>
       <inertial pos="0 0 0.05" mass="1" diaginertia="0.01 0.01 0.01"/>
       <body name="l2" pos="0 0 0.1"><joint name="shoulder" axis="0 1 0"/>
         <inertial pos="0 0 0.2" mass="1" diaginertia="0.01 0.01 0.01"/>
@@ -147,12 +169,6 @@ def test_the_default_push_goes_to_the_joint_that_holds_the_most_weight() -> None
           <body name="l4" pos="0 0 0.4"><joint name="wrist" axis="0 1 0"/>
             <inertial pos="0 0 0.01" mass="0.01" diaginertia="1e-7 1e-7 1e-7"/>
     </body></body></body></body></worldbody></mujoco>"""
-    exp = ArmExperiment(xml)
-    # Gravity stiffness of each joint alone, from the geometry: m g (height of the COMs above the joint).
-    g = 9.81
-    expected = np.array([0.0, g * (0.2 + 0.6 + 0.01 * 0.81), g * (0.2 + 0.01 * 0.41), g * 0.01 * 0.01])
-    np.testing.assert_allclose(np.abs(np.diagonal(exp.arm.G.sum(axis=0))), expected, rtol=1e-9, atol=1e-12)
-    np.testing.assert_array_equal(exp.push, [0, DEFAULT_PUSH, 0, 0])
 
 
 VERTICAL = """<mujoco><worldbody><body name="a" pos="0 0 0.1"><joint name="yaw1" axis="0 0 1"/>

@@ -210,6 +210,8 @@ def test_mjcf_text_with_relative_includes_loads_with_assets(tmp_path: Path, monk
     assert env.unwrapped.factor_names == ["link1", "link2"]
     with pytest.raises(ValueError, match=r"include file 'parts/arm.xml' is not in assets="):
         load_mjcf(main.read_text(), assets=tmp_path)
+    with pytest.raises(ValueError, match=r"(?s)Error opening file 'parts/arm.xml'.*pass assets=<the folder"):
+        load_mjcf(main.read_text())
 
 
 def test_a_symlinked_model_with_relative_includes_loads(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -138,7 +138,10 @@ def read_spec(
     except ValueError as exc:
         if str(exc).startswith(_OURS):
             raise
-        raise ValueError(f"MuJoCo could not read the model: {exc}") from exc
+        hint = ""
+        if given_text and assets is None and "file" in str(exc).lower():
+            hint = " (the model was given as text: pass assets=<the folder its relative paths and includes start from>)"
+        raise ValueError(f"MuJoCo could not read the model: {exc}{hint}") from exc
     resolve_packages(spec, dirs, folder)
     drop_undecodable(spec)
     return spec, given_text

@@ -30,8 +30,9 @@ Starts (the error lists each one and what it gave when none stands):
 A start that already balances to 1e-12 is taken as it is. The user's
 `start`, when it reaches an upright equilibrium, and a keyframe that is one
 as given are taken; otherwise every start is solved and `choose` ranks the
-upright equilibria they reach (slowest growth of the loop at every factor
-1.01, then nearest to the keyframe or zeros, then the larger angles), so
+upright equilibria they reach (each first `settle`d: neutral joints at the
+reference; then slowest growth of the loop at every factor 1.01, nearest to
+the keyframe or zeros, the larger angles), so
 that one arm gets one pose whatever file and round-off it comes from; the
 others are `Pose.alternatives`.
 """
@@ -166,8 +167,9 @@ def find_upright(arm: ArmModel, starts: list[tuple[str, np.ndarray | None]], *, 
             if (first and k == 0) or source == "keyframe":
                 given = "the model's keyframe, an upright equilibrium as given" if source == "keyframe" else ""
                 return Pose(q, res, source, given)
+            q = settle(arm, q, _reference(starts, arm.n), lo, hi, scale)
             if not any(np.max(np.abs(_turn(q - p.qpos))) <= SAME for p in found):
-                found.append(Pose(q, res, source))
+                found.append(Pose(q, float(np.max(np.abs(arm.gravity_torque(q)))), source))
     if found:
         return choose(arm, found, starts)
     unloaded = _unloaded(arm, scale)
@@ -199,8 +201,7 @@ def choose(arm: ArmModel, found: list[Pose], starts: list[tuple[str, np.ndarray 
     `GROWTH_TIE`), then the nearest to the reference (the model's keyframe if the starts include it, else zeros;
     max |angle| after wrapping, ties within `SAME`), then the larger angles, joint by joint from the base (ties
     within `SAME`). The others go to `Pose.alternatives` in that order."""
-    ref = next((np.asarray(q, dtype=float) for label, q in starts if label == "keyframe" and q is not None), None)
-    ref = np.zeros(arm.n) if ref is None else ref
+    ref = _reference(starts, arm.n)
     rows = []
     for p in found:
         L = np.linalg.cholesky(arm.mass_matrix(p.qpos))
@@ -235,6 +236,40 @@ def choose(arm: ArmModel, found: list[Pose], starts: list[tuple[str, np.ndarray 
         else "the only upright equilibrium reached"
     )
     return Pose(best.qpos, best.residual, best.source, rule, tuple(found[i].qpos for i in order[1:]))
+
+
+def _reference(starts: list[tuple[str, np.ndarray | None]], n: int) -> np.ndarray:
+    """The configuration the file describes: its keyframe if the starts include it, else zeros."""
+    ref = next((np.asarray(q, dtype=float) for label, q in starts if label == "keyframe" and q is not None), None)
+    return np.zeros(n) if ref is None else ref
+
+
+def settle(arm: ArmModel, q: np.ndarray, ref: np.ndarray, lo: np.ndarray, hi: np.ndarray, scale: float) -> np.ndarray:
+    """The equilibrium q with each joint, base outward, moved to the reference where it stays one there.
+
+    Along a neutral joint (a vertical axis at the pose, a wrist whose outer bodies' mass centres lie on its axis)
+    every angle balances, and the solvers leave it wherever round-off took them. Each joint in turn is set to its
+    reference angle and the pose polished by Levenberg-Marquardt; the move is kept if the result is an upright
+    equilibrium inside the ranges that the polish moved by less than 1e-6 rad.
+    """
+    tol = {"xtol": 1e-15, "ftol": 1e-15, "gtol": 1e-15, "max_nfev": 100 * arm.n}
+    limited = np.isfinite(lo) | np.isfinite(hi)
+    for j in range(arm.n):
+        if abs(_turn(q[j] - ref[j])) <= SAME:
+            continue
+        trial = q.copy()
+        trial[j] = ref[j]
+        if np.max(np.abs(arm.gravity_torque(trial))) > SOLVED * scale:
+            polished = least_squares(
+                arm.gravity_torque, trial, jac=lambda x: arm.gravity_jacobians(x).sum(axis=0), method="lm", **tol
+            )
+            if np.max(np.abs(polished.x - trial)) >= SAME:
+                continue
+            trial = np.asarray(polished.x)
+        inside = not (limited.any() and np.any((trial < lo) | (trial > hi)))
+        if np.max(np.abs(arm.gravity_torque(trial))) <= SOLVED * scale and inside and upright(arm, trial, scale):
+            q = wrap(trial, lo, hi, limited)
+    return q
 
 
 def _turn(d: np.ndarray) -> np.ndarray:
