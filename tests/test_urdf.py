@@ -111,6 +111,9 @@ def test_package_dirs_then_ros_package_path_then_the_folders_above(
     assert mesh_size(load_mjcf(path, package_dirs=[tmp_path / "given"])) == pytest.approx(0.3, rel=1e-6)
     # A folder that is the package itself counts too.
     assert mesh_size(load_mjcf(path, package_dirs=[tmp_path / "given" / "my_arm"])) == pytest.approx(0.3, rel=1e-6)
+    mesh = tmp_path / "given" / "my_arm" / "meshes" / "link1.stl"
+    path.write_text(path.read_text().replace("package://my_arm/meshes/link1.stl", f"file://{mesh}"))
+    assert mesh_size(load_mjcf(path)) == pytest.approx(0.3, rel=1e-6)  # a file:// URI is its path
     env = gym.make("OscId-arm", model=str(path), package_dirs=[str(tmp_path / "given")])
     assert mesh_size(env.unwrapped.experiment.model) == pytest.approx(0.3, rel=1e-6)
 

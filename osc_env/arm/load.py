@@ -220,12 +220,15 @@ def resolve_packages(spec: mujoco.MjSpec, package_dirs: list[Path], folder: Path
     file, the way ROS tools find it: `NAME/rest` or `rest` in a folder of `package_dirs` (one that holds the
     package, or is it), then in the `ROS_PACKAGE_PATH` environment variable's folders, then in the folders
     above `folder` (a folder named NAME among them or beside them). Unresolved: a ValueError naming the URI and
-    the three places tried."""
+    the three places tried. A `file://` URI is its path."""
     env = os.environ.get("ROS_PACKAGE_PATH", "")
     ros = [Path(p) for p in env.split(os.pathsep) if p]
     above = [] if folder is None else [folder, *folder.parents]
     for element in [*spec.meshes, *spec.textures, *spec.hfields, *spec.skins]:
         uri = str(element.file)
+        if uri.startswith("file://"):  # a URDF's file:// URI is a plain path
+            element.file = uri[len("file://") :]
+            continue
         if not uri.startswith("package://"):
             continue
         name, _, rest = uri[len("package://") :].lstrip("/").partition("/")
