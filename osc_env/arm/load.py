@@ -330,7 +330,7 @@ def inertia_message(body: mujoco.MjsBody) -> str:
 def load_mjcf(
     model: str | Path | mujoco.MjModel,
     *,
-    lock: Iterable[str | int] = (),
+    lock: Iterable[str | int] | None = (),
     assets: str | Path | None = None,
     package_dirs: Iterable[str | Path] | None = None,
 ) -> mujoco.MjModel:
@@ -341,7 +341,7 @@ def load_mjcf(
             (returned unchanged: it cannot be fused or locked,
             `check_serial_hinge_chain` judges it).
         lock: joints to hold at their reference (side branches): names, or
-            ids (ints) for unnamed joints.
+            ids (ints) for unnamed joints; None locks none.
         assets: for text, the folder its relative asset paths and includes
             start from.
         package_dirs: folders to look for `package://NAME/...` files in
@@ -355,7 +355,10 @@ def load_mjcf(
         ValueError: one line naming what cannot be read or honoured (module
             docstring).
     """
-    locks: list[str | int] = [lock] if isinstance(lock, str) else list(lock)
+    try:
+        locks: list[str | int] = [] if lock is None else [lock] if isinstance(lock, str) else list(lock)
+    except TypeError:
+        raise ValueError(f"lock must be a joint name or a list of joint names (or None: none), got {lock!r}") from None
     if isinstance(model, mujoco.MjModel):
         if locks or assets is not None or package_dirs is not None:
             raise ValueError("lock, assets and package_dirs need the model's path or text, not a compiled MjModel")
