@@ -23,6 +23,7 @@ from osc_env.arm.load import load_mjcf
 from osc_env.arm.model import ArmModel
 from osc_env.arm.pose import settle
 from osc_env.plant.config import DEFAULT_PUSH
+from osc_env.plant.measure import check_horizon_resolves
 
 TAU = 6.28318530718
 
@@ -187,11 +188,19 @@ def test_a_model_gravity_never_loads_is_told_so_not_that_it_hangs() -> None:
 
 
 def test_the_resolution_message_names_no_301_digit_number() -> None:
-    with pytest.raises(ValueError) as err:
+    # Given as a pose, the gravity-unloaded model is told the same, not that its pose hangs.
+    with pytest.raises(ValueError, match=r"gravity loads none of the arm's joints") as err:
         gym.make("OscId-arm", model=VERTICAL, pose=[0.0, 0.0])
+    assert "hanging" not in str(err.value)
+    # A reach of 0 (no stiffness at all) was max(reach, 1e-300): a 301-digit count of steps.
+    with pytest.raises(ValueError) as err:
+        check_horizon_resolves(0.0, 5000 / 60, 1 / 60)
     text = str(err.value)
     assert "nothing to identify" in text and "no experiment of a practical length resolves it" in text
     assert not re.search(r"\d{10}", text), text
+    # A small but real reach still gets the steps that resolve it.
+    with pytest.raises(ValueError, match=r"an experiment of at least 3141593 steps of 0.0167 s resolves it"):
+        check_horizon_resolves(3e-5, 5000 / 60, 1 / 60)
 
 
 GRIPPER = """<mujoco><compiler angle="radian"/><worldbody>

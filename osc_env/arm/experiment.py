@@ -42,6 +42,9 @@ lost the potential energy of tipping as a whole by more than the window
 neutral drift of the push tips it by at most push x horizon (0.83 rad,
 drop 0.33 at the defaults), inside the window; a true fall grows
 exponentially and crosses it within seconds (measured, see README).
+Each body the pivot carries is also held to its own share of that bound
+(`osc_env.arm.steps.FallRule`): a long chain folds at its base long before
+its mass centre reaches the pivot's height.
 """
 
 from __future__ import annotations
@@ -61,7 +64,7 @@ from osc_env.arm.build import load_mjcf
 from osc_env.arm.kernels import compensate
 from osc_env.arm.model import ArmModel
 from osc_env.arm.push import default_push
-from osc_env.arm.steps import FALL_REASONS, bookkeep, gather_heights, stops
+from osc_env.arm.steps import FALL_REASONS, FallRule, bookkeep, drift_clears, drift_exit, gather_heights, stops, tipped
 from osc_env.chain.robot import INTEGRATORS
 from osc_env.core.checks import show
 from osc_env.core.space import FactorSpace
@@ -69,8 +72,10 @@ from osc_env.plant.config import ExperimentConfig, check_joint_values, joint_arr
 from osc_env.plant.measure import RateMeter, rate_band
 from osc_env.plant.protocol import (
     CHUNK,
+    FACTOR_HIGH,
     PlantExperiment,
     batch_threads,
+    check_integrable,
     check_randomize,
     sensor_streams,
     torque_streams,
@@ -178,6 +183,8 @@ class ArmExperiment(PlantExperiment):
             self.stepped = copy.deepcopy(m)
             self.stepped.opt.timestep = cfg.timestep / cfg.substeps
         self.n = self.arm.n
+        fastest = float(self.arm.linear_frequencies(np.full(self.n, FACTOR_HIGH)).max())
+        check_integrable(fastest, cfg.timestep / cfg.substeps, cfg.integrator)  # the step MuJoCo integrates
         self.identifiable = self.arm.identifiable.copy()
         d = mujoco.MjData(m)
         d.qpos[:] = self.arm.pose.qpos
@@ -187,6 +194,7 @@ class ArmExperiment(PlantExperiment):
         pivot_z = float(d.xanchor[self.arm.pivot, 2])
         self.lever = float(self.masses @ np.maximum(d.xipos[self.arm.body_ids, 2] - pivot_z, 0.0))
         self.fall_drop = (1.0 - math.cos(cfg.fall_window)) * self.lever  # kg m of sum m_b z_b
+        self.fall_rule = FallRule.at_pose(m, self.arm.body_ids, self.arm.pose.qpos, self.arm.pivot, cfg.fall_window)
         #: The largest |push| on any joint (rad/s): `fall_window / PUSH_SECONDS`.
         self.max_push = cfg.fall_window / PUSH_SECONDS
         if push is None:
@@ -313,7 +321,7 @@ def _run(
     substeps = cfg.substeps
     qpos, qvel, applied = batch.bind("qpos"), batch.bind("qvel"), batch.bind("qfrc_applied")
     fields = [batch.bind(x) for x in KINEMATICS]
-    bias, xipos = batch.bind("qfrc_bias"), batch.bind("xipos")
+    bias, xipos, xanchor = batch.bind("qfrc_bias"), batch.bind("xipos"), batch.bind("xanchor")
     batch.reset(stage=int(mujoco.mjtStage.mjSTAGE_NONE))
     qpos[:] = q_star
     weights = f_all - 1.0
@@ -362,6 +370,17 @@ def _run(
     z_buf = np.zeros((count, n))
     height = np.zeros(count)
     no_warning = np.zeros(count, dtype=bool)
+    rule = exp.fall_rule
+    energy = np.zeros(count, dtype=bool)
+    # Where a push's own drift at f = 1 leaves the rule within the horizon (long horizons), from then on a state
+    # the rule flags stands if it is inside once that drift is taken off (`drift_clears`).
+    found: dict[bytes, int] = {}
+    for p in p_all:
+        if p.tobytes() not in found:
+            found[p.tobytes()] = drift_exit(rule, m, body_ids, q_star, p, cfg.timestep, steps)
+    exits = np.array([found[p.tobytes()] for p in p_all], dtype=np.int64)
+    first_exit = int(exits.min(initial=steps + 1))
+    scratch = mujoco.MjData(m)
     first = 1
     zt: np.ndarray | None = None
     with quiet_mujoco() as warned:
@@ -391,10 +410,26 @@ def _run(
                 batch.step(ids=alive, stage=vel, nstep=substeps)
             gather_heights(xipos, body_ids, alive, z_buf)
             np.matmul(z_buf[:na], masses, out=height[:na])  # BLAS, as `z @ masses` always was: the same bits
+            tipped(
+                xipos,
+                xanchor,
+                body_ids,
+                alive,
+                rule.bodies,
+                rule.floor,
+                rule.pivot,
+                rule.links,
+                rule.link_floor,
+                height,
+                threshold,
+                energy,
+            )
+            if k >= first_exit:
+                drift_clears(rule, m, scratch, body_ids, k, cfg.timestep, qpos, p_all, exits, alive, energy)
             flagged = batch.warning[alive, :, 1].any(axis=1) if len(warned) > n_warned else no_warning
             read_q, read_v = readings.read(j, qpos, qvel, alive)
             na = bookkeep(
-                k, j, read_q, read_v, qpos, qvel, lo, hi, q_star, height, threshold, flagged, alive,
+                k, j, read_q, read_v, qpos, qvel, lo, hi, q_star, energy, flagged, alive,
                 buf_v, valid, amplitude, fall_step, reason, record, traj_q, traj_v,
             )  # fmt: skip
             if j == chunk - 1 or k == steps or na == 0:

@@ -33,11 +33,15 @@ import mujoco
 import numpy as np
 
 from osc_env.arm.load import MAX_JOINTS, describe
-from osc_env.arm.pose import Pose, check_angles, find_upright
-from osc_env.core.checks import check_int
+from osc_env.arm.pose import Pose, check_angles, find_upright, unloaded_message, upright
+from osc_env.core.checks import as_finite_array, check_int, show
 from osc_env.plant.config import ExperimentConfig
+from osc_env.plant.measure import check_horizon_resolves
 
-__all__ = ["ArmModel", "Pose", "check_serial_hinge_chain", "resolution"]
+__all__ = ["BLIND_CHUNK", "ArmModel", "Pose", "check_serial_hinge_chain", "resolution"]
+
+#: Angle samples `ArmModel.gravity_blind` stacks before folding them into its running QR (bounded memory).
+BLIND_CHUNK = 256
 
 
 def resolution(horizon: float) -> float:
@@ -60,7 +64,9 @@ class ArmModel:
         model: the `MjModel` (its inertial values are the truth), e.g. from
             `osc_env.arm.load.load_mjcf`.
         pose: the upright equilibrium (n,) if known (checked to 1e-8 of the
-            arm's gravity scale), or None to find it (`osc_env.arm.pose`: from
+            arm's gravity scale, and upright: an unstable direction and the
+            mass centre above the first joint, `osc_env.arm.pose.upright`; a
+            hanging pose is a ValueError), or None to find it (`osc_env.arm.pose`: from
             `start`, the model's first keyframe, zeros, and the arm
             stretched up; a documented rule chooses among the upright
             equilibria they reach, `Pose.rule`, `Pose.alternatives`).
@@ -129,6 +135,15 @@ class ArmModel:
                     f"the pose {q.tolist()} is not an equilibrium: gravity torque {self.pose.residual:.3g} N m "
                     f"(more than 1e-8 of the arm's {scale:.3g} N m scale)"
                 )
+            if not upright(self, q, scale):
+                unloaded = unloaded_message(self, scale)  # "hanging" would send the user the wrong way
+                if unloaded:
+                    raise ValueError(unloaded)
+                raise ValueError(
+                    f"the pose {q.tolist()} is a stable (hanging) equilibrium, not an upright one: gravity has no "
+                    "unstable direction there or the mass centre is below the first joint, so factors below 1 "
+                    "would not fall; pass an upright pose, or none to have it found"
+                )
         else:
             starts: list[tuple[str, np.ndarray | None]] = []
             if start is not None:
@@ -154,18 +169,7 @@ class ArmModel:
         self.reach = np.array([np.sqrt(np.max(np.abs(np.linalg.eigvalsh(Li @ g @ Li.T)))) for g in self.G])
         self.identifiable = self.reach >= floor
         if not self.identifiable.any():
-            largest = float(self.reach.max())
-            steps = math.pi / (2.0 * largest * float(model.opt.timestep)) if largest > 0 else math.inf
-            longer = (
-                f"an experiment of at least {math.ceil(steps)} steps of {model.opt.timestep:.3g} s resolves it"
-                if steps < 1e9
-                else "no experiment of a practical length resolves it (gravity puts no stiffness on the arm here)"
-            )
-            raise ValueError(
-                f"no body's gravity stiffness moves the frequency by the {floor:.3g} rad/s an experiment of "
-                f"{horizon:.3g} s resolves (the largest moves it {largest:.3g} rad/s at factor 2): nothing "
-                f"to identify; {longer}"
-            )
+            check_horizon_resolves(float(self.reach.max()), horizon, float(model.opt.timestep))
         # Loaded joints do not depend on the horizon (the pivot, where the push goes, must not): gravity's
         # stiffness on the joint against the largest one's, above round-off.
         stiff = np.abs(np.diagonal(self.G.sum(axis=0))) / np.diagonal(M)
@@ -252,16 +256,24 @@ class ArmModel:
         `samples` angle vectors drawn uniformly within each joint's range
         (+-pi where unlimited) from a generator seeded by `seed`; the
         directions whose singular value of the stacked T is below 1e-9 of the
-        largest.
+        largest. The stack is compressed as it is built (a QR of `BLIND_CHUNK`
+        samples at a time onto the running (n, n) triangle), so memory stays
+        O(n^2 BLIND_CHUNK) whatever `samples` (at most 100 000); `samples` or
+        `seed` other than such an integer is a ValueError naming it.
         """
         samples = check_int("samples", samples, low=1, high=100_000)
         rng = np.random.default_rng(check_int("seed", seed))
         limited = self.model.jnt_limited[: self.n].astype(bool)
         lo = np.where(limited, self.model.jnt_range[: self.n, 0], -math.pi)
         hi = np.where(limited, self.model.jnt_range[: self.n, 1], math.pi)
-        qs = [self.pose.qpos, *rng.uniform(lo, hi, size=(samples, self.n))]
-        t = np.hstack([self.body_gravity_torques(q) for q in qs])  # (n bodies, n * (samples + 1))
-        _, sv, vt = np.linalg.svd(t.T, full_matrices=True)
+        qs = np.vstack([self.pose.qpos, rng.uniform(lo, hi, size=(samples, self.n))])
+        # The singular values and right vectors of the tall stack T^T (n (samples + 1), n) are those of R in its
+        # QR: each chunk's rows are folded into R (Householder, backward stable: nothing squared, unlike T T^T).
+        r: np.ndarray = np.zeros((0, self.n))
+        for start in range(0, len(qs), BLIND_CHUNK):
+            rows = [self.body_gravity_torques(q).T for q in qs[start : start + BLIND_CHUNK]]  # each (n, n bodies)
+            r = np.asarray(np.linalg.qr(np.vstack([r, *rows]), mode="r"))
+        _, sv, vt = np.linalg.svd(r, full_matrices=False)
         sv = np.concatenate([sv, np.zeros(self.n - len(sv))])
         return np.asarray(vt[sv <= 1e-9 * sv[0]])
 
@@ -299,8 +311,20 @@ class ArmModel:
         return M
 
     def stiffness(self, factors: np.ndarray) -> np.ndarray:
-        """K(f) = -sum_b (f_b - 1) G_b at the pose, (n, n)."""
-        return -np.einsum("b,bij->ij", np.asarray(factors, dtype=float) - 1.0, self.G)
+        """K(f) = -sum_b (f_b - 1) G_b at the pose, (n, n).
+
+        `factors` other than n finite numbers, or so large that K leaves the
+        float range (`np.full(n, 1e308)`), is a ValueError naming them.
+        """
+        f = as_finite_array("factors", factors, (self.n,), what=f"{self.n} mass factors, one per moving body")
+        with np.errstate(over="ignore", invalid="ignore"):
+            k = -np.einsum("b,bij->ij", f - 1.0, self.G)
+        if not np.all(np.isfinite(k)):
+            raise ValueError(
+                f"factors {show(f.tolist())} give a gravity stiffness beyond the float range; pass factors of a "
+                "physical size (the action box is [0.5, 2.5])"
+            )
+        return k
 
     def rate_jitter(
         self, factors: np.ndarray, *, angle_noise: float, torque_noise: float, timestep: float
@@ -350,7 +374,8 @@ class ArmModel:
 def check_serial_hinge_chain(model: mujoco.MjModel) -> int:
     """The number of joints n of a serial chain of hinges (joint k on body k of the chain), or a ValueError.
 
-    Bodies welded to the world (a fixed base) are allowed; every other body
+    Bodies welded to the world (a fixed base) and mocap bodies on the world
+    (markers: nothing in the experiment moves them) are allowed; every other body
     must carry exactly one hinge and be the child of the previous one (what
     `osc_env.arm.load.load_mjcf` makes of a shipped model).
     """
@@ -377,6 +402,9 @@ def check_serial_hinge_chain(model: mujoco.MjModel) -> int:
         if model.body_dofadr[b] != k:
             raise ValueError("joints must be ordered from the base outward (dof k on the k-th body)")
     for b in range(1, model.nbody):
+        # A mocap body on the world (a target marker) is outside the chain and nothing in the experiment moves it.
+        if model.body_mocapid[b] >= 0 and model.body_parentid[b] == 0:
+            continue
         if b not in bodies and model.body_weldid[b] != 0:
             what = describe(model, mujoco.mjtObj.mjOBJ_BODY, b, "body")
             raise ValueError(

@@ -172,7 +172,7 @@ def find_upright(arm: ArmModel, starts: list[tuple[str, np.ndarray | None]], *, 
                 found.append(Pose(q, float(np.max(np.abs(arm.gravity_torque(q)))), source))
     if found:
         return choose(arm, found, starts)
-    unloaded = _unloaded(arm, scale)
+    unloaded = unloaded_message(arm, scale)
     if unloaded:
         raise ValueError(unloaded)
     outside = [arm.joint_names[j] for j in sorted(held)]
@@ -277,7 +277,7 @@ def _turn(d: np.ndarray) -> np.ndarray:
     return np.asarray(np.pi - np.mod(np.pi - np.asarray(d, dtype=float), 2 * np.pi))
 
 
-def _unloaded(arm: ArmModel, scale: float) -> str:
+def unloaded_message(arm: ArmModel, scale: float) -> str:
     """A message when gravity loads no joint at all (gravity torque and its Jacobian 0 at seeded angles), else ""."""
     rng = np.random.default_rng(0)
     for q in [np.zeros(arm.n), *rng.uniform(-math.pi, math.pi, (4, arm.n))]:
