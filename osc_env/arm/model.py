@@ -33,7 +33,7 @@ import mujoco
 import numpy as np
 
 from osc_env.arm.load import MAX_JOINTS, describe
-from osc_env.arm.pose import Pose, check_angles, find_upright, upright
+from osc_env.arm.pose import Pose, check_angles, find_upright, unloaded_message, upright
 from osc_env.core.checks import as_finite_array, check_int, show
 from osc_env.plant.config import ExperimentConfig
 from osc_env.plant.measure import check_horizon_resolves
@@ -68,8 +68,10 @@ class ArmModel:
             mass centre above the first joint, `osc_env.arm.pose.upright`; a
             hanging pose is a ValueError), or None to find it (`osc_env.arm.pose`: from
             `start`, the model's first keyframe, zeros, and the arm
-            stretched up, in that order).
-        start: (n,) the first start of the pose search.
+            stretched up; a documented rule chooses among the upright
+            equilibria they reach, `Pose.rule`, `Pose.alternatives`).
+        start: (n,) the first start of the pose search; the equilibrium it
+            reaches is taken when it is upright.
         joint_limits: "refuse" (default): a pose outside a limited joint's
             range raises ValueError; "disable": joint limits are switched off
             in the model (the `limit` disable flag), so the arm can stand
@@ -93,7 +95,8 @@ class ArmModel:
         loaded: (n,) bool, joints on which gravity acts as a spring at the
             pose: |H_jj| / M_jj above 1e-6 of the largest, H = sum_b G_b; the
             others are neutral: they drift, they do not oscillate.
-        pivot: the first loaded joint (the default push goes there).
+        pivot: the first loaded joint (the fall rule's lever is measured
+            from its height; the default push is `osc_env.arm.push`'s).
     """
 
     def __init__(
@@ -133,6 +136,9 @@ class ArmModel:
                     f"(more than 1e-8 of the arm's {scale:.3g} N m scale)"
                 )
             if not upright(self, q, scale):
+                unloaded = unloaded_message(self, scale)  # "hanging" would send the user the wrong way
+                if unloaded:
+                    raise ValueError(unloaded)
                 raise ValueError(
                     f"the pose {q.tolist()} is a stable (hanging) equilibrium, not an upright one: gravity has no "
                     "unstable direction there or the mass centre is below the first joint, so factors below 1 "
@@ -145,7 +151,7 @@ class ArmModel:
             if model.nkey > 0:
                 starts.append(("keyframe", check_angles(model.key_qpos[0], n, "the model's keyframe")))
             starts += [("zeros", np.zeros(n)), ("stretched up", None)]
-            self.pose = find_upright(self, starts)
+            self.pose = find_upright(self, starts, first=start is not None)
         if self.limits_active:
             lo, hi = model.jnt_range[:, 0], model.jnt_range[:, 1]
             outside = model.jnt_limited.astype(bool) & ((self.pose.qpos < lo) | (self.pose.qpos > hi))
@@ -153,7 +159,8 @@ class ArmModel:
                 j = int(np.flatnonzero(outside)[0])
                 raise ValueError(
                     f"the upright pose puts joint {self.joint_names[j]!r} at {self.pose.qpos[j]:.6g} rad, outside its "
-                    f"range [{lo[j]:.6g}, {hi[j]:.6g}]; pass joint_limits='disable' to run without joint limits"
+                    f"range [{lo[j]:.6g}, {hi[j]:.6g}]; pass joint_limits='disable' to run without joint limits, or, "
+                    f"if it is a gripper's or another side branch's joint, hold it with lock={[self.joint_names[j]]}"
                 )
         self.G = self.gravity_jacobians(self.pose.qpos)
         floor = resolution(horizon)

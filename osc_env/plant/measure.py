@@ -73,11 +73,16 @@ def check_horizon_resolves(reach: float, horizon: float, timestep: float) -> Non
     reads as the optimum. Names the steps of `timestep` that would resolve it."""
     floor = math.pi / (2.0 * horizon)
     if not reach >= floor:
-        need = math.ceil(math.pi / (2.0 * max(reach, 1e-300) * timestep))
+        steps = math.pi / (2.0 * reach * timestep) if reach > 0 else math.inf
+        longer = (
+            f"an experiment of at least {math.ceil(steps)} steps of {timestep:.3g} s resolves it"
+            if steps < 1e9  # beyond, the steps are a number of hundreds of digits, not advice (reach 0: infinite)
+            else "no experiment of a practical length resolves it (gravity puts no measurable stiffness on it)"
+        )
         raise ValueError(
             f"no body's gravity stiffness moves the frequency by the {floor:.3g} rad/s an experiment of "
             f"{horizon:.3g} s resolves (the largest moves it {reach:.3g} rad/s at factor 2): nothing "
-            f"to identify; an experiment of at least {need} steps of {timestep:.3g} s resolves it"
+            f"to identify; {longer}"
         )
 
 
