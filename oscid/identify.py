@@ -342,6 +342,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("model", help="the arm's MJCF or URDF file, as its authors ship it")
     p.add_argument("--lock", nargs="+", default=[], metavar="JOINT", help="joints to hold (side branches: grippers)")
+    p.add_argument(
+        "--package-dir",
+        action="append",
+        dest="package_dirs",
+        metavar="DIR",
+        help="where a URDF's package://NAME/ URIs resolve (repeatable; then ROS_PACKAGE_PATH, then the folders above)",
+    )
     p.add_argument("--pose", type=_floats("--pose"), help="q*, comma-separated (default: found)")
     p.add_argument("--push", type=_floats("--push"), help="initial joint velocities, comma-separated (rad/s)")
     p.add_argument("--budget", type=int_at_least(1), default=30, help="the most experiments (default 30)")
@@ -360,11 +367,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(list(argv) if argv is not None else None)
         options = dict(args.env_option or [])
-        for name in ("lock", "pose", "push"):
+        for name in ("lock", "pose", "push", "package_dirs"):
             value = getattr(args, name)
             if value:
                 if name in options:
-                    raise CliError(f"--{name} and --env-option {name}=... both given; give one")
+                    flag = "--package-dir" if name == "package_dirs" else f"--{name}"
+                    raise CliError(f"{flag} and --env-option {name}=... both given; give one")
                 options[name] = value
         out = None
         if args.out is not None:

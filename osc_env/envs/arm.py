@@ -83,11 +83,14 @@ class OscIdArmEnv(OscIdBaseEnv[ArmExperiment]):
     ## Starting State
 
     At q*, with the push as initial joint velocities (default 0.01 rad/s on
-    the first loaded joint, towards its farther stop). q* is the `pose`
-    option, else the arm's `upright_pose`, else found by least squares on
-    MuJoCo's gravity torques from `start`, the model's first keyframe, zeros
-    and the arm stretched up (`osc_env.arm.pose`; a ValueError listing what
-    was tried if none stands).
+    the joint with the largest gravity stiffness at q*, towards its farther
+    stop: `osc_env.arm.push.default_push`; a given push may not exceed
+    `fall_window / 1 s` on any joint). q* is the `pose` option, else the
+    arm's `upright_pose`, else found by least squares on MuJoCo's gravity
+    torques from `start`, the model's first keyframe, zeros and the arm
+    stretched up, the upright equilibria they reach chosen among by a rule
+    (`osc_env.arm.pose`; `pose.alternatives` keeps the others; a ValueError
+    listing what was tried if none stands).
     Nothing is random in the default env. With `randomize` = r > 0 each reset
     draws a new true arm from `self.np_random`: every moving body's mass,
     first moment and rotational inertia are scaled by independent uniform
