@@ -143,17 +143,9 @@ def test_the_result_type_round_trips_to_plain_json():
     assert json.loads(text)["bodies"] == [{"name": "a", "factor": None, "std": "inf", "status": "unseen"}]
 
 
-def test_package_dirs_reach_the_loader(tmp_path, capsys):
-    """--package-dir is the env's package_dirs: an unresolved package:// URI names the folder given."""
-    urdf = tmp_path / "robot.urdf"
-    urdf.write_text(
-        '<robot name="r"><link name="base"/><link name="l1"><inertial><mass value="1"/>'
-        '<origin xyz="0 0 0.2"/><inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/></inertial>'
-        '<visual><geometry><mesh filename="package://nowhere_pkg/m.stl"/></geometry></visual></link>'
-        '<joint name="j1" type="revolute"><parent link="base"/><child link="l1"/><axis xyz="0 1 0"/>'
-        '<limit lower="-3" upper="3" effort="1" velocity="1"/></joint></robot>'
-    )
-    (tmp_path / "pkgs").mkdir()
-    assert oscid_main(["identify", str(urdf), "--package-dir", str(tmp_path / "pkgs")]) == 2
-    err = capsys.readouterr().err
-    assert "package://nowhere_pkg/m.stl" in err and "pkgs" in err and "\n" not in err.strip()
+def test_package_dirs_reach_the_loader(arm_file, tmp_path, capsys):
+    """--package-dir is the env's package_dirs (checked by the loader: a folder that is not there is one line)."""
+    missing = tmp_path / "no_such_packages"
+    assert oscid_main(["identify", str(arm_file), "--package-dir", str(missing)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "package_dirs must be folders" in err and str(missing) in err and "\n" not in err
