@@ -61,9 +61,8 @@ import numpy as np
 from numba import njit
 
 from osc_env.arm.kernels import _mul_inert
-from osc_env.arm.steps import FALL_REASONS, STILL, bookkeep, drift_exit, stops
+from osc_env.arm.steps import FALL_REASONS, STILL, bookkeep, drift_exit, start_measurement, stops
 from osc_env.plant.config import check_compiled
-from osc_env.plant.measure import RateMeter, rate_band
 from osc_env.plant.protocol import CHUNK, NoiseStreams, batch_threads, sensor_streams, torque_streams
 from osc_env.plant.result import ExperimentResult, make_results
 
@@ -782,16 +781,7 @@ def run_compiled(
     reason = np.zeros(count, dtype=np.int64)
     lo, hi = stops(m, exp.arm.limits_active)
     lo, hi = np.ascontiguousarray(lo, dtype=float), np.ascontiguousarray(hi, dtype=float)
-    jitter = exp.arm.rate_jitter(
-        f_all, angle_noise=cfg.angle_noise, torque_noise=cfg.torque_noise, timestep=cfg.timestep
-    )
-    band = rate_band(p_all.T, cfg.timestep, rate_noise=cfg.rate_noise, process=jitter.T, hysteresis=cfg.hysteresis)
-    meter = RateMeter(read_v.T.copy(), cfg.timestep, band=band)
-    rows_kept = steps + 1 if record else 0
-    traj_q = np.zeros((count, rows_kept, n))
-    traj_v = np.zeros((count, rows_kept, n))
-    if record:
-        traj_q[:, 0], traj_v[:, 0] = read_q - q_star, read_v
+    meter, traj_q, traj_v = start_measurement(exp, f_all, p_all, read_q, read_v, record)
     read_q, read_v = np.ascontiguousarray(read_q), np.ascontiguousarray(read_v)
     limit = math.inf if cfg.torque_limit is None else float(cfg.torque_limit)
     fall = exp.fall_rule

@@ -74,6 +74,7 @@ from osc_env.arm.steps import (
     drift_clears,
     drift_exit,
     gather_heights,
+    start_measurement,
     stops,
     tipped,
 )
@@ -81,7 +82,6 @@ from osc_env.chain.robot import INTEGRATORS
 from osc_env.core.checks import show
 from osc_env.core.space import FactorSpace
 from osc_env.plant.config import ExperimentConfig, check_joint_values, joint_array
-from osc_env.plant.measure import RateMeter, rate_band
 from osc_env.plant.protocol import (
     CHUNK,
     FACTOR_HIGH,
@@ -365,19 +365,7 @@ def _run(
     na = count
     readings.draw(1, everyone)  # reading 0, at t = 0; then one draw per chunk, as the chain's engines do
     read_q, read_v = readings.read(0, qpos, qvel, everyone)
-    # The meter reads the rates, which oscillate about zero wherever the
-    # centre of q lies (`RateMeter`). Their band: the motion floor from the
-    # push, or the reading noise and the rate jitter of noisy torques (`rate_band`).
-    jitter = exp.arm.rate_jitter(
-        f_all, angle_noise=cfg.angle_noise, torque_noise=cfg.torque_noise, timestep=cfg.timestep
-    )
-    band = rate_band(p_all.T, cfg.timestep, rate_noise=cfg.rate_noise, process=jitter.T, hysteresis=cfg.hysteresis)
-    meter = RateMeter(read_v.T.copy(), cfg.timestep, band=band)
-    rows = steps + 1 if record else 0
-    traj_q = np.zeros((count, rows, n))
-    traj_v = np.zeros((count, rows, n))
-    if record:
-        traj_q[:, 0], traj_v[:, 0] = read_q - q_star, read_v
+    meter, traj_q, traj_v = start_measurement(exp, f_all, p_all, read_q, read_v, record)
     threshold = exp.height0 - exp.fall_drop
     masses = exp.masses
     z_buf = np.zeros((count, n))

@@ -21,10 +21,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import mujoco
 import numpy as np
 from numba import njit
+
+from osc_env.plant.measure import RateMeter, rate_band
 
 #: Fall reasons by code (0: stood).
 FALL_REASONS = (None, "energy", "limit", "nonfinite")
@@ -300,3 +303,34 @@ def bookkeep(
             alive[kept] = i
             kept += 1
     return kept
+
+
+def start_measurement(
+    exp: Any, f_all: np.ndarray, p_all: np.ndarray, read_q: np.ndarray, read_v: np.ndarray, record: bool
+) -> tuple[RateMeter, np.ndarray, np.ndarray]:
+    """The meter and record buffers of a batch, as both arm engines start them from the first readings.
+
+    The meter reads the rates, which oscillate about zero wherever the
+    centre of q lies (`RateMeter`). Their band: the motion floor from the
+    push, or the reading noise and the rate jitter of noisy torques
+    (`rate_band`). The record holds the readings of q - q* and the rates,
+    (N, steps + 1, n) each (width 0 without `record`), row 0 filled.
+
+    Args:
+        exp: the `osc_env.arm.experiment.ArmExperiment`.
+        f_all, p_all: (N, n) the factors and pushes.
+        read_q, read_v: (N, n) the first readings.
+        record: keep the readings.
+    """
+    cfg = exp.config
+    jitter = exp.arm.rate_jitter(
+        f_all, angle_noise=cfg.angle_noise, torque_noise=cfg.torque_noise, timestep=cfg.timestep
+    )
+    band = rate_band(p_all.T, cfg.timestep, rate_noise=cfg.rate_noise, process=jitter.T, hysteresis=cfg.hysteresis)
+    meter = RateMeter(read_v.T.copy(), cfg.timestep, band=band)
+    rows = cfg.steps + 1 if record else 0
+    traj_q = np.zeros((len(f_all), rows, exp.n))
+    traj_v = np.zeros((len(f_all), rows, exp.n))
+    if record:
+        traj_q[:, 0], traj_v[:, 0] = read_q - exp.arm.pose.qpos, read_v
+    return meter, traj_q, traj_v
