@@ -260,12 +260,19 @@ def write_result(ident: Identification, path: Path) -> Path:
     Raises:
         CliError: `path` exists and is not an earlier `oscid identify` result (never overwritten).
     """
+    figure = check_out(path)
+    _atomic(path, (json.dumps(ident.to_json(), indent=2) + "\n").encode())
+    _atomic(figure, _figure_png(ident))
+    return figure
+
+
+def check_out(path: Path) -> Path:
+    """The figure's path beside `path` (.png), or a CliError when either file exists and is not an earlier
+    `oscid identify` result."""
     figure = path.with_suffix(".png")
     for p in (path, figure):
         if p.exists() and not _ours(p, path):
             raise CliError(f"{p} exists and is not an oscid identify result; give another --out")
-    _atomic(path, (json.dumps(ident.to_json(), indent=2) + "\n").encode())
-    _atomic(figure, _figure_png(ident))
     return figure
 
 
@@ -380,9 +387,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             out = Path(args.out)
             if out.suffix != ".json":
                 raise CliError(f"--out {args.out!r}: give a .json file (its figure goes beside it as .png)")
-            for p in (out, out.with_suffix(".png")):
-                if p.exists() and not _ours(p, out):
-                    raise CliError(f"{p} exists and is not an oscid identify result; give another --out")
+            check_out(out)  # before the run, not after it
         from search.registry import names
 
         if args.strategy not in names():
