@@ -216,3 +216,17 @@ def test_the_fits_run_on_one_blas_thread_and_restore_the_limits():
     with one_blas_thread():
         assert all(i["num_threads"] == 1 for i in threadpool_info() if i["user_api"] == "blas")
     assert [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"] == before
+
+
+def test_a_huge_torque_noise_is_a_finite_band_not_an_overflow():
+    """A torque noise of 1e300 N m made the meter's band raise OverflowError (its square left the float range);
+    the jitter is computed in units of the larger noise: finite, and the same as before for ordinary values."""
+    arm = ArmExperiment(JOINTED).arm
+    f = np.ones((2, 3))
+    huge = arm.rate_jitter(f, angle_noise=0.0, torque_noise=1e300, timestep=1 / 60)
+    small = arm.rate_jitter(f, angle_noise=0.0, torque_noise=1.0, timestep=1 / 60)
+    assert np.all(np.isfinite(huge))
+    np.testing.assert_allclose(huge, 1e300 * small, rtol=1e-12)
+    mi = np.linalg.inv(arm.mass_matrix())
+    np.testing.assert_allclose(small[0], np.sqrt(np.diag(mi @ mi.T)) / 60, rtol=1e-12)
+    assert not arm.rate_jitter(f, angle_noise=0.0, torque_noise=0.0, timestep=1 / 60).any()

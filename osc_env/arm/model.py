@@ -343,8 +343,15 @@ class ArmModel:
         f = np.atleast_2d(np.asarray(factors, dtype=float))
         mi = np.linalg.inv(self.mass_matrix())
         g = np.einsum("kb,bij->kij", f, self.G)  # (N, n, n) the compensation's gravity stiffness
-        cov = torque_noise**2 * (mi @ mi.T)[None] + angle_noise**2 * (mi @ g @ np.transpose(g, (0, 2, 1)) @ mi.T)
-        return timestep * np.sqrt(np.diagonal(cov, axis1=1, axis2=2))
+        s = max(float(torque_noise), float(angle_noise))
+        if s < 1e150:  # the squares stay in the float range
+            cov = torque_noise**2 * (mi @ mi.T)[None] + angle_noise**2 * (mi @ g @ np.transpose(g, (0, 2, 1)) @ mi.T)
+            return timestep * np.sqrt(np.diagonal(cov, axis1=1, axis2=2))
+        # beyond: in units of the larger noise, so that no square leaves the float range (1e300 N m is finite)
+        t, a = float(torque_noise) / s, float(angle_noise) / s
+        cov = t * t * (mi @ mi.T)[None] + a * a * (mi @ g @ np.transpose(g, (0, 2, 1)) @ mi.T)
+        with np.errstate(over="ignore"):
+            return timestep * s * np.sqrt(np.diagonal(cov, axis1=1, axis2=2))
 
     def linear_modes(self, factors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Modes of M qddot = -K(f) (q - q*): squared frequencies (n,) ascending and shapes (n, n), one per column.
