@@ -44,3 +44,17 @@ def scaled_model(model, body_ids, factors):  # noqa: ANN001, ANN201
     scaled.body_mass[ids] *= f
     scaled.body_inertia[ids] *= f[:, None]
     return scaled
+
+
+#: The README's two-link arm (it hangs at q = 0), body names and the upper body's mass to fill in.
+TWO_LINK_ARM = """<mujoco><worldbody><body name="base" pos="0 0 1">
+  <body name="{a}"><joint name="shoulder" axis="0 1 0"/>
+    <inertial pos="0 0 -0.2" mass="{mass}" diaginertia="0.03 0.03 0.002"/>
+    <body name="{b}" pos="0 0 -0.4"><joint name="elbow" axis="0 1 0"/>
+      <inertial pos="0 0 -0.15" mass="1" diaginertia="0.01 0.01 0.001"/></body></body>
+</body></worldbody></mujoco>"""
+
+
+def two_link_arm(a: str = "upper", b: str = "lower", mass: float = 2.0) -> str:
+    """`TWO_LINK_ARM` with its body names and upper mass filled in."""
+    return TWO_LINK_ARM.format(a=a, b=b, mass=mass)

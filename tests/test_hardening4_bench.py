@@ -15,20 +15,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import two_link_arm
 
 from search.bench import main, sidecar_paths
 
-#: A two-link arm (the README's) with body names given by the test.
-ARM = """<mujoco><worldbody><body name="base" pos="0 0 1">
-  <body name="{a}"><joint name="shoulder" axis="0 1 0"/>
-    <inertial pos="0 0 -0.2" mass="{mass}" diaginertia="0.03 0.03 0.002"/>
-    <body name="{b}" pos="0 0 -0.4"><joint name="elbow" axis="0 1 0"/>
-      <inertial pos="0 0 -0.15" mass="1" diaginertia="0.01 0.01 0.001"/></body></body>
-</body></worldbody></mujoco>"""
-
 
 def arm_xml(a: str = "upper", b: str = "lower", mass: float = 2.0) -> str:
-    return ARM.format(a=a, b=b, mass=mass)
+    """The README's two-link arm with body names given by the test."""
+    return two_link_arm(a, b, mass)
 
 
 def arm_bench(model: str, out: Path, *extra: str) -> int:

@@ -8,6 +8,7 @@ import tracemalloc
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import two_link_arm
 
 import osc_env  # noqa: F401  (registers the ids)
 from osc_env.arm.build import load_arm_params, make_arm_model
@@ -151,12 +152,7 @@ def test_item1_the_arm_env_flags_a_32_link_fold() -> None:
     env.close()
 
 
-README_TWO_LINK = """<mujoco><worldbody><body name="base" pos="0 0 1">
-  <body name="upper"><joint name="shoulder" axis="0 1 0"/>
-    <inertial pos="0 0 -0.2" mass="2" diaginertia="0.03 0.03 0.002"/>
-    <body name="lower" pos="0 0 -0.4"><joint name="elbow" axis="0 1 0"/>
-      <inertial pos="0 0 -0.15" mass="1" diaginertia="0.01 0.01 0.001"/></body></body>
-</body></worldbody></mujoco>"""
+README_TWO_LINK = two_link_arm()
 
 
 def test_item8_a_hanging_pose_is_refused_in_one_line() -> None:

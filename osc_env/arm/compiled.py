@@ -61,7 +61,7 @@ import numpy as np
 from numba import njit
 
 from osc_env.arm.kernels import _mul_inert
-from osc_env.arm.steps import FALL_REASONS, STILL, bookkeep, drift_exit, start_measurement, stops
+from osc_env.arm.steps import FALL_REASONS, STILL, bookkeep, drift_exit, start_measurement, step_buffers, stops
 from osc_env.plant.config import check_compiled
 from osc_env.plant.protocol import CHUNK, NoiseStreams, batch_threads, sensor_streams, torque_streams
 from osc_env.plant.result import ExperimentResult, make_results
@@ -774,11 +774,7 @@ def run_compiled(
     # Longer chunks than the MuJoCo engine's for small batches: the draws and the meter give the same numbers
     # whatever the chunking (`NoiseStreams`, `RateMeter`), and each chunk costs numpy calls.
     chunk = min(steps, max(CHUNK, SPAN // count))
-    buf_v = np.zeros((chunk, n, count))
-    amplitude = np.zeros((count, n))
-    valid = np.zeros((chunk, count), dtype=bool)
-    fall_step = np.zeros(count, dtype=np.int64)
-    reason = np.zeros(count, dtype=np.int64)
+    buf_v, amplitude, valid, fall_step, reason = step_buffers(count, n, chunk)
     lo, hi = stops(m, exp.arm.limits_active)
     lo, hi = np.ascontiguousarray(lo, dtype=float), np.ascontiguousarray(hi, dtype=float)
     meter, traj_q, traj_v = start_measurement(exp, f_all, p_all, read_q, read_v, record)

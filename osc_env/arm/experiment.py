@@ -75,6 +75,7 @@ from osc_env.arm.steps import (
     drift_exit,
     gather_heights,
     start_measurement,
+    step_buffers,
     stops,
     tipped,
 )
@@ -355,11 +356,7 @@ def _run(
     slot = 0
 
     chunk = min(CHUNK, steps)
-    buf_v = np.zeros((chunk, n, count))
-    amplitude = np.zeros((count, n))
-    valid = np.zeros((chunk, count), dtype=bool)
-    fall_step = np.zeros(count, dtype=np.int64)
-    reason = np.zeros(count, dtype=np.int64)
+    buf_v, amplitude, valid, fall_step, reason = step_buffers(count, n, chunk)
     lo, hi = stops(m, exp.arm.limits_active)
     live = np.arange(count)  # the standing simulations are live[:na], compacted in place by bookkeep
     na = count

@@ -334,3 +334,15 @@ def start_measurement(
     if record:
         traj_q[:, 0], traj_v[:, 0] = read_q - exp.arm.pose.qpos, read_v
     return meter, traj_q, traj_v
+
+
+def step_buffers(count: int, n: int, chunk: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The per-batch buffers `bookkeep` fills, zeroed: the chunk's rates (chunk, n, N), the peak amplitudes (N, n),
+    the chunk's valid rows (chunk, N), the fall steps (N,) and reasons (N,)."""
+    return (
+        np.zeros((chunk, n, count)),
+        np.zeros((count, n)),
+        np.zeros((chunk, count), dtype=bool),
+        np.zeros(count, dtype=np.int64),
+        np.zeros(count, dtype=np.int64),
+    )
