@@ -72,6 +72,7 @@ DOCS_SLOW = {
     "python benchmarks/arm_noise_sensitivity.py",
     "python benchmarks/arm_curves.py --seeds 3 --budget 30",
     "python benchmarks/arm_third_party.py",
+    "python benchmarks/arm_urdf.py",
     "python -m baselines.searcher_train --env OscIdSearch-1dof --session-length 12 --experiments 100000 --rounds 8"
     " --step-quantile 0.2 --seed 0 --out baselines/searchers/oscidsearch_1dof.npz",
     "python -m baselines.searcher_train --env OscIdSearch-3dof --session-length 30 --experiments 100000 --rounds 5"
