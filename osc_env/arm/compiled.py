@@ -49,7 +49,6 @@ flexes, and a pose inside a joint stop's margin.
 from __future__ import annotations
 
 import math
-import weakref
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import nullcontext
@@ -61,7 +60,7 @@ import numpy as np
 from numba import njit
 
 from osc_env.arm.kernels import _mul_inert
-from osc_env.arm.steps import FALL_REASONS, STILL, bookkeep, drift_exit, start_measurement, step_buffers, stops
+from osc_env.arm.steps import FALL_REASONS, STILL, bookkeep, start_measurement, step_buffers, stops
 from osc_env.plant.config import check_compiled
 from osc_env.plant.protocol import CHUNK, NoiseStreams, batch_threads, sensor_streams, torque_streams
 from osc_env.plant.result import ExperimentResult, make_results
@@ -77,10 +76,6 @@ MAX_VALUE = 1e10
 BLOCK = 16
 #: Samples (steps x simulations) per chunk of readings and draws, at least `CHUNK` steps a chunk.
 SPAN = 2**17
-#: Each experiment's `drift_exit` steps, by (push bytes, steps, timestep, fall window): found once per push.
-_EXITS: weakref.WeakKeyDictionary[ArmExperiment, dict[tuple[bytes, int, float, float], int]] = (
-    weakref.WeakKeyDictionary()
-)
 
 
 class ArmArrays(NamedTuple):
@@ -783,14 +778,7 @@ def run_compiled(
     fall = exp.fall_rule
     opts = np.array([cfg.timestep / substeps, limit, sq, sv, exp.height0 - exp.fall_drop, cfg.timestep, fall.threshold])
     rule = (fall.bodies, fall.floor, fall.links, fall.link_floor, int(fall.pivot))
-    # Where each push's own drift at f = 1 leaves the rule (the MuJoCo engine's `drift_exit`, on MuJoCo), kept
-    # per experiment: an experiment of 1 costs about as much as finding it.
-    found = _EXITS.setdefault(exp, {})
-    for p in p_all:
-        key = (p.tobytes(), steps, cfg.timestep, cfg.fall_window)
-        if key not in found:
-            found[key] = drift_exit(fall, m, exp.arm.body_ids, q_star, p, cfg.timestep, steps)
-    exits = np.array([found[(p.tobytes(), steps, cfg.timestep, cfg.fall_window)] for p in p_all], dtype=np.int64)
+    exits = exp.drift_exits(p_all)  # where each push's own drift at f = 1 leaves the rule, as the MuJoCo engine
     pushes = np.ascontiguousarray(p_all, dtype=float)
     masses = np.ascontiguousarray(exp.masses, dtype=float)
     threads = _threads(nthread, count)

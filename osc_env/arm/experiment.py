@@ -206,11 +206,28 @@ class ArmExperiment(PlantExperiment):
         self.lever = float(self.masses @ np.maximum(d.xipos[self.arm.body_ids, 2] - pivot_z, 0.0))
         self.fall_drop = (1.0 - math.cos(cfg.fall_window)) * self.lever  # kg m of sum m_b z_b
         self.fall_rule = FallRule.at_pose(m, self.arm.body_ids, self.arm.pose.qpos, self.arm.pivot, cfg.fall_window)
+        # `drift_exits`' steps by (push, steps); `shortened` copies share it (the horizon is in the key).
+        self._drift_exits: dict[tuple[bytes, int], int] = {}
         #: The largest |push| on any joint (rad/s): `fall_window / PUSH_SECONDS`.
         self.max_push = cfg.fall_window / PUSH_SECONDS
         if push is None:
             push = default_push(self.arm, *stops(m, self.arm.limits_active))
         self.push = self.check_push(push)
+
+    def drift_exits(self, pushes: np.ndarray) -> np.ndarray:
+        """(N,) for the (N, n) pushes: the step at which each push's own drift at f = 1 leaves the fall rule within
+        the config's horizon (`osc_env.arm.steps.drift_exit`; steps + 1 when it stays inside). Found once per push
+        and horizon and kept (a search runs many batches with the same push; finding it costs about an experiment
+        of one), for both engines."""
+        steps = self.config.steps
+        found = self._drift_exits
+        for p in pushes:
+            key = (p.tobytes(), steps)
+            if key not in found:
+                found[key] = drift_exit(
+                    self.fall_rule, self.model, self.arm.body_ids, self.arm.pose.qpos, p, self.config.timestep, steps
+                )
+        return np.array([found[(p.tobytes(), steps)] for p in pushes], dtype=np.int64)
 
     @functools.cached_property
     def workspace_torques(self) -> np.ndarray:
@@ -372,11 +389,7 @@ def _run(
     energy = np.zeros(count, dtype=bool)
     # Where a push's own drift at f = 1 leaves the rule within the horizon (long horizons), from then on a state
     # the rule flags stands if it is inside once that drift is taken off (`drift_clears`).
-    found: dict[bytes, int] = {}
-    for p in p_all:
-        if p.tobytes() not in found:
-            found[p.tobytes()] = drift_exit(rule, m, body_ids, q_star, p, cfg.timestep, steps)
-    exits = np.array([found[p.tobytes()] for p in p_all], dtype=np.int64)
+    exits = exp.drift_exits(p_all)
     first_exit = int(exits.min(initial=steps + 1))
     scratch = mujoco.MjData(m)
     first = 1
