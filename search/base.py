@@ -295,13 +295,11 @@ class Strategy(Searcher, ABC):
             x = self.ask()
             if len(x) == 0:
                 break
-            steps, push = self.horizon(), self.push()
-            if steps is None and push is None:
-                out = objective.evaluate_batch(x, record=self.wants_records)
-            elif push is None:
-                out = objective.evaluate_batch(x, record=self.wants_records, steps=steps)
-            else:
-                out = objective.evaluate_batch(x, record=self.wants_records, steps=steps, push=push)
+            # only what the strategy names is passed: an objective of its own need not take steps or push
+            named: dict[str, Any] = {"steps": self.horizon(), "push": self.push()}
+            out = objective.evaluate_batch(
+                x, record=self.wants_records, **{k: v for k, v in named.items() if v is not None}
+            )
             self.tell(x, out.values, out.fell, out.records)
             if callback is not None:
                 callback(self)
