@@ -261,12 +261,7 @@ class ArmModel:
         O(n^2 BLIND_CHUNK) whatever `samples` (at most 100 000); `samples` or
         `seed` other than such an integer is a ValueError naming it.
         """
-        samples = check_int("samples", samples, low=1, high=100_000)
-        rng = np.random.default_rng(check_int("seed", seed))
-        limited = self.model.jnt_limited[: self.n].astype(bool)
-        lo = np.where(limited, self.model.jnt_range[: self.n, 0], -math.pi)
-        hi = np.where(limited, self.model.jnt_range[: self.n, 1], math.pi)
-        qs = np.vstack([self.pose.qpos, rng.uniform(lo, hi, size=(samples, self.n))])
+        qs = self.workspace(samples, seed)  # the same angles the compensation error is judged over
         # The singular values and right vectors of the tall stack T^T (n (samples + 1), n) are those of R in its
         # QR: each chunk's rows are folded into R (Householder, backward stable: nothing squared, unlike T T^T).
         r: np.ndarray = np.zeros((0, self.n))
