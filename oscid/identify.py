@@ -192,7 +192,7 @@ def identify(
         if isinstance(counted, _Progress):
             counted.close()
     n = space.dim
-    blind = exp.arm.gravity_blind()
+    blind = env.nominal.arm.gravity_blind()  # from the file's model, as the implied error: never the truth
     in_span = np.abs(blind) > 1e-9  # (k, n): the bodies each blind direction involves
     alone = in_span.sum(axis=1) == 1  # a body no gravity torque sees by itself
     unseen = ~np.asarray(space.gravity) | in_span[alone].any(axis=0)
