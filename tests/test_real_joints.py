@@ -4,6 +4,7 @@ and the per-experiment push (issue 26's plant options), each against MuJoCo run 
 from __future__ import annotations
 
 import copy
+import re
 
 import gymnasium as gym
 import mujoco
@@ -230,3 +231,16 @@ def test_a_huge_torque_noise_is_a_finite_band_not_an_overflow():
     mi = np.linalg.inv(arm.mass_matrix())
     np.testing.assert_allclose(small[0], np.sqrt(np.diag(mi @ mi.T)) / 60, rtol=1e-12)
     assert not arm.rate_jitter(f, angle_noise=0.0, torque_noise=0.0, timestep=1 / 60).any()
+
+
+def test_an_armature_option_is_the_model_compiled_with_that_armature():
+    """armature= on a loaded model gives the plant MuJoCo would compile from the file with that armature: the same
+    mass matrix and derived constants (`mj_setConst`), for `model=` and for a shipped `arm=` alike."""
+    want = mujoco.MjModel.from_xml_string(re.sub(r'armature="[0-9.]+"', 'armature="0.4"', JOINTED))
+    got = gym.make("OscId-arm", model=JOINTED, armature=0.4).unwrapped.experiment.model
+    np.testing.assert_array_equal(got.dof_armature, want.dof_armature)
+    np.testing.assert_allclose(got.dof_invweight0, want.dof_invweight0, rtol=1e-12)
+    shipped = gym.make("OscId-ur5e", armature=0.3).unwrapped.experiment.model
+    assert np.all(shipped.dof_armature == 0.3)
+    with pytest.raises(ValueError, match="armature must be a finite number >= 0 kg m"):
+        gym.make("OscId-ur5e", armature=-1.0)

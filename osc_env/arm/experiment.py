@@ -171,6 +171,7 @@ class ArmExperiment(PlantExperiment):
             m.dof_armature[:] = joint_array(
                 "armature", check_joint_values("armature", armature, unit=" kg m^2"), m.dof_armature
             )
+            mujoco.mj_setConst(m, mujoco.MjData(m))  # the constants derived from it, as a compile would set them
         m.opt.timestep = cfg.timestep
         m.opt.integrator = INTEGRATORS[cfg.integrator]
         m.dof_damping[:] = cfg.joint_values("damping", self.source.dof_damping)

@@ -12,7 +12,7 @@ import numpy as np
 from osc_env.arm.build import load_arm_params, make_arm_model
 from osc_env.arm.experiment import ArmExperiment
 from osc_env.arm.view import ArmView, camera_id
-from osc_env.core.checks import as_real_array, check_choice, check_real, is_real
+from osc_env.core.checks import as_real_array, check_choice
 from osc_env.core.scoring import max_compensation_error
 from osc_env.envs.base import OscIdBaseEnv, with_shared_options
 from osc_env.plant.result import ExperimentResult
@@ -210,15 +210,8 @@ class OscIdArmEnv(OscIdBaseEnv[ArmExperiment]):
             params = load_arm_params(arm)
             if q_pose is None and q_start is None:
                 q_pose, q_start = params.get("upright_pose"), params.get("upright_start")
-            if armature is not None and is_real(armature):
-                # one number: the parameters' model is built with it; per joint: the experiment replaces it
-                armature = check_real("armature", armature, low=0.0, unit=" kg m^2 (or None)")
-            model = make_arm_model(
-                params,
-                timestep=self.config.timestep,
-                integrator=self.config.integrator,
-                armature=armature if isinstance(armature, float) else None,
-            )
+            # the parameters' armature; an `armature` option replaces it in the experiment, as for `model`
+            model = make_arm_model(params, timestep=self.config.timestep, integrator=self.config.integrator)
             self.arm_name = str(params.get("name", arm))
         else:
             self.arm_name = Path(str(model)).stem if not str(model).lstrip().startswith("<") else "arm"
