@@ -58,3 +58,19 @@ TWO_LINK_ARM = """<mujoco><worldbody><body name="base" pos="0 0 1">
 def two_link_arm(a: str = "upper", b: str = "lower", mass: float = 2.0) -> str:
     """`TWO_LINK_ARM` with its body names and upper mass filled in."""
     return TWO_LINK_ARM.format(a=a, b=b, mass=mass)
+
+
+def figures_module():  # noqa: ANN201
+    """`scripts/figures.py` imported as the module `figures` (it is a script, not a package module)."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "figures", Path(__file__).resolve().parents[1] / "scripts" / "figures.py"
+    )
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["figures"] = module
+    spec.loader.exec_module(module)
+    return module

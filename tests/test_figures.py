@@ -6,23 +6,17 @@ figures with `python scripts/figures.py --check --cost cheap`, which fails on an
 
 from __future__ import annotations
 
-import importlib.util
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from conftest import figures_module
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _figures():
-    spec = importlib.util.spec_from_file_location("figures", ROOT / "scripts" / "figures.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["figures"] = module
-    spec.loader.exec_module(module)
-    return module
+_figures = figures_module
 
 
 def test_every_figure_has_one_block_headed_by_its_commands() -> None:

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import two_link_arm
+from conftest import figures_module, two_link_arm
 
 from search.bench import main, sidecar_paths
 
@@ -364,17 +364,7 @@ def test_item20_searcher_train_experiments_is_the_runs_budget(tmp_path: Path, ca
     assert net.meta["train_experiments"] == 48  # 2 rounds of 20, each rounded up to 3 robots of 8
 
 
-def _figures():  # noqa: ANN202
-    import importlib.util
-    import sys
-
-    root = Path(__file__).resolve().parents[1]
-    spec = importlib.util.spec_from_file_location("figures", root / "scripts" / "figures.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["figures"] = module
-    spec.loader.exec_module(module)
-    return module
+_figures = figures_module
 
 
 def _page(figures, name: str = "response-fit-noiseless") -> str:  # noqa: ANN001
