@@ -55,6 +55,10 @@ def require_pinocchio() -> Any:
 #: friction also the joint's viscous and Coulomb friction.
 UNKNOWNS_PER_JOINT = 21
 FRICTION_PER_JOINT = 2
+#: The row forms of `RowBuilder` (`form`).
+FORMS = ("euler", "integral")
+#: Gauss-Legendre nodes of the "integral" rows' quadrature over one reading interval.
+INTEGRAL_NODES = 3
 #: With friction, a joint's row at a step whose rate after the step is below this share of the largest rate in the
 #: record (any joint) is left out (zeroed): there static friction may hold the joint, whose force lies anywhere in
 #: [-F, F], not F sign(rate).
@@ -210,12 +214,36 @@ class RowBuilder:
             record in the pooled fit; the floor keeps every record's noise
             alike. A record too short for it gets the longest kernel that
             leaves half its rows.
+        friction: each joint's viscous and Coulomb friction as unknowns (`rows`).
+        form: "euler": each step's row takes the plant's step as semi-implicit
+            Euler at the reading period (exact for such a plant); "integral":
+            each row is the dynamics averaged over one reading interval, the
+            held compensation against the mean of Y(q, v, a) along the cubic
+            Hermite through the interval's end readings (`INTEGRAL_NODES`-point
+            Gauss quadrature): exact in its armature, viscous and Coulomb
+            columns, of second order in the interval elsewhere, for a plant
+            integrated more finely than it is read (`substeps`) or a real one
+            (docs/method.md section 13).
+        slide: with `friction`, a joint's rows at a rate at most this (rad/s) are
+            left out as well as those below `SLIDE_SHARE` of the record's largest rate (`rows`; None: the share alone).
     """
 
-    def __init__(self, kin: ArmKinematics, *, min_span: float = 0.0, friction: bool = False) -> None:
+    def __init__(
+        self,
+        kin: ArmKinematics,
+        *,
+        min_span: float = 0.0,
+        friction: bool = False,
+        slide: float | None = None,
+        form: str = "euler",
+    ) -> None:
+        if form not in FORMS:
+            raise ValueError(f"form must be one of {FORMS}, got {form!r}")
+        self.form = form
         self.kin = kin
         self.min_span = float(min_span)
         self.friction = bool(friction)
+        self.slide = None if slide is None else float(slide)
         self.n = kin.n
         self._pin = require_pinocchio()
         self._model = kin.pinocchio_model()
@@ -237,7 +265,10 @@ class RowBuilder:
         (exact while the joint slides; a joint held by static friction has a
         force anywhere in [-F, F], which the row misses by at most 2 F, so the
         rows of a joint below `SLIDE_SHARE` of the record's largest rate are zeroed:
-        docs/method.md section 13).
+        docs/method.md section 13). With `slide` (rad/s) the rows of a joint at
+        most that fast are zeroed too: a record whose largest rate is small
+        (a small push) has its stick-slip band (MuJoCo's soft friction, a
+        real joint's Stribeck band) above its own share.
 
         Args:
             factors: (n,) the experiment's factors.
@@ -260,7 +291,56 @@ class RowBuilder:
             out[:, idx, s["viscous"].start + idx] = after
             out[:, idx, s["coulomb"].start + idx] = np.sign(after)
             top = float(np.max(np.abs(after), initial=0.0))
-            out[np.abs(after) <= SLIDE_SHARE * top] = 0.0  # (k, i) rows a held joint may break: left out
+            floor = SLIDE_SHARE * top if self.slide is None else max(self.slide, SLIDE_SHARE * top)
+            out[np.abs(after) <= floor] = 0.0  # (k, i) rows a held joint may break: left out
+        return out
+
+    def integral_rows(self, factors: np.ndarray, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """The "integral" rows of T reading intervals, (T, n, p): the dynamics averaged over each interval.
+
+        Along the cubic Hermite through (q_k, v_k) and (q_{k+1}, v_{k+1}) the
+        mean of Y(q, v, a) pi comes from `INTEGRAL_NODES`-point Gauss
+        quadrature; the means of a and v are exactly (v_{k+1} - v_k) / h and
+        (q_{k+1} - q_k) / h (the armature and viscous columns), the Coulomb
+        column the sign of the mean rate; the compensation is the one
+        computed from the readings at k, held over the interval. With
+        `friction`, a joint's row is left out (zeroed) when either end's rate
+        is at most the slide floor (`rows`) or the two differ in sign.
+
+        Args:
+            factors: (n,) the experiment's factors.
+            q, v: (T + 1, n) absolute angle readings and rate readings.
+        """
+        n, h = self.n, self.kin.timestep
+        s = unknown_slices(n, self.friction)
+        nodes, wts = np.polynomial.legendre.leggauss(INTEGRAL_NODES)
+        nodes, wts = (nodes + 1.0) / 2.0, wts / 2.0
+        q0, q1, v0, v1 = q[:-1], q[1:], v[:-1] * h, v[1:] * h
+        out = np.zeros((len(q) - 1, n, n_unknowns(n, self.friction)))
+        zero = np.zeros(n)
+        weights = np.repeat(np.asarray(factors, dtype=float), 10)
+        for x, w in zip(nodes, wts, strict=True):
+            # the cubic Hermite basis and its first two derivatives at x (per unit interval)
+            hq = (2 * x**3 - 3 * x**2 + 1, x**3 - 2 * x**2 + x, -2 * x**3 + 3 * x**2, x**3 - x**2)
+            hv = (6 * x**2 - 6 * x, 3 * x**2 - 4 * x + 1, -6 * x**2 + 6 * x, 3 * x**2 - 2 * x)
+            ha = (12 * x - 6, 6 * x - 4, -12 * x + 6, 6 * x - 2)
+            qq = hq[0] * q0 + hq[1] * v0 + hq[2] * q1 + hq[3] * v1
+            vv = (hv[0] * q0 + hv[1] * v0 + hv[2] * q1 + hv[3] * v1) / h
+            aa = (ha[0] * q0 + ha[1] * v0 + ha[2] * q1 + ha[3] * v1) / h**2
+            for k in range(len(q0)):
+                out[k, :, s["pi"]] += w * self.regressor(qq[k], vv[k], aa[k])
+        for k in range(len(q0)):
+            out[k, :, s["psi"]] = -self.regressor(q[k], v[k], zero) * weights
+        idx = np.arange(n)
+        out[:, idx, s["armature"].start + idx] = (v[1:] - v[:-1]) / h
+        if self.friction:
+            mean = (q[1:] - q[:-1]) / h
+            out[:, idx, s["viscous"].start + idx] = mean
+            out[:, idx, s["coulomb"].start + idx] = np.sign(mean)
+            top = float(np.max(np.abs(v), initial=0.0))
+            floor = SLIDE_SHARE * top if self.slide is None else max(self.slide, SLIDE_SHARE * top)
+            held = (np.minimum(np.abs(v[:-1]), np.abs(v[1:])) <= floor) | (np.sign(v[:-1]) != np.sign(v[1:]))
+            out[held] = 0.0
         return out
 
     def record_rows(
@@ -286,8 +366,11 @@ class RowBuilder:
 
         q = np.asarray(qpos, dtype=float) + self.kin.pose
         v = np.asarray(qvel, dtype=float)
-        a = (v[1:] - v[:-1]) / self.kin.timestep
-        rows = self.rows(factors, q[:-1], v[:-1], a, q[:-1], v[:-1])
+        if self.form == "integral":
+            rows = self.integral_rows(factors, q, v)
+        else:
+            a = (v[1:] - v[:-1]) / self.kin.timestep
+            rows = self.rows(factors, q[:-1], v[:-1], a, q[:-1], v[:-1])
         kern = self._kernel(qpos) if filtered else np.ones(1)
         if len(kern) == 1:
             return rows

@@ -15,7 +15,15 @@ from osc_env.core.checks import check_int, check_real
 from search.base import Evaluation, Readings, SearchResult
 from search.response.arm_fit import ArmEstimate, Pool, solve
 from search.response.arm_horizon import next_steps, passed, sensor_noise
-from search.response.arm_rows import MISSING_PIN, ArmKinematics, RowBuilder, kinematics_of, n_unknowns
+from search.response.arm_rows import (
+    FORMS,
+    MISSING_PIN,
+    SLIDE_SHARE,
+    ArmKinematics,
+    RowBuilder,
+    kinematics_of,
+    n_unknowns,
+)
 from search.response.threads import one_blas_thread
 from search.strategies.response_design import ResponseDesign
 
@@ -120,9 +128,13 @@ class ArmResponseFit(ResponseDesign):
         reach: float = 1.0,
         safety: float = 5.0,
         spread: float = 0.3,
+        rows: str = "euler",
         **kwargs: Any,
     ) -> None:
         super().__init__(max_step=max_step, **kwargs)
+        if rows not in FORMS:
+            raise ValueError(f"rows must be one of {FORMS}, got {rows!r}")
+        self.form = rows
         self.spread = check_real("spread", spread, low=0, unit="")
         if importlib.util.find_spec("pinocchio") is None:
             raise ValueError(MISSING_PIN)
@@ -148,6 +160,8 @@ class ArmResponseFit(ResponseDesign):
         self._push_base: np.ndarray | None = None  # the plant's default push (`optimize`)
         self._push_cap = np.inf  # the plant's bound on a joint's push rate
         self._push_now: np.ndarray | None = None  # the next experiments' push (None: the plant's default)
+        self._slide = 0.0  # with friction rows, the rate (rad/s) below which a joint's rows are left out
+        self._moved = 0  # experiments whose motion friction did not hold (`held`): the designs that count
 
     def optimize(self, objective: Any, *, callback: Any = None) -> SearchResult:
         """The base loop; the kinematics from the objective's experiment first (`kinematics_of`).
@@ -213,7 +227,7 @@ class ArmResponseFit(ResponseDesign):
     # -- the loop ---------------------------------------------------------------
 
     def _propose(self) -> np.ndarray:
-        k, width = len(self.history), self.high - self.low
+        k, width = self._moved, self.high - self.low
         seen_ids = np.flatnonzero(self.seen)
         x = self.high.copy()
         if k == 0:
@@ -253,7 +267,7 @@ class ArmResponseFit(ResponseDesign):
     ) -> None:
         told = self._recorded(factors, fell, records)  # checked: records, kinematics, qpos and qvel
         if self._builder is None:
-            self._builder = RowBuilder(self.kinematics)
+            self._builder = RowBuilder(self.kinematics, form=self.form)
             self._pool = Pool(n_unknowns(self._builder.n), block=25)
         assert self._pool is not None
         for x, r, f in told:
@@ -262,16 +276,22 @@ class ArmResponseFit(ResponseDesign):
             self._noisy = sensor_noise(r.qpos, r.qvel, self.kinematics.timestep)
             self._builder.min_span = NOISY_SPAN if self._noisy else 0.0
             stuck = not f and held(r.qvel)
+            self._readings.append(r)
             if stuck and not self._builder.friction:
                 self._with_friction()  # the readings show the joints held: friction is in the rows from now on
-            if len(r.qpos) >= 3:
+            elif self._builder.friction and SLIDE_SHARE * self._fastest() > 2.0 * self._slide:
+                self._with_friction()  # a larger push: the slide floor of the earlier, slower records rises with it
+            elif len(r.qpos) >= 3:
                 self._add(x, r)
-            self._readings.append(r)
+            self._moved += 1
             if stuck and self._push_base is not None:
                 last = self._push_base if self._push_now is None else self._push_now
                 grown = last * PUSH_GROWTH
                 top = float(np.max(np.abs(grown)))
-                self._push_now = grown * min(1.0, self._push_cap / top) if top > 0 else None
+                grown = grown * min(1.0, self._push_cap / top) if top > 0 else last
+                # a record whose push is then grown is repeated at the larger push: it does not count as a design
+                self._moved -= bool(np.any(np.abs(grown) > np.abs(last)))
+                self._push_now = grown
             if f:
                 self.margin *= 2.0
             self.estimates.append(self._fit_arm())
@@ -284,17 +304,22 @@ class ArmResponseFit(ResponseDesign):
 
     def _with_friction(self) -> None:
         """Rows with each joint's viscous and Coulomb friction as unknowns (`RowBuilder(friction=True)`), every
-        record so far added again."""
+        record so far added again; the slide floor `SLIDE_SHARE` of the largest rate read so far."""
         assert self._builder is not None and self.kinematics is not None
         span = self._builder.min_span
-        self._builder = RowBuilder(self.kinematics, min_span=span, friction=True)
+        self._slide = SLIDE_SHARE * self._fastest()
+        self._builder = RowBuilder(self.kinematics, min_span=span, friction=True, slide=self._slide, form=self.form)
         self._pool = Pool(n_unknowns(self._builder.n, friction=True), block=25)
         for r in self._readings:
             if len(r.qpos) >= 3:
                 self._add(np.asarray(r.factors, dtype=float), r)
 
+    def _fastest(self) -> float:
+        """The largest rate reading of any record so far."""
+        return max((float(np.max(np.abs(r.qvel), initial=0.0)) for r in self._readings), default=0.0)
+
     def _fit_arm(self) -> ArmEstimate | None:
-        if self._pool is None or len(self.history) < int(self.seen.sum()) + 1:
+        if self._pool is None or self._moved < int(self.seen.sum()) + 1:
             return None
         # earlier estimates start the refinement too (its criterion has local minima under noise)
         starts = [e.factors for e in self.estimates[-3:] if e is not None]
