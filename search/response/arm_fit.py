@@ -101,12 +101,16 @@ class ArmEstimate:
         gap: smallest over next-smallest singular value of step 2 (near 0
             when the nominal is singled out; near 1 when the design does not
             separate the bodies).
+        misfit: sigma_min / sigma_max of the structured rows at the
+            total-least-squares estimate (step 4; round-off when the rows
+            hold exactly, 0 when nothing is identified).
     """
 
     factors: np.ndarray
     std: np.ndarray
     identified: np.ndarray
     gap: float
+    misfit: float = 0.0
 
 
 class Pool:
@@ -386,4 +390,4 @@ def solve(
             # the edge the others sit at a constrained minimum, whose spread does not cover their error either
             edge = ident.copy()
         std = np.where(ident & np.all(np.isfinite(loo), axis=0) & ~edge, spread, np.inf)
-    return ArmEstimate(np.where(ident, theta, np.nan), std, ident, gap)
+    return ArmEstimate(np.where(ident, theta, np.nan), std, ident, gap, misfit)

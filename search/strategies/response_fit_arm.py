@@ -84,6 +84,12 @@ class ArmResponseFit(ResponseDesign):
     the fall step of an earlier nearby design that fell. It reads its own
     readings only.
 
+    Joint friction: a standing record whose motion died (`held`) switches
+    each joint's viscous and Coulomb friction into the rows and grows the
+    next push `PUSH_GROWTH` times, up to the plant's bound
+    (`ArmExperiment.max_push`); a record whose push was then grown is
+    repeated at the larger one (it does not count among the designs).
+
     It stops once every identified factor's std is below `gtol`. The
     answer's unidentified bodies (nothing in the data depends on their
     factor: G_b = 0 and no Coriolis effect) are NaN with an uncertainty of
@@ -107,6 +113,12 @@ class ArmResponseFit(ResponseDesign):
         reach, safety: how far (rad) from q* the next experiment's predicted
             excursion may go, and how many times its exponential part counts
             (`search.response.arm_horizon.next_steps`).
+        rows: the rows' form (`search.response.arm_rows.RowBuilder`, `form`):
+            "euler" (each step as semi-implicit Euler at the reading period),
+            "integral" (the dynamics averaged over each reading interval), or
+            "auto": the first fit is made in both forms and the one whose
+            structured fit leaves the smaller misfit (`ArmEstimate.misfit`)
+            is kept from there on (`form` says which).
         gtol: early-stop tolerance on the identified factors' std.
         ctol, friction: `ResponseFit`'s options, checked alike; arms have no
             Coriolis factors, and friction=True is refused.
@@ -128,13 +140,14 @@ class ArmResponseFit(ResponseDesign):
         reach: float = 1.0,
         safety: float = 5.0,
         spread: float = 0.3,
-        rows: str = "euler",
+        rows: str = "auto",
         **kwargs: Any,
     ) -> None:
         super().__init__(max_step=max_step, **kwargs)
-        if rows not in FORMS:
-            raise ValueError(f"rows must be one of {FORMS}, got {rows!r}")
-        self.form = rows
+        if rows != "auto" and rows not in FORMS:
+            raise ValueError(f"rows must be 'auto' or one of {FORMS}, got {rows!r}")
+        self.rows = rows
+        self.form = "euler" if rows == "auto" else rows  # the rows' form (`RowBuilder(form=)`) in use
         self.spread = check_real("spread", spread, low=0, unit="")
         if importlib.util.find_spec("pinocchio") is None:
             raise ValueError(MISSING_PIN)
@@ -160,6 +173,7 @@ class ArmResponseFit(ResponseDesign):
         self._push_base: np.ndarray | None = None  # the plant's default push (`optimize`)
         self._push_cap = np.inf  # the plant's bound on a joint's push rate
         self._push_now: np.ndarray | None = None  # the next experiments' push (None: the plant's default)
+        self._decided: str | None = None  # with rows='auto', the form the first fit chose
         self._slide = 0.0  # with friction rows, the rate (rad/s) below which a joint's rows are left out
         self._moved = 0  # experiments whose motion friction did not hold (`held`): the designs that count
 
@@ -278,9 +292,9 @@ class ArmResponseFit(ResponseDesign):
             stuck = not f and held(r.qvel)
             self._readings.append(r)
             if stuck and not self._builder.friction:
-                self._with_friction()  # the readings show the joints held: friction is in the rows from now on
+                self._rebuild(friction=True)  # the readings show the joints held: friction is in the rows from now on
             elif self._builder.friction and SLIDE_SHARE * self._fastest() > 2.0 * self._slide:
-                self._with_friction()  # a larger push: the slide floor of the earlier, slower records rises with it
+                self._rebuild(friction=True)  # a larger push: the slide floor of the earlier, slower records rises
             elif len(r.qpos) >= 3:
                 self._add(x, r)
             self._moved += 1
@@ -302,14 +316,18 @@ class ArmResponseFit(ResponseDesign):
         rows = self._builder.record_rows(factors, r.qpos, r.qvel, filtered=True)
         self._pool.add(rows, lag=self._builder.lag(r.qpos))
 
-    def _with_friction(self) -> None:
-        """Rows with each joint's viscous and Coulomb friction as unknowns (`RowBuilder(friction=True)`), every
-        record so far added again; the slide floor `SLIDE_SHARE` of the largest rate read so far."""
+    def _rebuild(self, *, friction: bool | None = None, form: str | None = None) -> None:
+        """The rows built again from every record so far: with friction as unknowns (`RowBuilder(friction=True)`,
+        the slide floor `SLIDE_SHARE` of the largest rate read so far) or in another form."""
         assert self._builder is not None and self.kinematics is not None
+        friction = self._builder.friction if friction is None else friction
+        self.form = self.form if form is None else form
         span = self._builder.min_span
-        self._slide = SLIDE_SHARE * self._fastest()
-        self._builder = RowBuilder(self.kinematics, min_span=span, friction=True, slide=self._slide, form=self.form)
-        self._pool = Pool(n_unknowns(self._builder.n, friction=True), block=25)
+        self._slide = SLIDE_SHARE * self._fastest() if friction else 0.0
+        self._builder = RowBuilder(
+            self.kinematics, min_span=span, friction=friction, slide=self._slide if friction else None, form=self.form
+        )
+        self._pool = Pool(n_unknowns(self._builder.n, friction=friction), block=25)
         for r in self._readings:
             if len(r.qpos) >= 3:
                 self._add(np.asarray(r.factors, dtype=float), r)
@@ -323,8 +341,20 @@ class ArmResponseFit(ResponseDesign):
             return None
         # earlier estimates start the refinement too (its criterion has local minima under noise)
         starts = [e.factors for e in self.estimates[-3:] if e is not None]
+        box = (self.low, self.high)
         with one_blas_thread():
-            est = solve(self._pool, self.dim, (self.low, self.high), self.seen, starts=starts)
+            est = solve(self._pool, self.dim, box, self.seen, starts=starts)
+            if self.rows == "auto" and self._decided is None and est.identified.any():
+                # the first fit chooses the rows' form: the one whose structured fit leaves the smaller misfit
+                euler = self._pool, self._builder
+                self._rebuild(form="integral")
+                other = solve(self._pool, self.dim, box, self.seen, starts=starts)
+                if other.identified.any() and other.misfit < est.misfit:
+                    est = other
+                else:
+                    self._pool, self._builder = euler
+                    self.form = "euler"
+                self._decided = self.form
         return est if est.identified.any() else None
 
     def stop(self) -> bool:
