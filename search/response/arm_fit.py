@@ -3,7 +3,7 @@
 The rows (`search.response.arm_rows`) are X x = w in x = [pi, a, psi] with
 the structure pi_b = theta_b psi_b; theta_b is the optimum factor of body b.
 Every experiment's rows are compressed at once into square-root form: the R
-factor of a QR of each time block's rows, (p, p) with p = 21 n (23 n with friction), so that
+factor of a QR of each time block's rows, (p, p) with p = 22 n (23 n with friction), so that
 memory stays bounded and nothing is squared (the weakest directions the data
 sees sit near 1e-9 of the strongest; a Gram matrix would lose them to
 round-off). The fit (`solve`), on the stacked R of all blocks:
@@ -117,7 +117,7 @@ class Pool:
     """The compressed rows of all experiments so far: a running R and one R per jackknife group (bounded memory).
 
     Args:
-        p: unknowns (21 n, or 23 n with friction).
+        p: unknowns (22 n, or 23 n with friction).
         groups: jackknife groups; time blocks are dealt to them in turn, so
             every group spans every experiment.
         block: steps per block.
@@ -334,6 +334,18 @@ def _iv(
     fits = [_refine(a, n, tol, t, ident, box) for t in starts]
     best = int(np.argmin([m for _, m in fits]))
     return np.where(ident, fits[best][0], np.nan)
+
+
+def misfit(pool: Pool, n: int, box: tuple[np.ndarray, np.ndarray] | None = None) -> float:
+    """The misfit (`ArmEstimate.misfit`) of the pooled rows' total-least-squares estimate (steps 1-4), without the
+    instrumented refinement or the jackknife: how well the rows' form holds the records (inf before anything is
+    identified)."""
+    if pool.rows == 0:
+        return np.inf
+    bounds = (np.zeros(n), np.full(n, np.inf)) if box is None else (np.asarray(box[0]), np.asarray(box[1]))
+    r = pool.total
+    _, ident, _, value = _estimate(r, n, RTOL * float(np.max(np.linalg.norm(r, axis=0))), bounds)
+    return value if ident.any() else np.inf
 
 
 def solve(

@@ -11,8 +11,9 @@ body, so every recorded step gives n rows
 
     Y(q_k, qd_k, qdd_k) pi + a * qdd_k - sum_b f_b Y_b(q_k, qd_k, 0) psi_b = 0
 
-in the unknown vector x = [pi (10 n), a (n), psi (10 n)] (`unknown_slices`; with friction
-[pi, a, d (n), c (n), psi], d and c the joints' viscous and Coulomb friction, d_i qd_i + c_i sign(qd_i) on the left):
+in the unknown vector x = [pi (10 n), a (n), d (n), psi (10 n)] (`unknown_slices`; with friction
+[pi, a, d, c (n), psi]), d and c the joints' viscous damping and Coulomb friction, d_i qd_i + c_i sign(qd_i) on
+the left (a real joint is damped, so d is always an unknown; c only once the readings show friction holding):
 the plant's inertial parameters, its joint armature (unknown: a rotor's
 inertia is a plant property like any other) and the nominal. The optimum
 factor of body b is the scale theta_b with pi_b = theta_b psi_b (the
@@ -51,10 +52,10 @@ def require_pinocchio() -> Any:
     return pinocchio
 
 
-#: Unknowns per joint: the body's ten inertial parameters, the joint's armature and the nominal's ten; with
-#: friction also the joint's viscous and Coulomb friction.
-UNKNOWNS_PER_JOINT = 21
-FRICTION_PER_JOINT = 2
+#: Unknowns per joint: the body's ten inertial parameters, the joint's armature and viscous damping and the
+#: nominal's ten; with friction also the joint's Coulomb friction.
+UNKNOWNS_PER_JOINT = 22
+FRICTION_PER_JOINT = 1
 #: The row forms of `RowBuilder` (`form`).
 FORMS = ("euler", "integral")
 #: Gauss-Legendre nodes of the "integral" rows' quadrature over one reading interval.
@@ -71,18 +72,19 @@ def n_unknowns(n: int, friction: bool = False) -> int:
 
 
 def unknown_slices(n: int, friction: bool = False) -> dict[str, slice]:
-    """Where the unknowns sit in x: the plant's parameters (`pi`), its joints' armature (`armature`), with
-    `friction` its viscous (`viscous`, N m s / rad) and Coulomb (`coulomb`, N m) friction; all the joints' unknowns
-    (`joints`), and the nominal (`psi`)."""
+    """Where the unknowns sit in x: the plant's parameters (`pi`), its joints' armature (`armature`) and viscous
+    damping (`viscous`, N m s / rad), with `friction` their Coulomb friction (`coulomb`, N m); all the joints'
+    unknowns (`joints`), and the nominal (`psi`)."""
     k = FRICTION_PER_JOINT * n if friction else 0
     out = {
         "pi": slice(0, 10 * n),
         "armature": slice(10 * n, 11 * n),
-        "joints": slice(10 * n, 11 * n + k),
-        "psi": slice(11 * n + k, 21 * n + k),
+        "viscous": slice(11 * n, 12 * n),
+        "joints": slice(10 * n, 12 * n + k),
+        "psi": slice(12 * n + k, 22 * n + k),
     }
     if friction:
-        out["viscous"], out["coulomb"] = slice(11 * n, 12 * n), slice(12 * n, 13 * n)
+        out["coulomb"] = slice(12 * n, 13 * n)
     return out
 
 
@@ -256,12 +258,12 @@ class RowBuilder:
     def rows(
         self, factors: np.ndarray, q: np.ndarray, v: np.ndarray, a: np.ndarray, q_read: np.ndarray, v_read: np.ndarray
     ) -> np.ndarray:
-        """The rows of T steps, (T, n, 21 n), or 23 n with `friction`: row (k, i) times x is joint i's actuator noise
+        """The rows of T steps, (T, n, 22 n), or 23 n with `friction`: row (k, i) times x is joint i's actuator noise
         at step k.
 
-        With `friction` the joints' friction acts on the rate after the step,
+        The joints' damping and friction act on the rate after the step,
         v + h a (MuJoCo's Euler step integrates damping implicitly: exact
-        there): the viscous column is that rate, the Coulomb column its sign
+        there): the viscous column is that rate; with `friction` the Coulomb column its sign
         (exact while the joint slides; a joint held by static friction has a
         force anywhere in [-F, F], which the row misses by at most 2 F, so the
         rows of a joint below `SLIDE_SHARE` of the record's largest rate are zeroed:
@@ -286,9 +288,9 @@ class RowBuilder:
             out[k, :, s["psi"]] = -self.regressor(q_read[k], v_read[k], zero) * weights
         idx = np.arange(n)
         out[:, idx, s["armature"].start + idx] = a
+        after = np.asarray(v) + self.kin.timestep * np.asarray(a)
+        out[:, idx, s["viscous"].start + idx] = after
         if self.friction:
-            after = np.asarray(v) + self.kin.timestep * np.asarray(a)
-            out[:, idx, s["viscous"].start + idx] = after
             out[:, idx, s["coulomb"].start + idx] = np.sign(after)
             top = float(np.max(np.abs(after), initial=0.0))
             floor = SLIDE_SHARE * top if self.slide is None else max(self.slide, SLIDE_SHARE * top)
@@ -333,9 +335,9 @@ class RowBuilder:
             out[k, :, s["psi"]] = -self.regressor(q[k], v[k], zero) * weights
         idx = np.arange(n)
         out[:, idx, s["armature"].start + idx] = (v[1:] - v[:-1]) / h
+        mean = (q[1:] - q[:-1]) / h
+        out[:, idx, s["viscous"].start + idx] = mean
         if self.friction:
-            mean = (q[1:] - q[:-1]) / h
-            out[:, idx, s["viscous"].start + idx] = mean
             out[:, idx, s["coulomb"].start + idx] = np.sign(mean)
             top = float(np.max(np.abs(v), initial=0.0))
             floor = SLIDE_SHARE * top if self.slide is None else max(self.slide, SLIDE_SHARE * top)

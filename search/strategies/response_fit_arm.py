@@ -13,7 +13,7 @@ import numpy as np
 
 from osc_env.core.checks import check_int, check_real
 from search.base import Evaluation, Readings, SearchResult
-from search.response.arm_fit import ArmEstimate, Pool, solve
+from search.response.arm_fit import ArmEstimate, Pool, misfit, solve
 from search.response.arm_horizon import next_steps, passed, sensor_noise
 from search.response.arm_rows import (
     FORMS,
@@ -348,9 +348,9 @@ class ArmResponseFit(ResponseDesign):
                 # the first fit chooses the rows' form: the one whose structured fit leaves the smaller misfit
                 euler = self._pool, self._builder
                 self._rebuild(form="integral")
-                other = solve(self._pool, self.dim, box, self.seen, starts=starts)
-                if other.identified.any() and other.misfit < est.misfit:
-                    est = other
+                assert self._pool is not None
+                if misfit(self._pool, self.dim, box) < est.misfit:
+                    est = solve(self._pool, self.dim, box, self.seen, starts=starts)
                 else:
                     self._pool, self._builder = euler
                     self.form = "euler"
