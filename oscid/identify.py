@@ -54,7 +54,8 @@ class Identification:
         implied_compensation_error: the worst gravity-torque error over the workspace at 2 std, relative to
             the largest gravity torque, the bodies' errors taken independent; inf without a finite std.
         compensation_error: the one measured against the truth (a simulated arm only).
-        trace: per experiment k (1-based), the estimate and its std after the first k experiments.
+        trace: per experiment k (1-based): the factors it ran at ("design"), and the estimate and its std after
+            the first k experiments ("factor", "std"; NaN and inf before the strategy has one).
         flags: the strategy's reasons its std may not cover the error (`SearchResult.flags`).
     """
 
@@ -209,6 +210,7 @@ def identify(
         best = searcher.best_at(k)
         trace.append(
             {
+                "design": list(np.asarray(searcher.history[k - 1].factors, dtype=float)),
                 "factor": list(np.full(n, np.nan) if best is None else np.asarray(best.factors, dtype=float)),
                 "std": list(np.full(n, np.nan) if std_at is None else np.asarray(std_at(k), dtype=float)),
             }
@@ -310,20 +312,24 @@ def _figure_png(ident: Identification) -> bytes:
     k = np.arange(1, len(ident.trace) + 1)
     est = np.array([row["factor"] for row in ident.trace], dtype=float).reshape(len(k), -1)
     std = np.array([row["std"] for row in ident.trace], dtype=float).reshape(len(k), -1)
+    design = np.array([row.get("design", row["factor"]) for row in ident.trace], dtype=float).reshape(len(k), -1)
     fig, (ax, ax_std) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
     for b, name in enumerate(ident.bodies):
         if ident.status[b] == "unseen":
             continue
-        (line,) = ax.plot(k, est[:, b], marker=".", label=name)
+        # The experiments' factors (open markers), then the estimate once the strategy has one (band: 1 std).
+        (line,) = ax.plot(k, design[:, b], marker="o", mfc="none", ls=":", lw=0.8, label=name)
+        ax.plot(k, est[:, b], marker=".", color=line.get_color())
         s = np.where(np.isfinite(std[:, b]), std[:, b], np.nan)
         ax.fill_between(k, est[:, b] - s, est[:, b] + s, color=line.get_color(), alpha=0.2)
         ax_std.semilogy(k, s, marker=".", color=line.get_color())
     ax.axhline(1.0, color="k", lw=0.8, ls="--")
-    ax.set_ylabel("factor (band: 1 std)")
+    ax.set_ylabel("factor: run at (o), estimate (.)")
     ax.set_title(f"{ident.strategy} on {Path(ident.model).name}")
-    ax.legend(fontsize="small", ncol=2)
+    if ax.get_legend_handles_labels()[1]:  # none when every body is unseen
+        ax.legend(fontsize="small", ncol=2)
     ax_std.set_xlabel("experiments")
-    ax_std.set_ylabel("std")
+    ax_std.set_ylabel("std of the estimate")
     fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=100)

@@ -9,12 +9,16 @@ Each figure is written between `<!-- figures:NAME -->` and `<!-- /figures:NAME -
 in its file, headed by the command that printed it. A figure is one or more
 `oscid bench` runs (rendered with the benchmark's own table code,
 `search.bench.report.summarize`, or as a per-factor or a condition table from
-the same results) or a `benchmarks/*.py` script's printed table. Runs go to a
-fresh temporary folder unless `--cache DIR` names one to resume from.
+the same results), a `benchmarks/*.py` script's printed table, or what a
+README command prints (`oscid identify` on a published URDF, with its figure).
+Runs go to a fresh temporary folder unless `--cache DIR` names one to resume from.
+A figure that reads files of a package from the registries that is not a
+dependency of the project (`Figure.needs`: example-robot-data, robosuite) is
+skipped with one line saying so when that package is not installed.
 
 `--check` compares instead of writing: wall-clock columns (`wall s`) are
 masked, and so are numbers at round-off level (`mask_roundoff`: below
-`ROUNDOFF`, 1e-10, in any cell, and below `CORIOLIS_ROUNDOFF`, 1e-6, in a
+`ROUNDOFF`, 1e-10, in any cell or printed line, and below `CORIOLIS_ROUNDOFF`, 1e-6, in a
 Coriolis column; they are compared as bounds, "< 1e-10", because their
 digits differ between CPUs, and a real change of an error, which is
 larger than these by orders of magnitude, still shows); everything else must
@@ -32,9 +36,12 @@ from __future__ import annotations
 import argparse
 import difflib
 import hashlib
+import importlib.metadata
 import math
+import os
 import re
 import shlex
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -138,6 +145,22 @@ class Figure:
     cost: str  # cheap, slow or long
     commands: tuple[str, ...]
     render: Render = field(repr=False)
+    #: A distribution on the registries whose files the figure reads and the project does not depend on.
+    needs: str | None = None
+
+
+def missing(figure: Figure) -> str | None:
+    """The one line saying `figure` is skipped because the package it needs is not installed; None when it runs."""
+    if figure.needs is None:
+        return None
+    try:
+        importlib.metadata.version(figure.needs)
+    except importlib.metadata.PackageNotFoundError:
+        return (
+            f"figures: {figure.name} skipped: it needs {figure.needs}, which is not installed "
+            f"(pip install {figure.needs}; not a dependency of the project)"
+        )
+    return None
 
 
 def bench_tables(bench: Bench, *, envs: Sequence[str] | None = None, prefix: str = "", level: str = "####") -> Render:
@@ -240,6 +263,30 @@ def script_table(argv: Sequence[str]) -> Render:
     return render
 
 
+def printed(command: str, files: Sequence[tuple[str, str]] = (), image: tuple[str, str] | None = None) -> Render:
+    """What a README command prints, as written (run by bash in a fresh folder, this Python's folder first on
+    PATH, the checkout importable), in a text block; `files` are (written file, destination under the
+    repository) copied when figures are written, `image` is (alt text, link) shown under the block."""
+
+    def render(runner: Runner) -> str:
+        env = {**os.environ, "PYTHONPATH": str(ROOT)}
+        env["PATH"] = os.path.dirname(sys.executable) + os.pathsep + env.get("PATH", "")
+        with tempfile.TemporaryDirectory(prefix="figures-printed-") as tmp:
+            proc = subprocess.run(
+                ["bash", "-c", command], cwd=tmp, env=env, capture_output=True, text=True, check=False
+            )
+            if proc.returncode != 0:
+                raise SystemExit(f"figures: {command} exited {proc.returncode}: {proc.stderr[-2000:]}")
+            if runner.write_figures:
+                for name, dest in files:
+                    with atomic_path(ROOT / dest) as out:
+                        shutil.copyfile(Path(tmp) / name, out)
+        text = f"```text\n{proc.stdout.rstrip()}\n```\n"
+        return text + (f"\n![{image[0]}]({image[1]})\n" if image else "")
+
+    return render
+
+
 # -- the figures ---------------------------------------------------------------------------------
 
 DEFAULT = Bench((), figures=(("error_png", "docs/bench_error.png"), ("ecdf_png", "docs/bench_ecdf.png")))
@@ -267,6 +314,12 @@ RESPONSE = ("response-fit", "response-fit-friction", "secant")
 #: baselines/README.md: least squares next to the oscillation method (`mujoco-sysid` is left out: an hour or more).
 BASELINES_NOISE = ["-m", "benchmarks.baselines_noise", "--envs", "OscId-1dof", "OscId-3dof", "--seeds", "3"]
 BASELINES_NOISE += ["--methods", "least-squares-plain", "least-squares-consistent", "bisection"]
+#: README.md: `oscid identify` on a published URDF as shipped, the UR5 of example-robot-data (pip; a cmeel
+#: package: its files lie under site-packages/cmeel.prefix).
+ERD = "example-robot-data"
+UR5_URDF = "cmeel.prefix/share/example-robot-data/robots/ur_description/urdf/ur5_robot.urdf"
+PURELIB = """$(python -c 'import sysconfig; print(sysconfig.get_path("purelib"))')"""
+IDENTIFY_UR5 = f'oscid identify "{PURELIB}/{UR5_URDF}" --budget 12 --out ur5.json'
 
 
 #: docs/realism/*.md: the whole bench.md of four of the oscillation strategies' conditions.
@@ -297,6 +350,21 @@ def _commands(benches: Sequence[Bench]) -> tuple[str, ...]:
 
 
 FIGURES: list[Figure] = [
+    Figure(
+        "identify-ur5",
+        "README.md",
+        "cheap",
+        (IDENTIFY_UR5,),
+        printed(
+            IDENTIFY_UR5,
+            files=[("ur5.png", "docs/identify_ur5.png")],
+            image=(
+                "oscid identify on the UR5 URDF: the factors each experiment ran at, the estimate and its std",
+                "docs/identify_ur5.png",
+            ),
+        ),
+        needs=ERD,
+    ),
     Figure(
         "response-fit-noiseless",
         "docs/results.md",
@@ -364,9 +432,10 @@ FIGURES: list[Figure] = [
 def block(figure: Figure, body: str) -> str:
     """The text between the markers: the commands that printed it, then the figure."""
     ran = "; ".join(f"`{c}`" for c in figure.commands)
+    cost = figure.cost + (f"; needs `pip install {figure.needs}`" if figure.needs else "")
     return (
         f"<!-- figures:{figure.name} -->\n"
-        f"*Printed by `python scripts/figures.py --only {figure.name}` ({figure.cost}), which runs {ran}.*\n\n"
+        f"*Printed by `python scripts/figures.py --only {figure.name}` ({cost}), which runs {ran}.*\n\n"
         f"{body.rstrip()}\n"
         f"<!-- /figures:{figure.name} -->"
     )
@@ -399,9 +468,13 @@ def mask_roundoff(text: str) -> str:
 
         return sub
 
-    out, floors = [], []
+    out, floors, fenced = [], [], False
     for line in text.splitlines():
-        if line.startswith("|"):
+        if line.startswith("```"):
+            fenced = not fenced
+        elif fenced:  # a printed text block (a command's output)
+            line = _NUMBER.sub(bound(ROUNDOFF), line)
+        elif line.startswith("|"):
             cells = line.split("|")
             if not floors and "---" not in line:
                 floors = [CORIOLIS_ROUNDOFF if "coriolis" in c.lower() else ROUNDOFF for c in cells]
@@ -476,7 +549,8 @@ def main(argv: list[str] | None = None) -> int:
     chosen = [f for f in FIGURES if (not args.only or f.name in args.only) and (not args.cost or f.cost in args.cost)]
     if args.list:
         for f in chosen:
-            print(f"{f.name:24} {f.cost:6} {f.path}: {'; '.join(f.commands)}")
+            needs = f" (needs {f.needs})" if f.needs else ""
+            print(f"{f.name:24} {f.cost:6} {f.path}{needs}: {'; '.join(f.commands)}")
         return 0
     problems = check_markers(chosen)
     if problems:
@@ -485,8 +559,13 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     with tempfile.TemporaryDirectory(prefix="figures-") as tmp:
         runner = Runner(args.cache or Path(tmp), write_figures=not args.check)
-        changed = []
+        changed, skipped = [], []
         for f in chosen:
+            why = missing(f)
+            if why is not None:
+                print(why, file=sys.stderr)
+                skipped.append(f.name)
+                continue
             start = time.perf_counter()
             new = block(f, f.render(runner))
             path = ROOT / f.path
@@ -501,7 +580,12 @@ def main(argv: list[str] | None = None) -> int:
                     print("\n".join(difflib.unified_diff(a, b, f.path, "regenerated", lineterm="")))
             if not args.check and old != new:
                 atomic_write(path, lambda fh, whole=text[:i] + new + text[j:]: fh.write(whole))
-    print(f"figures: {len(chosen)} regenerated, changed: {', '.join(changed) or 'none'}", file=sys.stderr)
+    done = len(chosen) - len(skipped)
+    print(
+        f"figures: {done} regenerated, changed: {', '.join(changed) or 'none'}"
+        + (f"; skipped (a package not installed): {', '.join(skipped)}" if skipped else ""),
+        file=sys.stderr,
+    )
     return 1 if args.check and changed else 0
 
 

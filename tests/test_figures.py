@@ -6,6 +6,7 @@ figures with `python scripts/figures.py --check --cost cheap`, which fails on an
 
 from __future__ import annotations
 
+import dataclasses
 import subprocess
 import sys
 from pathlib import Path
@@ -30,7 +31,7 @@ def test_every_figure_has_one_block_headed_by_its_commands() -> None:
         lines = text[i:j].splitlines()
         body = "\n".join(lines[3:-1])  # after the marker, the "Printed by" line and a blank line
         assert text[i:j] == figures.block(f, body), f.name  # the head names the figure's current commands
-        assert "|---" in body, f.name  # a table
+        assert "|---" in body or body.startswith("```text\n"), f.name  # a table, or a command's printed output
 
 
 def test_wall_time_is_the_only_column_the_check_ignores() -> None:
@@ -90,3 +91,55 @@ def test_the_renderers_on_tiny_runs(tmp_path: Path) -> None:
     conditions = figures.condition_table([("none", chain), ("damping 0.1", damped)], [("grid", "OscId-1dof")])(runner)
     lines = conditions.splitlines()
     assert lines[0] == "| condition | grid 1-DOF |" and lines[2].startswith("| none | ") and len(lines) == 4
+
+
+def test_a_figure_whose_package_is_missing_is_skipped_in_one_line(monkeypatch, capsys) -> None:
+    """A fresh clone without example-robot-data: `--check --cost cheap` passes, the UR5 figure skipped, said so in
+    one line naming the package and how to install it; nothing runs and nothing is written."""
+    import importlib.metadata
+
+    figures = _figures()
+    real = importlib.metadata.version
+
+    def version(name: str) -> str:
+        if name == "example-robot-data":
+            raise importlib.metadata.PackageNotFoundError(name)
+        return real(name)
+
+    monkeypatch.setattr(importlib.metadata, "version", version)
+
+    def boom(runner: object) -> str:
+        raise AssertionError("a skipped figure ran")
+
+    skipped = [dataclasses.replace(f, render=boom) if f.name == "identify-ur5" else f for f in figures.FIGURES]
+    monkeypatch.setattr(figures, "FIGURES", skipped)
+    readme = (ROOT / "README.md").read_bytes()
+    assert figures.main(["--check", "--only", "identify-ur5"]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert err == [
+        "figures: identify-ur5 skipped: it needs example-robot-data, which is not installed "
+        "(pip install example-robot-data; not a dependency of the project)",
+        "figures: 0 regenerated, changed: none; skipped (a package not installed): identify-ur5",
+    ]
+    assert (ROOT / "README.md").read_bytes() == readme
+    listed = subprocess.run(
+        [sys.executable, "scripts/figures.py", "--list", "--only", "identify-ur5"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert (
+        listed.stdout.startswith("identify-ur5")
+        and "README.md (needs example-robot-data): oscid identify" in listed.stdout
+    )
+
+
+def test_check_masks_round_off_in_printed_output_too() -> None:
+    """In a command's printed text block numbers below ROUNDOFF are bounds; larger ones are compared as printed."""
+    figures = _figures()
+    text = "```text\nupper 1.000000 6.74e-13 identified\nerror 3.8e-08; measured 4.81e-11\n```\nafter 1e-12"
+    assert figures.mask_roundoff(text) == (
+        "```text\nupper 1.000000 <1e-10 identified\nerror 3.8e-08; measured <1e-10\n```\nafter 1e-12"
+    )
+    assert figures.mask_roundoff(text.replace("3.8e-08", "3.9e-08")) != figures.mask_roundoff(text)

@@ -52,6 +52,27 @@ def test_identify_finds_the_file_models_factors_with_a_std_that_covers_them(arm_
     np.testing.assert_array_equal(ident.trace[-1]["factor"][1:], ident.factors[1:])
 
 
+def test_the_trace_holds_the_factors_each_experiment_ran_at(arm_file):
+    """The figure and result.json show where the search ran, not only the estimate it ends with: experiment k's
+    design is the k-th factors the objective ran, inside the box searched."""
+    from search.objective import Objective
+
+    ran: list[np.ndarray] = []
+    evaluate = Objective.evaluate_batch
+
+    def spy(self, factors, **kwargs):  # noqa: ANN001, ANN003, ANN202
+        ran.extend(np.atleast_2d(np.asarray(factors, dtype=float)))
+        return evaluate(self, factors, **kwargs)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(Objective, "evaluate_batch", spy)
+        ident = identify(arm_file, budget=12)
+    designs = np.array([row["design"] for row in ident.trace])
+    np.testing.assert_array_equal(designs, np.array(ran))
+    assert designs.shape == (ident.experiments, 3) and np.all((designs >= 0.5) & (designs <= 2.5))
+    assert np.isnan(ident.trace[0]["factor"]).all()  # the first experiment has no estimate yet: its design shows
+
+
 def test_a_randomised_truth_is_found_relative_to_itself(arm_file):
     """With randomize the truth differs from the file; the factors are relative to it, and the implied error is
     computed from the file's model (what a user has), never from the drawn truth."""

@@ -9,12 +9,15 @@ blocks run in the default suite, in a scratch folder (holding a copy of
 `examples/` when the command names it); SLOW ones (full benchmarks, installs,
 the scripts that set up `.venv` from nothing) run as written under
 `-m slow`, each in a fresh copy of the repository. `oscid bench` also runs in
-the default suite with a tiny budget, through its documented flags. The
-README is at most `MAX_README_LINES` lines.
+the default suite with a tiny budget, through its documented flags. A
+command on files of a package from the registries that is not a dependency
+(`NEEDS`: the UR5 URDF of example-robot-data) is skipped, saying so, where
+that package is not installed. The README is at most `MAX_README_LINES` lines.
 """
 
 from __future__ import annotations
 
+import importlib.metadata
 import os
 import re
 import shutil
@@ -33,9 +36,16 @@ DOCUMENTS = (README, *PAGES)
 PROGRAMS = ("oscid", "python", "bash", "pip")
 MAX_README_LINES = 300
 IDENTIFY = "oscid identify examples/arm.xml --budget 12 --out result.json"
+#: A published URDF as shipped (its printed table and figure in the README are the figure `identify-ur5`).
+IDENTIFY_UR5 = (
+    """oscid identify "$(python -c 'import sysconfig; print(sysconfig.get_path("purelib"))')"""
+    """/cmeel.prefix/share/example-robot-data/robots/ur_description/urdf/ur5_robot.urdf" --budget 12 --out ur5.json"""
+)
+#: Commands that read a package's files which the project does not depend on: skipped where it is not installed.
+NEEDS = {IDENTIFY_UR5: "example-robot-data"}
 
 #: The README's commands run as written in the default suite.
-README_FAST = {"oscid sweep --env OscId-1dof 1.2 1.1 1.01 0.99", "oscid --version", IDENTIFY}
+README_FAST = {"oscid sweep --env OscId-1dof 1.2 1.1 1.01 0.99", "oscid --version", IDENTIFY, IDENTIFY_UR5}
 #: The README's commands run as written under -m slow (seconds to an hour each).
 README_SLOW = {
     "bash scripts/bench.sh",
@@ -45,6 +55,7 @@ README_SLOW = {
     "python scripts/figures.py --list",  # seconds, but from the repository's root (tests/test_figures.py runs it)
     "oscid identify examples/arm.xml --budget 12 --env-option randomize=0.2 --seed 3",
     "pip install -e .",
+    "pip install example-robot-data",
     'pip install -c constraints.txt -e ".[rl,ls]"',
     'pip install -c constraints.txt -e ".[all]"',
 }
@@ -219,17 +230,37 @@ def readme_output_of(command: str) -> str:
     return blocks[0]
 
 
+def skip_unless_installed(command: str) -> None:
+    """Skip `command` where a package it needs (`NEEDS`) is not installed, naming it and how to get it."""
+    needs = NEEDS.get(command)
+    if needs is not None:
+        try:
+            importlib.metadata.version(needs)
+        except importlib.metadata.PackageNotFoundError:
+            pytest.skip(f"needs {needs}, which is not installed (pip install {needs}; not a dependency)")
+
+
 @pytest.mark.parametrize("command", sorted(FAST))
 def test_fast_command_runs_as_written(command: str, tmp_path: Path) -> None:
+    skip_unless_installed(command)
     if "examples/" in command:
         shutil.copytree(ROOT / "examples", tmp_path / "examples")
     proc = run(command, tmp_path, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     if "sweep" in command:
         assert len(proc.stdout.strip().splitlines()) >= 5  # a header and one row per factor vector
-    elif command == IDENTIFY:  # the output the README shows, round-off aside; the result and its figure written
-        assert _mask_exponents(proc.stdout) == _mask_exponents(readme_output_of(IDENTIFY)), proc.stdout
+    elif command == IDENTIFY:  # what the README says it prints; the result and its figure written
+        rows = [line.split() for line in proc.stdout.splitlines()]
+        assert rows[1:4] == [
+            ["turret", "-", "inf", "unseen"],
+            ["upper", "1.000000", rows[2][2], "identified"],
+            ["fore", "1.000000", rows[3][2], "identified"],
+        ], proc.stdout
+        assert "experiments 3, falls 0" in proc.stdout
         assert (tmp_path / "result.json").stat().st_size > 100 and (tmp_path / "result.png").stat().st_size > 1000
+    elif command == IDENTIFY_UR5:  # the output the README shows (its figures block), round-off aside
+        assert _mask_exponents(proc.stdout) == _mask_exponents(readme_output_of(IDENTIFY_UR5)), proc.stdout
+        assert (tmp_path / "ur5.json").stat().st_size > 100 and (tmp_path / "ur5.png").stat().st_size > 1000
     else:
         assert proc.stdout.startswith("oscid 0.")
 
@@ -252,6 +283,7 @@ def test_bench_runs_with_a_tiny_budget(tmp_path: Path) -> None:
 @pytest.mark.parametrize("command", sorted(SLOW - set(PIP)))
 def test_slow_command_runs_as_written(command: str, tmp_path: Path) -> None:
     """Each in a fresh copy; `bash scripts/*.sh` set up `.venv` there from nothing (network, minutes)."""
+    skip_unless_installed(command)
     clone = fresh_copy(tmp_path)
     env = {**shell_env(), "OSCID_README_TEST": "1", "PYTHONPATH": str(clone)}
     proc = run(command, clone, env=env, timeout=4 * 3600)
@@ -278,3 +310,10 @@ def test_pip_install_lines_run_as_written_without_deprecation_warnings(tmp_path:
     assert quiet.returncode == 0 and "****" not in quiet.stdout + quiet.stderr, quiet.stderr[-3000:]  # no warning box
     check = run("python -c 'import osc_env; print(osc_env.__file__)'", tmp_path, env=env, timeout=300)
     assert check.stdout.strip() == str(clone / "osc_env" / "__init__.py"), check
+
+
+def test_the_published_urdf_command_is_the_figure_that_prints_its_output() -> None:
+    """The README's UR5 line is the command `scripts/figures.py` runs for the block shown under it."""
+    assert IDENTIFY_UR5 in figure_commands()
+    block = README.read_text(encoding="utf-8").split("<!-- figures:identify-ur5 -->")[1]
+    assert readme_output_of(IDENTIFY_UR5) in block  # the output shown is the figure's
