@@ -145,22 +145,25 @@ class Figure:
     cost: str  # cheap, slow or long
     commands: tuple[str, ...]
     render: Render = field(repr=False)
-    #: A distribution on the registries whose files the figure reads and the project does not depend on.
-    needs: str | None = None
+    #: Distributions on the registries whose files the figure reads and the project does not depend on.
+    needs: tuple[str, ...] = ()
 
 
 def missing(figure: Figure) -> str | None:
-    """The one line saying `figure` is skipped because the package it needs is not installed; None when it runs."""
-    if figure.needs is None:
+    """The one line saying `figure` is skipped because a package it needs is not installed; None when it runs."""
+    absent = []
+    for name in figure.needs:
+        try:
+            importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            absent.append(name)
+    if not absent:
         return None
-    try:
-        importlib.metadata.version(figure.needs)
-    except importlib.metadata.PackageNotFoundError:
-        return (
-            f"figures: {figure.name} skipped: it needs {figure.needs}, which is not installed "
-            f"(pip install {figure.needs}; not a dependency of the project)"
-        )
-    return None
+    return (
+        f"figures: {figure.name} skipped: it needs {', '.join(absent)}, which "
+        f"{'is' if len(absent) == 1 else 'are'} not installed (pip install {' '.join(absent)}; "
+        "not a dependency of the project)"
+    )
 
 
 def bench_tables(bench: Bench, *, envs: Sequence[str] | None = None, prefix: str = "", level: str = "####") -> Render:
@@ -363,7 +366,7 @@ FIGURES: list[Figure] = [
                 "docs/identify_ur5.png",
             ),
         ),
-        needs=ERD,
+        needs=(ERD,),
     ),
     Figure(
         "response-fit-noiseless",
@@ -377,6 +380,22 @@ FIGURES: list[Figure] = [
     Figure("bench-arms-ur5e-bodies", "docs/arms.md", "slow", _commands([ARMS]), per_factor(ARMS, "OscId-ur5e", "UR5e")),
     Figure(
         "bench-arms-iiwa-bodies", "docs/arms.md", "slow", _commands([ARMS]), per_factor(ARMS, "OscId-iiwa14", "iiwa 14")
+    ),
+    Figure(
+        "arm-third-party",
+        "docs/arms.md",
+        "slow",
+        ("python benchmarks/arm_third_party.py",),
+        script_table(["benchmarks/arm_third_party.py"]),
+        needs=("robosuite",),
+    ),
+    Figure(
+        "arm-urdf",
+        "docs/arms.md",
+        "slow",
+        ("python benchmarks/arm_urdf.py",),
+        script_table(["benchmarks/arm_urdf.py"]),
+        needs=(ERD, "openarm-mujoco"),
     ),
     Figure("bench-arms-md", "docs/bench_arms.md", "slow", _commands([ARMS]), bench_markdown(ARMS)),
     Figure("bench-long", "docs/speed.md", "slow", _commands([LONG]), bench_tables(LONG)),
@@ -432,7 +451,7 @@ FIGURES: list[Figure] = [
 def block(figure: Figure, body: str) -> str:
     """The text between the markers: the commands that printed it, then the figure."""
     ran = "; ".join(f"`{c}`" for c in figure.commands)
-    cost = figure.cost + (f"; needs `pip install {figure.needs}`" if figure.needs else "")
+    cost = figure.cost + (f"; needs {', '.join(figure.needs)} installed" if figure.needs else "")
     return (
         f"<!-- figures:{figure.name} -->\n"
         f"*Printed by `python scripts/figures.py --only {figure.name}` ({cost}), which runs {ran}.*\n\n"
@@ -549,7 +568,7 @@ def main(argv: list[str] | None = None) -> int:
     chosen = [f for f in FIGURES if (not args.only or f.name in args.only) and (not args.cost or f.cost in args.cost)]
     if args.list:
         for f in chosen:
-            needs = f" (needs {f.needs})" if f.needs else ""
+            needs = f" (needs {', '.join(f.needs)})" if f.needs else ""
             print(f"{f.name:24} {f.cost:6} {f.path}{needs}: {'; '.join(f.commands)}")
         return 0
     problems = check_markers(chosen)

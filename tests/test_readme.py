@@ -42,7 +42,7 @@ IDENTIFY_UR5 = (
     """/cmeel.prefix/share/example-robot-data/robots/ur_description/urdf/ur5_robot.urdf" --budget 12 --out ur5.json"""
 )
 #: Commands that read a package's files which the project does not depend on: skipped where it is not installed.
-NEEDS = {IDENTIFY_UR5: "example-robot-data"}
+NEEDS = {IDENTIFY_UR5: "example-robot-data", "python benchmarks/arm_third_party.py": "robosuite"}
 
 #: The README's commands run as written in the default suite.
 README_FAST = {"oscid sweep --env OscId-1dof 1.2 1.1 1.01 0.99", "oscid --version", IDENTIFY, IDENTIFY_UR5}
