@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import re
 import shutil
 import stat
 from pathlib import Path
@@ -400,7 +401,7 @@ def test_item12_roundoff_digits_compare_as_bounds_and_a_real_change_still_shows(
         block.replace("| 3/3, 2, 2 |", "| 2/3, 2, 2 |", 1),
     ):
         assert figures.comparable(real) != figures.comparable(block)
-    wall = block.replace("| 0.7 |", "| 9.9 |")
+    wall = re.sub(r"\| [0-9.]+ \|$", "| 9.9 |", block, count=1, flags=re.M)  # the first row's wall s (last) cell
     assert wall != block and figures.comparable(wall) == figures.comparable(block)
 
 
