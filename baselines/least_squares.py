@@ -323,6 +323,13 @@ class LeastSquaresStrategy(ExcitationStrategy):
 
         return ArmLeastSquares(**kwargs)  # not a LeastSquaresStrategy: Python does not initialise it again
 
+    @classmethod
+    def variants(cls) -> tuple[type, ...]:
+        """The classes `__new__` may hand a space to, whose options `make_strategy` accepts too."""
+        from baselines.least_squares_arm import ArmLeastSquares
+
+        return (ArmLeastSquares,) if cls is LeastSquaresStrategy else ()
+
     def __init__(
         self,
         *,
