@@ -233,7 +233,8 @@ def test_arm_response_fit_refusals(monkeypatch: pytest.MonkeyPatch) -> None:
 
 
 def test_least_squares_on_an_arm_recovers_a_shifted_optimum() -> None:
-    """The classical anchor on the same plant: one excitation, the regressor, least squares in the factors."""
+    """The classical anchor on the same plant: its own excitation, the base parameters, least squares; the
+    shoulder_link (turned by a vertical axis alone) has one parameter, which the unknown armature absorbs: NaN."""
     pytest.importorskip("cvxpy")  # the registry asks for the ls extra of `least-squares`
     scale = np.array(SCALES["ur5e"])
     exp = arm_experiment("ur5e", 300, scale)
@@ -241,7 +242,7 @@ def test_least_squares_on_an_arm_recovers_a_shifted_optimum() -> None:
     strategy = make_strategy("least-squares", space=exp.space, low=low, high=high, budget=2, seed=0, steps=600)
     objective = Objective(Shifted(exp, scale, nominal=arm_experiment("ur5e", 300).model))
     result = strategy.identify(objective)  # type: ignore[attr-defined]
-    assert np.abs(result.best_factors - scale).max() <= 1e-9
+    assert np.isnan(result.best_factors[0]) and np.abs(result.best_factors[1:] - scale[1:]).max() <= 1e-9
     assert result.experiments == 2 and objective.experiments == 2
 
 

@@ -177,7 +177,9 @@ class ArmExperiment(PlantExperiment):
         m.dof_damping[:] = cfg.joint_values("damping", self.source.dof_damping)
         m.dof_frictionloss[:] = cfg.joint_values("frictionloss", self.source.dof_frictionloss)
         m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_ACTUATION) | int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
-        self.arm = ArmModel(m, pose=pose, start=start, joint_limits=joint_limits, horizon=cfg.steps * cfg.timestep)
+        self.arm = ArmModel(
+            m, pose=pose, start=start, joint_limits=joint_limits, horizon=cfg.steps * cfg.timestep, nominal=self.source
+        )  # the identifiable mask from the model as given (the nominal), not the plant's masses
         m.opt.disableflags |= unused_stages(
             damping=float(np.max(m.dof_damping, initial=0.0)),
             frictionloss=float(np.max(m.dof_frictionloss, initial=0.0)),
@@ -285,7 +287,9 @@ class ArmExperiment(PlantExperiment):
     def drawn(self, rng: np.random.Generator, r: float) -> ArmExperiment:
         """The same experiment on an arm drawn around this one (`draw_inertials`), its pose searched from q*."""
         model = draw_inertials(self.source, self.arm.body_ids, rng, r)
-        return ArmExperiment(model, self.config, start=self.arm.pose.qpos, **self._options)  # type: ignore[arg-type]
+        out = ArmExperiment(model, self.config, start=self.arm.pose.qpos, **self._options)  # type: ignore[arg-type]
+        out.identifiable = self.identifiable.copy()  # the mask is the nominal's, not the drawn arm's
+        return out
 
     def run_checked(
         self, factors: np.ndarray, pushes: np.ndarray, seeds: list[int | None], record: bool, nthread: int | None

@@ -78,6 +78,10 @@ class ArmModel:
             wherever gravity balances it.
         horizon: the experiment's length (s), for `identifiable` and `loaded`
             (default: `ExperimentConfig()`'s).
+        nominal: the model whose masses `reach` and `identifiable` read (the
+            nominal a searcher is given, e.g. the model as it was loaded; the
+            same serial chain as `model`); None: `model` itself. The plant's
+            own masses stay for the physics (`G`, the linear theory).
 
     Attributes:
         n: joints (= factors).
@@ -88,7 +92,7 @@ class ArmModel:
         G: (n, n, n) gravity-torque Jacobians G_b at the pose.
         reach: (n,) the frequency (rad/s) body b's gravity stiffness alone
             gives at factor 2 (its weight doubled): sqrt of the largest
-            |eigenvalue| of M^-1 G_b.
+            |eigenvalue| of M^-1 G_b, both of the `nominal` model at the pose.
         identifiable: (n,) bool, reach >= `resolution(horizon)`: a body whose
             gravity stiffness moves the frequency by less than a quarter
             period over the horizon cannot be seen, whatever its round-off.
@@ -107,6 +111,7 @@ class ArmModel:
         start: Sequence[float] | np.ndarray | None = None,
         joint_limits: str = "refuse",
         horizon: float | None = None,
+        nominal: mujoco.MjModel | None = None,
     ) -> None:
         self.model = model
         self.n = n = check_serial_hinge_chain(model)
@@ -165,8 +170,19 @@ class ArmModel:
         self.G = self.gravity_jacobians(self.pose.qpos)
         floor = resolution(horizon)
         M = self.mass_matrix()
-        Li = np.linalg.inv(np.linalg.cholesky(M))
-        self.reach = np.array([np.sqrt(np.max(np.abs(np.linalg.eigvalsh(Li @ g @ Li.T)))) for g in self.G])
+        # The mask the strategies get reads the nominal's masses, never the plant's (a searcher is given the nominal).
+        seen_g, seen_m = self.G, M
+        if nominal is not None:
+            if nominal.nv != n or nominal.nbody != model.nbody:
+                raise ValueError(
+                    f"the nominal model has {nominal.nv} joints and {nominal.nbody} bodies, the arm {n} and "
+                    f"{model.nbody}: give the nominal of the same serial chain"
+                )
+            data = mujoco.MjData(nominal)
+            seen_g = _gravity_jacobians(nominal, data, self.body_ids, self.pose.qpos)
+            seen_m = _mass_matrix(nominal, data, self.pose.qpos)
+        Li = np.linalg.inv(np.linalg.cholesky(seen_m))
+        self.reach = np.array([np.sqrt(np.max(np.abs(np.linalg.eigvalsh(Li @ g @ Li.T)))) for g in seen_g])
         self.identifiable = self.reach >= floor
         if not self.identifiable.any():
             check_horizon_resolves(float(self.reach.max()), horizon, float(model.opt.timestep))
@@ -206,20 +222,7 @@ class ArmModel:
         (axis a, anchor o, COM p, world frame),
         d2 p / dq_i dq_j = a_i x (a_j x (p - o_j)); all at once in numpy.
         """
-        m, d, n = self.model, self.data, self.n
-        d.qpos[:] = q
-        mujoco.mj_kinematics(m, d)
-        g = -float(m.opt.gravity[2])
-        axes, anchors = np.array(d.xaxis[:n]), np.array(d.xanchor[:n])
-        p = d.xipos[self.body_ids]  # (n, 3): body k's COM
-        c = np.cross(axes[None, :, :], p[:, None, :] - anchors[None, :, :])  # (k, j, 3): a_j x (p_k - o_j)
-        # z of a_i x c[k, j] = a_i,x c_y - a_i,y c_x, (k, i, j)
-        h = axes[None, :, None, 0] * c[:, None, :, 1] - axes[None, :, None, 1] * c[:, None, :, 0]
-        i, j = np.arange(n)[:, None], np.arange(n)[None, :]
-        k = np.arange(n)[:, None, None]
-        upper = np.where((i <= j) & (j <= k), h, 0.0)
-        out = upper + np.transpose(upper, (0, 2, 1)) * (i != j)
-        return out * (m.body_mass[self.body_ids] * g)[:, None, None]
+        return _gravity_jacobians(self.model, self.data, self.body_ids, q)
 
     def body_gravity_torques(self, q: np.ndarray) -> np.ndarray:
         """Each moving body's own gravity torque at q, tau_b = -J_b^T m_b g (J_b its COM Jacobian), (n bodies, n).
@@ -298,12 +301,7 @@ class ArmModel:
 
     def mass_matrix(self, q: np.ndarray | None = None) -> np.ndarray:
         """The joint-space inertia (armature included) at q (default the pose), `mj_fullM`, (n, n)."""
-        d = self.data
-        d.qpos[:] = self.pose.qpos if q is None else q
-        mujoco.mj_forward(self.model, d)
-        M = np.zeros((self.n, self.n))
-        mujoco.mj_fullM(self.model, d, M)
-        return M
+        return _mass_matrix(self.model, self.data, self.pose.qpos if q is None else q)
 
     def stiffness(self, factors: np.ndarray) -> np.ndarray:
         """K(f) = -sum_b (f_b - 1) G_b at the pose, (n, n).
@@ -371,6 +369,33 @@ class ArmModel:
         stay unstable (docs/method.md section 12).
         """
         return np.sqrt(np.maximum(-self.linear_modes(factors)[0], 0.0))
+
+
+def _gravity_jacobians(m: mujoco.MjModel, d: mujoco.MjData, body_ids: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """`ArmModel.gravity_jacobians` of the serial chain `m` (its data `d`) at q."""
+    n = len(body_ids)
+    d.qpos[:] = q
+    mujoco.mj_kinematics(m, d)
+    g = -float(m.opt.gravity[2])
+    axes, anchors = np.array(d.xaxis[:n]), np.array(d.xanchor[:n])
+    p = d.xipos[body_ids]  # (n, 3): body k's COM
+    c = np.cross(axes[None, :, :], p[:, None, :] - anchors[None, :, :])  # (k, j, 3): a_j x (p_k - o_j)
+    # z of a_i x c[k, j] = a_i,x c_y - a_i,y c_x, (k, i, j)
+    h = axes[None, :, None, 0] * c[:, None, :, 1] - axes[None, :, None, 1] * c[:, None, :, 0]
+    i, j = np.arange(n)[:, None], np.arange(n)[None, :]
+    k = np.arange(n)[:, None, None]
+    upper = np.where((i <= j) & (j <= k), h, 0.0)
+    out = upper + np.transpose(upper, (0, 2, 1)) * (i != j)
+    return np.asarray(out * (m.body_mass[body_ids] * g)[:, None, None])
+
+
+def _mass_matrix(m: mujoco.MjModel, d: mujoco.MjData, q: np.ndarray) -> np.ndarray:
+    """The joint-space inertia (armature included) of `m` at q, `mj_fullM`, (nv, nv)."""
+    d.qpos[:] = q
+    mujoco.mj_forward(m, d)
+    M = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, d, M)
+    return M
 
 
 def check_serial_hinge_chain(model: mujoco.MjModel) -> int:
