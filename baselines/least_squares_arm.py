@@ -28,20 +28,20 @@ inertials:
    (Gautier 1990; FIGAROH's and BIRDy's). Each joint adds a viscous (rate after
    the step) and a Coulomb (its sign) friction column.
 2. Excitation (`excite`): a computed-torque tracker (PID on the readings,
-   a triple pole at -`omega0`) follows a sum of three
-   sines per joint about q* (amplitude `amplitude` rad in all, less where a
-   joint range is nearer, periods 4-20 s, phases from the seeded generator),
-   `steps` steps per pass, from the readings. Its model is the baseline's
-   running estimate (`Estimate`): the nominal (all factors 1, the nominal
-   model's armature, no friction) in the first pass; in each next one (`passes`) the factors,
-   armature and friction identified from all the passes before it (held to the
-   box and to >= 0: a physical model, whose mass matrix stays positive).
-3. Identification (`fit`): accelerations are differenced rate readings;
-   the rows of a joint at a step where its rate reading (before or after the
-   step) is within `slide_threshold` of zero are left out (static friction
-   may hold it there, its force anywhere in [-F, F]); with noise on both sides
-   pass the same zero-phase low-pass (`baselines.records.lowpass`, 2 Hz); least
-   squares in beta and the friction.
+   a triple pole at -`omega0`) follows a sum of three sines per joint about q*
+   (amplitude `amplitude` rad in all, less where a joint range is nearer,
+   periods 4-20 s, phases from the seeded generator), `steps` steps per pass.
+   Its model is the baseline's running estimate (`Estimate`): the nominal (all
+   factors 1, the nominal model's armature, no friction) in the first pass; in
+   each next one (`passes`) the factors, armature and friction identified from
+   all the passes before it (held to the box and to >= 0: a physical model,
+   whose mass matrix stays positive).
+3. Identification (`reduce_record`, `fit`): accelerations are differenced rate
+   readings; each row is weighted by `slide_weights` (0 where the joint's rate
+   is near zero before or after the step: static friction may hold it there,
+   its force anywhere in [-F, F]); with noise on, both sides pass the same
+   zero-phase low-pass (`baselines.records.lowpass`, 2 Hz); least squares in
+   beta and the friction, each record reduced to its QR triangle as it comes.
 4. Factors: the body factors f and the armature a with beta = K (Psi f, a)
    (Psi the nominal bodies' parameter columns), by least squares weighted by
    the information the data hold on beta (the friction marginalised: the

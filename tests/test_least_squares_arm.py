@@ -9,6 +9,13 @@ Pinocchio's regressor for the base map.
 
 from __future__ import annotations
 
+import csv
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import mujoco
 import numpy as np
 import pytest
@@ -156,3 +163,35 @@ def test_a_drawn_plant_keeps_the_nominals_mask() -> None:
     assert not np.array_equal(drawn.model.body_mass, exp.model.body_mass)
     assert np.array_equal(drawn.identifiable, exp.identifiable)
     assert drawn.space.gravity == exp.space.gravity
+
+
+def _compensation_script(*args: str) -> subprocess.CompletedProcess[str]:
+    root = Path(__file__).resolve().parents[1]
+    return subprocess.run(
+        [sys.executable, str(root / "benchmarks" / "arm_compensation.py"), *args],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(root)},
+        timeout=120,
+    )
+
+
+def test_the_compensation_script_scores_a_results_row_as_the_scoring_module(tmp_path: Path) -> None:
+    """benchmarks/arm_compensation.py on a results row of the UR5e: the same number as max_compensation_error of the
+    row's factors (the NaN shoulder_link as 1.0), and a missing file is one line and exit code 2."""
+    exp = ur5e(100)
+    names = exp.arm.factor_names
+    f = np.array([math.nan, 1.01, 0.99, 1.0, 1.002, 1.0])
+    path = tmp_path / "bench.csv"
+    with path.open("w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(["strategy", "env", "seed", "env_options", "falls", "error", *names])
+        writer.writerow(["least-squares", "OscId-ur5e", 0, "{}", 0, "", "", *f[1:]])
+    out = _compensation_script(str(path))
+    assert out.returncode == 0, out.stderr
+    cell = out.stdout.strip().splitlines()[-1].split("|")[-2].strip()
+    expected = max_compensation_error(np.where(np.isfinite(f), f, 1.0), exp.workspace_torques)
+    assert float(cell) == pytest.approx(expected, rel=1e-2) and expected > 0
+    missing = _compensation_script(str(tmp_path / "none.csv"))
+    assert missing.returncode == 2 and "cannot read results file" in missing.stderr
+    assert len(missing.stderr.strip().splitlines()) == 1
