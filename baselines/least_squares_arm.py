@@ -485,6 +485,8 @@ class ArmLeastSquares(ExcitationIdentifier):
 
     def identify(self, objective: Any) -> SearchResult:
         """Excite (`passes` times, budget allowing), fit, map to factors, and (budget allowing) check once."""
+        if objective.space != self.space:
+            raise ValueError(f"strategy built for factors {self.space.names}, objective has {objective.space.names}")
         exp = objective.experiment
         levels = self.noise_levels(objective)
         self.prior = prior = prior_of(exp)

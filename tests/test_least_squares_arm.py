@@ -195,3 +195,13 @@ def test_the_compensation_script_scores_a_results_row_as_the_scoring_module(tmp_
     missing = _compensation_script(str(tmp_path / "none.csv"))
     assert missing.returncode == 2 and "cannot read results file" in missing.stderr
     assert len(missing.stderr.strip().splitlines()) == 1
+
+
+def test_an_objective_of_another_arm_is_refused_in_one_line() -> None:
+    exp = ur5e(100)
+    params = load_arm_params("iiwa14")
+    other = ArmExperiment(make_arm_model(params), ExperimentConfig(steps=100), start=params.get("upright_start"))
+    strategy = make_strategy("least-squares", space=exp.space, low=np.full(6, 0.5), high=np.full(6, 2.5), budget=2)
+    with pytest.raises(ValueError, match="strategy built for factors") as info:
+        strategy.identify(Objective(other))  # type: ignore[attr-defined]
+    assert "\n" not in str(info.value)
