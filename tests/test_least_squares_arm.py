@@ -205,3 +205,17 @@ def test_an_objective_of_another_arm_is_refused_in_one_line() -> None:
     with pytest.raises(ValueError, match="strategy built for factors") as info:
         strategy.identify(Objective(other))  # type: ignore[attr-defined]
     assert "\n" not in str(info.value)
+
+
+def test_the_bench_reads_the_check_of_an_answer_with_unseen_bodies() -> None:
+    """An arm answer with a NaN (unseen) body whose check at the NaN-filled estimate stood: the bench's best_fell
+    is the check's (it was 1 for every arm run: NaN never equals the 1.0 the check ran at)."""
+    from search.base import Evaluation, SearchResult
+    from search.bench.run import _best_fell, _estimate
+
+    answer = np.array([math.nan, 1.01, 0.99])
+    history = [Evaluation(answer.copy(), math.inf, False), Evaluation(np.array([1.0, 1.01, 0.99]), 0.02, False)]
+    result = SearchResult(answer, 0.02, 2, 0, history)
+    assert not _estimate(result) and _best_fell(result) is False
+    fell = SearchResult(answer, 150.0, 2, 1, [history[0], Evaluation(np.array([1.0, 1.01, 0.99]), 150.0, True)])
+    assert _best_fell(fell) is True

@@ -38,10 +38,17 @@ def first_met(trace: Sequence[float], target: float) -> int | None:
     return None
 
 
+def _ran_at(factors: np.ndarray, answer: np.ndarray) -> bool:
+    """Whether an experiment at `factors` ran at the answer: equal where the answer is a number (a NaN factor is
+    one the strategy says it cannot see, which the experiment had to run at some value)."""
+    seen = ~np.isnan(answer)
+    return bool(np.array_equal(factors[seen], answer[seen]))
+
+
 def _estimate(result: SearchResult) -> bool:
     """Whether the answer is an estimate that no experiment measured (its value NaN by convention): none ran at
     it, or only one that measured no oscillation (an identifier's excitation, value inf)."""
-    return not any(np.array_equal(e.factors, result.best_factors) and not math.isinf(e.value) for e in result.history)
+    return not any(_ran_at(e.factors, result.best_factors) and not math.isinf(e.value) for e in result.history)
 
 
 def _best_fell(result: SearchResult) -> bool:
@@ -49,7 +56,7 @@ def _best_fell(result: SearchResult) -> bool:
     if math.isnan(result.best_value):
         return False
     for e in result.history:
-        if np.array_equal(e.factors, result.best_factors) and e.value == result.best_value:
+        if _ran_at(e.factors, result.best_factors) and e.value == result.best_value:
             return bool(e.fell)
     return True
 
