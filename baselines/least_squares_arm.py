@@ -27,8 +27,9 @@ inertials:
    11 n parameters, K the base map): the standard base-parameter reduction
    (Gautier 1990; FIGAROH's and BIRDy's). Each joint adds a viscous (rate after
    the step) and a Coulomb (its sign) friction column.
-2. Excitation (`excite`): a computed-torque tracker (PID on the readings,
-   a triple pole at -`omega0`) follows a sum of three sines per joint about q*
+2. Excitation (`excite`): a tracker (its model's torque at the readings and
+   the desired acceleration, plus PID on the readings through the nominal's
+   mass matrix, a triple pole at -`omega0`) follows a sum of three sines per joint about q*
    (amplitude `amplitude` rad in all, less where a joint range is nearer,
    periods 4-20 s, phases from the seeded generator), `steps` steps per pass.
    Its model is the baseline's running estimate (`Estimate`): the nominal (all
@@ -79,6 +80,10 @@ BASE_RANK_TOL = 1e-9
 SEEN_TOL = 1e-7
 #: A joint's rows are left out within this many rate-noise stds of zero (besides SLIDE_SHARE of the top rate).
 SLIDE_NOISE = 4.0
+#: An angle reading this far (rad) from the desired motion, beyond what a joint held by static friction lags
+#: (twice the amplitude): the tracker has lost it and the excitation stops there (its rows so far are still exact;
+#: an unstable loop would only carry the arm out of its workspace).
+LOST_TRACK = 1.5
 
 
 @dataclass(frozen=True)
@@ -245,19 +250,27 @@ class Estimate:
         return cls(x, floor(viscous), floor(coulomb))
 
     def torque(
-        self, builder: RowBuilder, q: np.ndarray, v: np.ndarray, a: np.ndarray, v_sign: np.ndarray
+        self, builder: RowBuilder, q: np.ndarray, v: np.ndarray, a: np.ndarray, v_friction: np.ndarray
     ) -> np.ndarray:
-        """The torque (n,) this model needs at (q, v, a), Coulomb friction on the sign of `v_sign`."""
-        return augmented_regressor(builder, q, v, a) @ self.x + self.viscous * v + self.coulomb * np.sign(v_sign)
+        """The torque (n,) this model needs at (q, v, a), its friction at the rate `v_friction`."""
+        friction = self.viscous * v_friction + self.coulomb * np.sign(v_friction)
+        return augmented_regressor(builder, q, v, a) @ self.x + friction
+
+    def inertia_times(self, builder: RowBuilder, q: np.ndarray, a: np.ndarray) -> np.ndarray:
+        """M(q) a of this model (armature included), (n,)."""
+        zero = np.zeros_like(a)
+        return (augmented_regressor(builder, q, zero, a) - augmented_regressor(builder, q, zero, zero)) @ self.x
 
 
 @dataclass(frozen=True)
 class Record:
-    """One excitation as the baseline read it: angle and rate readings (T + 1, n), commanded torques (T, n)."""
+    """One excitation as the baseline read it: angle and rate readings (T + 1, n), torque readings (T, n); `lost`:
+    the tracker lost the desired motion (it stopped there, `LOST_TRACK`)."""
 
     q: np.ndarray
     v: np.ndarray
     tau: np.ndarray
+    lost: bool = False
 
 
 def excite(
@@ -280,7 +293,7 @@ def excite(
     std `levels["torque_noise"]`.
 
     Returns:
-        The `Record`; a RuntimeError if the plant's state stops being finite.
+        The `Record`, ended early (`lost`) before the first reading `LOST_TRACK` or more from the desired motion.
     """
     cfg = exp.config
     stepped = getattr(exp, "stepped", exp.model)
@@ -309,9 +322,13 @@ def excite(
     sq, sv, st = levels["angle_noise"], levels["rate_noise"], levels["torque_noise"]
     limit = getattr(cfg, "torque_limit", None)
     q, v, tau = np.zeros((steps + 1, n)), np.zeros((steps + 1, n)), np.zeros((steps, n))
-    # Computed torque with PID in acceleration, a triple pole at -omega0: the integral breaks a joint out of the
-    # static friction the model does not (yet) compensate.
+    # The model's torque along the readings with the desired acceleration, plus PID in acceleration (a triple pole
+    # at -omega0) through the nominal's mass matrix: the integral breaks a joint out of the static friction the
+    # model does not (yet) compensate, and the feedback's gains never follow an estimate noise or friction threw
+    # off (an inflated inertia on a light joint makes the sampled loop unstable); its friction along the desired
+    # rate (an estimate's excess damping on the readings would be negative damping there).
     kp, kd, ki = 3 * omega0**2, 3 * omega0, omega0**3
+    feedback = Estimate.of(prior, np.ones(n), prior.armature)
     integral = np.zeros(n)
     for k in range(steps + 1):
         q[k] = d.qpos + sq * rng.standard_normal(n)
@@ -320,16 +337,17 @@ def excite(
             break
         qd, vd, ad = desired(k * h)
         error = qd - q[k]
+        if not np.max(np.abs(error)) <= LOST_TRACK:  # NaN included
+            return Record(q[:k], v[:k], tau[: max(k - 1, 0)], lost=True)  # up to the last reading on track
         integral += h * error
-        command = model.torque(builder, q[k], v[k], ad + kd * (vd - v[k]) + kp * error + ki * integral, vd)
+        push = kd * (vd - v[k]) + kp * error + ki * integral
+        command = model.torque(builder, q[k], v[k], ad, vd) + feedback.inertia_times(builder, q[k], push)
         if limit is not None:
             command = np.clip(command, -limit, limit)
         d.qfrc_applied[:] = command
         tau[k] = command + st * rng.standard_normal(n)  # the torque reading
         for _ in range(substeps):
             mujoco.mj_step(stepped, d)
-    if not np.all(np.isfinite(q)):
-        raise RuntimeError("the excitation diverged: the plant's state stopped being finite")
     return Record(q, v, tau)
 
 
@@ -482,6 +500,7 @@ class ArmLeastSquares(ExcitationIdentifier):
         self.armature: np.ndarray | None = None
         self.prior: ArmPrior | None = None
         self.fits: list[Fit] = []
+        self.lost: list[bool] = []  # per excitation: whether the tracker lost the desired motion
 
     def identify(self, objective: Any) -> SearchResult:
         """Excite (`passes` times, budget allowing), fit, map to factors, and (budget allowing) check once."""
@@ -495,19 +514,29 @@ class ArmLeastSquares(ExcitationIdentifier):
         reduced: list[np.ndarray] = []
         # One experiment of the budget is kept for the check (`verify`), the excitations get the rest (at least 1).
         passes = max(1, min(self.passes, self.remaining - int(self.verify)))
+        edge = int(2 / (cutoff * prior.kinematics.timestep)) if cutoff > 0 else 0
         for k in range(passes):
             record = excite(
                 exp, prior, model, self.rng, steps=self.steps, amplitude=self.amplitude, omega0=self.omega0,
                 levels=levels,
             )  # fmt: skip
             objective.experiments += 1  # each excitation is one experiment on the plant
-            reduced.append(reduce_record(record, prior, cutoff=cutoff, rate_noise=levels["rate_noise"]))
+            self.lost.append(record.lost)
+            if not record.lost or len(record.tau) > 2 * edge + 1:  # a lost record keeps its exact rows
+                reduced.append(reduce_record(record, prior, cutoff=cutoff, rate_noise=levels["rate_noise"]))
+            if not reduced:
+                raise RuntimeError(
+                    f"the first excitation lost the desired motion after {len(record.tau)} steps (a reading "
+                    f"{LOST_TRACK} rad off): no rows to identify from; try a smaller amplitude or omega0"
+                )
             result = fit(reduced, prior)
             self.fits.append(result)
             f, self.armature = factors_of(result, prior)
             self.factors = f
             # The next pass tracks with this estimate, its factors held to the box (a physical model).
             model = Estimate.of(prior, np.clip(f, self.low, self.high), self.armature, result.viscous, result.coulomb)
+            if record.lost:  # no further pass: the model it tracked with was one to lose it
+                break
             if k < passes - 1:
                 self.history.append(Evaluation(f.copy(), math.inf, False))
         assert self.factors is not None

@@ -219,3 +219,29 @@ def test_the_bench_reads_the_check_of_an_answer_with_unseen_bodies() -> None:
     assert not _estimate(result) and _best_fell(result) is False
     fell = SearchResult(answer, 150.0, 2, 1, [history[0], Evaluation(np.array([1.0, 1.01, 0.99]), 150.0, True)])
     assert _best_fell(fell) is True
+
+
+def test_a_tracker_that_loses_the_motion_stops_there() -> None:
+    """A sampled loop made unstable on purpose (omega0 = 200 rad/s at 60 Hz): the excitation stops before the first
+    reading LOST_TRACK off the desired motion, marked lost, before the arm leaves its workspace; with noise (a
+    filter's edges to drop) there are no rows left, and identify says so in one line."""
+    from baselines.least_squares_arm import LOST_TRACK, Estimate, excite
+
+    exp = ur5e(100)
+    prior = prior_of(exp)
+    levels = {"angle_noise": 0.0, "rate_noise": 0.0, "torque_noise": 0.0}
+    model = Estimate.of(prior, np.ones(exp.n), prior.armature)
+    rng = np.random.default_rng(0)
+    record = excite(exp, prior, model, rng, steps=2000, amplitude=0.6, omega0=200.0, levels=levels)
+    assert record.lost and 0 < len(record.tau) < 2000 and len(record.q) == len(record.tau) + 1
+    # every reading kept is on track: within LOST_TRACK of a desired motion that stays within 2 amplitudes of q*
+    assert np.all(np.isfinite(record.q)) and np.abs(record.q - prior.kinematics.pose).max() <= LOST_TRACK + 1.2
+    calm = excite(exp, prior, model, rng, steps=600, amplitude=0.6, omega0=8.0, levels=levels)
+    assert not calm.lost and len(calm.tau) == 600
+    params = load_arm_params("ur5e")
+    noisy = ArmExperiment(
+        make_arm_model(params), ExperimentConfig(steps=100, torque_noise=1e-2), pose=params["upright_pose"]
+    )
+    with pytest.raises(RuntimeError, match="lost the desired motion") as info:
+        identify(noisy, budget=2, omega0=200.0, steps=600)
+    assert "\n" not in str(info.value)
