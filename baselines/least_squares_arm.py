@@ -145,6 +145,7 @@ class ArmPrior:
         nominal: (10 n,) the nominal model's body parameters (the factors' unit: factor f_b is body b's
             parameters over these).
         lo, hi: (n,) the joints' ranges (+-pi where a joint is unlimited).
+        limited: (n,) bool, the joints whose range the plant enforces.
         base: the `BaseParameters`.
         seen: (n,) bool, the bodies whose factor the base parameters tell apart from the others' and the armature.
         armature: (n,) the nominal model's joint armature (kg m^2): the first pass's tracker's.
@@ -154,6 +155,7 @@ class ArmPrior:
     nominal: np.ndarray
     lo: np.ndarray
     hi: np.ndarray
+    limited: np.ndarray
     base: BaseParameters
     seen: np.ndarray
     armature: np.ndarray
@@ -184,13 +186,15 @@ def prior_of(exp: Any) -> ArmPrior:
         nominal_model = exp.source
     # The nominal's inertials are the factors' unit, which every searcher is given with the action.
     nominal = true_parameters(nominal_model, ids)
-    limited = np.asarray(m.jnt_limited[:n], dtype=bool) & ~bool(m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_LIMIT)
+    limits_on = not m.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_LIMIT)
+    limited = np.asarray(m.jnt_limited[:n], dtype=bool) & limits_on
     lo = np.where(limited, m.jnt_range[:n, 0], -math.pi)
     hi = np.where(limited, m.jnt_range[:n, 1], math.pi)
     builder = RowBuilder(kin)
     base = base_parameters(builder, pose, lo, hi)
     seen = _seen(builder, nominal, pose, lo, hi)
-    return ArmPrior(kin, nominal, lo, hi, base, seen, np.array(nominal_model.dof_armature[:n], dtype=float))
+    armature = np.array(nominal_model.dof_armature[:n], dtype=float)
+    return ArmPrior(kin, nominal, lo, hi, limited, base, seen, armature)
 
 
 def _seen(builder: RowBuilder, nominal: np.ndarray, pose: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -301,8 +305,8 @@ def excite(
     n, h = prior.n, prior.kinematics.timestep
     builder = RowBuilder(prior.kinematics)
     q_star = prior.kinematics.pose
-    # Each joint's amplitude: `amplitude`, or 80% of the way to its nearer range end.
-    room = 0.8 * np.minimum(q_star - prior.lo, prior.hi - q_star)
+    # Each joint's amplitude: `amplitude`, or 80% of the way to its nearer range end where the plant has one.
+    room = np.where(prior.limited, 0.8 * np.minimum(q_star - prior.lo, prior.hi - q_star), np.inf)
     amp = np.minimum(amplitude, room) / 3.0
     periods = rng.uniform(4.0, 20.0, (3, n))
     phases = rng.uniform(0, 2 * math.pi, (3, n))

@@ -72,7 +72,7 @@ def test_the_baseline_is_blind_to_the_plants_inertials_and_its_answer_follows_th
     before = prior_of(exp)
     swap(exp, SCALE, 0.2)
     after = prior_of(exp)
-    for name in ("nominal", "lo", "hi", "seen", "armature"):
+    for name in ("nominal", "lo", "hi", "limited", "seen", "armature"):
         assert np.array_equal(getattr(before, name), getattr(after, name)), name
     assert np.array_equal(before.base.K, after.base.K) and np.array_equal(before.base.index, after.base.index)
     for name in ("base_rot", "base_pos", "body_rot", "body_pos", "joint_pos", "joint_axis", "gravity", "pose"):
