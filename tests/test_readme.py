@@ -79,6 +79,7 @@ DOCS_SLOW = {
     " --seeds 3 --budget 12",
     "python -m search.bench --strategies response-fit bisection --envs OscId-ur5e OscId-iiwa14"
     " --seeds 3 --budget 30 --noise 1e-4",
+    "oscid bench --strategies least-squares --envs OscId-ur5e OscId-iiwa14 --seeds 3 --budget 30 --workers 2",
     "python benchmarks/arm_noise_coverage.py",
     "python benchmarks/arm_noise_sensitivity.py",
     "python benchmarks/arm_curves.py --seeds 3 --budget 30",
