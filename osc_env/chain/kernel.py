@@ -7,13 +7,16 @@ few tens, whose state stays in the L1 cache; every simulation of a block
 takes its step before the block takes the next one. Consecutive simulations
 are independent, so the processor overlaps one's step with the next one's,
 where one simulation alone is a chain of dependent sines, products and
-divisions that leaves most of the core idle.
+divisions that leaves most of the core idle. The generated kernel steps two
+standing simulations in one body (`_paired`), the two chains side by side.
 
 For n <= `UNROLLED` joints the kernel is generated for that n
 (`_unrolled_source`): every per-joint quantity a scalar local, every sum
 written out, the sines and cosines of the differences of absolute angles
 taken by the identities from one sine and cosine per angle and shared by the
-compensation and the plant when the readings are the state. Small arrays
+compensation and the plant when the readings are the state; the meter
+(`_meter`) written out to read only the fields it needs and store only those
+that change, and the two solves of a damped step written out. Small arrays
 cost a factor of 2 here: numba cannot keep them in registers, and a store to
 one may alias every other. Above `UNROLLED`, `_generic_block` runs the same
 operations in loops. The helpers the kernels share take and return scalars
@@ -42,6 +45,7 @@ The arrays, N simulations of n joints:
 
 from __future__ import annotations
 
+import ast
 import math
 from collections.abc import Callable
 from functools import cache
@@ -259,9 +263,37 @@ def _unrolled_source(n: int) -> str:  # noqa: C901
             out.append(f"{name}{a} = ({text}) - {grav(a)} * {s}{a}")
         return out
 
-    def meter(a: int, g: int, prev: str, y: str) -> str:
-        state = ", ".join(f"xs[i, {a}, {METER + 6 * g + f}]" for f in range(6))
-        return f"{state} = _meter({prev}, {y}, tp, h, bands[i, {g}], strict[i, {g}], {state})"
+    def meter(a: int, g: int, prev: str, y: str) -> list[str]:
+        """`_meter` written out: it reads the meter's fields it needs and stores only the ones that change."""
+        side, raw, event, chunk_t, count, seen = (f"xs[i, {a}, {METER + 6 * g + f}]" for f in range(6))
+        return [
+            f"if ({prev} > 0.0 and {y} < 0.0) or ({prev} < 0.0 and {y} > 0.0):",
+            f"    tc = tp + h * ({prev} / ({prev} - {y}))",
+            f"    if strict{g}:",
+            f"        {chunk_t} = tc; {count} = {count} + 1.0; {seen} = 1.0",
+            "    else:",
+            f"        {raw} = max({raw}, tc)",
+            f"if not strict{g} and abs({y}) > band{g}:",
+            f"    sign = 1.0 if {y} > 0.0 else -1.0",
+            f"    side = {side}",
+            "    if sign != side:",
+            "        if side != 0.0:",
+            f"            {count} = {count} + 1.0; {event} = max({event}, {raw})",
+            f"        {side} = sign",
+        ]
+
+    def solve(dd: str) -> list[str]:
+        """A = (M + dd I)^-1 F by LDL^T (dd "" for M itself): L below the diagonal, K the pivots, I = 1 / K."""
+        out = []
+        for col in J:
+            sub = "".join(f" - L{col}_{k} * L{col}_{k} * K{k}" for k in range(col))
+            out.append(f"K{col} = (M{col}_{col}{dd}){sub}; I{col} = 1.0 / K{col}")
+            for r in range(col + 1, n):
+                sub = "".join(f" - L{r}_{k} * L{col}_{k} * K{k}" for k in range(col))
+                out.append(f"L{r}_{col} = (M{r}_{col}{sub}) * I{col}")
+        out += [f"Z{r} = F{r}" + "".join(f" - L{r}_{k} * Z{k}" for k in range(r)) for r in J]
+        back = (f"A{r} = Z{r} * I{r}" + "".join(f" - L{k}_{r} * A{k}" for k in range(r + 1, n)) for r in reversed(J))
+        return out + list(back)
 
     step = [
         *(f"y{a} = xs[i, {a}, QR]; u{a} = xs[i, {a}, VR]; q{a} = xs[i, {a}, Q]; v{a} = xs[i, {a}, V]" for a in J),
@@ -277,7 +309,8 @@ def _unrolled_source(n: int) -> str:  # noqa: C901
         "if zt.shape[1] > 0:",
         *(f"    T{a} = T{a} + tn * zt[i, j, {a}]" for a in J),
         *(f"T{a} = -limit if T{a} < -limit else (limit if T{a} > limit else T{a})" for a in J),  # mju_clip
-        "ok = " + " and ".join(f"abs(T{a}) <= MAX_VAL and abs(q{a}) <= MAX_VAL and abs(v{a}) <= MAX_VAL" for a in J),
+        # (the checks joined by & rather than `and`: no branch per value)
+        "ok = " + " & ".join(f"(abs(T{a}) <= MAX_VAL) & (abs(q{a}) <= MAX_VAL) & (abs(v{a}) <= MAX_VAL)" for a in J),
         # 2. The plant's bias and mass matrix at the true state (the readings' trig without sensor noise).
         "if zs.shape[1] > 0:",
         *(f"    {x}" for x in chain("t", "q") + chain("r", "v") + trig("t", "r", "S", "C", "W", "D", "E")),
@@ -296,39 +329,29 @@ def _unrolled_source(n: int) -> str:  # noqa: C901
         f"P{n - 1} = 0.0 + B{n - 1}",
         *(f"P{a} = P{a + 1} + B{a}" for a in reversed(J) if a < n - 1),
         *(f"F{a} = (-damping * v{a} - P{a}) + T{a}" for a in J),
-        # 3. qacc = M^-1 f (MuJoCo warns on it), then with damping the implicit (M + h damping I)^-1 f: LDL^T.
-        "for rep in range(2 if damping > 0.0 else 1):",
-        "    dd = h * damping if rep == 1 else 0.0",
-    ]
-    for col in J:
-        sub = "".join(f" - L{col}_{k} * L{col}_{k} * K{k}" for k in range(col))
-        step.append(f"    K{col} = (M{col}_{col} + dd){sub}; I{col} = 1.0 / K{col}")
-        for r in range(col + 1, n):
-            sub = "".join(f" - L{r}_{k} * L{col}_{k} * K{k}" for k in range(col))
-            step.append(f"    L{r}_{col} = (M{r}_{col}{sub}) * I{col}")
-    step += [f"    Z{r} = F{r}" + "".join(f" - L{r}_{k} * Z{k}" for k in range(r)) for r in J]
-    step += [f"    A{r} = Z{r} * I{r}" + "".join(f" - L{k}_{r} * A{k}" for k in range(r + 1, n)) for r in reversed(J)]
-    step += [
-        "    if rep == 0:",
-        "        ok = ok and " + " and ".join(f"abs(A{a}) <= MAX_VAL" for a in J),
+        # 3. qacc = M^-1 f (MuJoCo warns on it), then with damping the implicit (M + h damping I)^-1 f: LDL^T,
+        # written out twice (a loop over the two solves costs a tenth of the step).
+        *solve(""),
+        "ok = ok & " + " & ".join(f"(abs(A{a}) <= MAX_VAL)" for a in J),
+        "if damping > 0.0:",
+        "    dd = h * damping",
+        *(f"    {x}" for x in solve(" + dd")),
         # 4. Semi-implicit Euler, the fall rule on the true state, then the readings and their measurement.
         *(f"v{a} = v{a} + h * A{a}; q{a} = q{a} + h * v{a}" for a in J),
         *chain("t", "q"),
-        f"finite = ok and math.isfinite({' + '.join(f'v{a}' for a in J)})",
+        f"finite = ok & math.isfinite({' + '.join(f'v{a}' for a in J)})",
         f"inside = {' and '.join(f'abs(t{a}) <= window' for a in J)}",
         "if not inside and k >= drift[i, 0]:  # past the push's own drift out of the window: take it off",
         "    kh = float(k) * h",
         f"    inside = {' and '.join(f'abs(t{a} - kh * drift[i, {1 + a}]) <= window' for a in J)}",
-        "if not (finite and inside):",
-        "    fall[i] = k",
-        "    why[i] = WINDOW if finite else NONFINITE",
-        "    _flush(i, xs)",
-        "    continue",
+    ]
+    commit = [  # the step stands: the new state, the readings, their measurement and the record
         *(f"xs[i, {a}, Q] = q{a}; xs[i, {a}, V] = v{a}" for a in J),
         "if zs.shape[1] > 0:",
         *(f"    q{a} = q{a} + sq * zs[i, j, 0, {a}]; v{a} = v{a} + sv * zs[i, j, 1, {a}]" for a in J),
-        *(meter(a, 0, f"y{a}", f"q{a}") for a in J),
-        *(meter(a, 1, f"u{a}", f"v{a}") for a in J),
+        "band0 = bands[i, 0]; band1 = bands[i, 1]; strict0 = strict[i, 0]; strict1 = strict[i, 1]",
+        *(x for a in J for x in meter(a, 0, f"y{a}", f"q{a}")),
+        *(x for a in J for x in meter(a, 1, f"u{a}", f"v{a}")),
         *(
             f"xs[i, {a}, AMP] = max(xs[i, {a}, AMP], abs(q{a})); xs[i, {a}, QR] = q{a}; xs[i, {a}, VR] = v{a}"
             for a in J
@@ -344,19 +367,71 @@ def _unrolled_source(n: int) -> str:  # noqa: C901
         *(f"    G{a} = mc[0, {a}]; J{a} = mc[1, {a}]" for a in J),
         *(f"    H{a}_{b} = mc[{2 + a}, {b}]" for a, b in pairs),
         "    for blo in range(lo, hi, block):",
+        "        end = min(hi, blo + block)",
         "        for j in range(rows):",
         "            k = first + j",
         "            tp = float(k - 1) * h",
-        "            for i in range(blo, min(hi, blo + block)):",
-        "                if fall[i] != 0:",
+        "            i = blo",
+        "            while i < end:",
+        "                if i + 1 < end and fall[i] == 0 and fall[i + 1] == 0:  # two standing simulations together",
+        "                    i1 = i + 1",
+        *(" " * 20 + x for x in _paired(step, commit)),
+        "                    i += 2",
         "                    continue",
+        "                if fall[i] == 0:",
+        *(" " * 20 + x for x in step + _settle(commit, "", "i")),
+        "                i += 1",
     ]
     tail = [
         "            if k % chunk == 0 or k == steps:",
-        "                for i in range(blo, min(hi, blo + block)):",
+        "                for i in range(blo, end):",
         "                    _flush(i, xs)",
     ]
-    return "\n".join(head + [" " * 16 + x for x in step] + tail) + "\n"
+    return "\n".join(head + tail) + "\n"
+
+
+def _settle(commit: list[str], sfx: str, i: str) -> list[str]:
+    """The end of one simulation's step: its fall (the step, the reason, the meter's flush), or `commit`."""
+    return [
+        f"if not (finite{sfx} and inside{sfx}):",
+        f"    fall[{i}] = k",
+        f"    why[{i}] = WINDOW if finite{sfx} else NONFINITE",
+        f"    _flush({i}, xs)",
+        "else:",
+        *(f"    {line}" for x in commit for line in x.splitlines()),
+    ]
+
+
+def _paired(step: list[str], commit: list[str]) -> list[str]:
+    """One step of simulations i and i1 at once: `step` for both, statement by statement, then each one's end.
+
+    One simulation's step is a chain of dependent operations (the sines, the
+    pivots' divisions) that leaves most of the core idle; with two independent
+    chains side by side in one basic block the processor runs one's operations
+    while the other's wait. The second copy's locals get the suffix "_" and
+    its index is i1; the operations are the same, so each result is the same
+    to the bit. (Four side by side spill registers and run slower; the
+    compiler does not pack the pairs into vector instructions, their fields
+    being a row of `xs` apart.)
+    """
+    tree = ast.parse("\n".join(step + commit))
+    own = {node.id for node in ast.walk(tree) if isinstance(node, ast.Name) and isinstance(node.ctx, ast.Store)}
+
+    class Second(ast.NodeTransformer):
+        def visit_Name(self, node: ast.Name) -> ast.Name:  # noqa: N802 - the visitor's name
+            if node.id in own:
+                return ast.Name(node.id + "_", node.ctx)
+            return ast.Name("i1", node.ctx) if node.id == "i" else node
+
+    def statements(lines: list[str]) -> tuple[list[str], list[str]]:
+        first = ast.parse("\n".join(lines)).body
+        second = [Second().visit(ast.parse(ast.unparse(x)).body[0]) for x in first]
+        return [ast.unparse(x) for x in first], [ast.unparse(x) for x in second]
+
+    a, b = statements(step)
+    out = [line for x, y in zip(a, b, strict=True) for line in (x + "\n" + y).splitlines()]
+    ca, cb = statements(commit)
+    return out + _settle(ca, "", "i") + _settle(cb, "_", "i1")
 
 
 @cache
