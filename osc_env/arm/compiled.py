@@ -59,7 +59,6 @@ import numba
 import numpy as np
 from numba import njit
 
-from osc_env.arm.kernels import _mul_inert
 from osc_env.arm.steps import FALL_REASONS, STILL, bookkeep, start_measurement, step_buffers, stops
 from osc_env.plant.config import check_compiled
 from osc_env.plant.protocol import CHUNK, NoiseStreams, batch_threads, sensor_streams, torque_streams
@@ -253,15 +252,47 @@ _POS, _TURN, _FRAME, _JPOS, _QPOS0, _IPOS, _IBODY, _MASS = 0, 3, 30, 36, 39, 40,
 GEOM_WIDTH = 53
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
-def _mat3(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover (compiled)
-    """out = a @ b for 3x3 matrices (out distinct from a and b)."""
-    for r in range(3):
-        for c in range(3):
-            out[r, c] = a[r, 0] * b[0, c] + a[r, 1] * b[1, c] + a[r, 2] * b[2, c]
+#: `steps.bookkeep` (the MuJoCo engine's bookkeeping, the same source) compiled into the kernel: called as a
+#: function, its seventeen arrays cost reference counting on every simulation's step.
+_bookkeep = njit(cache=True, nogil=True, inline="always")(bookkeep.py_func)
+
+#: Rows of the dynamics' (5, 10) scratch `vecs` in `_rne`: the body's velocity and acceleration, the
+#: cross product, and two sums of the bodies' wrenches.
+_VEL, _ACC, _TMP, _FA, _FC = 0, 1, 2, 3, 4
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _inert_times(
+    i0: float,
+    i1: float,
+    i2: float,
+    i3: float,
+    i4: float,
+    i5: float,
+    i6: float,
+    i7: float,
+    i8: float,
+    i9: float,
+    x0: float,
+    x1: float,
+    x2: float,
+    x3: float,
+    x4: float,
+    x5: float,
+) -> tuple[float, float, float, float, float, float]:  # pragma: no cover (compiled)
+    """The 10-vector inertia i times the motion 6-vector x: `osc_env.arm.kernels._mul_inert`'s operations, on
+    scalars (an array handed to a helper costs reference counting on every call)."""
+    return (
+        i0 * x0 + i3 * x1 + i4 * x2 - i8 * x4 + i7 * x5,
+        i3 * x0 + i1 * x1 + i5 * x2 + i8 * x3 - i6 * x5,
+        i4 * x0 + i5 * x1 + i2 * x2 - i7 * x3 + i6 * x4,
+        i8 * x1 - i7 * x2 + i9 * x3,
+        i6 * x2 - i8 * x0 + i9 * x4,
+        i7 * x0 - i6 * x1 + i9 * x5,
+    )  # fmt: skip
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _kinematics(
     base: np.ndarray,
     geom: np.ndarray,
@@ -276,61 +307,90 @@ def _kinematics(
     bodies' spatial inertias about the origin (`cinert` layout), height (2, n) the z of each body's centre of
     mass (`xipos`) and of its joint's anchor (`xanchor`). work: (5, 3, 3) scratch."""
     n = q.shape[0]
-    rot, new, turn, principal = work[0], work[1], work[2], work[3]  # (rot and new swap every body)
-    p, anchor, com = work[4, 0], work[4, 1], work[4, 2]
+    # work[ro] the body's rotation, work[nw] the next one (they swap every body), work[2] the hinge's turn,
+    # work[3] the inertia's principal part; work[4] rows 0, 1, 2: the origin p, the anchor and the centre of
+    # mass. Everything is indexed in place: a view (work[0], geom[k]) costs reference counting in the loop.
+    ro, nw = 0, 1
     for r in range(3):
-        p[r] = base[3, r]
+        work[4, 0, r] = base[3, r]
         for col in range(3):
-            rot[r, col] = base[r, col]
+            work[ro, r, col] = base[r, col]
     for k in range(n):
-        g = geom[k]
         # the body's frame before its joint turns: the parent's frame moved by body_pos
         for r in range(3):
-            p[r] += rot[r, 0] * g[_POS] + rot[r, 1] * g[_POS + 1] + rot[r, 2] * g[_POS + 2]
+            work[4, 0, r] += (
+                work[ro, r, 0] * geom[k, _POS] + work[ro, r, 1] * geom[k, _POS + 1] + work[ro, r, 2] * geom[k, _POS + 2]
+            )
         for r in range(3):
-            anchor[r] = rot[r, 0] * g[_FRAME] + rot[r, 1] * g[_FRAME + 1] + rot[r, 2] * g[_FRAME + 2] + p[r]
-            dof[k, r] = rot[r, 0] * g[_FRAME + 3] + rot[r, 1] * g[_FRAME + 4] + rot[r, 2] * g[_FRAME + 5]
+            work[4, 1, r] = (
+                work[ro, r, 0] * geom[k, _FRAME]
+                + work[ro, r, 1] * geom[k, _FRAME + 1]
+                + work[ro, r, 2] * geom[k, _FRAME + 2]
+                + work[4, 0, r]
+            )
+            dof[k, r] = (
+                work[ro, r, 0] * geom[k, _FRAME + 3]
+                + work[ro, r, 1] * geom[k, _FRAME + 4]
+                + work[ro, r, 2] * geom[k, _FRAME + 5]
+            )
         # the hinge: body_quat times a rotation by q - qpos0 about the axis in the body's frame (Rodrigues:
         # B (1 + sin K + (1 - cos) K^2), K the axis's cross-product matrix)
-        angle = q[k] - g[_QPOS0]
+        angle = q[k] - geom[k, _QPOS0]
         sn, vc = math.sin(angle), 1.0 - math.cos(angle)
         for r in range(3):
             for col in range(3):
                 e = _TURN + 3 * r + col
-                turn[r, col] = g[e] + sn * g[e + 9] + vc * g[e + 18]
-        _mat3(rot, turn, new)
-        rot, new = new, rot
+                work[2, r, col] = geom[k, e] + sn * geom[k, e + 9] + vc * geom[k, e + 18]
+        for r in range(3):  # the new rotation: the old one times the turn
+            for col in range(3):
+                work[nw, r, col] = (
+                    work[ro, r, 0] * work[2, 0, col]
+                    + work[ro, r, 1] * work[2, 1, col]
+                    + work[ro, r, 2] * work[2, 2, col]
+                )
+        ro, nw = nw, ro
         # the frame turns about the anchor
         for r in range(3):
-            p[r] = anchor[r] - (rot[r, 0] * g[_JPOS] + rot[r, 1] * g[_JPOS + 1] + rot[r, 2] * g[_JPOS + 2])
-        height[1, k] = anchor[2]
-        dof[k, 3] = anchor[1] * dof[k, 2] - anchor[2] * dof[k, 1]
-        dof[k, 4] = anchor[2] * dof[k, 0] - anchor[0] * dof[k, 2]
-        dof[k, 5] = anchor[0] * dof[k, 1] - anchor[1] * dof[k, 0]
+            work[4, 0, r] = work[4, 1, r] - (
+                work[ro, r, 0] * geom[k, _JPOS]
+                + work[ro, r, 1] * geom[k, _JPOS + 1]
+                + work[ro, r, 2] * geom[k, _JPOS + 2]
+            )
+        height[1, k] = work[4, 1, 2]
+        dof[k, 3] = work[4, 1, 1] * dof[k, 2] - work[4, 1, 2] * dof[k, 1]
+        dof[k, 4] = work[4, 1, 2] * dof[k, 0] - work[4, 1, 0] * dof[k, 2]
+        dof[k, 5] = work[4, 1, 0] * dof[k, 1] - work[4, 1, 1] * dof[k, 0]
         # the centre of mass and the inertia about the origin: R I_body R^T + m (|c|^2 - c c^T)
         for r in range(3):
-            com[r] = p[r] + rot[r, 0] * g[_IPOS] + rot[r, 1] * g[_IPOS + 1] + rot[r, 2] * g[_IPOS + 2]
+            work[4, 2, r] = (
+                work[4, 0, r]
+                + work[ro, r, 0] * geom[k, _IPOS]
+                + work[ro, r, 1] * geom[k, _IPOS + 1]
+                + work[ro, r, 2] * geom[k, _IPOS + 2]
+            )
         for r in range(3):
             for col in range(3):
                 e = _IBODY + col
-                principal[r, col] = rot[r, 0] * g[e] + rot[r, 1] * g[e + 3] + rot[r, 2] * g[e + 6]
-        m = g[_MASS]
-        cc = com[0] * com[0] + com[1] * com[1] + com[2] * com[2]
-        ck = cin[k]
+                work[3, r, col] = (
+                    work[ro, r, 0] * geom[k, e] + work[ro, r, 1] * geom[k, e + 3] + work[ro, r, 2] * geom[k, e + 6]
+                )
+        m = geom[k, _MASS]
+        cx, cy, cz = work[4, 2, 0], work[4, 2, 1], work[4, 2, 2]
+        cc = cx * cx + cy * cy + cz * cz
         for a in range(6):
             r = _ROWS[a]
             col = _COLS[a]
-            v = principal[r, 0] * rot[col, 0] + principal[r, 1] * rot[col, 1] + principal[r, 2] * rot[col, 2]
+            v = work[3, r, 0] * work[ro, col, 0] + work[3, r, 1] * work[ro, col, 1] + work[3, r, 2] * work[ro, col, 2]
             if a < 3:
-                v += m * (cc - com[r] * com[r])
+                v += m * (cc - work[4, 2, r] * work[4, 2, r])
             else:
-                v -= m * com[r] * com[col]
-            ck[a] = v
-        ck[6], ck[7], ck[8], ck[9] = m * com[0], m * com[1], m * com[2], m
-        height[0, k] = com[2]
+                v -= m * work[4, 2, r] * work[4, 2, col]
+            cin[k, a] = v
+        cin[k, 6], cin[k, 7], cin[k, 8], cin[k, 9] = m * cx, m * cy, m * cz, m
+        height[0, k] = cz
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _rne(
     gravity: np.ndarray,
     dof: np.ndarray,
@@ -345,76 +405,85 @@ def _rne(
     """MuJoCo's `mj_rne` at zero acceleration: bias (n,) = qfrc_bias; estimate (n,) = bias plus
     sum_b weights[b] (body b's term), `compensate`'s sum. wrench: (n, 6), vecs: (5, 10) scratch."""
     n = qvel.shape[0]
-    vel, acc, tmp, a, c = vecs[0, :6], vecs[1, :6], vecs[2, :6], vecs[3, :6], vecs[4, :6]
+    ve, ac, tm, fa, fc = _VEL, _ACC, _TMP, _FA, _FC  # rows of vecs, indexed in place (see `_kinematics`)
     for r in range(3):
-        vel[r] = 0.0
-        vel[3 + r] = 0.0
-        acc[r] = 0.0
-        acc[3 + r] = -gravity[r]
+        vecs[ve, r] = 0.0
+        vecs[ve, 3 + r] = 0.0
+        vecs[ac, r] = 0.0
+        vecs[ac, 3 + r] = -gravity[r]
     for k in range(n):
-        s = dof[k]
         qd = qvel[k]
         # cdof_dot = cvel x cdof (motion cross product) with the parent's velocity; then the body's velocity
-        tmp[0] = vel[1] * s[2] - vel[2] * s[1]
-        tmp[1] = vel[2] * s[0] - vel[0] * s[2]
-        tmp[2] = vel[0] * s[1] - vel[1] * s[0]
-        tmp[3] = vel[1] * s[5] - vel[2] * s[4] + vel[4] * s[2] - vel[5] * s[1]
-        tmp[4] = vel[2] * s[3] - vel[0] * s[5] + vel[5] * s[0] - vel[3] * s[2]
-        tmp[5] = vel[0] * s[4] - vel[1] * s[3] + vel[3] * s[1] - vel[4] * s[0]
+        v0, v1, v2, v3, v4, v5 = vecs[ve, 0], vecs[ve, 1], vecs[ve, 2], vecs[ve, 3], vecs[ve, 4], vecs[ve, 5]
+        vecs[tm, 0] = v1 * dof[k, 2] - v2 * dof[k, 1]
+        vecs[tm, 1] = v2 * dof[k, 0] - v0 * dof[k, 2]
+        vecs[tm, 2] = v0 * dof[k, 1] - v1 * dof[k, 0]
+        vecs[tm, 3] = v1 * dof[k, 5] - v2 * dof[k, 4] + v4 * dof[k, 2] - v5 * dof[k, 1]
+        vecs[tm, 4] = v2 * dof[k, 3] - v0 * dof[k, 5] + v5 * dof[k, 0] - v3 * dof[k, 2]
+        vecs[tm, 5] = v0 * dof[k, 4] - v1 * dof[k, 3] + v3 * dof[k, 1] - v4 * dof[k, 0]
         for r in range(6):
-            acc[r] += tmp[r] * qd
-            vel[r] += s[r] * qd
-        _mul_inert(cin[k], acc, a)
-        _mul_inert(cin[k], vel, c)
-        v = vel
+            vecs[ac, r] += vecs[tm, r] * qd
+            vecs[ve, r] += dof[k, r] * qd
+        i0, i1, i2, i3, i4 = cin[k, 0], cin[k, 1], cin[k, 2], cin[k, 3], cin[k, 4]
+        i5, i6, i7, i8, i9 = cin[k, 5], cin[k, 6], cin[k, 7], cin[k, 8], cin[k, 9]
+        a0, a1, a2, a3, a4, a5 = _inert_times(
+            i0, i1, i2, i3, i4, i5, i6, i7, i8, i9,
+            vecs[ac, 0], vecs[ac, 1], vecs[ac, 2], vecs[ac, 3], vecs[ac, 4], vecs[ac, 5],
+        )  # fmt: skip
+        v0, v1, v2, v3, v4, v5 = vecs[ve, 0], vecs[ve, 1], vecs[ve, 2], vecs[ve, 3], vecs[ve, 4], vecs[ve, 5]
+        c0, c1, c2, c3, c4, c5 = _inert_times(i0, i1, i2, i3, i4, i5, i6, i7, i8, i9, v0, v1, v2, v3, v4, v5)
         # a + v x* c, the spatial force cross product
-        w = wrench[k]
-        w[0] = a[0] + v[1] * c[2] - v[2] * c[1] + v[4] * c[5] - v[5] * c[4]
-        w[1] = a[1] + v[2] * c[0] - v[0] * c[2] + v[5] * c[3] - v[3] * c[5]
-        w[2] = a[2] + v[0] * c[1] - v[1] * c[0] + v[3] * c[4] - v[4] * c[3]
-        w[3] = a[3] + v[1] * c[5] - v[2] * c[4]
-        w[4] = a[4] + v[2] * c[3] - v[0] * c[5]
-        w[5] = a[5] + v[0] * c[4] - v[1] * c[3]
+        wrench[k, 0] = a0 + v1 * c2 - v2 * c1 + v4 * c5 - v5 * c4
+        wrench[k, 1] = a1 + v2 * c0 - v0 * c2 + v5 * c3 - v3 * c5
+        wrench[k, 2] = a2 + v0 * c1 - v1 * c0 + v3 * c4 - v4 * c3
+        wrench[k, 3] = a3 + v1 * c5 - v2 * c4
+        wrench[k, 4] = a4 + v2 * c3 - v0 * c5
+        wrench[k, 5] = a5 + v0 * c4 - v1 * c3
     for r in range(6):
-        a[r] = 0.0
-        c[r] = 0.0
+        vecs[fa, r] = 0.0
+        vecs[fc, r] = 0.0
     for k in range(n - 1, -1, -1):
         wk = weights[k]
         t = 0.0
         e = 0.0
         for r in range(6):
-            a[r] += wrench[k, r]
-            c[r] += wk * wrench[k, r]
-            t += dof[k, r] * a[r]
-            e += dof[k, r] * c[r]
+            vecs[fa, r] += wrench[k, r]
+            vecs[fc, r] += wk * wrench[k, r]
+            t += dof[k, r] * vecs[fa, r]
+            e += dof[k, r] * vecs[fc, r]
         bias[k] = t
         estimate[k] = t + e
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _mass(
     armature: np.ndarray, dof: np.ndarray, cin: np.ndarray, out: np.ndarray, vecs: np.ndarray
 ) -> None:  # pragma: no cover (compiled)
     """The joint-space inertia (n, n) by composite rigid bodies, armature on the diagonal (`mj_fullM`).
     vecs: (5, 10) scratch."""
     n = dof.shape[0]
-    composite, f = vecs[0], vecs[1, :6]
+    # vecs row 0: the composite inertia of the bodies from j out; row 1 its product with joint j's axis
     for r in range(10):
-        composite[r] = 0.0
+        vecs[0, r] = 0.0
     for j in range(n - 1, -1, -1):
         for r in range(10):
-            composite[r] += cin[j, r]
-        _mul_inert(composite, dof[j], f)
+            vecs[0, r] += cin[j, r]
+        f = _inert_times(
+            vecs[0, 0], vecs[0, 1], vecs[0, 2], vecs[0, 3], vecs[0, 4], vecs[0, 5], vecs[0, 6], vecs[0, 7], vecs[0, 8],
+            vecs[0, 9], dof[j, 0], dof[j, 1], dof[j, 2], dof[j, 3], dof[j, 4], dof[j, 5],
+        )  # fmt: skip
+        for r in range(6):
+            vecs[1, r] = f[r]
         for i in range(j + 1):
             t = 0.0
             for r in range(6):
-                t += dof[i, r] * f[r]
+                t += dof[i, r] * vecs[1, r]
             out[i, j] = t
             out[j, i] = t
         out[j, j] += armature[j]
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _solve(a: np.ndarray, b: np.ndarray, low: np.ndarray, x: np.ndarray) -> None:  # pragma: no cover (compiled)
     """x = a^-1 b for a symmetric positive definite a (n, n), by its Cholesky factor (written into low)."""
     n = b.shape[0]
@@ -441,7 +510,7 @@ def _solve(a: np.ndarray, b: np.ndarray, low: np.ndarray, x: np.ndarray) -> None
         x[i] = t * low[i, i]
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _bad(x: np.ndarray) -> bool:  # pragma: no cover (compiled)
     """MuJoCo's `mju_isBad` on any entry: NaN or beyond `MAX_VALUE`."""
     for r in range(x.shape[0]):
@@ -491,7 +560,7 @@ def bias_and_mass(
     return out[:, 0], out[:, 1], mass
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _torque(
     tau: np.ndarray, pending: np.ndarray, slot: int, noise: np.ndarray, limit: float, out: np.ndarray
 ) -> None:  # pragma: no cover (compiled)
@@ -516,7 +585,7 @@ def _torque(
             out[c] = limit
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _step(
     base: np.ndarray,
     geom: np.ndarray,
@@ -568,7 +637,7 @@ def _step(
     return False
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _tipped(
     height: np.ndarray,
     masses: np.ndarray,
@@ -689,7 +758,7 @@ def _run_sims(
                     read_q[i, c] = q[c] + sq * zs[i, j, 0, c] if sensor else q[c]
                     read_v[i, c] = v[c] + sv * zs[i, j, 1, c] if sensor else v[c]
                 one[0] = i
-                live[b] = bookkeep(
+                live[b] = _bookkeep(
                     k, j, read_q, read_v, qpos, qvel, lo, hi, q_star, energy, warned, one,
                     buf_v, valid, amplitude, fall_step, reason, record, traj_q, traj_v,
                 ) > 0  # fmt: skip
