@@ -296,17 +296,19 @@ def _inert_times(
 def _kinematics(
     base: np.ndarray,
     geom: np.ndarray,
-    q: np.ndarray,
-    dof: np.ndarray,
-    cin: np.ndarray,
-    height: np.ndarray,
+    qs: np.ndarray,
+    s: int,
+    dofs: np.ndarray,
+    cins: np.ndarray,
+    heights: np.ndarray,
+    b: int,
     work: np.ndarray,
 ) -> None:  # pragma: no cover (compiled)
-    """The kinematics of joint angles q (n,) (`ArmArrays.base` and `.geom`): dof (n, 6) the joint axes as
-    motion vectors about the world origin (MuJoCo's `cdof` layout: angular, then linear), cin (n, 10) the
-    bodies' spatial inertias about the origin (`cinert` layout), height (2, n) the z of each body's centre of
+    """The kinematics of joint angles qs[s] (n,) (`ArmArrays.base` and `.geom`): dofs[b] (n, 6) the joint axes as
+    motion vectors about the world origin (MuJoCo's `cdof` layout: angular, then linear), cins[b] (n, 10)
+    the bodies' spatial inertias about the origin (`cinert` layout), heights[b] (2, n) the z of each body's centre of
     mass (`xipos`) and of its joint's anchor (`xanchor`). work: (5, 3, 3) scratch."""
-    n = q.shape[0]
+    n = qs.shape[1]
     # work[ro] the body's rotation, work[nw] the next one (they swap every body), work[2] the hinge's turn,
     # work[3] the inertia's principal part; work[4] rows 0, 1, 2: the origin p, the anchor and the centre of
     # mass. Everything is indexed in place: a view (work[0], geom[k]) costs reference counting in the loop.
@@ -328,14 +330,14 @@ def _kinematics(
                 + work[ro, r, 2] * geom[k, _FRAME + 2]
                 + work[4, 0, r]
             )
-            dof[k, r] = (
+            dofs[b, k, r] = (
                 work[ro, r, 0] * geom[k, _FRAME + 3]
                 + work[ro, r, 1] * geom[k, _FRAME + 4]
                 + work[ro, r, 2] * geom[k, _FRAME + 5]
             )
         # the hinge: body_quat times a rotation by q - qpos0 about the axis in the body's frame (Rodrigues:
         # B (1 + sin K + (1 - cos) K^2), K the axis's cross-product matrix)
-        angle = q[k] - geom[k, _QPOS0]
+        angle = qs[s, k] - geom[k, _QPOS0]
         sn, vc = math.sin(angle), 1.0 - math.cos(angle)
         for r in range(3):
             for col in range(3):
@@ -356,10 +358,10 @@ def _kinematics(
                 + work[ro, r, 1] * geom[k, _JPOS + 1]
                 + work[ro, r, 2] * geom[k, _JPOS + 2]
             )
-        height[1, k] = work[4, 1, 2]
-        dof[k, 3] = work[4, 1, 1] * dof[k, 2] - work[4, 1, 2] * dof[k, 1]
-        dof[k, 4] = work[4, 1, 2] * dof[k, 0] - work[4, 1, 0] * dof[k, 2]
-        dof[k, 5] = work[4, 1, 0] * dof[k, 1] - work[4, 1, 1] * dof[k, 0]
+        heights[b, 1, k] = work[4, 1, 2]
+        dofs[b, k, 3] = work[4, 1, 1] * dofs[b, k, 2] - work[4, 1, 2] * dofs[b, k, 1]
+        dofs[b, k, 4] = work[4, 1, 2] * dofs[b, k, 0] - work[4, 1, 0] * dofs[b, k, 2]
+        dofs[b, k, 5] = work[4, 1, 0] * dofs[b, k, 1] - work[4, 1, 1] * dofs[b, k, 0]
         # the centre of mass and the inertia about the origin: R I_body R^T + m (|c|^2 - c c^T)
         for r in range(3):
             work[4, 2, r] = (
@@ -385,18 +387,21 @@ def _kinematics(
                 v += m * (cc - work[4, 2, r] * work[4, 2, r])
             else:
                 v -= m * work[4, 2, r] * work[4, 2, col]
-            cin[k, a] = v
-        cin[k, 6], cin[k, 7], cin[k, 8], cin[k, 9] = m * cx, m * cy, m * cz, m
-        height[0, k] = cz
+            cins[b, k, a] = v
+        cins[b, k, 6], cins[b, k, 7], cins[b, k, 8], cins[b, k, 9] = m * cx, m * cy, m * cz, m
+        heights[b, 0, k] = cz
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _rne(
     gravity: np.ndarray,
-    dof: np.ndarray,
-    cin: np.ndarray,
-    qvel: np.ndarray,
+    dofs: np.ndarray,
+    cins: np.ndarray,
+    b: int,
+    qvels: np.ndarray,
+    s: int,
     weights: np.ndarray,
+    ws: int,
     bias: np.ndarray,
     estimate: np.ndarray,
     wrench: np.ndarray,
@@ -404,7 +409,7 @@ def _rne(
 ) -> None:  # pragma: no cover (compiled)
     """MuJoCo's `mj_rne` at zero acceleration: bias (n,) = qfrc_bias; estimate (n,) = bias plus
     sum_b weights[b] (body b's term), `compensate`'s sum. wrench: (n, 6), vecs: (5, 10) scratch."""
-    n = qvel.shape[0]
+    n = qvels.shape[1]
     ve, ac, tm, fa, fc = _VEL, _ACC, _TMP, _FA, _FC  # rows of vecs, indexed in place (see `_kinematics`)
     for r in range(3):
         vecs[ve, r] = 0.0
@@ -412,20 +417,20 @@ def _rne(
         vecs[ac, r] = 0.0
         vecs[ac, 3 + r] = -gravity[r]
     for k in range(n):
-        qd = qvel[k]
+        qd = qvels[s, k]
         # cdof_dot = cvel x cdof (motion cross product) with the parent's velocity; then the body's velocity
         v0, v1, v2, v3, v4, v5 = vecs[ve, 0], vecs[ve, 1], vecs[ve, 2], vecs[ve, 3], vecs[ve, 4], vecs[ve, 5]
-        vecs[tm, 0] = v1 * dof[k, 2] - v2 * dof[k, 1]
-        vecs[tm, 1] = v2 * dof[k, 0] - v0 * dof[k, 2]
-        vecs[tm, 2] = v0 * dof[k, 1] - v1 * dof[k, 0]
-        vecs[tm, 3] = v1 * dof[k, 5] - v2 * dof[k, 4] + v4 * dof[k, 2] - v5 * dof[k, 1]
-        vecs[tm, 4] = v2 * dof[k, 3] - v0 * dof[k, 5] + v5 * dof[k, 0] - v3 * dof[k, 2]
-        vecs[tm, 5] = v0 * dof[k, 4] - v1 * dof[k, 3] + v3 * dof[k, 1] - v4 * dof[k, 0]
+        vecs[tm, 0] = v1 * dofs[b, k, 2] - v2 * dofs[b, k, 1]
+        vecs[tm, 1] = v2 * dofs[b, k, 0] - v0 * dofs[b, k, 2]
+        vecs[tm, 2] = v0 * dofs[b, k, 1] - v1 * dofs[b, k, 0]
+        vecs[tm, 3] = v1 * dofs[b, k, 5] - v2 * dofs[b, k, 4] + v4 * dofs[b, k, 2] - v5 * dofs[b, k, 1]
+        vecs[tm, 4] = v2 * dofs[b, k, 3] - v0 * dofs[b, k, 5] + v5 * dofs[b, k, 0] - v3 * dofs[b, k, 2]
+        vecs[tm, 5] = v0 * dofs[b, k, 4] - v1 * dofs[b, k, 3] + v3 * dofs[b, k, 1] - v4 * dofs[b, k, 0]
         for r in range(6):
             vecs[ac, r] += vecs[tm, r] * qd
-            vecs[ve, r] += dof[k, r] * qd
-        i0, i1, i2, i3, i4 = cin[k, 0], cin[k, 1], cin[k, 2], cin[k, 3], cin[k, 4]
-        i5, i6, i7, i8, i9 = cin[k, 5], cin[k, 6], cin[k, 7], cin[k, 8], cin[k, 9]
+            vecs[ve, r] += dofs[b, k, r] * qd
+        i0, i1, i2, i3, i4 = cins[b, k, 0], cins[b, k, 1], cins[b, k, 2], cins[b, k, 3], cins[b, k, 4]
+        i5, i6, i7, i8, i9 = cins[b, k, 5], cins[b, k, 6], cins[b, k, 7], cins[b, k, 8], cins[b, k, 9]
         a0, a1, a2, a3, a4, a5 = _inert_times(
             i0, i1, i2, i3, i4, i5, i6, i7, i8, i9,
             vecs[ac, 0], vecs[ac, 1], vecs[ac, 2], vecs[ac, 3], vecs[ac, 4], vecs[ac, 5],
@@ -443,41 +448,41 @@ def _rne(
         vecs[fa, r] = 0.0
         vecs[fc, r] = 0.0
     for k in range(n - 1, -1, -1):
-        wk = weights[k]
+        wk = weights[ws, k]
         t = 0.0
         e = 0.0
         for r in range(6):
             vecs[fa, r] += wrench[k, r]
             vecs[fc, r] += wk * wrench[k, r]
-            t += dof[k, r] * vecs[fa, r]
-            e += dof[k, r] * vecs[fc, r]
+            t += dofs[b, k, r] * vecs[fa, r]
+            e += dofs[b, k, r] * vecs[fc, r]
         bias[k] = t
         estimate[k] = t + e
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _mass(
-    armature: np.ndarray, dof: np.ndarray, cin: np.ndarray, out: np.ndarray, vecs: np.ndarray
+    armature: np.ndarray, dofs: np.ndarray, cins: np.ndarray, b: int, out: np.ndarray, vecs: np.ndarray
 ) -> None:  # pragma: no cover (compiled)
     """The joint-space inertia (n, n) by composite rigid bodies, armature on the diagonal (`mj_fullM`).
     vecs: (5, 10) scratch."""
-    n = dof.shape[0]
+    n = dofs.shape[1]
     # vecs row 0: the composite inertia of the bodies from j out; row 1 its product with joint j's axis
     for r in range(10):
         vecs[0, r] = 0.0
     for j in range(n - 1, -1, -1):
         for r in range(10):
-            vecs[0, r] += cin[j, r]
+            vecs[0, r] += cins[b, j, r]
         f = _inert_times(
             vecs[0, 0], vecs[0, 1], vecs[0, 2], vecs[0, 3], vecs[0, 4], vecs[0, 5], vecs[0, 6], vecs[0, 7], vecs[0, 8],
-            vecs[0, 9], dof[j, 0], dof[j, 1], dof[j, 2], dof[j, 3], dof[j, 4], dof[j, 5],
+            vecs[0, 9], dofs[b, j, 0], dofs[b, j, 1], dofs[b, j, 2], dofs[b, j, 3], dofs[b, j, 4], dofs[b, j, 5],
         )  # fmt: skip
         for r in range(6):
             vecs[1, r] = f[r]
         for i in range(j + 1):
             t = 0.0
             for r in range(6):
-                t += dof[i, r] * vecs[1, r]
+                t += dofs[b, i, r] * vecs[1, r]
             out[i, j] = t
             out[j, i] = t
         out[j, j] += armature[j]
@@ -511,6 +516,15 @@ def _solve(a: np.ndarray, b: np.ndarray, low: np.ndarray, x: np.ndarray) -> None
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _bad_row(x: np.ndarray, s: int) -> bool:  # pragma: no cover (compiled)
+    """`_bad` on the row x[s] (indexed in place)."""
+    for r in range(x.shape[1]):
+        if not (-MAX_VALUE <= x[s, r] <= MAX_VALUE):
+            return True
+    return False
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _bad(x: np.ndarray) -> bool:  # pragma: no cover (compiled)
     """MuJoCo's `mju_isBad` on any entry: NaN or beyond `MAX_VALUE`."""
     for r in range(x.shape[0]):
@@ -525,16 +539,16 @@ def _bias_mass(
 ) -> None:  # pragma: no cover (compiled)
     """For each row s: out[s, 0] the bias, out[s, 1] the estimate's (weights[s]), mass[s] the inertia."""
     n = arm.mass.shape[0]
-    dof = np.empty((n, 6))
-    cin = np.empty((n, 10))
-    height = np.empty((2, n))
+    dof = np.empty((1, n, 6))
+    cin = np.empty((1, n, 10))
+    height = np.empty((1, 2, n))
     work = np.empty((5, 3, 3))
     vecs = np.empty((5, 10))
     wrench = np.empty((n, 6))
     for s in range(qpos.shape[0]):
-        _kinematics(arm.base, arm.geom, qpos[s], dof, cin, height, work)
-        _rne(arm.gravity, dof, cin, qvel[s], weights[s], out[s, 0], out[s, 1], wrench, vecs)
-        _mass(arm.armature, dof, cin, mass[s], vecs)
+        _kinematics(arm.base, arm.geom, qpos, s, dof, cin, height, 0, work)
+        _rne(arm.gravity, dof, cin, 0, qvel, s, weights, s, out[s, 0], out[s, 1], wrench, vecs)
+        _mass(arm.armature, dof, cin, 0, mass[s], vecs)
 
 
 def bias_and_mass(
@@ -562,22 +576,22 @@ def bias_and_mass(
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _torque(
-    tau: np.ndarray, pending: np.ndarray, slot: int, noise: np.ndarray, limit: float, out: np.ndarray
+    tau: np.ndarray, pending: np.ndarray, i: int, slot: int, zt: np.ndarray, j: int, limit: float, out: np.ndarray
 ) -> None:  # pragma: no cover (compiled)
-    """The applied torque out (n,) from the compensation tau (n,): the delay line `pending` (delay, n) at `slot`
-    (tau waits there, what waited is sent), plus the actuator noise `noise` (n,) (empty without), clipped to
-    +-limit as `np.clip` clips (NaN passes)."""
+    """The applied torque out (n,) from the compensation tau (n,): simulation i's delay line `pending[i]`
+    (delay, n) at `slot` (tau waits there, what waited is sent), plus its actuator noise `zt[i, j]` (n,) (zt
+    empty without), clipped to +-limit as `np.clip` clips (NaN passes)."""
     n = tau.shape[0]
-    if pending.shape[0] > 0:
+    if pending.shape[1] > 0:
         for c in range(n):
-            out[c] = pending[slot, c]
-            pending[slot, c] = tau[c]
+            out[c] = pending[i, slot, c]
+            pending[i, slot, c] = tau[c]
     else:
         for c in range(n):
             out[c] = tau[c]
-    if noise.shape[0] > 0:
+    if zt.shape[1] > 0:
         for c in range(n):
-            out[c] = out[c] + noise[c]
+            out[c] = out[c] + zt[i, j, c]
     for c in range(n):
         if out[c] < -limit:
             out[c] = -limit
@@ -593,33 +607,38 @@ def _step(
     damping: np.ndarray,
     implicit: bool,
     h: float,
-    q: np.ndarray,
-    v: np.ndarray,
+    qs: np.ndarray,
+    vs: np.ndarray,
+    s: int,
     applied: np.ndarray,
     bias: np.ndarray,
-    dof: np.ndarray,
-    cin: np.ndarray,
-    height: np.ndarray,
-    scratch: np.ndarray,
+    dofs: np.ndarray,
+    cins: np.ndarray,
+    heights: np.ndarray,
+    b: int,
+    mass: np.ndarray,
+    damped: np.ndarray,
+    low: np.ndarray,
+    force: np.ndarray,
+    qacc: np.ndarray,
     work: np.ndarray,
     vecs: np.ndarray,
 ) -> bool:  # pragma: no cover (compiled)
-    """One `mj_step` (Euler) of timestep h from (q, v) (n,), in place, with `qfrc_applied` = applied, for the
-    arm's `ArmArrays` fields base, geom, armature, damping and implicit; returns
+    """One `mj_step` (Euler) of timestep h from (q, v) = (qs[s], vs[s]) (n,), in place, with `qfrc_applied` =
+    applied, for the arm's `ArmArrays` fields base, geom, armature, damping and implicit; returns
     whether MuJoCo would warn (then the state is left as it was or half-stepped: the experiment has fallen).
 
-    bias (n,) must hold the bias at (q, v), and dof, cin the kinematics of q (`_kinematics`); on return they
-    hold the kinematics of the new q (height (2, n) too), not its bias. scratch: (3n + 4, n) work space; work:
-    (5, 3, 3) and vecs (5, 10) for the dynamics.
+    bias (n,) must hold the bias at (q, v), and dofs[b], cins[b] the kinematics of q (`_kinematics`); on return
+    they hold the kinematics of the new q (heights[b] too), not its bias. mass, damped, low (n, n), force and
+    qacc (n,): work space (separate arrays: a view of one costs reference counting); work: (5, 3, 3) and vecs
+    (5, 10) for the dynamics.
     """
-    n = q.shape[0]
-    if _bad(q) or _bad(v):  # mj_checkPos, mj_checkVel
+    n = qs.shape[1]
+    if _bad_row(qs, s) or _bad_row(vs, s):  # mj_checkPos, mj_checkVel
         return True
-    mass, damped, low = scratch[:n], scratch[n : 2 * n], scratch[2 * n : 3 * n]
-    force, qacc = scratch[3 * n], scratch[3 * n + 1]
-    _mass(armature, dof, cin, mass, vecs)
+    _mass(armature, dofs, cins, b, mass, vecs)
     for c in range(n):  # qfrc_smooth = (qfrc_passive - qfrc_bias) + qfrc_applied
-        force[c] = (-(damping[c] * v[c]) - bias[c]) + applied[c]
+        force[c] = (-(damping[c] * vs[s, c]) - bias[c]) + applied[c]
     _solve(mass, force, low, qacc)
     if _bad(qacc):  # mj_checkAcc, on the explicit acceleration
         return True
@@ -630,35 +649,39 @@ def _step(
             damped[r, r] += h * damping[r]
         _solve(damped, force, low, qacc)
     for c in range(n):
-        v[c] = v[c] + h * qacc[c]
+        vs[s, c] = vs[s, c] + h * qacc[c]
     for c in range(n):
-        q[c] = q[c] + h * v[c]
-    _kinematics(base, geom, q, dof, cin, height, work)
+        qs[s, c] = qs[s, c] + h * vs[s, c]
+    _kinematics(base, geom, qs, s, dofs, cins, heights, b, work)
     return False
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _tipped(
-    height: np.ndarray,
+    heights: np.ndarray,
+    b: int,
     masses: np.ndarray,
     threshold: float,
-    rule: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int],
+    bodies: np.ndarray,
+    floor: np.ndarray,
+    links: np.ndarray,
+    link_floor: np.ndarray,
+    pivot: int,
 ) -> bool:  # pragma: no cover (compiled)
-    """`osc_env.arm.steps.tipped` for one state, from its heights (2, n) (`_kinematics`): the whole arm's
+    """`osc_env.arm.steps.tipped` for one state, from its heights heights[b] (2, n) (`_kinematics`): the whole arm's
     sum_b m_b z_b below `threshold`, a checked body's COM above the pivot's anchor below its floor, or a planar
     link's COM above its own joint's anchor below its floor (NaN: fallen)."""
-    bodies, floor, links, link_floor, pivot = rule
     t = 0.0
     for c in range(masses.shape[0]):
-        t += height[0, c] * masses[c]
+        t += heights[b, 0, c] * masses[c]
     down = not t >= threshold
-    zp = height[1, pivot]
+    zp = heights[b, 1, pivot]
     for c in range(bodies.shape[0]):
-        if not height[0, bodies[c]] - zp >= floor[c]:
+        if not heights[b, 0, bodies[c]] - zp >= floor[c]:
             down = True
     for c in range(links.shape[0]):
-        b = links[c]
-        if not height[0, b] - height[1, b] >= link_floor[c]:
+        lk = links[c]
+        if not heights[b, 0, lk] - heights[b, 1, lk] >= link_floor[c]:
             down = True
     return down
 
@@ -708,55 +731,58 @@ def _run_sims(
     base, geom, gravity, armature, damping, implicit = (
         arm.base, arm.geom, arm.gravity, arm.armature, arm.damping, arm.implicit != 0
     )  # fmt: skip
-    read_dof, read_cin, read_z = np.empty((n, 6)), np.empty((n, 10)), np.empty((2, n))
-    work, vecs, wrench, scratch = np.empty((5, 3, 3)), np.empty((5, 10)), np.empty((n, 6)), np.empty((3 * n + 4, n))
-    bias, tau, out, dummy, zero, quiet = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.zeros(n), np.empty(0)
+    # Every array below is indexed in place, per simulation: a view (qpos[i]) costs reference counting.
+    read_dof, read_cin, read_z = np.empty((1, n, 6)), np.empty((1, n, 10)), np.empty((1, 2, n))
+    work, vecs, wrench = np.empty((5, 3, 3)), np.empty((5, 10)), np.empty((n, 6))
+    mass, damped, low, force, qacc = np.empty((n, n)), np.empty((n, n)), np.empty((n, n)), np.empty(n), np.empty(n)
+    bias, tau, out, dummy, zero = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.zeros((1, n))
     one, energy, warned = np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.bool_), np.zeros(1, dtype=np.bool_)
-    shifted = np.empty(n)
+    shifted = np.empty((1, n))
+    bodies, floor, links, link_floor, pivot = rule
     # A block of simulations advances step by step together: the chunk buffers' rows (chunk, n, N) are then
     # written along N, and the block's kinematics stay in the L1 cache.
     dofs, cins, zs_ = np.empty((BLOCK, n, 6)), np.empty((BLOCK, n, 10)), np.empty((BLOCK, 2, n))
     live = np.zeros(BLOCK, dtype=np.bool_)
     for start in range(0, sims.shape[0], BLOCK):
-        block = sims[start : start + BLOCK]
-        for b in range(block.shape[0]):
-            _kinematics(base, geom, qpos[block[b]], dofs[b], cins[b], zs_[b], work)
+        stop = min(sims.shape[0], start + BLOCK)
+        for b in range(stop - start):
+            _kinematics(base, geom, qpos, sims[start + b], dofs, cins, zs_, b, work)
             live[b] = True
         for j in range(rows):
             k = first + j
             standing = 0
-            for b in range(block.shape[0]):
+            for b in range(stop - start):
                 if not live[b]:
                     continue
-                i = block[b]
-                q, v, dof, cin, z = qpos[i], qvel[i], dofs[b], cins[b], zs_[b]
+                i = sims[start + b]
                 # the compensation from the readings (without sensor noise they are the state, whose bias it shares)
                 if sensor:
-                    _kinematics(base, geom, read_q[i], read_dof, read_cin, read_z, work)
-                    _rne(gravity, read_dof, read_cin, read_v[i], weights[i], dummy, tau, wrench, vecs)
+                    _kinematics(base, geom, read_q, i, read_dof, read_cin, read_z, 0, work)
+                    _rne(gravity, read_dof, read_cin, 0, read_v, i, weights, i, dummy, tau, wrench, vecs)
                 else:
-                    _rne(gravity, dof, cin, v, weights[i], bias, tau, wrench, vecs)
-                _torque(tau, pending[i], (k - 1) % max(delay, 1), zt[i, j] if zt.shape[1] else quiet, limit, out)
+                    _rne(gravity, dofs, cins, b, qvel, i, weights, i, bias, tau, wrench, vecs)
+                _torque(tau, pending, i, (k - 1) % max(delay, 1), zt, j, limit, out)
                 # `substeps` MuJoCo steps with the torque held
                 warned[0] = False
                 for s in range(substeps):
                     if sensor or s > 0:
-                        _rne(gravity, dof, cin, v, zero, bias, dummy, wrench, vecs)
+                        _rne(gravity, dofs, cins, b, qvel, i, zero, 0, bias, dummy, wrench, vecs)
                     if _step(
-                        base, geom, armature, damping, implicit, h, q, v, out, bias, dof, cin, z, scratch, work, vecs
-                    ):
+                        base, geom, armature, damping, implicit, h, qpos, qvel, i, out, bias, dofs, cins, zs_, b,
+                        mass, damped, low, force, qacc, work, vecs,
+                    ):  # fmt: skip
                         warned[0] = True
                         break
                 # the fall rule's energy part (`tipped`), and the push's own drift taken off (`drift_clears`)
-                energy[0] = _tipped(z, masses, threshold, rule)
+                energy[0] = _tipped(zs_, b, masses, threshold, bodies, floor, links, link_floor, pivot)
                 if energy[0] and k >= exits[i]:
                     for c in range(n):
-                        shifted[c] = q[c] - pushes[i, c] * (k * dt)
-                    _kinematics(base, geom, shifted, read_dof, read_cin, read_z, work)
-                    energy[0] = _tipped(read_z, masses, drift_threshold, rule)
+                        shifted[0, c] = qpos[i, c] - pushes[i, c] * (k * dt)
+                    _kinematics(base, geom, shifted, 0, read_dof, read_cin, read_z, 0, work)
+                    energy[0] = _tipped(read_z, 0, masses, drift_threshold, bodies, floor, links, link_floor, pivot)
                 for c in range(n):
-                    read_q[i, c] = q[c] + sq * zs[i, j, 0, c] if sensor else q[c]
-                    read_v[i, c] = v[c] + sv * zs[i, j, 1, c] if sensor else v[c]
+                    read_q[i, c] = qpos[i, c] + sq * zs[i, j, 0, c] if sensor else qpos[i, c]
+                    read_v[i, c] = qvel[i, c] + sv * zs[i, j, 1, c] if sensor else qvel[i, c]
                 one[0] = i
                 live[b] = _bookkeep(
                     k, j, read_q, read_v, qpos, qvel, lo, hi, q_star, energy, warned, one,
