@@ -11,6 +11,12 @@ experiments unless said otherwise; standing factors, so nothing is skipped):
       `mujoco_3dof_n{N}_exp_per_s` (N = 1 is `Experiment.run`, the path of
       bisection and `env.step`), then `compiled_3dof_exp_per_s` and
       `ratio_compiled_vs_mujoco_3dof` at N = 1024;
+      and beside them the speed yardstick (`../shared/prototypes/chain3_speed.py`
+      from the project root, or `--yardstick PATH`: the same chain written for
+      speed, measured in this run, interleaved with the compiled engine, on the
+      same 1024 factor vectors): `yardstick_3dof_n1024_exp_per_s` and
+      `ratio_compiled_vs_yardstick_3dof` (compiled / yardstick; "not found"
+      when the file is absent);
   (c) MuJoCo's open-loop ceiling: `mujoco.batch.Batch` stepping the same model
       with zero control in one `step(nstep=steps)` call (no per-step Python),
       `ceiling_3dof_n1024_exp_per_s`, and `ratio_mujoco_vs_ceiling_3dof`: the
@@ -32,11 +38,15 @@ a minute on 2 cores).
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
+import math
 import os
 import subprocess
 import sys
 import tempfile
+from pathlib import Path
+from types import ModuleType
 
 import numpy as np
 from mujoco.batch import Batch
@@ -51,6 +61,31 @@ def factors_for(n: int, count: int) -> np.ndarray:
     f = np.ones((count, 2 * n - 1))
     f[:, :n] = 1.1 + 0.2 * np.linspace(0.0, 1.0, count)[:, None]
     return f
+
+
+#: The speed yardstick, from the project root: the 3-link chain written for speed (a measure, not the engine).
+YARDSTICK = Path(__file__).resolve().parents[1] / ".." / "shared" / "prototypes" / "chain3_speed.py"
+
+
+def load_yardstick(path: Path) -> ModuleType | None:
+    """The yardstick's module (its `chain` and `run`), or None when the file is absent."""
+    if not path.is_file():
+        return None
+    spec = importlib.util.spec_from_file_location("chain3_speed", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def yardstick_run(yard: ModuleType, f: np.ndarray, steps: int, push: float) -> None:
+    """The yardstick's `run` on the gravity factors of `f` (N, 5), as its own script calls it (blocks of 32)."""
+    count = len(f)
+    lengths, phi, inertia, coupling = yard.chain(3)
+    cross, fall = np.zeros((3, count)), np.zeros(count, dtype=np.int64)
+    fg, fc = np.ascontiguousarray(f[:, :3].T), np.ones((3, count))
+    pushes = np.array([push, 0.0, 0.0])
+    yard.run(lengths, phi, inertia, coupling, fg, fc, pushes, 1 / 60, steps, math.pi / 2, cross, fall, 32)
 
 
 def mujoco_engine(exp: Experiment, f: np.ndarray) -> None:
@@ -124,6 +159,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="one repeat, smaller sweeps (under a minute)")
     parser.add_argument("--repeats", type=int, default=3, help="runs per figure, best taken (default 3)")
+    parser.add_argument("--yardstick", type=Path, default=YARDSTICK, help="the speed yardstick's file")
     args = parser.parse_args()
     repeats = 1 if args.quick else args.repeats
 
@@ -144,6 +180,24 @@ def main() -> None:
         print(f"mujoco_3dof_n{count}_exp_per_s: {count / t_m:.1f}")
         print(f"ratio_compiled_vs_mujoco_3dof_n{count}: {t_m / t_c:.2f}")
         sys.stdout.flush()
+    # The yardstick beside the compiled engine: interleaved runs (the machine's load changes from run to run),
+    # the best of each, on the same factors; compiled outside the timings.
+    yard = load_yardstick(args.yardstick)
+    t_yard = math.nan
+    if yard is None:
+        print(f"yardstick_3dof_n1024_exp_per_s: not found ({args.yardstick})")
+    else:
+        f = factors_for(3, 1024)
+        push = float(exp3.push[0])
+        yardstick_run(yard, f, 50, push)
+        t_fast = t_yard = math.inf
+        for _ in range(max(repeats, 3)):
+            t_fast = min(t_fast, best_time(lambda: fast3.run_batch(f), 1))  # noqa: B023
+            t_yard = min(t_yard, best_time(lambda: yardstick_run(yard, f, exp3.config.steps, push), 1))  # noqa: B023
+        rates["compiled", 1024] = max(rates["compiled", 1024], 1024 / t_fast)
+        print(f"yardstick_3dof_n1024_exp_per_s: {1024 / t_yard:.1f}")
+        print(f"ratio_compiled_vs_yardstick_3dof: {rates['compiled', 1024] * t_yard / 1024:.2f}")
+    sys.stdout.flush()
     t_ceil = best_time(lambda: ceiling(exp3, 1024), repeats)
     print(f"ceiling_3dof_n1024_exp_per_s: {1024 / t_ceil:.1f}")
     print(f"ratio_mujoco_vs_ceiling_3dof: {rates['mujoco', 1024] * t_ceil / 1024:.3f}")
@@ -175,6 +229,9 @@ def main() -> None:
         print(f"{engine}_memory_kb_per_sim_3dof_n1024: {memory_per_sim_kb(engine, 1024, mem_steps):.2f}")
     print(f"compiled_3dof_exp_per_s: {rates['compiled', 1024]:.1f}")
     print(f"ratio_compiled_vs_mujoco_3dof: {rates['compiled', 1024] / rates['mujoco', 1024]:.2f}")
+    if yard is not None:  # the yardstick's figure beside the chain ratio (issue 29: at least 0.9 of it)
+        print(f"yardstick_3dof_exp_per_s: {1024 / t_yard:.1f}")
+        print(f"ratio_compiled_vs_yardstick_3dof: {rates['compiled', 1024] * t_yard / 1024:.2f}")
     sys.stdout.flush()
 
     from throughput_arms import report as report_arms  # benchmarks/throughput_arms.py: the serial arms
