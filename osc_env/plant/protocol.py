@@ -307,7 +307,10 @@ class PlantExperiment(abc.ABC):
         f = as_real_array("factors", factors, what=f"an (N, {dim}) array of numbers")
         if f.ndim != 2 or f.shape[0] < 1:
             raise ValueError(f"factors must have shape (N, {dim}) with N >= 1, got shape {f.shape}")
-        f_all = np.array([self.check_factors(row) for row in f])
+        if f.shape[1] == dim and np.isfinite(f).all():  # (as_real_array's own copy: every row as check_factors has it)
+            f_all = f
+        else:  # the first bad row raises, named as one experiment's factors are
+            f_all = np.array([self.check_factors(row) for row in f])
         count = len(f_all)
         if pushes is None:
             p_all = np.tile(self.push, (count, 1))
