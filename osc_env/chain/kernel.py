@@ -330,7 +330,7 @@ def _unrolled_source(n: int) -> str:  # noqa: C901
         *(f"P{a} = P{a + 1} + B{a}" for a in reversed(J) if a < n - 1),
         *(f"F{a} = (-damping * v{a} - P{a}) + T{a}" for a in J),
         # 3. qacc = M^-1 f (MuJoCo warns on it), then with damping the implicit (M + h damping I)^-1 f: LDL^T,
-        # written out twice (a loop over the two solves costs a tenth of the step).
+        # written out twice rather than as a loop over the two solves.
         *solve(""),
         "ok = ok & " + " & ".join(f"(abs(A{a}) <= MAX_VAL)" for a in J),
         "if damping > 0.0:",
