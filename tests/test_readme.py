@@ -53,6 +53,7 @@ DOCS_SLOW = {
     "oscid bench --strategies grid bisection cmaes random least-squares mujoco-sysid rl-ppo rl-sac",
     "oscid bench --strategies bisection grid least-squares --envs OscId-1dof OscId-3dof",
     "python benchmarks/throughput.py --quick",
+    "python benchmarks/throughput_arms.py --engines",
     "bash scripts/bench.sh --engine compiled",
     "oscid bench --engine compiled",
     "python -m search.bench --strategies grid cmaes random --envs OscId-3dof --budget 10000 --engine compiled",
