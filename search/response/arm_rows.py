@@ -292,10 +292,15 @@ class RowBuilder:
         out[:, idx, s["viscous"].start + idx] = after
         if self.friction:
             out[:, idx, s["coulomb"].start + idx] = np.sign(after)
-            top = float(np.max(np.abs(after), initial=0.0))
-            floor = SLIDE_SHARE * top if self.slide is None else max(self.slide, SLIDE_SHARE * top)
+            floor = self._slide_floor(after)
             out[np.abs(after) <= floor] = 0.0  # (k, i) rows a held joint may break: left out
         return out
+
+    def _slide_floor(self, rates: np.ndarray) -> float:
+        """The rate (rad/s) at or below which a joint's friction rows are left out: `SLIDE_SHARE` of the record's
+        largest rate, at least `slide`."""
+        own = SLIDE_SHARE * float(np.max(np.abs(rates), initial=0.0))
+        return own if self.slide is None else max(self.slide, own)
 
     def integral_rows(self, factors: np.ndarray, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """The "integral" rows of T reading intervals, (T, n, p): the dynamics averaged over each interval.
@@ -339,8 +344,7 @@ class RowBuilder:
         out[:, idx, s["viscous"].start + idx] = mean
         if self.friction:
             out[:, idx, s["coulomb"].start + idx] = np.sign(mean)
-            top = float(np.max(np.abs(v), initial=0.0))
-            floor = SLIDE_SHARE * top if self.slide is None else max(self.slide, SLIDE_SHARE * top)
+            floor = self._slide_floor(v)
             held = (np.minimum(np.abs(v[:-1]), np.abs(v[1:])) <= floor) | (np.sign(v[:-1]) != np.sign(v[1:]))
             out[held] = 0.0
         return out
