@@ -110,7 +110,7 @@ def run_checked(
         z0 = noise.draw(1, alive)[0]
         q_t = q_t + sq * z0[0]
         v_t = v_t + sv * z0[1]
-    meter = cfg.meter(q_t, v_t, p_all.T)
+    meter = cfg.meter(q_t, v_t, p_all.T, process=exp.process_noise(f_all))
     traj_q: np.ndarray | None = None
     traj_v: np.ndarray | None = None
     if record:

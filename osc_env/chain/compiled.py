@@ -159,9 +159,11 @@ def run_checked(
         z0 = _draw(sensor, 1, fall == 0, ())[:, 0]
         xs[:, :, kernel.QR] += sq * z0[:, 0]
         xs[:, :, kernel.VR] += sv * z0[:, 1]
-    # The measurement's bands, per experiment: the noise band or the motion floor the push sets
-    # (`ExperimentConfig.bands`, what `cfg.meter` gives the MuJoCo engine's `Meter`).
-    bands = np.ascontiguousarray(np.hstack([b[0][:, None] for b in cfg.bands(pushes.T)]))  # (N, 2)
+    # The measurement's bands, per experiment: the noise band (reading and process noise) or the motion floor
+    # the push sets (`ExperimentConfig.bands`, what `cfg.meter` gives the MuJoCo engine's `Meter`).
+    bands = np.ascontiguousarray(
+        np.hstack([b[0][:, None] for b in cfg.bands(pushes.T, process=exp.process_noise(factors))])
+    )  # (N, 2)
     # A `Meter` counts every sign change (its strict path) when all of its bands are zero. The MuJoCo
     # engine measures a batch of `MIN_BATCH` or more in one Meter and a smaller one experiment by
     # experiment (`Experiment.run`, a Meter each), so the same rule decides here.

@@ -79,6 +79,31 @@ class Lumped:
         t = np.tril(np.ones((self.n, self.n)))
         return t.T @ d @ t
 
+    def rate_jitter(
+        self, factors: np.ndarray, *, angle_noise: float, torque_noise: float, timestep: float
+    ) -> np.ndarray:
+        """The standard deviation (rad/s) of one step's change of each joint rate from process noise, (N, n).
+
+        For N factor vectors (N, 2n - 1), the chain's `osc_env.arm.model.ArmModel.rate_jitter`: the torque
+        noise, and the angle noise through the compensation's gravity stiffness G(f) = g sum_a f_g[a] phi_a
+        u_a u_a^T (a reading off by dq moves the compensation by G dq), both white per step, accelerate the
+        chain by A^-1 of them for one step: covariance dt^2 A^-1 (s_t^2 I + s_q^2 G G^T) A^-T with A the
+        chain's inertia upright. Noises whose squares leave the float range are computed in units of the
+        larger one (a band of 1e300 N m is finite or inf, never an OverflowError).
+        """
+        f = np.atleast_2d(np.asarray(factors, dtype=float))
+        n = self.n
+        s = max(float(torque_noise), float(angle_noise))
+        if s == 0.0:
+            return np.zeros((len(f), n))
+        ai = np.linalg.inv(self.mass_matrix_upright())
+        t = np.tril(np.ones((n, n)))
+        g = np.einsum("ai,ka,aj->kij", t, self.g * self.phi[None] * f[:, :n], t)  # (N, n, n): T^T diag(.) T
+        tn, an = float(torque_noise) / s, float(angle_noise) / s
+        cov = tn * tn * (ai @ ai.T)[None] + an * an * (ai @ g @ np.transpose(g, (0, 2, 1)) @ ai.T)
+        with np.errstate(over="ignore"):
+            return timestep * s * np.sqrt(np.diagonal(cov, axis1=1, axis2=2))
+
     def stiffness(self, factors: Sequence[float] | np.ndarray) -> np.ndarray:
         """(n, n) closed-loop stiffness K(f) = g sum_a (f_g[a] - 1) phi_a u_a u_a^T."""
         f = check_factors(factors, self.n)

@@ -105,6 +105,21 @@ class Experiment(PlantExperiment):
         """Linear-theory modal frequencies (rad/s) about upright for the factors (`Lumped.linear_frequencies`)."""
         return self.lumped.linear_frequencies(factors)
 
+    def process_noise(self, factors: np.ndarray) -> np.ndarray:
+        """(1, N) each experiment's process noise on the rates, for the meter's rate band (`ExperimentConfig.bands`).
+
+        The largest joint's standard deviation of one step's rate change from noisy torques: the torque noise,
+        and the angle noise through the compensation (`Lumped.rate_jitter` at the (N, 2n - 1) `factors`). The
+        arm's meter has one band per joint (`osc_env.plant.measure.rate_band`); the chain's engines keep one
+        per experiment, so it takes the largest. Without torque and angle noise it is 0: the bands are the
+        reading noise's, to the bit. Why: docs/method.md section 4.
+        """
+        c = self.config
+        jitter = self.lumped.rate_jitter(
+            factors, angle_noise=c.angle_noise, torque_noise=c.torque_noise, timestep=c.timestep
+        )
+        return jitter.max(axis=1)[None, :]
+
     def true_params(self) -> dict[str, Any]:
         """The true robot (`ChainParams.as_dict`)."""
         return self.params.as_dict()
@@ -214,7 +229,7 @@ class Experiment(PlantExperiment):
     ) -> ExperimentResult:
         steps = self.config.steps
         last = steps if fall_step is None else fall_step - 1  # last sample measured
-        meter = self.config.meter(qs[0, :, None], vs[0, :, None], p[:, None])
+        meter = self.config.meter(qs[0, :, None], vs[0, :, None], p[:, None], process=self.process_noise(f))
         valid = np.zeros((steps, 1), dtype=bool)
         valid[:last] = True
         meter.update(qs[1:, :, None], vs[1:, :, None], 1, valid)

@@ -164,19 +164,22 @@ class ExperimentConfig:
         """Any noise on: each experiment then needs a seed."""
         return self.sensor_noisy or self.torque_noise > 0
 
-    def meter(self, q0: np.ndarray, qdot0: np.ndarray, push: np.ndarray) -> Meter:
+    def meter(self, q0: np.ndarray, qdot0: np.ndarray, push: np.ndarray, *, process: float | np.ndarray = 0.0) -> Meter:
         """A `Meter` for readings starting at (q0, qdot0), (n, N) each, with this config's bands.
 
-        `push` is the (n, N) true push, which sets the motion floor (`osc_env.plant.measure.motion_bands`).
+        `push` is the (n, N) true push, which sets the motion floor, and `process` the (1, N) process noise
+        (`bands`).
         """
-        band_q, band_v = self.bands(push)
+        band_q, band_v = self.bands(push, process=process)
         return Meter(q0, qdot0, self.timestep, band_q=band_q, band_v=band_v)
 
-    def bands(self, push: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def bands(self, push: np.ndarray, *, process: float | np.ndarray = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """The crossing bands of experiments with the (n, N) true pushes `push`: (1, N) for q and for qdot.
 
         The noise band or the motion floor, whichever is larger (`osc_env.plant.measure.motion_bands`); both
-        engines measure with these.
+        engines measure with these. `process` ((1, N) or a scalar, rad/s) is each experiment's rate change per
+        step from process noise, which joins the rate's noise band (the chain's
+        `osc_env.chain.experiment.Experiment.process_noise`; 0 leaves the bands the reading noise's).
         """
         return motion_bands(
             push,
@@ -184,6 +187,7 @@ class ExperimentConfig:
             angle_noise=self.angle_noise,
             rate_noise=self.rate_noise,
             hysteresis=self.hysteresis,
+            process=process,
         )
 
     def model_options(self) -> dict[str, float | str | None]:

@@ -16,7 +16,9 @@ exactly "every sign change". The engines set h per experiment from the
 noise and from the push (`motion_bands`): the larger of
 
 - the noise band: `ExperimentConfig.hysteresis` times the reading noise
-  standard deviation (zero without noise), and
+  standard deviation (zero without noise); for qdot, of the reading noise
+  and the process noise together (what one step of noisy torques changes
+  the rate by, `process`), and
 - the motion floor: `MEASURABLE` (1e-3) of the amplitude scale the push
   sets. A push p (rad/s) gives a joint oscillating at omega an amplitude of
   about |p| / omega, and omega cannot exceed the clock's Nyquist rate
@@ -99,22 +101,36 @@ def check_resolved(push: np.ndarray, timestep: float, *, what: str = "push") -> 
 
 
 def motion_bands(
-    push: np.ndarray, timestep: float, *, angle_noise: float, rate_noise: float, hysteresis: float
+    push: np.ndarray,
+    timestep: float,
+    *,
+    angle_noise: float,
+    rate_noise: float,
+    hysteresis: float,
+    process: float | np.ndarray = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The crossing bands of N experiments: the noise band or the motion floor, whichever is larger.
+
+    The rate's noise band holds the reading noise and the process noise
+    together, `hysteresis` times hypot(rate_noise, process): a rate that
+    noisy torques move by `process` per step chatters across zero however
+    exact its readings are (docs/method.md section 4). With `process` 0 the
+    bands are the reading noise's alone, to the bit.
 
     Args:
         push: (n, N) initial joint velocities (rad/s), the true ones (not the readings).
         timestep: seconds per step.
         angle_noise, rate_noise: reading-noise standard deviations (rad, rad/s).
         hysteresis: the noise band in noise standard deviations.
+        process: (1, N) or a scalar: the standard deviation of one step's rate change from process noise
+            (rad/s), 0 without (`osc_env.chain.dynamics.Lumped.rate_jitter` gives the chain's).
 
     Returns:
         band_q, band_v: (1, N) half-widths for q (rad) and qdot (rad/s).
     """
     scale = np.max(np.abs(np.asarray(push, dtype=float)), axis=0, keepdims=True)  # (1, N) |p|inf
     band_q = np.maximum(hysteresis * angle_noise, MEASURABLE * scale * timestep / np.pi)
-    band_v = np.maximum(hysteresis * rate_noise, MEASURABLE * scale)
+    band_v = np.maximum(hysteresis * np.hypot(rate_noise, process), MEASURABLE * scale)
     return band_q, band_v
 
 
@@ -129,8 +145,9 @@ def rate_band(
     `rate_noise`, and the process noise `process` (n, N), the standard
     deviation of the rate change one step of noisy torque causes (torque
     noise, and angle noise through the compensation: the arm really moves).
-    The chain's Meter needs only the reading noise: its angle channel
-    integrates the process noise twice.
+    The chain's `Meter` has the same band on its rate channel, one per
+    experiment (`motion_bands`' `process`); its angle channel integrates the
+    process noise twice and keeps the reading noise's.
 
     Args:
         push: (n, N) initial joint velocities (rad/s), the true ones.
