@@ -3,16 +3,24 @@
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import mujoco
 import numpy as np
 import pytest
+from scipy.signal import oaconvolve
 
 import osc_env  # noqa: F401  (registers the ids)
 from osc_env.chain.dynamics import compensation
 from osc_env.chain.experiment import Experiment
 from osc_env.chain.robot import ChainParams
 from osc_env.plant.config import ExperimentConfig
+from search.base import Readings, run_search
+from search.bench.box import draw_box
+from search.bench.plan import noise_options
+from search.objective import Objective
+from search.registry import make_strategy
+from search.response.estimator import INSTRUMENT_GAP, Kinematics, fit, instrument_kernel
 
 SEEDS = list(range(8))
 
@@ -111,3 +119,66 @@ def test_item16_noiseless_bands_are_unchanged_to_the_bit() -> None:
     huge = _noisy(2, torque_noise=1e300)
     band = huge.config.bands(np.full((2, 1), 0.01), process=huge.process_noise(np.ones((1, 3))))[1]
     assert band.shape == (1, 1) and 1e299 < band[0, 0] < np.inf
+
+
+def _response_fit(seed: int, noise: float, env: str = "OscId-1dof", budget: int = 100) -> tuple[Any, Any]:
+    """`oscid bench --strategies response-fit --envs <env> --noise <noise>`'s run of one seed: (result, strategy)."""
+    objective = Objective(env, env_kwargs=noise_options(noise, {}), nthread=1, seed=seed)
+    low, high = draw_box(seed, objective.space.dim)
+    strategy = make_strategy("response-fit", space=objective.space, low=low, high=high, budget=budget, seed=seed)
+    return run_search(strategy, objective), strategy
+
+
+def test_item18_instruments_use_only_readings_two_steps_before_their_equation() -> None:
+    """Item 18: the predetermined instrument of equation m + L - 1 (the one the rows' kernel of L ends on) does not
+    move when any instrument row from m + L - 2 on changes, and moves with the row at m + L - 3."""
+    rng = np.random.default_rng(0)
+    for length in (3, 7, 41, 401):
+        kern = instrument_kernel(length)
+        assert kern.shape == (length,) and kern[:INSTRUMENT_GAP].sum() == 0.0 and kern.sum() == pytest.approx(1.0)
+        z = rng.standard_normal((length + 20, 1, 2))
+        m = 10
+        base = oaconvolve(z, kern[:, None, None], mode="valid", axes=0)[m]
+        later = z.copy()
+        later[m + length - 2 :] += 1.0
+        moved = oaconvolve(later, kern[:, None, None], mode="valid", axes=0)[m]
+        np.testing.assert_allclose(moved, base, rtol=0, atol=1e-12)  # FFT convolution: round-off only
+        earlier = z.copy()
+        earlier[m + length - 3] += 1.0
+        assert np.all(np.abs(oaconvolve(earlier, kern[:, None, None], mode="valid", axes=0)[m] - base) > 1e-6)
+
+
+def test_item18_noiseless_fits_keep_their_instruments_and_both_are_exact() -> None:
+    """Item 18: a noiseless response fit pools with the equations' own instruments, as before (the noiseless
+    benchmark's bits do not move); a noisy one with predetermined instruments. Both are exact without noise."""
+    clean, strategy = _response_fit(0, 0.0, budget=4)
+    assert not strategy._pool.predetermined and abs(clean.best_factors[0] - 1.0) < 1e-12
+    _, noisy = _response_fit(0, 1e-4, budget=2)
+    assert noisy._pool.predetermined
+    exp = Experiment(ChainParams.make(2), ExperimentConfig(steps=2000))
+    f = np.array([[1.3, 1.2, 1.1], [1.1, 1.25, 0.9], [1.2, 1.05, 1.2]])
+    recs = [Readings(r.factors, r.qpos, r.qvel) for r in exp.run_batch(f, record=True)]
+    kin = Kinematics(exp.params.lengths, exp.config.timestep, float(-exp.model.opt.gravity[2]))
+    for predetermined in (False, True):
+        est = fit(recs, kin, predetermined=predetermined)
+        np.testing.assert_allclose(est.factors[:2], 1.0, rtol=0, atol=1e-10)
+
+
+@pytest.mark.slow  # 16 runs of 100 experiments: about 6 minutes on 2 cores
+def test_item18_one_link_response_fit_is_covered_at_noise_1e3() -> None:
+    """Item 18: `response-fit` on OscId-1dof at --noise 1e-3, seeds 0-15: |error| / std had a root mean square of
+    1.69 and 14 of the 16 errors were positive (mean 2.3e-4 against stds of 1.4e-4 to 3.1e-4): the equations'
+    own filtered instruments held the noise of their residuals (errors in variables, and the feedback of each
+    step's noise into the later motion the two-sided filter pairs it with). With predetermined instruments the
+    root mean square is at most 1.2 and the signs are not one-sided, unless the fit says it is biased."""
+    z, signs = [], []
+    for seed in range(16):
+        result, _ = _response_fit(seed, 1e-3)
+        if "biased" in result.flags:
+            continue
+        err = result.best_factors[0] - 1.0
+        z.append(err / result.uncertainty[0])
+        signs.append(err > 0)
+    assert len(z) >= 12
+    assert np.sqrt(np.mean(np.square(z))) <= 1.2, z
+    assert 0.25 <= np.mean(signs) <= 0.75, z

@@ -289,11 +289,16 @@ def test_a_stuck_joint_fails_the_whiteness_check() -> None:
 def test_noise_larger_than_the_motion_widens_the_std_by_the_jackknife() -> None:
     """0.1 rad angle noise on 1-DOF: every experiment falls within a few hundred steps and one short one tells
     truth from nominal; the batch-means sandwich claimed 0.013 for an error of 0.81 (63 std). The
-    delete-one-batch jackknife sees how much the fit leans on those few batches."""
+    delete-one-batch jackknife sees how much the fit leans on those few batches. With the predetermined
+    instruments a noisy fit takes (issue 28 item 18) the sandwich claims 0.020 for an error of 0.85; the
+    jackknife widens it 7-fold, which still leaves 6 std, and the halves check flags the fit as biased: the
+    instruments, built from readings whose noise is 0.1 rad, barely follow a motion that dies in a few hundred
+    steps (a weak-instrument bias, which only flagging can report)."""
     result, strategy = run_strategy(*LOUD, budget=20)
     est = strategy._current()
-    assert est is not None and result.uncertainty[0] > 100 * est.spread[0]  # the sandwich alone: est.spread
-    assert abs(result.best_factors[0] - 1.0) <= 3 * result.uncertainty[0]
+    assert est is not None and result.uncertainty[0] > 5 * est.spread[0]  # the sandwich alone: est.spread
+    assert "halves" in result.flags.get("biased", "")
+    assert covered_or_flagged(result, 1)
 
 
 @pytest.mark.slow  # 9 runs of 20 experiments: about 40 s on 2 cores

@@ -19,10 +19,18 @@ it, all exact without noise:
 - `"iv"` (default): the filtered equations solved with instrumental
   variables: the instruments are the same filtered rows built from the angle
   readings alone (rates and accelerations from differenced angles), whose
-  noise is independent of the rate readings' noise that enters X and y, so
-  the estimate is consistent; the actuator noise is white and enters only as
-  the residual. The kernel's span is chosen per experiment from the angle
-  readings' spectrum (`band_limit`).
+  noise is independent of the rate readings' noise that enters X and y. The
+  kernel's span is chosen per experiment from the angle readings' spectrum
+  (`band_limit`). Under noise these instruments are not independent of the
+  residual: the truth's gravity column holds the angle reading of the same
+  step (errors in variables), and a two-sided filter pairs each step's
+  actuator and reading noise with the later motion it caused (feedback).
+  So a pool made `predetermined` (`new_moments`; the response fit's under
+  any noise) pairs each unfiltered equation k with instruments built only
+  from readings up to step k - 1, the angle rows at k - 2 and before under
+  a short causal Hann kernel (`instrument_kernel`): independent of every
+  noise the equation's residual holds, so the estimate is consistent under
+  angle, rate and actuator noise alike (docs/method.md section 9).
 
 The uncertainty is the sandwich covariance of the (IV or least-squares)
 estimate with a batch-means estimate of the residual correlation (blocks of
@@ -124,6 +132,34 @@ def band_limit(qpos: np.ndarray, timestep: float, *, fraction: float = 0.995) ->
     return float(freq[min(max(k, 1), len(freq) - 1)])
 
 
+#: The predetermined instruments' causal kernel, as a share of the equations' kernel length (`instrument_kernel`).
+INSTRUMENT_SPAN = 0.25
+#: Steps from the newest instrument row to its equation: row k - 2 holds the angle reading of step k - 1 (its
+#: differenced acceleration), the last reading whose noise and whose motion the residual of equation k cannot hold.
+INSTRUMENT_GAP = 2
+
+
+def instrument_kernel(length: int) -> np.ndarray:
+    """The causal kernel (`length` >= 3 taps, 'valid' convolution) of the predetermined instruments.
+
+    Output m of the convolution is the instrument of the unfiltered equation m + length - 1, the one the
+    equations' Hann kernel of `length` ends on: a Hann kernel of `INSTRUMENT_SPAN` of that length, summing
+    to 1, over the instrument rows `INSTRUMENT_GAP` steps and more before it. Short, so that the lag it puts
+    between instrument and equation stays a small part of an oscillation's period (a full-length one lags it
+    by a quarter period and more, and the instruments lose their correlation with the equations).
+
+    Raises:
+        ValueError: `length` below INSTRUMENT_GAP + 1.
+    """
+    if length < INSTRUMENT_GAP + 1:
+        raise ValueError(f"predetermined instruments need a kernel of at least {INSTRUMENT_GAP + 1} taps, got {length}")
+    taps = max(1, min(int(round(INSTRUMENT_SPAN * length)), length - INSTRUMENT_GAP))
+    span = hann_kernel(taps if taps % 2 else taps - 1)  # odd, and within the `length` taps
+    kern = np.zeros(length)
+    kern[INSTRUMENT_GAP : INSTRUMENT_GAP + len(span)] = span
+    return kern
+
+
 def kernel_length(qpos: np.ndarray, timestep: float, *, span: float = 1.0) -> int:
     """Hann kernel length for one experiment: its first zero at 3x the band limit, times `span`.
 
@@ -205,9 +241,14 @@ def check_recordings(records: Sequence[Readings], kin: Kinematics) -> None:
 CHUNK_DOUBLES = 2**21
 
 
-def new_moments(n: int) -> Moments:
-    """An empty pool for an n-link chain: the 5n - 2 unknowns and the 2n friction columns."""
-    return Moments(n_unknowns(n) + 2 * n)
+def new_moments(n: int, *, predetermined: bool = False) -> Moments:
+    """An empty pool for an n-link chain: the 5n - 2 unknowns and the 2n friction columns.
+
+    With `predetermined`, method "iv" pools its equations with predetermined instruments (`instrument_kernel`):
+    consistent under noise; without, each equation's own filtered instruments (exact without noise, and what
+    a noiseless fit has always pooled, to the bit).
+    """
+    return Moments(n_unknowns(n) + 2 * n, predetermined=predetermined)
 
 
 def _edges(start: int, stop: int, b: int) -> list[tuple[int, int]]:
@@ -242,6 +283,9 @@ def accumulate(
     if steps < min_steps:
         return False
     length = kernel_length(rec.qpos, kin.timestep, span=span)
+    causal = pool.predetermined and method == "iv"
+    if causal:
+        length = max(length, INSTRUMENT_GAP + 1)
     total = steps - 2 - (1 if method == "naive" else length) + 1  # filtered equations
     if total <= 0:
         return False
@@ -266,10 +310,14 @@ def accumulate(
     gram = np.zeros((pool.p, pool.p))
     for lo, hi in zip(bounds[:-1], bounds[1:], strict=True):
         part = Readings(rec.factors, rec.qpos[lo : hi + width + 1], rec.qvel[lo : hi + width + 1])
-        raw, z = raw_rows(part, kin, method=method, friction=True)
+        raw, z_raw = raw_rows(part, kin, method=method, friction=True)
         _lagged_sums(pool, raw, hi - lo, b)
-        x, z = filtered(raw, width), None if z is None else filtered(z, length)
-        z = x if z is None else z
+        xf = filtered(raw, width)  # the filtered equations: their power is the round-off check's (`gram`)
+        if causal and z_raw is not None:  # equation m + length - 1 unfiltered, with its predetermined instruments
+            x = raw[length - 1 :]
+            z = oaconvolve(z_raw, instrument_kernel(length)[:, None, None], mode="valid", axes=0)
+        else:
+            x, z = xf, xf if z_raw is None else filtered(z_raw, length)
 
         done: dict[tuple[int, int], np.ndarray] = {}
         for key, spans in parts.items():
@@ -289,7 +337,7 @@ def accumulate(
                 pool.add_block(key, blk)
                 if key == "all":
                     cross += blk
-        gram += np.einsum("kip,kiq->pq", x, x)
+        gram += np.einsum("kip,kiq->pq", xf, xf)
     pool.add_totals(cross, gram, total * kin.n)
     return True
 
@@ -321,6 +369,7 @@ def fit(
     span: float = 1.0,
     min_steps: int = 20,
     friction: bool = False,
+    predetermined: bool = False,
 ) -> Estimate:
     """Estimate the optimum factors from several recorded experiments, pooled.
 
@@ -334,6 +383,7 @@ def fit(
         min_steps: experiments with fewer recorded steps are left out.
         friction: also fit unknown viscous and Coulomb joint friction of the
             plant (2n more unknowns, see `experiment_rows`).
+        predetermined: method "iv" with predetermined instruments (`new_moments`): for noisy records.
 
     Returns:
         The estimate; factors are NaN and std inf where the pooled data
@@ -342,7 +392,7 @@ def fit(
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {list(METHODS)}")
     check_recordings(records, kin)
-    pool = new_moments(kin.n)
+    pool = new_moments(kin.n, predetermined=predetermined)
     for r in records:
         accumulate(pool, r, kin, method=method, span=span, min_steps=min_steps)
     return solve(pool, kin.n, friction=friction)

@@ -93,10 +93,14 @@ class Moments:
         lagged: time blocks of sum_k X_k^T (X_{k+2} + ... + X_{k+WHITE_LAGS}) over
             the per-step (unfiltered) rows, for the whiteness check.
         rows: equations pooled; experiments: experiments pooled.
+        predetermined: the instruments are predetermined (`search.response.estimator.instrument_kernel`:
+            the instrument of an equation uses only readings at least two steps before it, paired with the
+            unfiltered equation), not the equation's own filtered instruments. Fixed when the pool is made.
     """
 
-    def __init__(self, p: int) -> None:
+    def __init__(self, p: int, *, predetermined: bool = False) -> None:
         self.p = p
+        self.predetermined = bool(predetermined)
         self.cross = np.zeros((p, p))
         self.gram = np.zeros((p, p))
         self.batches = Batches(p)

@@ -113,7 +113,9 @@ class ResponseFit(ResponseDesign):
 
         Refuses a plant whose controller does not apply the compensation of
         the current readings as computed (a control `delay` or a
-        `torque_limit`): the closed-loop equations would not hold.
+        `torque_limit`): the closed-loop equations would not hold. A plant
+        with reading or actuator noise (`config.noisy`) is fitted with
+        predetermined instruments (`search.response.estimator.new_moments`).
         """
         cfg = getattr(getattr(objective, "experiment", None), "config", None)
         delay = int(getattr(cfg, "delay", 0))
@@ -125,6 +127,10 @@ class ResponseFit(ResponseDesign):
             )
         if self.kinematics is None:
             self.kinematics = objective.kinematics
+        if bool(getattr(cfg, "noisy", False)) and self._pool.experiments == 0:
+            # Under noise the equations' own filtered instruments are biased (errors in variables, and the
+            # feedback of each step's noise into the later motion): predetermined ones are not.
+            self._pool = new_moments(self.n_links, predetermined=True)
         return super().optimize(objective, callback=callback)
 
     def _propose(self) -> np.ndarray:
