@@ -150,11 +150,14 @@ def test_item18_instruments_use_only_readings_two_steps_before_their_equation() 
 
 def test_item18_noiseless_fits_keep_their_instruments_and_both_are_exact() -> None:
     """Item 18: a noiseless response fit pools with the equations' own instruments, as before (the noiseless
-    benchmark's bits do not move); a noisy one with predetermined instruments. Both are exact without noise."""
+    benchmark's bits do not move); a noisy one-link fit with predetermined instruments, a noisy 3-DOF one with its
+    own. Both kinds are exact without noise."""
     clean, strategy = _response_fit(0, 0.0, budget=4)
     assert not strategy._pool.predetermined and abs(clean.best_factors[0] - 1.0) < 1e-12
     _, noisy = _response_fit(0, 1e-4, budget=2)
     assert noisy._pool.predetermined
+    _, three = _response_fit(0, 1e-4, env="OscId-3dof", budget=1)  # weak there: docs/method.md section 9
+    assert not three._pool.predetermined
     exp = Experiment(ChainParams.make(2), ExperimentConfig(steps=2000))
     f = np.array([[1.3, 1.2, 1.1], [1.1, 1.25, 0.9], [1.2, 1.05, 1.2]])
     recs = [Readings(r.factors, r.qpos, r.qvel) for r in exp.run_batch(f, record=True)]

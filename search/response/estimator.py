@@ -21,16 +21,12 @@ it, all exact without noise:
   readings alone (rates and accelerations from differenced angles), whose
   noise is independent of the rate readings' noise that enters X and y. The
   kernel's span is chosen per experiment from the angle readings' spectrum
-  (`band_limit`). Under noise these instruments are not independent of the
-  residual: the truth's gravity column holds the angle reading of the same
-  step (errors in variables), and a two-sided filter pairs each step's
-  actuator and reading noise with the later motion it caused (feedback).
-  So a pool made `predetermined` (`new_moments`; the response fit's under
-  any noise) pairs each unfiltered equation k with instruments built only
-  from readings up to step k - 1, the angle rows at k - 2 and before under
-  a short causal Hann kernel (`instrument_kernel`): independent of every
-  noise the equation's residual holds, so the estimate is consistent under
-  angle, rate and actuator noise alike (docs/method.md section 9).
+  (`band_limit`). These instruments hold noise of the residual (errors in
+  variables, and the feedback of each step's noise into the later motion
+  the two-sided filter pairs it with), so a `predetermined` pool
+  (`new_moments`) pairs each unfiltered equation k with instruments from
+  readings up to step k - 1 alone (`instrument_kernel`; docs/method.md
+  section 9).
 
 The uncertainty is the sandwich covariance of the (IV or least-squares)
 estimate with a batch-means estimate of the residual correlation (blocks of
@@ -142,14 +138,10 @@ INSTRUMENT_GAP = 2
 def instrument_kernel(length: int) -> np.ndarray:
     """The causal kernel (`length` >= 3 taps, 'valid' convolution) of the predetermined instruments.
 
-    Output m of the convolution is the instrument of the unfiltered equation m + length - 1, the one the
-    equations' Hann kernel of `length` ends on: a Hann kernel of `INSTRUMENT_SPAN` of that length, summing
-    to 1, over the instrument rows `INSTRUMENT_GAP` steps and more before it. Short, so that the lag it puts
-    between instrument and equation stays a small part of an oscillation's period (a full-length one lags it
-    by a quarter period and more, and the instruments lose their correlation with the equations).
-
-    Raises:
-        ValueError: `length` below INSTRUMENT_GAP + 1.
+    Output m is the instrument of the unfiltered equation m + length - 1 (where the equations' Hann kernel of
+    `length` ends): a Hann kernel of `INSTRUMENT_SPAN` of that length, summing to 1, over the instrument rows
+    `INSTRUMENT_GAP` steps and more before it (short: a longer lag loses the motion). Raises ValueError for a
+    `length` below INSTRUMENT_GAP + 1.
     """
     if length < INSTRUMENT_GAP + 1:
         raise ValueError(f"predetermined instruments need a kernel of at least {INSTRUMENT_GAP + 1} taps, got {length}")

@@ -113,8 +113,8 @@ class ResponseFit(ResponseDesign):
 
         Refuses a plant whose controller does not apply the compensation of
         the current readings as computed (a control `delay` or a
-        `torque_limit`): the closed-loop equations would not hold. A plant
-        with reading or actuator noise (`config.noisy`) is fitted with
+        `torque_limit`): the closed-loop equations would not hold. A one-link
+        plant with reading or actuator noise (`config.noisy`) is fitted with
         predetermined instruments (`search.response.estimator.new_moments`).
         """
         cfg = getattr(getattr(objective, "experiment", None), "config", None)
@@ -127,9 +127,11 @@ class ResponseFit(ResponseDesign):
             )
         if self.kinematics is None:
             self.kinematics = objective.kinematics
-        if bool(getattr(cfg, "noisy", False)) and self._pool.experiments == 0:
+        if bool(getattr(cfg, "noisy", False)) and self.n_links == 1 and self._pool.experiments == 0:
             # Under noise the equations' own filtered instruments are biased (errors in variables, and the
-            # feedback of each step's noise into the later motion): predetermined ones are not.
+            # feedback of each step's noise into the later motion): predetermined ones are not. With two links
+            # or more they are weak (docs/method.md section 9): their coupling columns hold twice-differenced
+            # angles, whose noise only the long two-sided kernel removes.
             self._pool = new_moments(self.n_links, predetermined=True)
         return super().optimize(objective, callback=callback)
 
