@@ -18,6 +18,7 @@ from osc_env.arm.model import ArmModel
 from osc_env.chain.experiment import Experiment
 from osc_env.chain.robot import ChainParams
 from osc_env.plant.config import ExperimentConfig
+from osc_env.plant.measure import Meter
 
 #: The clock of the long chains: at 1/60 s their fastest mode at factor 2.5 is past the Euler limit (item 5).
 CHAIN_CLOCK = ExperimentConfig(timestep=1 / 120)
@@ -186,13 +187,19 @@ def test_item14_the_chain_refuses_a_horizon_too_short_to_resolve_the_cliff() -> 
 @pytest.mark.parametrize("engine", ["mujoco", "compiled"])
 def test_item15_no_measured_frequency_exceeds_what_the_readings_can_show(engine: str) -> None:
     """Item 15: a fallen noisy chain read 8017 rad/s (the issue: 20 902) at 1/60 s, above pi / dt = 188.5 rad/s:
-    noise crossings bunched just before the fall. Capped at pi / dt, single and batched paths alike."""
+    noise crossings bunched just before the fall. Capped at pi / dt, single and batched paths alike. (Since item
+    16 the rate band holds the process noise the angle noise causes through the compensation, and this chain's
+    rates no longer chatter past the cap; the cap itself is shown on readings that alternate every step.)"""
     exp = Experiment(ChainParams.make(3), ExperimentConfig(angle_noise=1.0, engine=engine))
     fs = np.array([np.r_[np.full(3, v), np.ones(2)] for v in (0.5, 0.7, 0.9, 1.02)])
     results = exp.run_batch(fs, seeds=[0, 1, 2, 3])
     limit = np.pi / exp.config.timestep
-    assert max(float(r.frequency.max()) for r in results) == limit  # it was above: now the cap
+    assert max(float(r.frequency.max()) for r in results) <= limit
     assert all(r.fell for r in results)
+    meter = Meter(np.ones((1, 1)), -np.ones((1, 1)), exp.config.timestep)
+    signs = np.where(np.arange(1, 41) % 2, -1.0, 1.0)[:, None, None]  # a sign change every step, both channels
+    meter.update(signs, -signs, 1, np.ones((40, 1), dtype=bool))
+    assert meter.results()[1][0, 0] == limit  # pi J / (2 t_J) with J = 80 events by t = 39.5 dt: above it
     single = exp.run(fs[1], seed=1)
     np.testing.assert_array_equal(single.frequency, results[1].frequency)
 
