@@ -2,11 +2,9 @@
 
 The rows (`search.response.arm_rows`) are X x = w in x = [pi, a, psi] with
 the structure pi_b = theta_b psi_b; theta_b is the optimum factor of body b.
-Every experiment's rows are compressed at once into square-root form: the R
-factor of a QR of each time block's rows, (p, p) with p = 22 n (23 n with friction), so that
-memory stays bounded and nothing is squared (the weakest directions the data
-sees sit near 1e-9 of the strongest; a Gram matrix would lose them to
-round-off). The fit (`solve`), on the stacked R of all blocks:
+Every experiment's rows are compressed at once into square-root form (the R factor of a QR of each time block's
+rows, (p, p), p = 22 n or 23 n with friction): bounded memory, nothing squared (the weakest directions the data
+sees sit near 1e-9 of the strongest). The fit (`solve`), on the stacked R of all blocks:
 
 1. Per body b, the columns of its nominal (the compensation's bias, scaled by
    the factors) split psi_b into what the data sees, S_b (singular values
@@ -101,9 +99,8 @@ class ArmEstimate:
         gap: smallest over next-smallest singular value of step 2 (near 0
             when the nominal is singled out; near 1 when the design does not
             separate the bodies).
-        misfit: sigma_min / sigma_max of the structured rows at the
-            total-least-squares estimate (step 4; round-off when the rows
-            hold exactly, 0 when nothing is identified).
+        misfit: sigma_min / sigma_max of the structured rows at the step-4
+            estimate (round-off when the rows hold exactly; 0 if none identified).
     """
 
     factors: np.ndarray
@@ -337,9 +334,7 @@ def _iv(
 
 
 def misfit(pool: Pool, n: int, box: tuple[np.ndarray, np.ndarray] | None = None) -> float:
-    """The misfit (`ArmEstimate.misfit`) of the pooled rows' total-least-squares estimate (steps 1-4), without the
-    instrumented refinement or the jackknife: how well the rows' form holds the records (inf before anything is
-    identified)."""
+    """`ArmEstimate.misfit` of the pooled rows (steps 1-4 only; inf while nothing is identified)."""
     if pool.rows == 0:
         return np.inf
     bounds = (np.zeros(n), np.full(n, np.inf)) if box is None else (np.asarray(box[0]), np.asarray(box[1]))

@@ -163,3 +163,24 @@ def next_steps(
             lo, hi = (mid, hi) if predicted(mid, *args) < reach else (lo, mid)
         limit = min(limit, steps + lo)
     return clip(limit)
+
+
+#: A standing record whose rates over its second half are below this share of the push (beyond their noise) was
+#: held: static friction or damping took the push's motion.
+HELD_SHARE = 0.1
+
+
+def held(qvel: np.ndarray) -> bool:
+    """Whether a record's motion died: the rates' RMS over its second half at most `HELD_SHARE` of the push (the
+    largest first rate) plus three times their noise (estimated from the rates' first differences, as white noise
+    on a smooth signal gives them).
+
+    Args:
+        qvel: (T + 1, n) the record's rate readings.
+    """
+    v = np.asarray(qvel, dtype=float)
+    if len(v) < 8:
+        return False
+    noise = float(np.sqrt(np.mean(np.diff(v, axis=0) ** 2) / 2.0))
+    late = float(np.sqrt(np.mean(v[len(v) // 2 :] ** 2)))
+    return late <= HELD_SHARE * float(np.max(np.abs(v[0]))) + 3.0 * noise

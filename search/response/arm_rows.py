@@ -222,10 +222,7 @@ class RowBuilder:
             each row is the dynamics averaged over one reading interval, the
             held compensation against the mean of Y(q, v, a) along the cubic
             Hermite through the interval's end readings (`INTEGRAL_NODES`-point
-            Gauss quadrature): exact in its armature, viscous and Coulomb
-            columns, of second order in the interval elsewhere, for a plant
-            integrated more finely than it is read (`substeps`) or a real one
-            (docs/method.md section 13).
+            Gauss), for a plant integrated more finely than it is read (docs/method.md section 13).
         slide: with `friction`, a joint's rows at a rate at most this (rad/s) are
             left out as well as those below `SLIDE_SHARE` of the record's largest rate (`rows`; None: the share alone).
     """
@@ -303,16 +300,11 @@ class RowBuilder:
         return own if self.slide is None else max(self.slide, own)
 
     def integral_rows(self, factors: np.ndarray, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """The "integral" rows of T reading intervals, (T, n, p): the dynamics averaged over each interval.
+        """The "integral" rows of T reading intervals, (T, n, p): the dynamics averaged over each interval (`form`).
 
-        Along the cubic Hermite through (q_k, v_k) and (q_{k+1}, v_{k+1}) the
-        mean of Y(q, v, a) pi comes from `INTEGRAL_NODES`-point Gauss
-        quadrature; the means of a and v are exactly (v_{k+1} - v_k) / h and
-        (q_{k+1} - q_k) / h (the armature and viscous columns), the Coulomb
-        column the sign of the mean rate; the compensation is the one
-        computed from the readings at k, held over the interval. With
-        `friction`, a joint's row is left out (zeroed) when either end's rate
-        is at most the slide floor (`rows`) or the two differ in sign.
+        The armature and viscous columns are the exact means (v_{k+1} - v_k) / h and (q_{k+1} - q_k) / h, the
+        Coulomb column the latter's sign; with `friction` a joint's row is zeroed when either end's rate is at most
+        the slide floor (`rows`) or the two differ in sign.
 
         Args:
             factors: (n,) the experiment's factors.

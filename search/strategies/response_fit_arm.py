@@ -14,7 +14,7 @@ import numpy as np
 from osc_env.core.checks import check_int, check_real
 from search.base import Evaluation, Readings, SearchResult
 from search.response.arm_fit import ArmEstimate, Pool, misfit, solve
-from search.response.arm_horizon import next_steps, passed, sensor_noise
+from search.response.arm_horizon import held, next_steps, passed, sensor_noise
 from search.response.arm_rows import (
     FORMS,
     MISSING_PIN,
@@ -29,10 +29,8 @@ from search.strategies.response_design import ResponseDesign
 
 #: Under sensor noise, the shortest low-pass kernel of the rows, s (`search.response.arm_rows.RowBuilder`).
 NOISY_SPAN = 0.5
-#: A standing record whose rates over its second half are below this share of the push (beyond their noise) was
-#: held: static friction or damping took the push's motion. The next push is `PUSH_GROWTH` times larger, up to the
-#: plant's bound (`osc_env.arm.experiment.ArmExperiment.max_push`).
-HELD_SHARE = 0.1
+#: After a record whose motion was held (`search.response.arm_horizon.held`), the next push is this many times
+#: larger, up to the plant's bound (`osc_env.arm.experiment.ArmExperiment.max_push`).
 PUSH_GROWTH = 4.0
 
 
@@ -116,9 +114,8 @@ class ArmResponseFit(ResponseDesign):
         rows: the rows' form (`search.response.arm_rows.RowBuilder`, `form`):
             "euler" (each step as semi-implicit Euler at the reading period),
             "integral" (the dynamics averaged over each reading interval), or
-            "auto": the first fit is made in both forms and the one whose
-            structured fit leaves the smaller misfit (`ArmEstimate.misfit`)
-            is kept from there on (`form` says which).
+            "auto": the form of smaller misfit (`ArmEstimate.misfit`) at the
+            first fit, kept from there on (`form` says which).
         gtol: early-stop tolerance on the identified factors' std.
         ctol, friction: `ResponseFit`'s options, checked alike; arms have no
             Coriolis factors, and friction=True is refused.
@@ -175,7 +172,7 @@ class ArmResponseFit(ResponseDesign):
         self._push_now: np.ndarray | None = None  # the next experiments' push (None: the plant's default)
         self._decided: str | None = None  # with rows='auto', the form the first fit chose
         self._slide = 0.0  # with friction rows, the rate (rad/s) below which a joint's rows are left out
-        self._moved = 0  # experiments whose motion friction did not hold (`held`): the designs that count
+        self._moved = 0  # the records that count as designs (not those repeated at a grown push)
 
     def optimize(self, objective: Any, *, callback: Any = None) -> SearchResult:
         """The base loop; the kinematics from the objective's experiment first (`kinematics_of`).
@@ -234,8 +231,7 @@ class ArmResponseFit(ResponseDesign):
         return steps
 
     def push(self) -> np.ndarray | None:
-        """The next experiments' push: the plant's default until a standing record shows it held (`held`), then
-        `PUSH_GROWTH` times the last, within the plant's bound."""
+        """The next experiments' push: the plant's default until a record shows it held, then `PUSH_GROWTH` times."""
         return self._push_now
 
     # -- the loop ---------------------------------------------------------------
@@ -402,19 +398,3 @@ class ArmResponseFit(ResponseDesign):
     def _estimate(self, k: int) -> ArmEstimate | None:
         """The last estimate after the first `k` experiments."""
         return next((e for e in reversed(self.estimates[: max(k, 0)]) if e is not None), None)
-
-
-def held(qvel: np.ndarray) -> bool:
-    """Whether a record's motion died: the rates' RMS over its second half at most `HELD_SHARE` of the push (the
-    largest first rate) plus three times their noise (estimated from the rates' first differences, as white noise
-    on a smooth signal gives them).
-
-    Args:
-        qvel: (T + 1, n) the record's rate readings.
-    """
-    v = np.asarray(qvel, dtype=float)
-    if len(v) < 8:
-        return False
-    noise = float(np.sqrt(np.mean(np.diff(v, axis=0) ** 2) / 2.0))
-    late = float(np.sqrt(np.mean(v[len(v) // 2 :] ** 2)))
-    return late <= HELD_SHARE * float(np.max(np.abs(v[0]))) + 3.0 * noise
