@@ -363,11 +363,11 @@ def test_the_script_captures_the_runs_own_designs(tmp_path):
     module = _script()
     exp = arm(80, **NOISE)
     plain, capturing = Objective(exp, seed=4), module.Capturing(exp, seed=4)
-    x = np.array([FACTORS, FACTORS * 0.5])
+    x = np.array([FACTORS, SECOND, FACTORS * 0.5])
     a = plain.evaluate_batch(x, steps=50, push=3 * exp.push, record=True)
     b = capturing.evaluate_batch(x, steps=50, push=3 * exp.push, record=True)
     np.testing.assert_array_equal(a.values, b.values)
-    assert len(capturing.designs) == 2
+    assert len(capturing.designs) == 3 and capturing.experiments == plain.experiments == 3
     first = capturing.designs[0]
     assert first.steps == 50 and first.seed is not None
     np.testing.assert_array_equal(first.push, 3 * exp.push)

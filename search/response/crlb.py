@@ -40,6 +40,7 @@ from typing import Any
 
 import mujoco
 import numpy as np
+from numba import njit
 
 from osc_env.arm.kernels import estimate_bias
 from osc_env.core.checks import check_int, show
@@ -210,6 +211,7 @@ class _Pin:
         self.plant_data = self.plant.createData()
         self.comp = kin.pinocchio_model()
         self.comp_data = self.comp.createData()
+        self._lower = np.tril(np.ones((n, n), dtype=bool), -1)
 
     def scale(self, factors: np.ndarray) -> None:
         """The compensation model's body b = factors[b] times the plant's."""
@@ -220,7 +222,8 @@ class _Pin:
     def derivatives(self, model: Any, data: Any, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> tuple[Any, ...]:
         """(d tau / dq, d tau / dv, M) of RNEA (M symmetrised: Pinocchio fills its upper triangle)."""
         dq, dv, m = self.pin.computeRNEADerivatives(model, data, q, v, a)
-        m = np.triu(m) + np.triu(m, 1).T
+        m = np.array(m)
+        m[self._lower] = m.T[self._lower]
         return np.array(dq), np.array(dv), m
 
     def regressor(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
@@ -254,6 +257,7 @@ def simulate(
     else:
         z = np.zeros((last + 1, 2, n))
     if cfg.torque_noise > 0:
+        assert design.seed is not None  # `check_design`: a noisy plant's design has its seed
         wt = cfg.torque_noise * np.random.default_rng([design.seed, 1]).standard_normal((max(last, 1), n))
     else:
         wt = np.zeros((max(last, 1), n))
@@ -266,7 +270,8 @@ def simulate(
         if k == last:
             break
         r.qpos[:n], r.qvel[:n] = yq[k], yv[k]
-        mujoco.mj_forward(m, r)
+        mujoco.mj_fwdPosition(m, r)  # the kinematics and bias `estimate_bias` reads
+        mujoco.mj_fwdVelocity(m, r)
         d.qfrc_applied[:n] = estimate_bias(m, r, ids, design.factors) + wt[k]
         mujoco.mj_step(plant, d)
     return q, v, yq, yv
@@ -288,47 +293,45 @@ def _linearise(exp: Any, pins: _Pin, design: Design, friction: bool | None) -> L
     fric = has_friction(exp) if friction is None else bool(friction)
     p = 12 * n + (2 * n if fric else 0)
     joints = exp.joints()
-    arm, damp = joints["armature"], joints["damping"]
     q, v, yq, yv = simulate(exp, design)
     steps = len(q) - 1
     pins.scale(design.factors)
-    pi = pins.pi
-    f = design.factors
+    acc = (v[1:] - v[:-1]) / h
     zero = np.zeros(n)
-    eye = np.eye(n)
+    dq, dv, mass = np.zeros((steps, n, n)), np.zeros((steps, n, n)), np.zeros((steps, n, n))
+    cq, cv = np.zeros((steps, n, n)), np.zeros((steps, n, n))
+    yp, yc = np.zeros((steps, n, 10 * n)), np.zeros((steps, n, 10 * n))
+    for k in range(steps):  # Pinocchio, one step at a time; the rest at once
+        dq[k], dv[k], mass[k] = pins.derivatives(pins.plant, pins.plant_data, q[k], v[k], acc[k])
+        cq[k], cv[k], _ = pins.derivatives(pins.comp, pins.comp_data, yq[k], yv[k], zero)
+        yp[k] = pins.regressor(q[k], v[k], acc[k])
+        yc[k] = pins.regressor(yq[k], yv[k], zero)
+    idx = np.arange(n)
+    mass[:, idx, idx] += joints["armature"]
+    c = 4 * n
+    dr = np.zeros((steps, n, c + p + n))  # d r / d [x, y, phi], then d r / d w = -I
+    dr[:, :, :n] = dq
+    dr[:, :, n : 2 * n] = dv - mass / h
+    dr[:, :, 2 * n : 3 * n] = -cq
+    dr[:, :, 3 * n : 4 * n] = -cv
+    pi, f = pins.pi.reshape(n, 10), design.factors
+    yp_b, yc_b = yp.reshape(steps, n, n, 10), yc.reshape(steps, n, n, 10)
+    dr[:, :, c : c + n] = np.einsum("tibj,bj->tib", yp_b, pi)
+    dr[:, :, c + n : c + 11 * n] = (yp_b - f[None, None, :, None] * yc_b).reshape(steps, n, 10 * n)
+    dr[:, idx, c + 11 * n + idx] = acc
+    if fric:
+        dr[:, idx, c + 12 * n + idx] = v[1:]
+        dr[:, idx, c + 13 * n + idx] = np.sign(v[1:])
+    dr[:, idx, c + p + idx] = -1.0
+    kmat = mass / h
+    kmat[:, idx, idx] += joints["damping"]
+    dvn = -np.linalg.solve(kmat, dr)  # d v' / d [x, y, phi, w], (T, n, .)
     A = np.zeros((steps, 2 * n, 2 * n))
-    G = np.zeros((steps, 2 * n, 2 * n))
-    P = np.zeros((steps, 2 * n, p))
-    B = np.zeros((steps, 2 * n, n))
-    dr = np.zeros((n, 2 * n + 2 * n + p + n))  # d r / d [x, y, phi], then -I (w)
-    for k in range(steps):
-        acc = (v[k + 1] - v[k]) / h
-        dq, dv, mass = pins.derivatives(pins.plant, pins.plant_data, q[k], v[k], acc)
-        mass = mass + np.diag(arm)
-        cq, cv, _ = pins.derivatives(pins.comp, pins.comp_data, yq[k], yv[k], zero)
-        yp = pins.regressor(q[k], v[k], acc)
-        yc = pins.regressor(yq[k], yv[k], zero)
-        dr[:, :n] = dq
-        dr[:, n : 2 * n] = dv - mass / h
-        dr[:, 2 * n : 3 * n] = -cq
-        dr[:, 3 * n : 4 * n] = -cv
-        c = 4 * n
-        for b in range(n):
-            cols = slice(10 * b, 10 * b + 10)
-            dr[:, c + b] = yp[:, cols] @ pi[cols]
-            dr[:, c + n + 10 * b : c + n + 10 * b + 10] = yp[:, cols] - f[b] * yc[:, cols]
-        dr[:, c + 11 * n : c + 12 * n] = np.diag(acc)
-        if fric:
-            dr[:, c + 12 * n : c + 13 * n] = np.diag(v[k + 1])
-            dr[:, c + 13 * n : c + 14 * n] = np.diag(np.sign(v[k + 1]))
-        dr[:, c + p :] = -eye
-        dvn = -np.linalg.solve(mass / h + np.diag(damp), dr)  # d v' / d [x, y, phi, w]
-        A[k, n:] = dvn[:, : 2 * n]
-        A[k, :n] = h * dvn[:, : 2 * n]
-        A[k, :n, :n] += eye
-        G[k, n:], G[k, :n] = dvn[:, 2 * n : 4 * n], h * dvn[:, 2 * n : 4 * n]
-        P[k, n:], P[k, :n] = dvn[:, c : c + p], h * dvn[:, c : c + p]
-        B[k, n:], B[k, :n] = dvn[:, c + p :], h * dvn[:, c + p :]
+    A[:, n:], A[:, :n] = dvn[:, :, : 2 * n], h * dvn[:, :, : 2 * n]
+    A[:, idx, idx] += 1.0
+    G = np.concatenate([h * dvn[:, :, 2 * n : c], dvn[:, :, 2 * n : c]], axis=1)
+    P = np.concatenate([h * dvn[:, :, c : c + p], dvn[:, :, c : c + p]], axis=1)
+    B = np.concatenate([h * dvn[:, :, c + p :], dvn[:, :, c + p :]], axis=1)
     return Linearised(A, G, P, B, q, v)
 
 
@@ -347,28 +350,34 @@ def information_root(lin: Linearised, r: np.ndarray, qw: np.ndarray) -> np.ndarr
         lin: the design's `Linearised` loop.
         r: (2n, 2n) the readings' noise covariance; qw: (n, n) the torque noise's (`noise_covariances`).
     """
-    steps, nx, p = lin.P.shape
-    cov = np.zeros((nx, nx))  # the state's prediction covariance: the initial state is known
-    m = np.zeros((nx, p))  # the prediction's sensitivity to the unknowns
+    p = lin.P.shape[2]
+    rows = _whitened_sensitivities(lin.A, lin.P, lin.B, np.asarray(r, dtype=float), np.asarray(qw, dtype=float))
     root = np.zeros((0, p))
-    rows: list[np.ndarray] = []
-    for k in range(steps + 1):
-        s = cov + r
-        chol = np.linalg.cholesky(s)
-        if k:
-            rows.append(np.linalg.solve(chol, m))
-        if len(rows) == BLOCK or (k == steps and rows):
-            root = _fold(root, rows)
-            rows = []
-        if k == steps:
-            break
-        gain = np.linalg.solve(s, cov).T  # cov S^-1 (both symmetric)
-        post = np.eye(nx) - gain
-        m = lin.A[k] @ (post @ m) + lin.P[k]
-        cp = post @ cov
-        cov = lin.A[k] @ cp @ lin.A[k].T + lin.B[k] @ qw @ lin.B[k].T
-        cov = 0.5 * (cov + cov.T)
+    for start in range(0, len(rows), BLOCK):
+        root = _fold(root, [rows[start : start + BLOCK].reshape(-1, p)])
     return _square(root, p)
+
+
+@njit(cache=True)
+def _whitened_sensitivities(
+    a: np.ndarray, p: np.ndarray, b: np.ndarray, r: np.ndarray, qw: np.ndarray
+) -> np.ndarray:  # pragma: no cover (compiled)
+    """(T, 2n, p): L_k^-1 m_k for k = 1..T (S_k = L_k L_k^T), the filter of `information_root` (m_0 = 0)."""
+    steps, nx, npar = p.shape
+    cov = np.zeros((nx, nx))
+    m = np.zeros((nx, npar))
+    out = np.zeros((steps, nx, npar))
+    eye = np.eye(nx)
+    for k in range(steps):
+        s = cov + r
+        gain = np.linalg.solve(s, cov).T  # cov S^-1 (both symmetric)
+        post = eye - gain
+        m = a[k] @ (post @ m) + p[k]
+        cov = a[k] @ (post @ cov) @ a[k].T + b[k] @ qw @ b[k].T
+        cov = 0.5 * (cov + cov.T)
+        chol = np.linalg.cholesky(cov + r)
+        out[k] = np.linalg.solve(chol, m)
+    return out
 
 
 def _fold(root: np.ndarray, rows: Sequence[np.ndarray]) -> np.ndarray:
