@@ -11,7 +11,9 @@ error of the answer (`osc_env.core.scoring.max_compensation_error`, an unseen
 body scored at the file's value), its bound (`search.response.crlb.bound`:
 the expected compensation error of an efficient estimator with those designs,
 docs/method.md section 13), their ratio, the bound's 1-sigma form, the largest
-|factor error| / factor bound, how many distinct designs the run used, and the
+|factor error| / factor bound, the factors' 1-sigma bound along each of the
+arm's gravity-blind directions (`ArmModel.gravity_blind`: a compensation
+error does not see them), how many distinct designs the run used, and the
 bound of a plain random design of the same size (factors uniform in the box,
 the plant's default push and horizon, seeded). Progress goes to stderr;
 `--out` also writes the table (markdown) atomically. Bad flags: one line,
@@ -44,7 +46,8 @@ ENVS = ("OscId-ur5e", "OscId-iiwa14")
 MAX_SEEDS, MAX_BUDGET = 100, 1000
 HEADER = (
     "| env | seed | experiments | falls | distinct designs | steps | compensation error | bound | error / bound "
-    "| bound (1 sigma) | max abs(factor error) / factor bound | random design's bound |"
+    "| bound (1 sigma) | max abs(factor error) / factor bound | factor bound along each gravity-blind direction "
+    "| random design's bound |"
 )
 
 
@@ -83,6 +86,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="crlb", description=__doc__.splitlines()[0])
     p.add_argument("--envs", nargs="+", metavar="ID", help=f"arm env ids (default: {' '.join(ENVS)})")
     p.add_argument("--seeds", type=int, default=3, metavar="N", help="seeds 0 .. N-1 (default: %(default)s)")
+    p.add_argument(
+        "--seed", type=int, action="append", default=None, metavar="S", help="run only seed S (repeatable; for --seeds)"
+    )
     p.add_argument("--budget", type=int, default=30, metavar="N", help="experiments per run (default: %(default)s)")
     p.add_argument(
         "--noise",
@@ -109,6 +115,8 @@ def plan(args: argparse.Namespace) -> tuple[list[str], dict[str, Any]]:
         raise BenchError(f"--noise must be a finite level > 0 (the bound of noiseless readings is 0), got {args.noise}")
     if not 1 <= args.seeds <= MAX_SEEDS:
         raise BenchError(f"--seeds must be in [1, {MAX_SEEDS}], got {args.seeds}")
+    if args.seed is not None and not all(0 <= s < MAX_SEEDS for s in args.seed):
+        raise BenchError(f"--seed must be in [0, {MAX_SEEDS - 1}], got {args.seed}")
     if not 1 <= args.budget <= MAX_BUDGET:
         raise BenchError(f"--budget must be in [1, {MAX_BUDGET}] experiments, got {args.budget}")
     if args.out is not None and not Path(args.out).parent.is_dir():
@@ -215,11 +223,12 @@ def one_run(env: str, options: dict[str, Any], seed: int, budget: int, log: IO[s
     err = np.abs(answer - 1.0)
     finite = np.isfinite(own.factor_std) & np.isfinite(err) & (own.factor_std > 0)
     worst = float(np.max(err[finite] / own.factor_std[finite])) if finite.any() else math.nan
+    blind = ", ".join(f"{own.std_along(d):.2g}" for d in exp.arm.gravity_blind()) or "none"
     distinct = len({(d.factors.tobytes(), d.steps, d.push.tobytes()) for d in designs})
     return (
         f"| {env} | {seed} | {len(designs)} | {falls} | {distinct} | {own.steps} | {achieved:.2g} "
         f"| {own.compensation:.2g} | {achieved / own.compensation:.2g} | {own.compensation_sigma:.2g} "
-        f"| {worst:.2g} | {plain.compensation:.2g} |"
+        f"| {worst:.2g} | {blind} | {plain.compensation:.2g} |"
     )
 
 
@@ -236,7 +245,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     lines = [HEADER, "|" + "---|" * HEADER.count(" | ") + "---|"]
     print("\n".join(lines), flush=True)
     for env in envs:
-        for seed in range(args.seeds):
+        for seed in range(args.seeds) if args.seed is None else args.seed:
             lines.append(one_run(env, options, seed, args.budget, sys.stderr, args.cache))
             print(lines[-1], flush=True)
     if args.out is not None:

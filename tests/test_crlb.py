@@ -236,6 +236,8 @@ def test_one_factor_vector_cannot_see_the_first_bodys_factor(noisy):
     b = crlb.summarise(exp, crlb.information_root(lins[0], r, qw), crlb.unknown_names(exp), len(lins[0].A))
     assert b.seen.shape[0] == exp.n - 1
     assert b.factor_std[0] == math.inf and b.compensation == math.inf
+    assert b.std_along(np.array([1.0, 0.0, 0.0])) == math.inf
+    assert b.std_along(np.array([0.0, 0.0, 1.0])) == pytest.approx(b.factor_std[2], rel=1e-12)
 
 
 def pair(exp: ArmExperiment, steps: int, seed: int, fall_step: int | None = None) -> list[crlb.Design]:
@@ -342,6 +344,7 @@ def _script():  # noqa: ANN202
         ["--noise", "-1"],
         ["--noise", "nan"],
         ["--seeds", "0"],
+        ["--seed", "-1"],
         ["--budget", "0"],
         ["--env-option", "angle_noise=1e-3"],
         ["--envs", "OscId-3dof"],

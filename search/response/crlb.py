@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import mujoco
@@ -126,7 +126,17 @@ class Bound:
     compensation: float
     compensation_sigma: float
     steps: int
-    extra: dict[str, Any] = field(default_factory=dict)
+
+    def std_along(self, direction: np.ndarray) -> float:
+        """The 1-sigma bound of the factors' error along `direction` (n,): sqrt(d^T C d), inf when it has a component
+        (beyond 1e-6 of its length) the data never sees."""
+        d = np.asarray(direction, dtype=float)
+        if d.shape != (self.covariance.shape[0],):
+            raise ValueError(f"direction must have shape ({self.covariance.shape[0]},), got {d.shape}")
+        off = d - self.seen.T @ (self.seen @ d)
+        if float(np.linalg.norm(off)) > 1e-6 * float(np.linalg.norm(d)):
+            return math.inf
+        return float(np.sqrt(max(float(d @ self.covariance @ d), 0.0)))
 
 
 def has_friction(exp: Any) -> bool:
@@ -395,8 +405,15 @@ def _square(root: np.ndarray, p: int) -> np.ndarray:
 
 def factor_information(root: np.ndarray, n: int) -> np.ndarray:
     """The factors' information (n, n) from the square-root information `root` (p, p) whose first n columns are
-    the factors: their rows with every other unknown profiled out (projected off the nuisances' span, the
-    nuisance columns scaled to unit norm and their gauge directions, below `GAUGE_TOL`, dropped)."""
+    the factors: `factor_root`^T `factor_root`."""
+    r = factor_root(root, n)
+    return np.asarray(r.T @ r)
+
+
+def factor_root(root: np.ndarray, n: int) -> np.ndarray:
+    """The factors' square-root information (p, n): the factor columns of `root` (p, p) with every other unknown
+    profiled out (projected off the nuisances' span, the nuisance columns scaled to unit norm and their gauge
+    directions, below `GAUGE_TOL`, dropped)."""
     theta, nuis = root[:, :n], root[:, n:]
     norms = np.linalg.norm(nuis, axis=0)
     live = norms > 0
@@ -405,7 +422,7 @@ def factor_information(root: np.ndarray, n: int) -> np.ndarray:
         u, sv, _ = np.linalg.svd(scaled, full_matrices=False)
         u = u[:, sv > GAUGE_TOL * sv[0]] if sv[0] > 0 else u[:, :0]
         theta = theta - u @ (u.T @ theta)
-    return np.asarray(theta.T @ theta)
+    return np.asarray(theta)
 
 
 def bound(
@@ -466,12 +483,14 @@ def summarise(
 ) -> Bound:
     """The `Bound` of a square-root information `root` (p, p) of unknowns `names` (`bound`'s last step)."""
     n = exp.n
-    info = factor_information(root, n)
-    scale = np.sqrt(np.maximum(np.diag(info), 0.0))
-    top = float(np.max(scale))
-    w, vec = np.linalg.eigh(info)
-    # seen: the directions that keep SEEN_TOL of the information of the best-seen factor's (squared: information)
-    keep = w > (SEEN_TOL * top) ** 2 if top > 0 else np.zeros(n, dtype=bool)
+    froot = factor_root(root, n)
+    info = froot.T @ froot
+    top = float(np.max(np.linalg.norm(froot, axis=0)))
+    _, sv, vt = np.linalg.svd(froot)  # in square-root form, nothing squared; froot is (p, n), p > n
+    # seen: the directions that keep SEEN_TOL of the best-seen factor's square-root information
+    keep = sv > SEEN_TOL * top if top > 0 else np.zeros(n, dtype=bool)
+    w = sv**2
+    vec = vt.T
     seen, unseen = vec[:, keep], vec[:, ~keep]
     cov = (seen / w[keep]) @ seen.T
     blind_part = np.linalg.norm(unseen, axis=1) if unseen.shape[1] else np.zeros(n)
