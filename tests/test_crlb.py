@@ -79,7 +79,7 @@ def test_linearisation_matches_mujoco_runs_with_the_plant_perturbed():
     design = crlb.check_design(exp, crlb.Design(FACTORS, 300, 5 * exp.push))
     lin = crlb.linearise(exp, design)
     names = crlb.unknown_names(exp)
-    pi = crlb._Pin(exp).pi
+    pi = crlb.Pins(exp).pi
     eps = 1e-5
 
     def run(change, factors=FACTORS, push=design.push):  # noqa: ANN001, ANN202
@@ -205,7 +205,7 @@ def test_bound_against_a_monte_carlo_of_the_linear_model(noisy):
     exp, lins = noisy
     r, qw = crlb.noise_covariances(exp)
     names = crlb.unknown_names(exp)
-    root = crlb._fold(np.zeros((0, len(names))), [crlb.information_root(lin, r, qw) for lin in lins])
+    root = crlb.fold(np.zeros((0, len(names))), [crlb.information_root(lin, r, qw) for lin in lins])
     b = crlb.summarise(exp, root, names, sum(len(lin.A) for lin in lins))
     assert b.seen.shape[0] == exp.n  # every factor seen: the fit below is unbiased
     rng = np.random.default_rng(0)
