@@ -196,8 +196,11 @@ def test_response_fit_raises_the_push_only_when_its_readings_show_the_motion_hel
     frictional, took = pushes[0.05]
     assert took
     default = Objective("OscId-ur5e").experiment.push
-    np.testing.assert_allclose(frictional[0], 4 * default)  # the first record showed the default push held
-    sizes = [float(np.max(np.abs(p))) for p in frictional]
+    grown = [p for p in frictional if p is not None]
+    # the first record that showed the default push held (the 30-step probe may still slide through its second
+    # half at the 10% it allows) grows it 4x
+    np.testing.assert_allclose(grown[0], 4 * default)
+    sizes = [float(np.max(np.abs(p))) for p in grown]
     assert sizes == sorted(sizes) and sizes[-1] <= Objective("OscId-ur5e").experiment.max_push
     assert pushes[0.0] == ([None, None, None], False)
     t = np.arange(600) / 60.0

@@ -131,3 +131,21 @@ def test_response_fit_identifies_a_shifted_optimum_through_friction_and_damping(
     assert s._builder is not None and s._builder.friction
     assert result.falls == 0
     assert np.abs(result.best_factors[seen] - scale[seen]).max() <= 1e-6
+
+
+def test_held_reads_the_motion_beyond_the_noise_not_the_noise_as_held():
+    """An oscillation that keeps its amplitude (4 mrad/s) under rate noise of a quarter of it is motion, not a held
+    record (the earlier rule added three noise levels to its threshold, 0.1 push + 3 noise, which such a record's
+    RMS stays under, so a frictionless arm's noisy records read as held and switched friction and a grown push in);
+    a record whose motion died reads as held with or without that noise."""
+    from search.response.arm_horizon import held
+
+    rng = np.random.default_rng(0)
+    t = np.arange(2000) / 60.0
+    swing = 0.004 * np.cos(1.3 * t)[:, None] * np.ones((1, 3))
+    died = np.vstack([swing[:100], np.zeros((1900, 3))])
+    for noise in (0.0, 1e-3):
+        jitter = noise * rng.standard_normal(swing.shape)
+        jitter[0] = 0.0  # the first reading is the push itself
+        assert not held(swing + jitter), noise
+        assert held(died + jitter), noise

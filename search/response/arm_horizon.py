@@ -171,9 +171,9 @@ HELD_SHARE = 0.1
 
 
 def held(qvel: np.ndarray) -> bool:
-    """Whether a record's motion died: the rates' RMS over its second half at most `HELD_SHARE` of the push (the
-    largest first rate) plus three times their noise (estimated from the rates' first differences, as white noise
-    on a smooth signal gives them).
+    """Whether a record's motion died: the motion in the rates over its second half (their RMS with the noise's
+    power taken out, the noise estimated from the rates' first differences as white noise on a smooth signal gives
+    them) at most `HELD_SHARE` of the push (the largest first rate).
 
     Args:
         qvel: (T + 1, n) the record's rate readings.
@@ -181,6 +181,6 @@ def held(qvel: np.ndarray) -> bool:
     v = np.asarray(qvel, dtype=float)
     if len(v) < 8:
         return False
-    noise = float(np.sqrt(np.mean(np.diff(v, axis=0) ** 2) / 2.0))
-    late = float(np.sqrt(np.mean(v[len(v) // 2 :] ** 2)))
-    return late <= HELD_SHARE * float(np.max(np.abs(v[0]))) + 3.0 * noise
+    noise = np.mean(np.diff(v, axis=0) ** 2) / 2.0
+    motion = float(np.sqrt(max(float(np.mean(v[len(v) // 2 :] ** 2)) - noise, 0.0)))
+    return motion <= HELD_SHARE * float(np.max(np.abs(v[0])))
