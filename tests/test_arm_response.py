@@ -63,6 +63,7 @@ class Shifted:
     def __init__(self, exp: ArmExperiment, scale: np.ndarray, nominal: Any = None) -> None:
         self.exp, self.scale = exp, np.asarray(scale, dtype=float)
         self.config, self.space, self.model, self.arm = exp.config, exp.space, exp.model, exp.arm
+        self.push, self.max_push = exp.push, exp.max_push  # the plant's default push and its bound, as the plant says
         self.nominal = nominal  # the nominal's MjModel, for the least-squares baseline
 
     def run(self, factors: np.ndarray, **kwargs: Any) -> Any:

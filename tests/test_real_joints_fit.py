@@ -120,8 +120,8 @@ def _ur5e_kinematics():  # noqa: ANN202
 @pytest.mark.xfail(
     strict=True,
     reason="open (issue 26): on a plant whose optimum is not 1.0, 2000 steps, box [0.7, 1.6], budget 16, the "
-    "frictional fit ends at the box's edges (UR5e worst error 0.67, iiwa 0.58), while the benchmark's own runs "
-    "(optimum 1.0, 5000 steps) are exact to 1e-9",
+    "frictional fit ends far off (UR5e worst error 0.42 with one body at the box's edge, one fall), while the "
+    "benchmark's own runs (optimum 1.0, 5000 steps) are exact to 1e-9",
 )
 @pytest.mark.parametrize("name", ["ur5e", "iiwa14"])
 def test_response_fit_identifies_a_shifted_optimum_through_friction_and_damping(name):

@@ -137,7 +137,7 @@ class ArmResponseFit(ResponseDesign):
         reach: float = 1.0,
         safety: float = 5.0,
         spread: float = 0.3,
-        rows: str = "auto",
+        rows: str = "euler",
         **kwargs: Any,
     ) -> None:
         super().__init__(max_step=max_step, **kwargs)
