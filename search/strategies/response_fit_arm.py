@@ -82,9 +82,9 @@ class ArmResponseFit(ResponseDesign):
     the fall step of an earlier nearby design that fell. It reads its own
     readings only.
 
-    Joint friction: a standing record whose motion died (`held`) switches
-    each joint's viscous and Coulomb friction into the rows and grows the
-    next push `PUSH_GROWTH` times, up to the plant's bound
+    Joint friction: each joint's viscous damping is always in the rows; a
+    standing record whose motion died (`held`) switches each joint's Coulomb
+    friction in too and grows the next push `PUSH_GROWTH` times, up to the plant's bound
     (`ArmExperiment.max_push`); a record whose push was then grown is
     repeated at the larger one (it does not count among the designs).
 
